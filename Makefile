@@ -1,0 +1,36 @@
+# cndsc — the README's commands. Every target sets up .venv/ first when needed.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PACKAGES := cndsc_core cndsc_graph cndsc_plant cndsc_reference cndsc_controller
+PACKAGE_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) 2>/dev/null)
+STAMP := $(VENV)/.installed
+
+.PHONY: setup test demo bench lint colcon clean
+
+$(VENV)/.requirements: requirements.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
+	touch $@
+
+$(STAMP): $(VENV)/.requirements $(PACKAGE_SOURCES)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
+		--force-reinstall $(addprefix ./src/,$(PACKAGES))
+	touch $@
+
+setup: $(STAMP)
+
+lint: setup
+	$(VENV)/bin/ruff check .
+
+test: setup lint
+	$(PY) -m pytest -q tests
+
+demo: setup
+	$(PY) scripts/inprocess_compare.py --example 1
+
+bench: setup
+	$(PY) scripts/bench.py
+
+clean:
+	rm -rf $(VENV) runs ros_ws/build ros_ws/install ros_ws/log

@@ -1,0 +1,73 @@
+"""Parameter checks shared by the core: every error names the parameter and the bad value."""
+
+import math
+
+import numpy as np
+
+__all__ = ['ParameterError', 'positive_vector', 'nonnegative_vector', 'finite_vector',
+           'positive_scalar', 'finite_scalar']
+
+
+class ParameterError(ValueError):
+    """A parameter value that the method cannot run with.
+
+    The message always reads ``<name>: <what is wrong> (got <value>)``.
+    """
+
+
+def _as_vector(name, value, length):
+    try:
+        array = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ParameterError(f'{name}: must be a list of numbers (got {value!r})') from None
+    if array.size == 1 and length is not None and length > 1:
+        array = np.full(length, array[0])
+    if length is not None and array.size != length:
+        raise ParameterError(
+            f'{name}: needs {length} values, one per index (got {array.size}: {value!r})')
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise ParameterError(f'{name}[{bad[0]}]: must be finite (got {array[bad[0]]})')
+    return array
+
+
+def finite_vector(name, value, length=None):
+    """Return ``value`` as a float array of ``length`` finite numbers (a scalar is broadcast)."""
+    return _as_vector(name, value, length)
+
+
+def positive_vector(name, value, length=None):
+    """Return ``value`` as a float array of ``length`` finite numbers > 0."""
+    array = _as_vector(name, value, length)
+    bad = np.flatnonzero(array <= 0)
+    if bad.size:
+        raise ParameterError(f'{name}[{bad[0]}]: must be > 0 (got {array[bad[0]]})')
+    return array
+
+
+def nonnegative_vector(name, value, length=None):
+    """Return ``value`` as a float array of ``length`` finite numbers >= 0."""
+    array = _as_vector(name, value, length)
+    bad = np.flatnonzero(array < 0)
+    if bad.size:
+        raise ParameterError(f'{name}[{bad[0]}]: must be >= 0 (got {array[bad[0]]})')
+    return array
+
+
+def finite_scalar(name, value):
+    """Return ``value`` as a finite float."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f'{name}: must be a number (got {value!r})') from None
+    if not math.isfinite(number):
+        raise ParameterError(f'{name}: must be finite (got {number})')
+    return number
+
+
+def positive_scalar(name, value):
+    """Return ``value`` as a finite float > 0."""
+    number = finite_scalar(name, value)
+    if number <= 0:
+        raise ParameterError(f'{name}: must be > 0 (got {number})')
+    return number

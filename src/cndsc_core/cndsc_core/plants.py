@@ -1,0 +1,205 @@
+"""Strict-feedback plants (2), with known gains (46).
+
+    dx_i/dt = f_i(x̄_i) + g_i(x̄_i) x_{i+1},   i = 1..n-1
+    dx_n/dt = f_n(x̄_n) + g_n(x̄_n) u,         y = x_1
+
+A plant is given by its functions f_1..f_n and g_1..g_n. Each f_i and g_i may use only
+x̄_i = (x1, ..., xi). They are given either
+
+* as expression strings in x1..xi (``'x1**2 + x1*x2'``), using + - * / **, numbers and
+  the functions in :data:`EXPRESSION_FUNCTIONS` — the form ROS parameters and YAML
+  presets use; or
+* as Python callables ``f_i(x1, ..., xi) -> float``.
+
+Definitions are checked when the plant is built: an expression that does not parse, a
+name that is not allowed (for instance ``x3`` in f_2), a callable of the wrong arity, a
+value that is not finite, or a gain g_i that is zero at a probe point is rejected with an
+error naming the function.
+"""
+
+import ast
+import inspect
+import math
+
+import numpy as np
+
+from cndsc_core.checks import ParameterError
+
+__all__ = ['EXPRESSION_FUNCTIONS', 'EXAMPLES', 'StrictFeedbackPlant', 'example_plant']
+
+#: Functions an expression may call (scalar, from :mod:`math`).
+EXPRESSION_FUNCTIONS = {
+    name: getattr(math, name)
+    for name in ('sin', 'cos', 'tan', 'exp', 'log', 'sqrt', 'tanh', 'sinh', 'cosh', 'atan')
+}
+EXPRESSION_FUNCTIONS['abs'] = abs
+_EXPRESSION_CONSTANTS = {'pi': math.pi}
+
+#: The paper's three examples (Section VI), as expression strings.
+EXAMPLES = {
+    1: {
+        'f': ('x1**3', 'x1**2 + x2**2', '0'),
+        'g': ('1', '1', '1'),
+    },
+    2: {
+        'f': ('2*x1**2*sin(x1)', 'x1**2 + x1*x2 + x2*cos(x1)', 'x1*x3 + x2**2 + x3*sin(x2)'),
+        'g': ('1', '1', '1'),
+    },
+    3: {
+        'f': ('2*x1**2*sin(x1)', 'x1**2 + x1*x2 + x2*cos(x1)', 'x1*x3 + x2**2 + x3*sin(x2)'),
+        'g': ('1 + x1**2', '2', '1 + x1**2 + x2**2'),
+    },
+}
+
+_ALLOWED_NODES = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, ast.Load,
+                  ast.Constant, ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.USub,
+                  ast.UAdd)
+
+
+def _compile_expression(label, text, order):
+    """Compile expression ``text`` in x1..x<order> into ``f(x1, ..., x<order>)``."""
+    if not isinstance(text, str) or not text.strip():
+        raise ParameterError(f'{label}: must be a non-empty expression string (got {text!r})')
+    try:
+        tree = ast.parse(text.strip(), mode='eval')
+    except SyntaxError as error:
+        raise ParameterError(f'{label}: cannot parse {text!r}: {error.msg}') from None
+    variables = [f'x{j}' for j in range(1, order + 1)]
+    allowed = set(variables) | set(EXPRESSION_FUNCTIONS) | set(_EXPRESSION_CONSTANTS)
+    for node in ast.walk(tree):
+        if not isinstance(node, _ALLOWED_NODES):
+            raise ParameterError(
+                f'{label}: {type(node).__name__} is not allowed in {text!r} '
+                '(use numbers, x1..xi, + - * / ** and the listed functions)')
+        if isinstance(node, ast.Constant) and not isinstance(node.value, (int, float)):
+            raise ParameterError(f'{label}: constant {node.value!r} is not a number in {text!r}')
+        if isinstance(node, ast.Name) and node.id not in allowed:
+            raise ParameterError(
+                f'{label}: unknown name {node.id!r} in {text!r}; it may use '
+                f'{", ".join(variables)}, pi and {", ".join(sorted(EXPRESSION_FUNCTIONS))}')
+        if isinstance(node, ast.Call) and (
+                not isinstance(node.func, ast.Name) or node.func.id not in EXPRESSION_FUNCTIONS
+                or node.keywords):
+            raise ParameterError(f'{label}: only the listed functions may be called in {text!r}')
+    source = f'lambda {", ".join(variables)}: {text.strip()}'
+    scope = {'__builtins__': {}, **EXPRESSION_FUNCTIONS, **_EXPRESSION_CONSTANTS}
+    return eval(compile(source, label, 'eval'), scope)  # noqa: S307 - AST checked above
+
+
+def _as_function(label, definition, order):
+    if isinstance(definition, str):
+        return _compile_expression(label, definition, order)
+    if isinstance(definition, (int, float)) and not isinstance(definition, bool):
+        return _compile_expression(label, repr(float(definition)), order)
+    if not callable(definition):
+        raise ParameterError(
+            f'{label}: must be an expression string or a callable (got {definition!r})')
+    try:
+        arity = len(inspect.signature(definition).parameters)
+    except (TypeError, ValueError):
+        arity = order
+    if arity != order:
+        raise ParameterError(
+            f'{label}: a callable must take exactly x1..x{order} ({order} arguments), '
+            f'it takes {arity}')
+    return definition
+
+
+def _as_list(x):
+    return x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+
+
+class StrictFeedbackPlant:
+    """A strict-feedback plant (2) of order n >= 2 with known gains g_i (46).
+
+    Parameters
+    ----------
+    f : sequence of str or callable, length n
+        f_1..f_n; f_i uses x1..xi only (unknown to the controller).
+    g : sequence of str or callable, length n
+        g_1..g_n; g_i uses x1..xi only, nonzero (known to the controller).
+    name : str, optional
+        Label used in messages.
+
+    Raises
+    ------
+    ParameterError
+        If n < 2, the lengths differ, or any definition is malformed (see module doc).
+    """
+
+    def __init__(self, f, g, name='plant'):
+        f = list(f) if not isinstance(f, str) else [f]
+        g = list(g) if not isinstance(g, str) else [g]
+        if len(f) < 2:
+            raise ParameterError(f'{name}.f: order n = len(f) must be >= 2 (got {len(f)})')
+        if len(g) != len(f):
+            raise ParameterError(
+                f'{name}.g: needs one gain per state, n = {len(f)} (got {len(g)})')
+        self.name = name
+        self.order = len(f)
+        self.f_definitions = tuple(f)
+        self.g_definitions = tuple(g)
+        self._f = tuple(_as_function(f'{name}.f[{i}] (f_{i + 1})', d, i + 1)
+                        for i, d in enumerate(f))
+        self._g = tuple(_as_function(f'{name}.g[{i}] (g_{i + 1})', d, i + 1)
+                        for i, d in enumerate(g))
+        self._probe()
+
+    def _probe(self):
+        """Evaluate every function at a few points; reject non-finite values and zero gains."""
+        rng = np.random.default_rng(0)
+        points = [np.zeros(self.order), np.full(self.order, 0.5)]
+        points += list(rng.uniform(-1.0, 1.0, size=(3, self.order)))
+        for point in points:
+            for kind, functions in (('f', self._f), ('g', self._g)):
+                for i, function in enumerate(functions):
+                    label = f'{self.name}.{kind}[{i}] ({kind}_{i + 1})'
+                    try:
+                        value = float(function(*point[:i + 1]))
+                    except Exception as error:  # noqa: BLE001 - user code, report any failure
+                        raise ParameterError(
+                            f'{label}: evaluation at x={point.round(3).tolist()} failed: '
+                            f'{type(error).__name__}: {error}') from None
+                    if not math.isfinite(value):
+                        raise ParameterError(
+                            f'{label}: not finite at x={point.round(3).tolist()} (got {value})')
+                    if kind == 'g' and value == 0.0:
+                        raise ParameterError(
+                            f'{label}: known gain is zero at x={point.round(3).tolist()}; '
+                            'g_i must be nonzero')
+
+    def f(self, x):
+        """Return [f_1(x̄_1), ..., f_n(x̄_n)] as a float array."""
+        xs = _as_list(x)
+        return np.array([fi(*xs[:i + 1]) for i, fi in enumerate(self._f)], dtype=float)
+
+    def g(self, x):
+        """Return [g_1(x̄_1), ..., g_n(x̄_n)] as a float array."""
+        xs = _as_list(x)
+        return np.array([gi(*xs[:i + 1]) for i, gi in enumerate(self._g)], dtype=float)
+
+    def g_list(self, x):
+        """Return [g_1(x̄_1), ..., g_n(x̄_n)] as Python floats (fast path of the controller)."""
+        xs = _as_list(x)
+        return [float(gi(*xs[:i + 1])) for i, gi in enumerate(self._g)]
+
+    def dynamics(self, t, x, u):
+        """Right-hand side of (2)/(46): dx/dt at state ``x`` (n,) under input ``u`` (scalar)."""
+        xs = _as_list(x)
+        drives = xs[1:] + [float(u)]
+        return np.array([fi(*xs[:i + 1]) + gi(*xs[:i + 1]) * drives[i]
+                         for i, (fi, gi) in enumerate(zip(self._f, self._g))])
+
+
+def example_plant(example):
+    """Return the plant of the paper's example 1, 2 or 3 (Section VI).
+
+    Parameters
+    ----------
+    example : int
+        1, 2 or 3.
+    """
+    if example not in EXAMPLES:
+        raise ParameterError(f'example: must be one of 1, 2, 3 (got {example!r})')
+    spec = EXAMPLES[example]
+    return StrictFeedbackPlant(spec['f'], spec['g'], name=f'example{example}')

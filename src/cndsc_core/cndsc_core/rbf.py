@@ -1,0 +1,164 @@
+"""Gaussian RBF networks (3)-(6) on full grids of centers.
+
+    f̂_i = ŵ_iᵀ θ_i(x̄_i),   θ_ij(X) = exp(-|X - ξ_j|² / (2σ_i²)) / (√(2π) σ_i)^M   (4)
+
+M = dim(X) = i. Centers ξ_j lie on the product of evenly spaced axes. The paper gives no
+width; our convention (``shared/design/equations.md``): σ_i = ``sigma_scale`` × the
+smallest spacing between neighbouring centers along any axis of network i.
+
+:class:`RbfNetwork` is one network; :class:`RbfBank` stacks the n networks of a DSC
+controller (network i on x̄_i) so that all activations are one vectorised evaluation.
+"""
+
+import math
+
+import numpy as np
+
+from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
+
+__all__ = ['PAPER_GRID', 'RbfNetwork', 'RbfBank', 'grid_bank']
+
+
+class RbfNetwork:
+    """One Gaussian RBF network with centers on a full grid.
+
+    Parameters
+    ----------
+    lower, upper : sequence of float, length M
+        Grid bounds per input axis (lower < upper where the axis has more than one center).
+    counts : sequence of int, length M
+        Centers per axis (>= 1, at least one axis >= 2).
+    sigma_scale : float, optional
+        σ = sigma_scale × smallest center spacing (default 1, the project's convention).
+    name : str, optional
+        Label used in error messages.
+    """
+
+    def __init__(self, lower, upper, counts, sigma_scale=1.0, name='network'):
+        lower = finite_vector(f'{name}.lower', lower)
+        upper = finite_vector(f'{name}.upper', upper, lower.size)
+        counts = list(counts)
+        if len(counts) != lower.size:
+            raise ParameterError(
+                f'{name}.counts: needs {lower.size} counts, one per axis (got {counts!r})')
+        for a, count in enumerate(counts):
+            if isinstance(count, bool) or not float(count).is_integer() or count < 1:
+                raise ParameterError(
+                    f'{name}.counts[{a}]: must be an integer >= 1 (got {count!r})')
+        counts = [int(c) for c in counts]
+        if max(counts) < 2:
+            raise ParameterError(
+                f'{name}.counts: at least one axis needs >= 2 centers to define σ '
+                f'(got {counts})')
+        spacings = []
+        for a, count in enumerate(counts):
+            if count >= 2:
+                if not upper[a] > lower[a]:
+                    raise ParameterError(
+                        f'{name}.upper[{a}]: must be > lower[{a}] = {lower[a]} '
+                        f'(got {upper[a]})')
+                spacings.append((upper[a] - lower[a]) / (count - 1))
+        self.sigma_scale = positive_scalar(f'{name}.sigma_scale', sigma_scale)
+        self.dim = lower.size
+        self.counts = tuple(counts)
+        self.sigma = self.sigma_scale * min(spacings)
+        axes = [np.linspace(lo, hi, c) if c >= 2 else np.array([(lo + hi) / 2.0])
+                for lo, hi, c in zip(lower, upper, counts)]
+        grid = np.meshgrid(*axes, indexing='ij')
+        #: Centers ξ_j, shape (N, M); the last axis varies fastest.
+        self.centers = np.stack([axis.ravel() for axis in grid], axis=1)
+        #: (√(2π) σ)^-M, the normalisation of (4).
+        self.normalisation = (math.sqrt(2.0 * math.pi) * self.sigma) ** (-self.dim)
+
+    @property
+    def size(self):
+        """Number of nodes N."""
+        return self.centers.shape[0]
+
+    def activations(self, x):
+        """θ(X) of (4) for one input ``x`` (M,), all N nodes at once; returns shape (N,)."""
+        diff = self.centers - np.asarray(x, dtype=float)
+        return self.normalisation * np.exp(
+            -np.einsum('ij,ij->i', diff, diff) / (2.0 * self.sigma ** 2))
+
+
+class RbfBank:
+    """The n networks of a DSC controller, network i on x̄_i = (x1..xi), stacked.
+
+    Parameters
+    ----------
+    networks : sequence of RbfNetwork
+        Network i (0-based) must have input dimension i + 1.
+    """
+
+    def __init__(self, networks):
+        networks = list(networks)
+        order = len(networks)
+        for i, network in enumerate(networks):
+            if network.dim != i + 1:
+                raise ParameterError(
+                    f'network{i + 1}: must take x1..x{i + 1} ({i + 1} inputs), '
+                    f'it takes {network.dim}')
+        self.networks = tuple(networks)
+        self.order = order
+        self.sizes = tuple(network.size for network in networks)
+        self.starts = np.concatenate([[0], np.cumsum(self.sizes)[:-1]]).astype(np.intp)
+        #: Network index of every node, shape (N_total,).
+        self.node_network = np.repeat(np.arange(order), self.sizes)
+        centers = np.zeros((self.total_size, order))
+        mask = np.zeros((self.total_size, order))
+        for i, network in enumerate(networks):
+            rows = slice(self.starts[i], self.starts[i] + network.size)
+            centers[rows, :i + 1] = network.centers
+            mask[rows, :i + 1] = 1.0
+        self._centers = centers
+        self._mask = mask
+        sigmas = np.array([network.sigma for network in networks])
+        self._neg_inv_two_sigma_sq = (-0.5 / sigmas ** 2)[self.node_network]
+        self._normalisation = np.array([n.normalisation for n in networks])[self.node_network]
+
+    @property
+    def total_size(self):
+        """Total number of nodes over all networks."""
+        return int(sum(self.sizes))
+
+    def activations(self, x):
+        """θ_i(x̄_i) of (4) for i = 1..n, concatenated; ``x`` shape (n,), returns (N_total,)."""
+        diff = (self._centers - x) * self._mask
+        squared = np.einsum('ij,ij->i', diff, diff)
+        return self._normalisation * np.exp(squared * self._neg_inv_two_sigma_sq)
+
+    def per_network_sum(self, values):
+        """Sum ``values`` (N_total,) over the nodes of each network; returns (n,)."""
+        return np.add.reduceat(values, self.starts)
+
+    def split(self, values):
+        """Split a stacked (N_total,) array into the n per-network arrays."""
+        return np.split(values, self.starts[1:])
+
+
+#: Section VI's grid: centers evenly spaced over [-1,1] × [-3,3] × [-5,5]; network 1 has
+#: 21 nodes on x1, network 2 has 7 × 7 = 49 on (x1, x2), network 3 7 × 7 × 3 = 147.
+PAPER_GRID = {'lower': (-1.0, -3.0, -5.0), 'upper': (1.0, 3.0, 5.0),
+              'counts': ((21,), (7, 7), (7, 7, 3))}
+
+
+def grid_bank(lower, upper, counts, sigma_scale=1.0):
+    """Build the n networks of a controller on one state-space box.
+
+    Parameters
+    ----------
+    lower, upper : sequence of float, length n
+        Box over which the centers are spread, per state axis x1..xn.
+    counts : sequence of sequence of int, length n
+        counts[i] = centers per axis of network i + 1 (i + 1 integers).
+    sigma_scale : float
+        Scale on the σ convention (see module doc).
+    """
+    order = len(lower)
+    if len(counts) != order:
+        raise ParameterError(
+            f'grid_counts: needs one grid per network, {order} networks (got {len(counts)})')
+    return RbfBank(
+        RbfNetwork(lower[:i + 1], upper[:i + 1], counts[i], sigma_scale, name=f'network{i + 1}')
+        for i in range(order))

@@ -1,0 +1,131 @@
+"""Reference signals y_r(t) with their exact derivatives dy_r/dt.
+
+The controller may use y_r and dy_r/dt only (Section II). Each signal is a callable
+``signal(t) -> (y_r, dy_r)``; :func:`make_reference` builds one from a kind name and its
+parameters, as ROS parameters and presets give them.
+"""
+
+import math
+
+import numpy as np
+
+from cndsc_core.checks import (ParameterError, finite_scalar, finite_vector,
+                               positive_scalar, positive_vector)
+
+__all__ = ['Sine', 'SumOfSines', 'FilteredStep', 'REFERENCE_KINDS', 'make_reference']
+
+
+class Sine:
+    """y_r = offset + amplitude · sin(ω t + phase); the paper uses sin t.
+
+    Parameters
+    ----------
+    amplitude : float
+        Amplitude A (units of y).
+    frequency : float
+        Angular frequency ω [rad/s], > 0.
+    phase : float
+        Phase [rad].
+    offset : float
+        Constant offset (units of y).
+    """
+
+    def __init__(self, amplitude=1.0, frequency=1.0, phase=0.0, offset=0.0):
+        self.amplitude = finite_scalar('reference.amplitude', amplitude)
+        self.frequency = positive_scalar('reference.frequency', frequency)
+        self.phase = finite_scalar('reference.phase', phase)
+        self.offset = finite_scalar('reference.offset', offset)
+
+    def __call__(self, t):
+        angle = self.frequency * t + self.phase
+        return (self.offset + self.amplitude * math.sin(angle),
+                self.amplitude * self.frequency * math.cos(angle))
+
+
+class SumOfSines:
+    """y_r = offset + Σ_j A_j sin(ω_j t + φ_j).
+
+    Parameters
+    ----------
+    amplitudes : sequence of float
+        A_j (units of y).
+    frequencies : sequence of float
+        ω_j [rad/s], > 0, one per amplitude.
+    phases : sequence of float, optional
+        φ_j [rad], one per amplitude (default all 0).
+    offset : float
+        Constant offset.
+    """
+
+    def __init__(self, amplitudes=(1.0, 0.5), frequencies=(1.0, 2.0), phases=None, offset=0.0):
+        self.amplitudes = finite_vector('reference.amplitudes', amplitudes)
+        count = self.amplitudes.size
+        self.frequencies = positive_vector('reference.frequencies', frequencies, count)
+        self.phases = finite_vector('reference.phases',
+                                    np.zeros(count) if phases is None else phases, count)
+        self.offset = finite_scalar('reference.offset', offset)
+
+    def __call__(self, t):
+        angles = self.frequencies * t + self.phases
+        return (self.offset + float(self.amplitudes @ np.sin(angles)),
+                float((self.amplitudes * self.frequencies) @ np.cos(angles)))
+
+
+class FilteredStep:
+    """A step of height A at t0, smoothed by a critically damped second-order filter.
+
+    y_r = offset + A (1 - (1 + ω τ) e^{-ω τ}),  dy_r/dt = A ω² τ e^{-ω τ},  τ = t - t0 ≥ 0
+    (y_r = offset before t0). y_r and dy_r/dt are continuous; the response of
+    ω² / (s + ω)² to the step.
+
+    Parameters
+    ----------
+    amplitude : float
+        Step height A (units of y).
+    step_time : float
+        t0 [s], >= 0.
+    bandwidth : float
+        Filter corner ω [rad/s], > 0.
+    offset : float
+        Value before the step.
+    """
+
+    def __init__(self, amplitude=0.5, step_time=1.0, bandwidth=2.0, offset=0.0):
+        self.amplitude = finite_scalar('reference.amplitude', amplitude)
+        self.step_time = finite_scalar('reference.step_time', step_time)
+        if self.step_time < 0:
+            raise ParameterError(f'reference.step_time: must be >= 0 (got {self.step_time})')
+        self.bandwidth = positive_scalar('reference.bandwidth', bandwidth)
+        self.offset = finite_scalar('reference.offset', offset)
+
+    def __call__(self, t):
+        tau = t - self.step_time
+        if tau <= 0.0:
+            return self.offset, 0.0
+        w = self.bandwidth
+        decay = math.exp(-w * tau)
+        return (self.offset + self.amplitude * (1.0 - (1.0 + w * tau) * decay),
+                self.amplitude * w * w * tau * decay)
+
+
+#: Reference kinds by name, as the ``kind`` parameter of the reference node gives them.
+REFERENCE_KINDS = {'sine': Sine, 'sum_of_sines': SumOfSines, 'filtered_step': FilteredStep}
+
+
+def make_reference(kind='sine', **parameters):
+    """Build a reference signal by kind name.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`REFERENCE_KINDS`.
+    **parameters
+        Keyword parameters of that kind's class.
+    """
+    if kind not in REFERENCE_KINDS:
+        raise ParameterError(
+            f'reference.kind: must be one of {", ".join(REFERENCE_KINDS)} (got {kind!r})')
+    try:
+        return REFERENCE_KINDS[kind](**parameters)
+    except TypeError as error:
+        raise ParameterError(f'reference ({kind}): {error}') from None

@@ -1,0 +1,177 @@
+"""Closed loops in-process: the sampled loop a node graph runs, and the continuous truth.
+
+:func:`simulate_sampled` is the sampled realization of ``shared/design/equations.md``: at
+t_k = k·dt the controller reads x(t_k), y_r(t_k), dy_r(t_k), returns u_k and advances its
+states; the plant integrates from t_k to t_{k+1} with u_k held (RK4, optional sub-steps).
+The lockstep node graph performs exactly these operations, in the same order.
+
+:func:`simulate_continuous` integrates plant and controller states as one ODE with
+scipy's ``solve_ivp`` (RK45, the ODE45 equivalent the paper used): the reference the
+sampled loop is checked against.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
+from cndsc_core.dsc import ControllerState
+
+__all__ = ['LoopResult', 'rk4_step', 'sample_count', 'simulate_sampled',
+           'simulate_continuous', 'tracking_metrics']
+
+
+@dataclass
+class LoopResult:
+    """Arrays of a closed-loop run; row k belongs to t_k.
+
+    Attributes
+    ----------
+    t : ndarray (N+1,)
+        Sample times [s].
+    x : ndarray (N+1, n)
+        Plant states.
+    u : ndarray (N+1,)
+        Controls (u_N is computed but never applied).
+    y_r, dy_r : ndarray (N+1,)
+        Reference and its derivative.
+    f, g : ndarray (N+1, n)
+        True f_i(x̄_i), g_i(x̄_i) (ground truth).
+    diagnostics : dict of ndarray (N+1,)
+        Controller diagnostics by name.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    y_r: np.ndarray
+    dy_r: np.ndarray
+    f: np.ndarray = None
+    g: np.ndarray = None
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def e1(self):
+        """Tracking error y - y_r."""
+        return self.x[:, 0] - self.y_r
+
+
+def sample_count(duration, dt):
+    """N = duration / dt, which must be an integer number of steps."""
+    duration = positive_scalar('duration', duration)
+    dt = positive_scalar('dt', dt)
+    steps = round(duration / dt)
+    if steps < 1 or abs(steps * dt - duration) > 1e-9 * max(1.0, duration):
+        raise ParameterError(
+            f'duration: must be a whole number of sample periods dt = {dt} s (got {duration})')
+    return steps
+
+
+def rk4_step(plant, t, x, u, dt, substeps=1):
+    """Integrate the plant from t to t + dt with u held (classic RK4, ``substeps`` steps)."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = plant.dynamics(t, x, u)
+        k2 = plant.dynamics(t + h / 2, x + h / 2 * k1, u)
+        k3 = plant.dynamics(t + h / 2, x + h / 2 * k2, u)
+        k4 = plant.dynamics(t + h, x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += h
+    return x
+
+
+def simulate_sampled(plant, controller, reference, duration, dt, x0=None, substeps=1):
+    """Run the sampled closed loop for k = 0..N, N = duration / dt.
+
+    Parameters
+    ----------
+    plant : cndsc_core.plants.StrictFeedbackPlant
+    controller : cndsc_core.dsc.DscController
+        A fresh controller (it initialises from x(0)).
+    reference : callable
+        ``reference(t) -> (y_r, dy_r)``.
+    duration, dt : float
+        Run length and sample period [s].
+    x0 : sequence of float, optional
+        x(0) (default zeros, the paper's).
+    substeps : int
+        RK4 sub-steps per sample.
+
+    Returns
+    -------
+    LoopResult
+    """
+    steps = sample_count(duration, dt)
+    n = plant.order
+    x = np.zeros(n) if x0 is None else finite_vector('x0', x0, n)
+    t = np.arange(steps + 1) * dt
+    xs = np.empty((steps + 1, n))
+    us = np.empty(steps + 1)
+    refs = np.empty((steps + 1, 2))
+    fs = np.empty((steps + 1, n))
+    gs = np.empty((steps + 1, n))
+    diagnostics = np.empty((steps + 1, len(controller.diagnostic_names)))
+    for k in range(steps + 1):
+        t_k = t[k]
+        y_r, dy_r = reference(t_k)
+        u, values = controller.step_values(t_k, x, y_r, dy_r, dt)
+        xs[k], us[k], refs[k], diagnostics[k] = x, u, (y_r, dy_r), values
+        fs[k], gs[k] = plant.f(x), plant.g(x)
+        if k < steps:
+            x = rk4_step(plant, t_k, x, u, dt, substeps)
+    return LoopResult(t, xs, us, refs[:, 0], refs[:, 1], fs, gs,
+                      dict(zip(controller.diagnostic_names, diagnostics.T)))
+
+
+def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,
+                        rtol=1e-7, atol=1e-9, max_step=np.inf):
+    """Integrate plant and controller as one continuous-time ODE (RK45).
+
+    Parameters
+    ----------
+    plant, controller, reference
+        As for :func:`simulate_sampled` (the controller's own state is not touched).
+    duration : float
+        End time [s].
+    t_eval : ndarray
+        Times at which to report the solution.
+    x0 : sequence of float, optional
+        x(0) (default zeros).
+    rtol, atol, max_step
+        Passed to ``scipy.integrate.solve_ivp``.
+
+    Returns
+    -------
+    LoopResult
+        With t, x, u, y_r, dy_r at ``t_eval`` (no diagnostics).
+    """
+    n = plant.order
+    x = np.zeros(n) if x0 is None else finite_vector('x0', x0, n)
+    y_r, dy_r = reference(0.0)
+    state = controller.initial_state(x)
+    controller.rates(state, x, y_r, dy_r, initialise=True)
+    y0 = np.concatenate([x, state.pack()])
+
+    def closed_loop(t, y):
+        y_r, dy_r = reference(t)
+        u, rate, _ = controller.rates(ControllerState.unpack(y[n:], n), y[:n], y_r, dy_r)
+        return np.concatenate([plant.dynamics(t, y[:n], u), rate.pack()])
+
+    solution = solve_ivp(closed_loop, (0.0, duration), y0, method='RK45', t_eval=t_eval,
+                         rtol=rtol, atol=atol, max_step=max_step)
+    if not solution.success:
+        raise RuntimeError(f'solve_ivp failed: {solution.message}')
+    us = np.empty(solution.t.size)
+    refs = np.array([reference(t) for t in solution.t])
+    for j, (t, y) in enumerate(zip(solution.t, solution.y.T)):
+        us[j] = controller.rates(ControllerState.unpack(y[n:], n), y[:n], *refs[j])[0]
+    return LoopResult(solution.t, solution.y[:n].T, us, refs[:, 0], refs[:, 1])
+
+
+def tracking_metrics(t, e1):
+    """RMS e1 and max |e1| after 1 s, the headline numbers of the tables."""
+    e1 = np.asarray(e1)
+    late = np.asarray(t) >= 1.0
+    return {'rms_e1': float(np.sqrt(np.mean(e1 ** 2))),
+            'max_abs_e1_after_1s': float(np.max(np.abs(e1[late]))) if late.any() else float('nan')}

@@ -1,0 +1,20 @@
+from setuptools import find_packages, setup
+
+package_name = 'cndsc_core'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy'],
+    zip_safe=True,
+    maintainer='cndsc developers',
+    maintainer_email='cndsc@example.org',
+    description='ROS-free numpy core of composite neural dynamic surface control (DSC-PE).',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+)
