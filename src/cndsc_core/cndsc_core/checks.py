@@ -17,11 +17,13 @@ class ParameterError(ValueError):
 
 def _as_vector(name, value, length):
     try:
-        array = np.array(value, dtype=float).reshape(-1)
+        array = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ParameterError(f'{name}: must be a list of numbers (got {value!r})') from None
-    if array.size == 1 and length is not None and length > 1:
-        array = np.full(length, array[0])
+    if array.ndim == 0 and length is not None:
+        array = np.full(length, float(array))
+    if array.ndim > 1:
+        raise ParameterError(f'{name}: must be a flat list of numbers (got {value!r})')
     if length is not None and array.size != length:
         raise ParameterError(
             f'{name}: needs {length} values, one per index (got {array.size}: {value!r})')

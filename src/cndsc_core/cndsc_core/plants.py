@@ -83,7 +83,7 @@ def _compile_expression(label, text, order):
             raise ParameterError(f'{label}: only the listed functions may be called in {text!r}')
     source = f'lambda {", ".join(variables)}: {text.strip()}'
     scope = {'__builtins__': {}, **EXPRESSION_FUNCTIONS, **_EXPRESSION_CONSTANTS}
-    return eval(compile(source, label, 'eval'), scope)  # noqa: S307 - AST checked above
+    return eval(compile(source, label, 'eval'), scope)
 
 
 def _as_function(label, definition, order):
@@ -156,7 +156,7 @@ class StrictFeedbackPlant:
                     label = f'{self.name}.{kind}[{i}] ({kind}_{i + 1})'
                     try:
                         value = float(function(*point[:i + 1]))
-                    except Exception as error:  # noqa: BLE001 - user code, report any failure
+                    except Exception as error:
                         raise ParameterError(
                             f'{label}: evaluation at x={point.round(3).tolist()} failed: '
                             f'{type(error).__name__}: {error}') from None

@@ -9,8 +9,13 @@ import math
 
 import numpy as np
 
-from cndsc_core.checks import (ParameterError, finite_scalar, finite_vector,
-                               positive_scalar, positive_vector)
+from cndsc_core.checks import (
+    ParameterError,
+    finite_scalar,
+    finite_vector,
+    positive_scalar,
+    positive_vector,
+)
 
 __all__ = ['Sine', 'SumOfSines', 'FilteredStep', 'REFERENCE_KINDS', 'make_reference']
 

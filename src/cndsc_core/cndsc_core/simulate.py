@@ -164,7 +164,7 @@ def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,
         raise RuntimeError(f'solve_ivp failed: {solution.message}')
     us = np.empty(solution.t.size)
     refs = np.array([reference(t) for t in solution.t])
-    for j, (t, y) in enumerate(zip(solution.t, solution.y.T)):
+    for j, y in enumerate(solution.y.T):
         us[j] = controller.rates(ControllerState.unpack(y[n:], n), y[:n], *refs[j])[0]
     return LoopResult(solution.t, solution.y[:n].T, us, refs[:, 0], refs[:, 1])
 

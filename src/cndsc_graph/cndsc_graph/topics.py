@@ -1,0 +1,66 @@
+"""The topic table: the one place that names the graph's topics, types and roles.
+
+Plain data (no rclpy import): nodes, the recorder, the orchestrator, the bag reader and
+the analysis scripts all take names and types from here (``shared/design/interface.md``).
+"""
+
+from dataclasses import dataclass
+
+__all__ = ['Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS', 'READY',
+           'RECORDED_TOPICS', 'JOINT_STATE', 'topic_by_name']
+
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the graph.
+
+    Attributes
+    ----------
+    name : str
+        Fully qualified topic name.
+    type : str
+        ROS type name, ``pkg/msg/Type``.
+    publisher : str
+        Role that publishes it.
+    subscribers : tuple of str
+        Roles that subscribe to it in the standard lockstep graph.
+    content : str
+        What the message holds.
+    """
+
+    name: str
+    type: str
+    publisher: str
+    subscribers: tuple
+    content: str
+
+
+CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'plant',
+              ('reference', 'controller', 'recorder'),
+              'simulation time t_k')
+STATE = Topic('/plant/state', JOINT_STATE, 'plant', ('controller', 'reference', 'recorder'),
+              'name x1..xn, position = x(t_k)')
+TRUTH = Topic('/plant/truth', JOINT_STATE, 'plant', ('recorder',),
+              'name f1..fn, g1..gn, position = f_i(x̄_i(t_k)), g_i(x̄_i(t_k))')
+REFERENCE = Topic('/reference', JOINT_STATE, 'reference', ('controller', 'recorder'),
+                  'name yr, position = [y_r(t_k)], velocity = [dy_r/dt(t_k)]')
+CONTROL = Topic('/control', JOINT_STATE, 'controller', ('plant', 'recorder'),
+                'name u, effort = [u_k], stamp = t_k of the state it answers')
+DIAGNOSTICS = Topic('/controller/diagnostics', JOINT_STATE, 'controller', ('recorder',),
+                    'name per signal, position = values; frame_id = controller kind')
+#: Start-up handshake (not recorded): each node announces that its publishers are matched.
+READY = Topic('/cndsc/ready', 'std_msgs/msg/String', 'every node', ('plant',),
+              'data = name of a node whose publishers are all matched')
+
+#: Everything the recorder writes to the bag, in this order.
+RECORDED_TOPICS = (CLOCK, STATE, TRUTH, REFERENCE, CONTROL, DIAGNOSTICS)
+
+
+def topic_by_name(name):
+    """The :class:`Topic` of a recorded topic name; KeyError if it is not in the table."""
+    for topic in RECORDED_TOPICS:
+        if topic.name == name:
+            return topic
+    raise KeyError(name)

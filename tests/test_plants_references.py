@@ -1,0 +1,98 @@
+"""Plant definitions (2)/(46) and reference signals with exact derivatives."""
+
+import math
+import re
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from cndsc_core.checks import ParameterError
+from cndsc_core.plants import StrictFeedbackPlant, example_plant
+from cndsc_core.reference import FilteredStep, Sine, SumOfSines, make_reference
+
+
+def test_examples_match_the_papers_table():
+    x = np.array([0.3, -0.7, 1.1])
+    x1, x2, x3 = x
+    f2 = [2 * x1 ** 2 * math.sin(x1), x1 ** 2 + x1 * x2 + x2 * math.cos(x1),
+          x1 * x3 + x2 ** 2 + x3 * math.sin(x2)]
+    assert_allclose(example_plant(1).f(x), [x1 ** 3, x1 ** 2 + x2 ** 2, 0.0])
+    assert_allclose(example_plant(1).g(x), [1, 1, 1])
+    assert_allclose(example_plant(2).f(x), f2)
+    assert_allclose(example_plant(3).f(x), f2)
+    assert_allclose(example_plant(3).g(x), [1 + x1 ** 2, 2, 1 + x1 ** 2 + x2 ** 2])
+
+
+def test_dynamics_is_strict_feedback():
+    plant = example_plant(3)
+    x, u = np.array([0.3, -0.7, 1.1]), 0.25
+    f, g = plant.f(x), plant.g(x)
+    assert_allclose(plant.dynamics(0.0, x, u),
+                    [f[0] + g[0] * x[1], f[1] + g[1] * x[2], f[2] + g[2] * u])
+
+
+def test_callables_are_accepted():
+    plant = StrictFeedbackPlant([lambda x1: -x1, lambda x1, x2: x1 * x2], [1.0, '2'])
+    assert_allclose(plant.dynamics(0.0, np.array([1.0, 2.0]), 3.0), [-1 + 2, 2 + 6])
+
+
+@pytest.mark.parametrize('f, g, message', [
+    (['x1', 'x1 + x3'], ['1', '1'], "f[1] (f_2): unknown name 'x3'"),
+    (['x1 +', 'x2'], ['1', '1'], 'f[0] (f_1): cannot parse'),
+    (['__import__("os")', 'x2'], ['1', '1'], 'f[0] (f_1): only the listed functions'),
+    (['x1.real', 'x2'], ['1', '1'], 'f[0] (f_1): Attribute is not allowed'),
+    (['x1', 'x2'], ['1', '0'], 'g[1] (g_2): known gain is zero'),
+    (['x1', 'x2'], ['1', 'x1'], 'g[1] (g_2): known gain is zero at x=[0.0, 0.0]'),
+    (['log(x1 - 5)', 'x2'], ['1', '1'], 'f[0] (f_1): evaluation at x=[0.0, 0.0] failed'),
+    (['x1'], ['1'], 'order n = len(f) must be >= 2 (got 1)'),
+    (['x1', 'x2'], ['1'], 'needs one gain per state'),
+    ([lambda x1, x2: x1, 'x2'], ['1', '1'], 'f[0] (f_1): a callable must take exactly x1..x1'),
+    (['x1', 'x2'], ['1', None], 'g[1] (g_2): must be an expression string or a callable'),
+    (['1e308 * 1e308', 'x2'], ['1', '1'], 'f[0] (f_1): not finite'),
+])
+def test_bad_plant_definitions_are_rejected(f, g, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        StrictFeedbackPlant(f, g)
+
+
+def test_unknown_example():
+    with pytest.raises(ParameterError, match=re.escape('example: must be one of 1, 2, 3 (got 4)')):
+        example_plant(4)
+
+
+@pytest.mark.parametrize('signal', [
+    Sine(), Sine(amplitude=0.5, frequency=3.0, phase=0.2, offset=0.1),
+    SumOfSines([1.0, 0.3], [1.0, 4.0], [0.0, 1.0]),
+    FilteredStep(amplitude=0.5, step_time=1.0, bandwidth=3.0),
+])
+def test_reference_derivative_is_exact(signal):
+    h = 1e-6
+    for t in np.linspace(0.013, 6.013, 37):  # not exactly on the step time
+        numeric = (signal(t + h)[0] - signal(t - h)[0]) / (2 * h)
+        assert signal(t)[1] == pytest.approx(numeric, abs=1e-6)
+
+
+def test_paper_reference_is_sin_t():
+    assert Sine()(0.7) == pytest.approx((math.sin(0.7), math.cos(0.7)))
+
+
+def test_filtered_step_settles_smoothly():
+    step = FilteredStep(amplitude=2.0, step_time=0.5, bandwidth=4.0)
+    assert step(0.5) == (0.0, 0.0)
+    assert step(10.0)[0] == pytest.approx(2.0, abs=1e-12)
+    assert step(0.5 + 1e-9)[1] == pytest.approx(0.0, abs=1e-6)  # continuous derivative
+
+
+@pytest.mark.parametrize('kind, params, message', [
+    ('square', {},
+     "reference.kind: must be one of sine, sum_of_sines, filtered_step (got 'square')"),
+    ('sine', {'frequency': 0.0}, 'reference.frequency: must be > 0 (got 0.0)'),
+    ('sine', {'amplitude': float('nan')}, 'reference.amplitude: must be finite (got nan)'),
+    ('sum_of_sines', {'amplitudes': [1, 2], 'frequencies': [1]}, 'reference.frequencies: needs 2'),
+    ('filtered_step', {'step_time': -1.0}, 'reference.step_time: must be >= 0 (got -1.0)'),
+    ('sine', {'period': 1.0}, "reference (sine): "),
+])
+def test_bad_reference_parameters(kind, params, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        make_reference(kind, **params)
