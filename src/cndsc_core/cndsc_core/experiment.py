@@ -56,14 +56,14 @@ def build_plant(example=0, f=(), g=()):
 
 
 def build_controller(kind, plant, **parameters):
-    """A fresh controller of ``kind`` for ``plant`` (g_i known), from node parameters.
+    """A fresh controller of ``kind`` knowing the gains g_i of ``plant``, from node parameters.
 
     Parameters
     ----------
     kind : str
         'dsc_pe' or 'dsc_classic'.
-    plant : StrictFeedbackPlant
-        Supplies the order n and the known gains g_i (Remark 9).
+    plant : KnownGains or StrictFeedbackPlant
+        Supplies the order n and the known gains g_i (Remark 9); f_i is never used.
     **parameters
         Any of :data:`DEFAULT_CONTROLLER_PARAMETERS` (the rest take the paper's values).
     """

@@ -25,7 +25,8 @@ import numpy as np
 
 from cndsc_core.checks import ParameterError
 
-__all__ = ['EXPRESSION_FUNCTIONS', 'EXAMPLES', 'StrictFeedbackPlant', 'example_plant']
+__all__ = ['EXPRESSION_FUNCTIONS', 'EXAMPLES', 'KnownGains', 'StrictFeedbackPlant',
+           'example_plant']
 
 #: Functions an expression may call (scalar, from :mod:`math`).
 EXPRESSION_FUNCTIONS = {
@@ -109,7 +110,63 @@ def _as_list(x):
     return x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
 
 
-class StrictFeedbackPlant:
+def _probe_points(order):
+    rng = np.random.default_rng(0)
+    return [np.zeros(order), np.full(order, 0.5)] + list(rng.uniform(-1.0, 1.0, (3, order)))
+
+
+def _probe(label, function, order, points, nonzero=False):
+    """Evaluate ``function`` at probe points; reject failures, non-finite values, zero gains."""
+    for point in points:
+        where = f'x={point.round(3).tolist()}'
+        try:
+            value = float(function(*point[:order]))
+        except Exception as error:  # noqa: BLE001 - user code, report any failure
+            raise ParameterError(
+                f'{label}: evaluation at {where} failed: {type(error).__name__}: {error}'
+            ) from None
+        if not math.isfinite(value):
+            raise ParameterError(f'{label}: not finite at {where} (got {value})')
+        if nonzero and value == 0.0:
+            raise ParameterError(f'{label}: known gain is zero at {where}; g_i must be nonzero')
+
+
+class KnownGains:
+    """The known gains g_1..g_n of (46): all a controller knows of the plant (Remark 9).
+
+    Parameters
+    ----------
+    g : sequence of str or callable, length n >= 2
+        g_i uses x1..xi only and must be nonzero.
+    name : str, optional
+        Label used in messages.
+    """
+
+    def __init__(self, g, name='plant'):
+        g = [g] if isinstance(g, str) else list(g)
+        if len(g) < 2:
+            raise ParameterError(f'{name}.g: order n = len(g) must be >= 2 (got {len(g)})')
+        self.name = name
+        self.order = len(g)
+        self.g_definitions = tuple(g)
+        self._g = tuple(_as_function(f'{name}.g[{i}] (g_{i + 1})', d, i + 1)
+                        for i, d in enumerate(g))
+        points = _probe_points(self.order)
+        for i, function in enumerate(self._g):
+            _probe(f'{name}.g[{i}] (g_{i + 1})', function, i + 1, points, nonzero=True)
+
+    def g(self, x):
+        """Return [g_1(x̄_1), ..., g_n(x̄_n)] as a float array."""
+        xs = _as_list(x)
+        return np.array([gi(*xs[:i + 1]) for i, gi in enumerate(self._g)], dtype=float)
+
+    def g_list(self, x):
+        """Return [g_1(x̄_1), ..., g_n(x̄_n)] as Python floats (fast path of the controller)."""
+        xs = _as_list(x)
+        return [float(gi(*xs[:i + 1])) for i, gi in enumerate(self._g)]
+
+
+class StrictFeedbackPlant(KnownGains):
     """A strict-feedback plant (2) of order n >= 2 with known gains g_i (46).
 
     Parameters
@@ -128,60 +185,25 @@ class StrictFeedbackPlant:
     """
 
     def __init__(self, f, g, name='plant'):
-        f = list(f) if not isinstance(f, str) else [f]
-        g = list(g) if not isinstance(g, str) else [g]
+        f = [f] if isinstance(f, str) else list(f)
         if len(f) < 2:
             raise ParameterError(f'{name}.f: order n = len(f) must be >= 2 (got {len(f)})')
+        g = [g] if isinstance(g, str) else list(g)
         if len(g) != len(f):
             raise ParameterError(
                 f'{name}.g: needs one gain per state, n = {len(f)} (got {len(g)})')
-        self.name = name
-        self.order = len(f)
+        super().__init__(g, name)
         self.f_definitions = tuple(f)
-        self.g_definitions = tuple(g)
         self._f = tuple(_as_function(f'{name}.f[{i}] (f_{i + 1})', d, i + 1)
                         for i, d in enumerate(f))
-        self._g = tuple(_as_function(f'{name}.g[{i}] (g_{i + 1})', d, i + 1)
-                        for i, d in enumerate(g))
-        self._probe()
-
-    def _probe(self):
-        """Evaluate every function at a few points; reject non-finite values and zero gains."""
-        rng = np.random.default_rng(0)
-        points = [np.zeros(self.order), np.full(self.order, 0.5)]
-        points += list(rng.uniform(-1.0, 1.0, size=(3, self.order)))
-        for point in points:
-            for kind, functions in (('f', self._f), ('g', self._g)):
-                for i, function in enumerate(functions):
-                    label = f'{self.name}.{kind}[{i}] ({kind}_{i + 1})'
-                    try:
-                        value = float(function(*point[:i + 1]))
-                    except Exception as error:
-                        raise ParameterError(
-                            f'{label}: evaluation at x={point.round(3).tolist()} failed: '
-                            f'{type(error).__name__}: {error}') from None
-                    if not math.isfinite(value):
-                        raise ParameterError(
-                            f'{label}: not finite at x={point.round(3).tolist()} (got {value})')
-                    if kind == 'g' and value == 0.0:
-                        raise ParameterError(
-                            f'{label}: known gain is zero at x={point.round(3).tolist()}; '
-                            'g_i must be nonzero')
+        points = _probe_points(self.order)
+        for i, function in enumerate(self._f):
+            _probe(f'{name}.f[{i}] (f_{i + 1})', function, i + 1, points)
 
     def f(self, x):
         """Return [f_1(x̄_1), ..., f_n(x̄_n)] as a float array."""
         xs = _as_list(x)
         return np.array([fi(*xs[:i + 1]) for i, fi in enumerate(self._f)], dtype=float)
-
-    def g(self, x):
-        """Return [g_1(x̄_1), ..., g_n(x̄_n)] as a float array."""
-        xs = _as_list(x)
-        return np.array([gi(*xs[:i + 1]) for i, gi in enumerate(self._g)], dtype=float)
-
-    def g_list(self, x):
-        """Return [g_1(x̄_1), ..., g_n(x̄_n)] as Python floats (fast path of the controller)."""
-        xs = _as_list(x)
-        return [float(gi(*xs[:i + 1])) for i, gi in enumerate(self._g)]
 
     def dynamics(self, t, x, u):
         """Right-hand side of (2)/(46): dx/dt at state ``x`` (n,) under input ``u`` (scalar)."""

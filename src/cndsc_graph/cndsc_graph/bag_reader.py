@@ -29,8 +29,8 @@ import numpy as np
 
 from cndsc_graph import topics
 
-__all__ = ['BagError', 'Stream', 'Run', 'read_run', 'read_streams', 'open_bag_dir',
-           'REQUIRED_TOPICS']
+__all__ = ['BagError', 'Stream', 'Run', 'read_run', 'read_streams', 'read_raw', 'open_bag_dir',
+           'header_stamp_ns', 'REQUIRED_TOPICS']
 
 #: Topics a run's bag must hold (with at least one message each) for :func:`read_run`.
 REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS)
@@ -399,20 +399,86 @@ def open_bag_dir(path):
         raise BagError(f'{path}: no such bag directory')
     if not path.is_dir():
         raise BagError(f'{path}: not a directory (a bag is a rosbag2 directory)')
-    if not (path / 'metadata.yaml').is_file() and (path / 'bag' / 'metadata.yaml').is_file():
+    if not (path / 'metadata.yaml').exists() and (path / 'bag').is_dir():
         path = path / 'bag'
     if not any(path.iterdir()):
         raise BagError(f'{path}: empty directory, no bag in it')
     if not (path / 'metadata.yaml').is_file():
-        raise BagError(f'{path / "metadata.yaml"}: missing (not a rosbag2 directory)')
+        raise BagError(f'{path / "metadata.yaml"}: missing ({path} is neither a rosbag2 '
+                       'directory nor a run directory holding bag/)')
     mcaps = sorted(path.glob('*.mcap'))
     if len(mcaps) != 1:
         raise BagError(f'{path}: holds {len(mcaps)} .mcap files, a run bag has exactly one')
     return path, mcaps[0]
 
 
+def read_raw(path, topic_names=None):
+    """The serialized messages of a bag, in bag-time order.
+
+    Parameters
+    ----------
+    path : path-like
+        Bag directory (or a run directory holding ``bag/``).
+    topic_names : iterable of str, optional
+        Only these topics (default: all).
+
+    Returns
+    -------
+    bag_dir : pathlib.Path
+    mcap : pathlib.Path
+        The bag's ``.mcap`` file.
+    types : dict
+        Topic → ROS type name, for every topic in the bag.
+    messages : dict
+        Topic → ``(recv_ns list, payload list)`` for the selected topics (lists may be
+        empty).
+
+    Raises
+    ------
+    BagError
+        On any unreadable, truncated or corrupt input.
+    """
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag_dir, mcap = open_bag_dir(path)
+    wanted = None if topic_names is None else set(topic_names)
+    raw = {}
+    try:
+        with AnyReader([bag_dir], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+            meta = {name: info.msgcount for name, info in reader.topics.items()}
+            types = {c.topic: c.msgtype for c in reader.connections}
+            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            for c in conns:
+                raw.setdefault(c.topic, ([], []))
+            if conns:
+                for connection, timestamp, data in reader.messages(connections=conns):
+                    entry = raw[connection.topic]
+                    entry[0].append(timestamp)
+                    entry[1].append(data)
+    except BagError:
+        raise
+    except Exception as exc:  # rosbags raises several kinds; all mean "cannot read"
+        text = str(exc) or type(exc).__name__
+        raise BagError(f'{mcap}: cannot read the bag ({text})') from None
+    for topic, (_recv, datas) in raw.items():
+        if meta.get(topic, len(datas)) != len(datas):
+            raise BagError(f'{mcap}: truncated: metadata.yaml lists {meta[topic]} messages on '
+                           f'{topic}, the file holds {len(datas)}')
+    return bag_dir, mcap, types, raw
+
+
+def header_stamp_ns(data):
+    """``header.stamp`` (or Clock's ``clock``) in ns of a CDR payload whose message starts
+    with a builtin_interfaces/Time (JointState, Clock, anything with a Header)."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError('not an XCDR1 payload holding a stamp')
+    sec, nsec = struct.unpack_from('<iI' if data[1] else '>iI', data, 4)
+    return sec * _NS + nsec
+
+
 def read_streams(path, topic_names=None):
-    """Every stream (or those in ``topic_names``) of a bag, decoded.
+    """Every JointState / Clock stream (or those in ``topic_names``) of a bag, decoded.
 
     Parameters
     ----------
@@ -434,36 +500,22 @@ def read_streams(path, topic_names=None):
     BagError
         On any unreadable, truncated or corrupt input.
     """
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
     bag_dir, mcap = open_bag_dir(path)
-    wanted = None if topic_names is None else set(topic_names)
-    known = {topics.JOINT_STATE, topics.CLOCK.type}
-    raw = {}
     try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
         with AnyReader([bag_dir], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-            meta = {name: info.msgcount for name, info in reader.topics.items()}
             types = {c.topic: c.msgtype for c in reader.connections}
-            conns = [c for c in reader.connections if c.msgtype in known
-                     and (wanted is None or c.topic in wanted)]
-            for c in conns:
-                raw.setdefault(c.topic, ([], []))
-            if conns:
-                for connection, timestamp, data in reader.messages(connections=conns):
-                    entry = raw[connection.topic]
-                    entry[0].append(timestamp)
-                    entry[1].append(data)
-    except BagError:
-        raise
-    except Exception as exc:  # rosbags raises several kinds; all mean "cannot read"
-        text = str(exc) or type(exc).__name__
-        raise BagError(f'{mcap}: cannot read the bag ({text})') from None
+    except Exception as exc:
+        raise BagError(f'{mcap}: cannot read the bag ({str(exc) or type(exc).__name__})') \
+            from None
+    known = {topics.JOINT_STATE, topics.CLOCK.type}
+    selected = [name for name, typ in types.items() if typ in known
+                and (topic_names is None or name in set(topic_names))]
+    bag_dir, mcap, types, raw = read_raw(bag_dir, selected)
     streams = {}
     for topic, (stamps_recv, datas) in raw.items():
-        if meta.get(topic, len(datas)) != len(datas):
-            raise BagError(f'{mcap}: truncated: metadata.yaml lists {meta[topic]} messages on '
-                           f'{topic}, the file holds {len(datas)}')
         if not datas:
             continue
         recv = np.asarray(stamps_recv, dtype=np.int64)

@@ -4,14 +4,17 @@ Times travel as integer nanoseconds: t_k = k · period_ns, so every node derives
 stamp for step k. The core works in float seconds, t = ns · 1e-9.
 """
 
+import struct
+
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 __all__ = ['NS_PER_S', 'period_ns', 'stamp', 'stamp_ns', 'seconds', 'joint_state', 'clock',
-           'state_names', 'truth_names']
+           'state_names', 'truth_names', 'stamp_ns_from_cdr']
 
 NS_PER_S = 1_000_000_000
+_STAMP = struct.Struct('<iI')
 
 
 def period_ns(rate_hz, parameter='rate'):
@@ -66,3 +69,15 @@ def state_names(order):
 def truth_names(order):
     """['f1', ..., 'fn', 'g1', ..., 'gn']."""
     return [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
+
+
+def stamp_ns_from_cdr(data):
+    """header.stamp [ns] of a serialized message whose first field is a std_msgs/Header.
+
+    Reads the little-endian CDR directly (4-byte encapsulation, then int32 sec, uint32
+    nanosec), so a node that needs only the stamp skips deserialization.
+    """
+    if len(data) < 12 or data[1] != 1:
+        raise ValueError('not a little-endian CDR message with a header')
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * NS_PER_S + nanosec

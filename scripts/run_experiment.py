@@ -1,0 +1,76 @@
+#!/usr/bin/env python3
+"""Run one experiment on the node graph: plant, reference, controller and recorder as
+separate processes over DDS, then stop them cleanly.
+
+Writes DIR/bag/ (rosbag2, MCAP), DIR/summary.json, DIR/run_params.yaml and DIR/logs/.
+Exit 0 only when the run completed and every published message is in the bag; 2 for bad
+arguments or parameters; 1 when a node failed; 130 / 143 on SIGINT / SIGTERM.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from cndsc_graph.analysis import compute_metrics
+from cndsc_graph.bag_reader import BagError, read_run
+from cndsc_graph.orchestration import ExperimentError, ExperimentSpec, run_experiment
+
+#: Metrics of the bag that go into summary.json.
+SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
+
+
+def summary_metrics(bag_dir):
+    """Tracking metrics of a finished run, read back from its bag."""
+    try:
+        metrics = compute_metrics(read_run(bag_dir))
+    except BagError as error:
+        raise ExperimentError(f'the run finished but its bag is unreadable: {error}') from None
+    return {name: metrics[name] for name in SUMMARY_METRICS}
+
+
+def parse_arguments(argv=None):
+    """The interface.md arguments (plus a few extensions)."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--example', type=int, required=True, choices=[1, 2, 3],
+                        help="the paper's example (plant and known g_i)")
+    parser.add_argument('--controller', required=True, choices=['dsc_pe', 'dsc_classic'],
+                        help='controller node to run')
+    parser.add_argument('--duration', type=float, required=True, help='simulated time [s]')
+    parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (1000)')
+    parser.add_argument('--mode', default='lockstep', choices=['lockstep', 'realtime'],
+                        help='lockstep (deterministic, on sim time) or realtime')
+    parser.add_argument('--params', type=Path, nargs='+', default=[], metavar='FILE.yaml',
+                        help='ROS parameter files applied after the presets')
+    parser.add_argument('--reference', default='sine',
+                        choices=['sine', 'sum_of_sines', 'filtered_step'],
+                        help='reference preset (sine: the paper\'s y_r = sin t)')
+    parser.add_argument('--out', type=Path, required=True, help='run directory to create')
+    parser.add_argument('--overwrite', action='store_true', help='replace an existing --out')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID (default: a free one, held for the run)')
+    parser.add_argument('--step-timeout', type=float, default=5.0,
+                        help='wall seconds a node waits for a message of the current step')
+    return parser.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_arguments(argv)
+    spec = ExperimentSpec(example=args.example, controller=args.controller,
+                          duration=args.duration, out=args.out, rate=args.rate, mode=args.mode,
+                          params=args.params, overwrite=args.overwrite,
+                          domain_id=args.domain_id, reference=args.reference,
+                          step_timeout=args.step_timeout)
+    try:
+        summary = run_experiment(spec, bag_metrics=summary_metrics)
+    except ExperimentError as error:
+        print(f'run_experiment.py: {error}', file=sys.stderr)
+        return error.exit_code
+    print(f'{summary["controller"]} on example {summary["example"]}: {summary["steps"]} steps '
+          f'in {summary["wall_time_s"]:.2f} s ({summary["steps_per_s"]:.0f} steps/s), '
+          f'RMS e1 = {summary["rms_e1"]:.3e}, max |e1| after 1 s = '
+          f'{summary["max_abs_e1_after_1s"]:.3e}; bag and summary in {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

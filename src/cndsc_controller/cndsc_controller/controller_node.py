@@ -1,0 +1,143 @@
+"""The controller node shell shared by DSC-PE and DSC-CLASSIC (the core does the maths).
+
+For every step it pairs /plant/state and /reference of the same stamp t_k, calls
+``controller.step_values`` of :mod:`cndsc_core.dsc`, and publishes /control (stamp t_k,
+effort [u_k]) and /controller/diagnostics (stamp t_k, names per signal, frame_id = kind).
+A state or reference left without its partner for ``step_timeout``, stamps off the
+lockstep grid, or a diverging law stop the run (exit 1).
+"""
+
+import math
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from cndsc_core.checks import ParameterError
+from cndsc_core.dsc import DivergenceError
+from cndsc_core.experiment import DEFAULT_CONTROLLER_PARAMETERS, build_controller
+from cndsc_core.plants import EXAMPLES, KnownGains
+from cndsc_graph import conversion, topics
+from cndsc_graph.node_support import (DATA_QOS, DEFAULT_ROLES, GraphFault, ReadyAnnouncer,
+                                      declare, expected_subscribers, finish_parameters,
+                                      status, wall_timer)
+from cndsc_graph.node_support import monotonic as now
+
+#: Descriptions (with symbols and units) of the law's parameters, by name.
+LAW_PARAMETERS = {
+    'k': ('tracking gains k_i > 0, one per state', 1e-12, 1e12),
+    'gamma': ('adaptation rates γ_i > 0, one per state', 1e-12, 1e12),
+    'delta': ('δ-modification constants δ_i > 0, one per state', 1e-12, 1e12),
+    'alpha': ('command-filter time constants α_2..α_n [s] > 0', 1e-12, 1e12),
+    'beta': ('estimator gains β_i > 0 (DSC-PE)', 1e-12, 1e12),
+    'gamma_z': ('prediction-error weights γ_zi > 0 (DSC-PE)', 1e-12, 1e12),
+    'grid_lower': ('lower corner of the RBF center box, per state', None, None),
+    'grid_upper': ('upper corner of the RBF center box, per state', None, None),
+    'grid_counts': ('centers per axis, network 1 first (network i gives i counts)', 1, 100000),
+    'sigma_scale': ('σ_i = sigma_scale × smallest center spacing of network i', 1e-12, 1e12),
+}
+#: Parameters DSC-CLASSIC does not have.
+COMPOSITE_ONLY = ('beta', 'gamma_z')
+
+
+class ControllerNode(Node):
+    """A DSC controller in the graph (role 'controller'); subclasses set ``kind``."""
+
+    kind = None
+
+    def __init__(self):
+        super().__init__(self.kind)
+        example = declare(self, 'example', 1, 'paper example 1-3 whose known g_i to use; '
+                          '0 = use g', 0, 3)
+        g = declare(self, 'g', [''], 'known gains g_1..g_n as expressions (example 0 only)')
+        law = {}
+        for name, (description, low, high) in LAW_PARAMETERS.items():
+            if self.kind != 'dsc_pe' and name in COMPOSITE_ONLY:
+                continue
+            law[name] = declare(self, name, DEFAULT_CONTROLLER_PARAMETERS[name], description,
+                                low, high)
+        rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
+        self.step_timeout = declare(self, 'step_timeout', 5.0,
+                                    'wall time [s] a state or reference may wait for its '
+                                    'partner', 0.01, 3600.0)
+        roles = declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
+        finish_parameters(self)
+        if example == 0 and g == ['']:
+            raise ParameterError('g: example 0 needs the known gains g of the plant')
+        if example != 0 and g != ['']:
+            raise ParameterError(f'g: the gains are given by example {example}; set example: 0')
+        gains = KnownGains(EXAMPLES[example]['g'] if example else g,
+                           name=f'example{example}' if example else 'plant')
+        self.controller = build_controller(self.kind, gains, **law)
+        self.period_ns = conversion.period_ns(rate)
+        self.dt = conversion.seconds(self.period_ns)
+        self.names = list(self.controller.diagnostic_names)
+
+        self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
+        self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
+                                                     DATA_QOS)
+        self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS)
+        self.create_subscription(JointState, topics.REFERENCE.name, self.on_reference,
+                                 DATA_QOS)
+        self.states = {}
+        self.references = {}
+        self.last_ns = None
+        self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
+        self.ready = ReadyAnnouncer(self, 'controller', [
+            (self.control_pub, expected_subscribers(topics.CONTROL, roles)),
+            (self.diagnostics_pub, expected_subscribers(topics.DIAGNOSTICS, roles))])
+        self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
+
+    def on_state(self, message):
+        ns = conversion.stamp_ns(message.header.stamp)
+        if len(message.position) != self.controller.order:
+            raise GraphFault(f'/plant/state has {len(message.position)} values, the '
+                             f'controller is for n = {self.controller.order}')
+        self.states[ns] = (now(), list(message.position))
+        self.answer(ns)
+
+    def on_reference(self, message):
+        ns = conversion.stamp_ns(message.header.stamp)
+        if len(message.position) != 1 or len(message.velocity) != 1:
+            raise GraphFault('/reference must carry position [y_r] and velocity [dy_r/dt]')
+        self.references[ns] = (now(), message.position[0], message.velocity[0])
+        self.answer(ns)
+
+    def answer(self, ns):
+        """Compute and publish u for t = ns once both state and reference are in."""
+        if ns not in self.states or ns not in self.references:
+            return
+        if ns % self.period_ns or (self.last_ns is not None
+                                   and ns != self.last_ns + self.period_ns):
+            raise GraphFault(f'step stamped {conversion.seconds(ns):.9f} s does not follow '
+                             f'{conversion.seconds(self.last_ns or 0):.9f} s by one period '
+                             f'({self.dt} s)')
+        _, x = self.states.pop(ns)
+        _, y_r, dy_r = self.references.pop(ns)
+        try:
+            u, values = self.controller.step_values(conversion.seconds(ns), x, y_r, dy_r,
+                                                    self.dt)
+        except DivergenceError as error:
+            raise GraphFault(f'control diverged at t = {conversion.seconds(ns):.6f} s: '
+                             f'{error}') from None
+        bad = [name for name, value in zip(self.names, values) if not math.isfinite(value)]
+        if bad:
+            raise GraphFault(f'{bad[0]} is not finite at t = {conversion.seconds(ns):.6f} s')
+        self.last_ns = ns
+        self.control_pub.publish(conversion.joint_state(ns, ['u'], effort=[u]))
+        self.diagnostics_pub.publish(
+            conversion.joint_state(ns, self.names, values, frame_id=self.kind))
+        self.published[topics.CONTROL.name] += 1
+        self.published[topics.DIAGNOSTICS.name] += 1
+
+    def on_watchdog(self):
+        """A half pair older than step_timeout means its partner was lost: stop."""
+        t = now()
+        for label, pending in (('/reference', self.states), ('/plant/state', self.references)):
+            for ns, entry in pending.items():
+                if t - entry[0] > self.step_timeout:
+                    raise GraphFault(f'no {label} for t = {conversion.seconds(ns):.6f} s '
+                                     f'within step_timeout = {self.step_timeout} s')
+
+    def close(self):
+        """Report the published counts."""
+        status('counts', role='controller', published=self.published)

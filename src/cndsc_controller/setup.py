@@ -1,0 +1,29 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'cndsc_controller'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='cndsc developers',
+    maintainer_email='cndsc@example.org',
+    description='Composite neural DSC controller nodes of cndsc',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'dsc_pe_node = cndsc_controller.dsc_pe_node:main',
+            'dsc_classic_node = cndsc_controller.dsc_classic_node:main',
+        ],
+    },
+)

@@ -1,0 +1,173 @@
+"""What every cndsc node shares: parameters with descriptors, QoS, the start-up handshake,
+the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown pattern.
+"""
+
+import json
+import math
+import sys
+import time
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from cndsc_core.checks import ParameterError
+from cndsc_graph import topics
+
+__all__ = ['DATA_QOS', 'RECORDER_QOS', 'READY_QOS', 'GraphFault', 'declare', 'finish_parameters',
+           'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
+
+#: Every data topic: reliable, volatile. Lockstep has at most a step or two in flight.
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+#: The recorder's subscriptions: deep queue so a slow write never drops a message.
+RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+#: The ready handshake: latched, so a late subscriber still hears it.
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Parameters every rclpy node declares by itself.
+IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
+
+#: Roles of the standard graph (parameter ``graph_roles``).
+DEFAULT_ROLES = ['plant', 'reference', 'controller', 'recorder']
+
+
+class GraphFault(RuntimeError):
+    """A lockstep violation or a missing message: the run must stop (exit code 1)."""
+
+
+def declare(node, name, default, description, low=None, high=None, choices=None):
+    """Declare a parameter with a descriptor (description, range) and return its value.
+
+    Ranges are given to rclpy (``ros2 param describe`` shows them) and checked here too,
+    for every element of an array, so that a bad value names the parameter.
+    """
+    descriptor = ParameterDescriptor(description=description)
+    if choices:
+        descriptor.additional_constraints = f'one of: {", ".join(map(str, choices))}'
+    scalar = default[0] if isinstance(default, list) and default else default
+    if low is not None and high is not None and isinstance(scalar, (int, float)) \
+            and not isinstance(scalar, bool):
+        if isinstance(scalar, int) and isinstance(low, int) and isinstance(high, int):
+            descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+        else:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(low), to_value=float(high), step=0.0)]
+    try:
+        value = node.declare_parameter(name, default, descriptor).value
+    except Exception as error:  # rclpy's type and range errors carry long texts
+        raise ParameterError(f'{name}: {_short(error)}') from None
+    for index, item in enumerate(value if isinstance(value, (list, tuple)) else [value]):
+        label = f'{name}[{index}]' if isinstance(value, (list, tuple)) else name
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ParameterError(f'{label}: must be finite (got {item})')
+        if low is not None and isinstance(item, (int, float)) and item < low:
+            raise ParameterError(f'{label}: must be >= {low} (got {item})')
+        if high is not None and isinstance(item, (int, float)) and item > high:
+            raise ParameterError(f'{label}: must be <= {high} (got {item})')
+        if choices and item not in choices:
+            raise ParameterError(
+                f'{label}: must be one of {", ".join(map(str, choices))} (got {item!r})')
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
+def _short(error):
+    text = str(error).strip().splitlines()
+    return text[-1] if text else type(error).__name__
+
+
+def finish_parameters(node):
+    """Reject parameter overrides (YAML or --ros-args -p) that no declaration used."""
+    declared = set(node._parameters)  # rclpy keeps no public list of unused overrides
+    unknown = sorted(set(node._parameter_overrides) - declared)
+    if unknown:
+        raise ParameterError(
+            f'{unknown[0]}: unknown parameter of node {node.get_name()}; known: '
+            f'{", ".join(sorted(declared - IMPLICIT_PARAMETERS))}')
+
+
+def status(event, **fields):
+    """Print one machine-readable status line for the orchestrator (stdout, flushed)."""
+    print('CNDSC ' + json.dumps({'event': event, **fields}), flush=True)
+
+
+def expected_subscribers(topic, roles):
+    """Subscriptions ``topic`` has in a graph of ``roles`` (from the topic table)."""
+    return sum(1 for role in topic.subscribers if role in roles)
+
+
+def wall_timer(node, period_s, callback):
+    """A timer on the steady wall clock, whatever the node's use_sim_time."""
+    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+class ReadyAnnouncer:
+    """Announce on /cndsc/ready once every publisher of a node is matched.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    role : str
+        The node's role ('reference', 'controller', 'recorder').
+    publishers : list of (publisher, int)
+        Each publisher with the number of matched subscriptions it must reach.
+    """
+
+    def __init__(self, node, role, publishers):
+        self._node = node
+        self._role = role
+        self._publishers = publishers
+        self._ready_publisher = node.create_publisher(String, topics.READY.name, READY_QOS)
+        self._timer = wall_timer(node, 0.02, self._check)
+
+    def _check(self):
+        if all(pub.get_subscription_count() >= count for pub, count in self._publishers):
+            self._ready_publisher.publish(String(data=self._role))
+            self._timer.cancel()
+            status('ready', role=self._role)
+
+
+def run_node(node_class, args=None):
+    """``main()`` of every node: build, spin, report, shut down (Jazzy pattern).
+
+    Exit codes: 0 after a normal stop (SIGINT / SIGTERM from the orchestrator), 2 for a bad
+    parameter (one line naming it), 1 for a fault during the run.
+    """
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # rcl's argument / params-file errors
+        print(f'{node_class.__name__}: bad arguments: {_short(error)}', file=sys.stderr,
+              flush=True)
+        return 2
+    node = None
+    code = 0
+    try:
+        node = node_class()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as error:
+        print(f'{node_class.__name__}: bad parameter: {error}', file=sys.stderr, flush=True)
+        code = 2
+    except GraphFault as error:
+        print(f'{node_class.__name__}: FAULT: {error}', file=sys.stderr, flush=True)
+        code = 1
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+monotonic = time.monotonic

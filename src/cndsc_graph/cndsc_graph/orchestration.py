@@ -1,0 +1,458 @@
+"""Start the node graph as child processes, run one experiment, stop everything cleanly.
+
+No rclpy here: the orchestrator manages processes. Each child is a node started as
+``python -m <module> --ros-args --params-file ...`` with the run's own ROS_DOMAIN_ID and
+localhost-only discovery; it reports to the orchestrator by ``CNDSC {json}`` lines on its
+stdout (ready, started, progress, done, recorded, counts).
+
+The stop sequence loses nothing: after the plant's last step the orchestrator waits until
+the recorder has every message the graph published, then stops plant, reference and
+controller, and the recorder last, and finally compares published and recorded counts
+per topic.
+"""
+
+import collections
+import ctypes
+import fcntl
+import json
+import math
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from cndsc_core.dsc import CONTROLLER_KINDS
+from cndsc_graph import topics
+from cndsc_graph.conversion import period_ns
+from cndsc_graph.presets import PresetError, check_params_file, example_presets
+
+__all__ = ['ExperimentSpec', 'ExperimentError', 'NODE_MODULES', 'DomainLease',
+           'run_experiment', 'expected_counts']
+
+#: Python module of each node, by node name.
+NODE_MODULES = {
+    'plant': 'cndsc_plant.plant_node',
+    'reference': 'cndsc_reference.reference_node',
+    'dsc_pe': 'cndsc_controller.dsc_pe_node',
+    'dsc_classic': 'cndsc_controller.dsc_classic_node',
+    'recorder': 'cndsc_graph.recorder_node',
+}
+ROLES = ['plant', 'reference', 'controller', 'recorder']
+MODES = ('lockstep', 'realtime')
+STOP_GRACE_S = 5.0
+
+
+class ExperimentError(RuntimeError):
+    """The run could not start or did not complete; ``exit_code`` is the script's."""
+
+    def __init__(self, message, exit_code=1):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+@dataclass
+class ExperimentSpec:
+    """What to run (the arguments of ``run_experiment.py``).
+
+    Attributes
+    ----------
+    example : int
+        Paper example 1-3 (plant preset and the known g_i of the controller).
+    controller : str
+        'dsc_pe' or 'dsc_classic'.
+    duration : float
+        Simulated time [s].
+    out : Path
+        Run directory to create: ``bag/``, ``summary.json``, ``run_params.yaml``, ``logs/``.
+    rate : float
+        Step rate [Hz].
+    mode : str
+        'lockstep' (or 'realtime').
+    params : list of Path
+        Extra ROS parameter files, applied after the presets.
+    overwrite : bool
+        Replace an existing ``out``.
+    domain_id : int or None
+        ROS_DOMAIN_ID; None takes a free one (see :class:`DomainLease`).
+    reference : str
+        Reference preset name (sine, sum_of_sines, filtered_step).
+    step_timeout : float
+        Wall seconds a node waits for a message of the current step.
+    """
+
+    example: int
+    controller: str
+    duration: float
+    out: Path
+    rate: float = 1000.0
+    mode: str = 'lockstep'
+    params: list = field(default_factory=list)
+    overwrite: bool = False
+    domain_id: int = None
+    reference: str = 'sine'
+    step_timeout: float = 5.0
+
+    def check(self):
+        """Raise ExperimentError (exit 2) naming the bad argument."""
+        if self.example not in (1, 2, 3):
+            raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
+        if self.controller not in CONTROLLER_KINDS:
+            raise ExperimentError(f'--controller: must be one of '
+                                  f'{", ".join(CONTROLLER_KINDS)} (got {self.controller})', 2)
+        if self.mode not in MODES:
+            raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
+                                  f'(got {self.mode})', 2)
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ExperimentError(f'--duration: must be a finite number > 0 s '
+                                  f'(got {self.duration})', 2)
+        try:
+            period = period_ns(self.rate, '--rate')
+        except ValueError as error:
+            raise ExperimentError(str(error), 2) from None
+        steps = self.duration * 1e9 / period
+        if abs(steps - round(steps)) > 1e-6:
+            raise ExperimentError(f'--duration: {self.duration} s is not a whole number of '
+                                  f'steps at {self.rate} Hz', 2)
+        for path in self.params:
+            try:
+                check_params_file(path)
+            except PresetError as error:
+                raise ExperimentError(f'--params: {error}', 2) from None
+        if self.out.exists() and not self.overwrite:
+            raise ExperimentError(f'--out: {self.out} exists; choose a new directory or pass '
+                                  '--overwrite', 2)
+        if self.domain_id is not None and not 0 <= self.domain_id <= 232:
+            raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
+
+    @property
+    def steps(self):
+        """N: the run has states k = 0..N."""
+        return round(self.duration * 1e9 / period_ns(self.rate))
+
+
+def expected_counts(steps, clock_period_steps=1):
+    """Messages each recorded topic carries in a complete lockstep run of N = ``steps``."""
+    counts = {t.name: steps + 1 for t in topics.RECORDED_TOPICS}
+    counts[topics.CLOCK.name] = steps // clock_period_steps + 1
+    return counts
+
+
+class DomainLease:
+    """An exclusive ROS_DOMAIN_ID for this run, held by a lock file until released.
+
+    Two orchestrators (or tests) on one machine never take the same id, so they never
+    hear each other. Ids 1..200 are searched from a pid-derived start.
+    """
+
+    def __init__(self, domain_id=None):
+        candidates = [domain_id] if domain_id is not None else [
+            1 + (os.getpid() + i) % 200 for i in range(200)]
+        for candidate in candidates:
+            handle = open(Path(tempfile.gettempdir()) / f'cndsc-domain-{candidate}.lock', 'w')
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.close()
+                continue
+            self.domain_id, self._handle = candidate, handle
+            return
+        raise ExperimentError(f'no free ROS_DOMAIN_ID among {candidates[:5]}...: another '
+                              'run holds it', 2)
+
+    def release(self):
+        """Give the id back."""
+        self._handle.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def ros_environment(domain_id):
+    """The children's environment: own domain, localhost discovery, unbuffered output."""
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    return env
+
+
+def _die_with_parent():
+    """In the child: own session (Ctrl-C reaches only the orchestrator), and SIGTERM if the
+    orchestrator itself dies, so no node outlives it."""
+    os.setsid()
+    libc = ctypes.CDLL('libc.so.6', use_errno=True)
+    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class Child:
+    """One node process, its status events and the tail of what it printed."""
+
+    def __init__(self, name, role, command, env, events, log_dir):
+        self.name, self.role = name, role
+        self.log_path = log_dir / f'{name}.log'
+        self.tail = collections.deque(maxlen=12)
+        self.counts = None
+        self._log = open(self.log_path, 'w')
+        self.process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                        text=True, bufsize=1, preexec_fn=_die_with_parent)
+        self._threads = [threading.Thread(target=self._read, args=(stream, events), daemon=True)
+                         for stream in (self.process.stdout, self.process.stderr)]
+        for thread in self._threads:
+            thread.start()
+
+    def _read(self, stream, events):
+        for line in stream:
+            self._log.write(line)
+            if line.startswith('CNDSC '):
+                try:
+                    event = json.loads(line[6:])
+                except json.JSONDecodeError:
+                    continue
+                events.put((self, event))
+            elif line.strip():
+                self.tail.append(line.rstrip())
+
+    def last_words(self):
+        """What the child printed last (its error, usually)."""
+        return '\n'.join(self.tail) or '(nothing printed)'
+
+    def stop(self, grace=STOP_GRACE_S):
+        """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            if self.process.poll() is not None:
+                break
+            self.process.send_signal(sig)
+            try:
+                self.process.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        code = self.process.wait()
+        for thread in self._threads:
+            thread.join(2.0)
+        self._log.close()
+        return code
+
+
+class _Interrupted(Exception):
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _write_run_params(spec, path, bag_dir):
+    """The run's own parameters (last params file, so they win over the presets)."""
+    run = {'rate': float(spec.rate), 'graph_roles': ROLES}
+    data = {
+        'plant': {'ros__parameters': {**run, 'duration': float(spec.duration),
+                                      'step_timeout': float(spec.step_timeout)}},
+        'reference': {'ros__parameters': {**run, 'duration': float(spec.duration)}},
+        spec.controller: {'ros__parameters': {**run, 'step_timeout': float(spec.step_timeout)}},
+        'recorder': {'ros__parameters': {'output': str(bag_dir), 'graph_roles': ROLES}},
+    }
+    path.write_text(yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    """rcl's YAML parser does not support aliases: write every list out."""
+
+    def ignore_aliases(self, data):
+        return True
+
+
+def _commands(spec, run_params):
+    files = [str(p) for p in example_presets(spec.example, spec.reference)]
+    files += [str(p) for p in spec.params] + [str(run_params)]
+    args = [a for f in files for a in ('--params-file', f)]
+
+    def command(node, sim_time):
+        extra = ['-p', 'use_sim_time:=true'] if sim_time else []
+        return [sys.executable, '-m', NODE_MODULES[node], '--ros-args', *args, *extra]
+    # Start order: recorder first (it must hear step 0), the plant last (it drives).
+    return [('recorder', 'recorder', command('recorder', False)),
+            (spec.controller, 'controller', command(spec.controller, True)),
+            ('reference', 'reference', command('reference', True)),
+            ('plant', 'plant', command('plant', False))]
+
+
+def _progress(stream, step, steps, sim_time, wall):
+    rate = step / wall if wall > 0 else 0.0
+    text = f'step {step}/{steps}  sim time {sim_time:8.3f} s  {rate:7.0f} steps/s'
+    if stream.isatty():
+        stream.write('\r' + text)
+    else:
+        stream.write(text + '\n')
+    stream.flush()
+
+
+def run_experiment(spec, progress=sys.stderr, bag_metrics=None):
+    """Run one experiment; return the summary dict (also written to ``out/summary.json``).
+
+    Parameters
+    ----------
+    spec : ExperimentSpec
+    progress : file
+        Where progress lines go (a terminal gets one updating line).
+    bag_metrics : callable, optional
+        ``bag_metrics(bag_dir) -> dict`` of tracking metrics to put in the summary.
+
+    Raises
+    ------
+    ExperimentError
+        Bad arguments (exit 2), a node that failed or died (exit 1), a count mismatch
+        (exit 1), or SIGINT / SIGTERM (exit 130 / 143).
+    """
+    spec.check()
+    out = Path(spec.out)
+    created = not out.exists()
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    (out / 'logs').mkdir()
+    bag_dir = out / 'bag'
+    run_params = out / 'run_params.yaml'
+    _write_run_params(spec, run_params, bag_dir)
+    try:
+        commands = _commands(spec, run_params)
+    except PresetError as error:
+        shutil.rmtree(out)
+        raise ExperimentError(str(error), 2) from None
+
+    previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def on_signal(signum, _frame):
+        raise _Interrupted(signum)
+
+    lease = DomainLease(spec.domain_id)
+    children = []
+    events = queue.Queue()
+    try:
+        for s in previous:
+            signal.signal(s, on_signal)
+        env = ros_environment(lease.domain_id)
+        for name, role, command in commands:
+            children.append(Child(name, role, command, env, events, out / 'logs'))
+        summary = _supervise(spec, children, events, progress)
+    except _Interrupted as interrupted:
+        _stop_all(children)
+        name = signal.Signals(interrupted.signum).name
+        raise ExperimentError(f'interrupted by {name}: nodes stopped, bag closed in '
+                              f'{bag_dir}', 128 + interrupted.signum) from None
+    except ExperimentError as error:
+        _stop_all(children)
+        if error.exit_code == 2 and created:
+            shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
+        raise
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        lease.release()
+    summary.update(example=spec.example, controller=spec.controller, mode=spec.mode,
+                   rate_hz=float(spec.rate), duration_s=float(spec.duration),
+                   domain_id=lease.domain_id, bag=str(bag_dir))
+    if bag_metrics is not None:
+        summary.update(bag_metrics(bag_dir))
+    temporary = out / 'summary.json.tmp'
+    temporary.write_text(json.dumps(summary, indent=2) + '\n')
+    temporary.replace(out / 'summary.json')
+    mismatched = [name for name, c in summary['topics'].items()
+                  if c['published'] != c['recorded']]
+    if mismatched:
+        raise ExperimentError(f'recorded counts differ from published counts on '
+                              f'{", ".join(mismatched)} (see {out / "summary.json"})', 1)
+    return summary
+
+
+def _stop_all(children):
+    """Stop every child still running: the graph first, the recorder last."""
+    for child in sorted(children, key=lambda c: c.role == 'recorder'):
+        child.stop()
+
+
+def _failure(child, children, what):
+    others = [c for c in children if c is not child]
+    _stop_all(others)
+    child.stop(0.5)
+    bad_parameter = child.process.returncode == 2
+    return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
+                           f'its last words:\n{child.last_words()}',
+                           2 if bad_parameter else 1)
+
+
+def _supervise(spec, children, events, progress):
+    """Wait for the run to complete; stop in order; return counts and timings."""
+    steps = spec.steps
+    recorder = next(c for c in children if c.role == 'recorder')
+    started_at = done = None
+    recorded = {}
+    last_progress = 0.0
+    while done is None:
+        for child in children:
+            if child.process.poll() is not None:
+                raise _failure(child, children, 'stopped before the run completed')
+        try:
+            child, event = events.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        kind = event['event']
+        if kind == 'started':
+            started_at = time.monotonic()
+        elif kind == 'progress' and time.monotonic() - last_progress > (
+                0.2 if progress.isatty() else 5.0):
+            last_progress = time.monotonic()
+            _progress(progress, event['step'], steps, event['sim_time'], event['wall_time'])
+        elif kind == 'recorded':
+            recorded = event['recorded']
+        elif kind == 'done':
+            done = event
+    _progress(progress, steps, steps, spec.duration, done['wall_time'])
+    if progress.isatty():
+        progress.write('\n')
+    expected = expected_counts(steps)
+    deadline = time.monotonic() + 30.0
+    while any(recorded.get(t, 0) < n for t, n in expected.items()) \
+            and time.monotonic() < deadline:
+        if recorder.process.poll() is not None:
+            raise _failure(recorder, children, 'stopped before the run completed')
+        try:
+            child, event = events.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        if event['event'] == 'recorded':
+            recorded = event['recorded']
+    for child in children:
+        if child.role != 'recorder':
+            code = child.stop()
+            if code != 0:
+                raise _failure(child, children, 'failed while stopping')
+    code = recorder.stop()
+    if code != 0:
+        raise _failure(recorder, children, 'failed while closing the bag')
+    while not events.empty():
+        child, event = events.get()
+        if event['event'] == 'counts':
+            child.counts = event
+    published = {}
+    for child in children:
+        if child.counts is None:
+            raise ExperimentError(f'{child.name} stopped without reporting its counts', 1)
+        published.update(child.counts.get('published', {}))
+    recorded = recorder.counts['recorded']
+    wall = done['wall_time']
+    return {'steps': steps, 'wall_time_s': wall, 'steps_per_s': steps / wall if wall else 0.0,
+            'orchestrator_wall_s': time.monotonic() - (started_at or time.monotonic()),
+            'topics': {name: {'published': published.get(name, 0),
+                              'recorded': recorded.get(name, 0)}
+                       for name in expected}}

@@ -1,0 +1,90 @@
+"""Recorder node: every topic of the table into a rosbag2 MCAP bag, as serialized CDR.
+
+Subscriptions are ``raw=True`` (the callback gets the CDR bytes; nothing is deserialized)
+and write straight into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file, ros2msg
+schemas from the Jazzy typestore). A message's bag time is the wall-clock receive time,
+rosbag2's default; the simulation time stays in header.stamp. The bag is closed — its
+metadata.yaml written — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
+Counts per topic go to stdout every 0.25 s and at the end, for the orchestrator.
+"""
+
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from cndsc_core.checks import ParameterError
+from cndsc_graph import topics
+from cndsc_graph.node_support import (DEFAULT_ROLES, RECORDER_QOS, ReadyAnnouncer, declare,
+                                      finish_parameters, run_node, status, wall_timer)
+
+MESSAGE_CLASSES = {'sensor_msgs/msg/JointState': JointState, 'rosgraph_msgs/msg/Clock': Clock}
+
+
+class RecorderNode(Node):
+    """The recorder (role 'recorder'); see the module docstring."""
+
+    def __init__(self):
+        super().__init__('recorder')
+        output = declare(self, 'output', '', 'bag directory to create (must not exist)')
+        names = declare(self, 'topics', [t.name for t in topics.RECORDED_TOPICS],
+                        'topics to record (from the topic table)')
+        declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
+        finish_parameters(self)
+        if not output:
+            raise ParameterError('output: the bag directory to write is required')
+        path = Path(output)
+        if path.exists():
+            raise ParameterError(f'output: {path} exists already; rosbag2 bags are never '
+                                 'overwritten')
+        if not path.parent.is_dir():
+            raise ParameterError(f'output: parent directory {path.parent} does not exist')
+        table = {t.name: t for t in topics.RECORDED_TOPICS}
+        unknown = [name for name in names if name not in table]
+        if unknown:
+            raise ParameterError(f'topics: {unknown[0]} is not in the topic table '
+                                 f'({", ".join(table)})')
+        self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.recorded = {}
+        for name in names:
+            topic = table[name]
+            connection = self.writer.add_connection(name, topic.type, typestore=typestore)
+            self.recorded[name] = 0
+            self.create_subscription(MESSAGE_CLASSES[topic.type], name,
+                                     self._writer_for(name, connection), RECORDER_QOS,
+                                     raw=True)
+        self.path = path
+        self.ready = ReadyAnnouncer(self, 'recorder', [])
+        self.report = wall_timer(self, 0.25, self.on_report)
+
+    def _writer_for(self, name, connection):
+        write = self.writer.write
+        recorded = self.recorded
+
+        def on_message(data):
+            write(connection, time.time_ns(), data)
+            recorded[name] += 1
+        return on_message
+
+    def on_report(self):
+        status('recorded', recorded=self.recorded)
+
+    def close(self):
+        """Close the bag (writes metadata.yaml) and report the counts."""
+        self.writer.close()
+        status('counts', role='recorder', recorded=self.recorded, bag=str(self.path))
+
+
+def main(args=None):
+    """Entry point ``recorder_node``."""
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,164 @@
+"""Plant simulator node: a strict-feedback plant (2)/(46) stepped in deterministic lockstep.
+
+Step k: publish /clock, /plant/state and /plant/truth stamped t_k = k·dt; wait for the
+/control stamped t_k; integrate to t_{k+1} with u held (RK4, ``substeps``); repeat for
+k = 0..N. A /control that does not come within ``step_timeout``, a wrong stamp, or a
+non-finite value stops the run (exit 1). The node is the graph's driver: it starts step 0
+only when every other node has announced on /cndsc/ready that its publishers are matched
+and its own publishers have all their subscriptions.
+"""
+
+import math
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from cndsc_core.checks import ParameterError, finite_vector
+from cndsc_core.experiment import build_plant
+from cndsc_core.simulate import rk4_step, sample_count
+from cndsc_graph import conversion, topics
+from cndsc_graph.node_support import (DATA_QOS, DEFAULT_ROLES, READY_QOS, GraphFault,
+                                      declare, expected_subscribers, finish_parameters,
+                                      run_node, status, wall_timer)
+from cndsc_graph.node_support import monotonic as now
+
+
+class PlantNode(Node):
+    """The plant of the graph (role 'plant'); see the module docstring."""
+
+    def __init__(self):
+        super().__init__('plant')
+        example = declare(self, 'example', 1, 'paper example 1-3 (Section VI); 0 = use f, g',
+                          0, 3)
+        f = declare(self, 'f', [''], 'f_1..f_n as expressions in x1..xi (example 0 only)')
+        g = declare(self, 'g', [''], 'g_1..g_n as expressions in x1..xi (example 0 only)')
+        x0 = declare(self, 'x0', [0.0], 'initial state x(0), one value per state '
+                     '(a single value is used for every state)')
+        rate = declare(self, 'rate', 1000.0, 'step rate 1/dt [Hz]', 1.0, 1e6)
+        duration = declare(self, 'duration', 20.0, 'simulated time [s]; N = duration·rate',
+                           1e-6, 1e6)
+        self.substeps = declare(self, 'substeps', 1, 'RK4 sub-steps per sample', 1, 1000)
+        self.step_timeout = declare(self, 'step_timeout', 5.0,
+                                    'wall time [s] to wait for /control of a step', 0.01, 3600.0)
+        self.start_timeout = declare(self, 'start_timeout', 60.0,
+                                     'wall time [s] to wait for the graph to be matched',
+                                     0.1, 3600.0)
+        self.clock_every = declare(self, 'clock_period_steps', 1,
+                                   'publish /clock every this many steps', 1, 1000000)
+        roles = declare(self, 'graph_roles', list(DEFAULT_ROLES),
+                        'roles present in the graph (sets the subscriptions to wait for)')
+        finish_parameters(self)
+        if example == 0 and (f == [''] or g == ['']):
+            raise ParameterError('f: example 0 needs the expressions f and g of the plant')
+        if example != 0 and (f != [''] or g != ['']):
+            raise ParameterError(f'f: f and g are given by example {example}; set example: 0 '
+                                 'to define your own plant')
+        self.plant = build_plant(example, f, g)
+        n = self.plant.order
+        self.x = finite_vector('x0', x0[0] if len(x0) == 1 else x0, n)
+        self.period_ns = conversion.period_ns(rate)
+        self.dt = conversion.seconds(self.period_ns)
+        self.steps = sample_count(duration, self.dt)
+        self.state_names = conversion.state_names(n)
+        self.truth_names = conversion.truth_names(n)
+
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK.name, DATA_QOS)
+        self.state_pub = self.create_publisher(JointState, topics.STATE.name, DATA_QOS)
+        self.truth_pub = self.create_publisher(JointState, topics.TRUTH.name, DATA_QOS)
+        self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS)
+        self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
+        self.expected = [(pub, expected_subscribers(topic, roles)) for pub, topic in (
+            (self.clock_pub, topics.CLOCK), (self.state_pub, topics.STATE),
+            (self.truth_pub, topics.TRUTH))]
+        self.waiting_for = {role for role in roles if role != 'plant'}
+        self.published = {t.name: 0 for t in (topics.CLOCK, topics.STATE, topics.TRUTH)}
+        self.k = -1
+        self.done = False
+        self.created_at = now()
+        self.sent_at = None
+        self.started_at = None
+        self.progress_at = 0.0
+        self.timer = wall_timer(self, 0.02, self.on_tick)
+
+    def on_ready(self, message):
+        self.waiting_for.discard(message.data)
+
+    def on_tick(self):
+        """Start when matched; watch the step timeout; report progress."""
+        t = now()
+        if self.k < 0:
+            matched = all(pub.get_subscription_count() >= c for pub, c in self.expected)
+            if matched and not self.waiting_for:
+                self.k = 0
+                self.started_at = t
+                status('started', steps=self.steps, rate_hz=1.0 / self.dt)
+                self.publish_step()
+            elif t - self.created_at > self.start_timeout:
+                missing = sorted(self.waiting_for) or [
+                    f'{pub.topic_name} ({pub.get_subscription_count()}/{c} subscriptions)'
+                    for pub, c in self.expected if pub.get_subscription_count() < c]
+                raise GraphFault(f'graph not matched within start_timeout = '
+                                 f'{self.start_timeout} s; still waiting for: '
+                                 f'{", ".join(missing)}')
+            return
+        if self.done:
+            return
+        if t - self.sent_at > self.step_timeout:
+            raise GraphFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
+                             f'within step_timeout = {self.step_timeout} s')
+        if t - self.progress_at >= 0.5:
+            self.progress_at = t
+            status('progress', step=self.k, sim_time=self.k * self.dt,
+                   wall_time=t - self.started_at)
+
+    def publish_step(self):
+        """Publish /clock (every clock_period_steps), /plant/state and /plant/truth of t_k."""
+        ns = self.k * self.period_ns
+        if self.k % self.clock_every == 0:
+            self.clock_pub.publish(conversion.clock(ns))
+            self.published[topics.CLOCK.name] += 1
+        self.state_pub.publish(conversion.joint_state(ns, self.state_names, self.x))
+        values = np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
+        self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
+        self.published[topics.STATE.name] += 1
+        self.published[topics.TRUTH.name] += 1
+        self.sent_at = now()
+
+    def on_control(self, message):
+        """Apply u_k, integrate to t_{k+1}, publish the next step (or finish)."""
+        ns = conversion.stamp_ns(message.header.stamp)
+        expected = self.k * self.period_ns
+        if self.k < 0 or self.done or ns != expected:
+            raise GraphFault(f'/control stamped {conversion.seconds(ns):.9f} s while waiting '
+                             f'for step {self.k} (t = {conversion.seconds(expected):.9f} s)')
+        if len(message.effort) != 1 or not math.isfinite(message.effort[0]):
+            raise GraphFault(f'/control of step {self.k} has effort {list(message.effort)}; '
+                             'expected one finite value u')
+        if self.k == self.steps:
+            self.done = True
+            status('done', steps=self.steps, wall_time=now() - self.started_at)
+            return
+        x = rk4_step(self.plant, self.k * self.dt, self.x, message.effort[0], self.dt,
+                     self.substeps)
+        if not np.all(np.isfinite(x)):
+            raise GraphFault(f'state diverged at step {self.k + 1} '
+                             f'(t = {(self.k + 1) * self.dt:.6f} s): x = {x.tolist()}')
+        self.x = x
+        self.k += 1
+        self.publish_step()
+
+    def close(self):
+        """Report the published counts (the orchestrator checks them against the bag)."""
+        status('counts', role='plant', published=self.published)
+
+
+def main(args=None):
+    """Entry point ``plant_node``."""
+    return run_node(PlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,6 @@
+# Paper example 2 (Section VI): plant of the table in shared/design/equations.md, x(0) = 0.
+plant:
+  ros__parameters:
+    example: 2
+    x0: [0.0, 0.0, 0.0]
+    substeps: 1
