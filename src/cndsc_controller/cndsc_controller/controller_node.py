@@ -17,9 +17,17 @@ from cndsc_core.dsc import DivergenceError
 from cndsc_core.experiment import DEFAULT_CONTROLLER_PARAMETERS, build_controller
 from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_graph import conversion, topics
-from cndsc_graph.node_support import (DATA_QOS, DEFAULT_ROLES, GraphFault, ReadyAnnouncer,
-                                      declare, expected_subscribers, finish_parameters,
-                                      status, wall_timer)
+from cndsc_graph.node_support import (
+    DATA_QOS,
+    DEFAULT_ROLES,
+    GraphFault,
+    ReadyAnnouncer,
+    declare,
+    expected_subscribers,
+    finish_parameters,
+    status,
+    wall_timer,
+)
 from cndsc_graph.node_support import monotonic as now
 
 #: Descriptions (with symbols and units) of the law's parameters, by name.

@@ -121,7 +121,7 @@ def _probe(label, function, order, points, nonzero=False):
         where = f'x={point.round(3).tolist()}'
         try:
             value = float(function(*point[:order]))
-        except Exception as error:  # noqa: BLE001 - user code, report any failure
+        except Exception as error:
             raise ParameterError(
                 f'{label}: evaluation at {where} failed: {type(error).__name__}: {error}'
             ) from None

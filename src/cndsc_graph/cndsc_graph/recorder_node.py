@@ -19,8 +19,16 @@ from sensor_msgs.msg import JointState
 
 from cndsc_core.checks import ParameterError
 from cndsc_graph import topics
-from cndsc_graph.node_support import (DEFAULT_ROLES, RECORDER_QOS, ReadyAnnouncer, declare,
-                                      finish_parameters, run_node, status, wall_timer)
+from cndsc_graph.node_support import (
+    DEFAULT_ROLES,
+    RECORDER_QOS,
+    ReadyAnnouncer,
+    declare,
+    finish_parameters,
+    run_node,
+    status,
+    wall_timer,
+)
 
 MESSAGE_CLASSES = {'sensor_msgs/msg/JointState': JointState, 'rosgraph_msgs/msg/Clock': Clock}
 

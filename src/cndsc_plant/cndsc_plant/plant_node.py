@@ -20,9 +20,18 @@ from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.experiment import build_plant
 from cndsc_core.simulate import rk4_step, sample_count
 from cndsc_graph import conversion, topics
-from cndsc_graph.node_support import (DATA_QOS, DEFAULT_ROLES, READY_QOS, GraphFault,
-                                      declare, expected_subscribers, finish_parameters,
-                                      run_node, status, wall_timer)
+from cndsc_graph.node_support import (
+    DATA_QOS,
+    DEFAULT_ROLES,
+    READY_QOS,
+    GraphFault,
+    declare,
+    expected_subscribers,
+    finish_parameters,
+    run_node,
+    status,
+    wall_timer,
+)
 from cndsc_graph.node_support import monotonic as now
 
 

@@ -16,9 +16,17 @@ from cndsc_core.experiment import build_reference
 from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.simulate import sample_count
 from cndsc_graph import conversion, topics
-from cndsc_graph.node_support import (DATA_QOS, DEFAULT_ROLES, GraphFault, ReadyAnnouncer,
-                                      declare, expected_subscribers, finish_parameters,
-                                      run_node, status)
+from cndsc_graph.node_support import (
+    DATA_QOS,
+    DEFAULT_ROLES,
+    GraphFault,
+    ReadyAnnouncer,
+    declare,
+    expected_subscribers,
+    finish_parameters,
+    run_node,
+    status,
+)
 
 #: Parameters of each reference kind (the others must not be set).
 KIND_PARAMETERS = {
