@@ -11,21 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from cndsc_graph.analysis import compute_metrics
-from cndsc_graph.bag_reader import BagError, read_run
 from cndsc_graph.orchestration import ExperimentError, ExperimentSpec, run_experiment
-
-#: Metrics of the bag that go into summary.json.
-SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
-
-
-def summary_metrics(bag_dir):
-    """Tracking metrics of a finished run, read back from its bag."""
-    try:
-        metrics = compute_metrics(read_run(bag_dir))
-    except BagError as error:
-        raise ExperimentError(f'the run finished but its bag is unreadable: {error}') from None
-    return {name: metrics[name] for name in SUMMARY_METRICS}
 
 
 def parse_arguments(argv=None):
@@ -61,7 +47,7 @@ def main(argv=None):
                           domain_id=args.domain_id, reference=args.reference,
                           step_timeout=args.step_timeout)
     try:
-        summary = run_experiment(spec, bag_metrics=summary_metrics)
+        summary = run_experiment(spec)
     except ExperimentError as error:
         print(f'run_experiment.py: {error}', file=sys.stderr)
         return error.exit_code

@@ -32,6 +32,8 @@ import yaml
 
 from cndsc_core.dsc import CONTROLLER_KINDS
 from cndsc_graph import topics
+from cndsc_graph.analysis import compute_metrics
+from cndsc_graph.bag_reader import BagError, read_run
 from cndsc_graph.conversion import period_ns
 from cndsc_graph.presets import PresetError, check_params_file, example_presets
 
@@ -47,6 +49,8 @@ NODE_MODULES = {
     'recorder': 'cndsc_graph.recorder_node',
 }
 ROLES = ['plant', 'reference', 'controller', 'recorder']
+#: Metrics of the bag that go into summary.json.
+SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 MODES = ('lockstep', 'realtime')
 STOP_GRACE_S = 5.0
 
@@ -297,7 +301,16 @@ def _progress(stream, step, steps, sim_time, wall):
     stream.flush()
 
 
-def run_experiment(spec, progress=sys.stderr, bag_metrics=None):
+def summary_metrics(bag_dir):
+    """Tracking metrics of a finished run, read back from its bag."""
+    try:
+        metrics = compute_metrics(read_run(bag_dir))
+    except BagError as error:
+        raise ExperimentError(f'the run finished but its bag is unreadable: {error}') from None
+    return {name: metrics[name] for name in SUMMARY_METRICS}
+
+
+def run_experiment(spec, progress=sys.stderr):
     """Run one experiment; return the summary dict (also written to ``out/summary.json``).
 
     Parameters
@@ -305,8 +318,6 @@ def run_experiment(spec, progress=sys.stderr, bag_metrics=None):
     spec : ExperimentSpec
     progress : file
         Where progress lines go (a terminal gets one updating line).
-    bag_metrics : callable, optional
-        ``bag_metrics(bag_dir) -> dict`` of tracking metrics to put in the summary.
 
     Raises
     ------
@@ -362,8 +373,7 @@ def run_experiment(spec, progress=sys.stderr, bag_metrics=None):
     summary.update(example=spec.example, controller=spec.controller, mode=spec.mode,
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir))
-    if bag_metrics is not None:
-        summary.update(bag_metrics(bag_dir))
+    summary.update(summary_metrics(bag_dir))
     temporary = out / 'summary.json.tmp'
     temporary.write_text(json.dumps(summary, indent=2) + '\n')
     temporary.replace(out / 'summary.json')

@@ -1,0 +1,22 @@
+"""Shared fixtures: every test that talks DDS gets its own ROS domain, localhost only."""
+
+import os
+
+import pytest
+
+from cndsc_graph.orchestration import DomainLease, ros_environment
+
+
+@pytest.fixture
+def ros_env():
+    """Environment for child processes: a leased ROS_DOMAIN_ID, localhost discovery."""
+    with DomainLease() as lease:
+        yield ros_environment(lease.domain_id)
+
+
+@pytest.fixture(autouse=True)
+def _no_inherited_domain(monkeypatch):
+    """Tests never fall back to the default domain 0 or the user's own domain."""
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if 'ROS_DOMAIN_ID' in os.environ:
+        monkeypatch.delenv('ROS_DOMAIN_ID')

@@ -1,0 +1,125 @@
+"""The node graph end to end: real node processes over DDS, started by the orchestrator."""
+
+import functools
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from numpy.testing import assert_array_equal
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from cndsc_core.experiment import build_controller, build_plant
+from cndsc_core.reference import Sine
+from cndsc_core.simulate import simulate_sampled
+from cndsc_graph import topics
+from cndsc_graph.bag_reader import read_run
+from cndsc_graph.orchestration import ExperimentSpec, run_experiment
+
+ROOT = Path(__file__).resolve().parents[1]
+DURATION = 1.0
+RATE = 1000.0
+
+
+@functools.cache
+def graph_run(tmp_root, example, controller, tag=''):
+    out = Path(tmp_root) / f'ex{example}_{controller}{tag}'
+    spec = ExperimentSpec(example=example, controller=controller, duration=DURATION, out=out,
+                          rate=RATE)
+    summary = run_experiment(spec, progress=open('/dev/null', 'w'))
+    return out, summary
+
+
+@pytest.fixture(scope='module')
+def tmp_root(tmp_path_factory):
+    return str(tmp_path_factory.mktemp('graph'))
+
+
+@pytest.mark.parametrize('controller', ['dsc_pe', 'dsc_classic'])
+def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
+    out, summary = graph_run(tmp_root, 3, controller)
+    run = read_run(out / 'bag')
+    plant = build_plant(3)
+    loop = simulate_sampled(plant, build_controller(controller, plant), Sine(), DURATION,
+                            1e-9 * round(1e9 / RATE))
+    assert_array_equal(run.state.stamp_ns, np.arange(summary['steps'] + 1) * 1_000_000)
+    x = np.column_stack([run.state[f'x{i}'] for i in (1, 2, 3)])
+    assert np.max(np.abs(x - loop.x)) <= 1e-9
+    assert np.max(np.abs(run.control['u'] - loop.u)) <= 1e-9
+    for name in ('e1', 'f_hat3', 'w_norm2'):
+        assert np.max(np.abs(run.diagnostics[name] - loop.diagnostics[name])) <= 1e-9
+    assert np.max(np.abs(loop.u)) > 1.0  # a real trajectory, not zeros
+
+
+def test_two_graph_runs_are_identical(tmp_root):
+    first, _ = graph_run(tmp_root, 3, 'dsc_pe')
+    second, _ = graph_run(tmp_root, 3, 'dsc_pe', tag='_again')
+    a, b = read_run(first / 'bag'), read_run(second / 'bag')
+    for topic in ('state', 'control', 'diagnostics', 'truth', 'reference'):
+        sa, sb = getattr(a, topic), getattr(b, topic)
+        assert_array_equal(sa.stamp_ns, sb.stamp_ns)
+        assert_array_equal(sa.position, sb.position)
+        assert_array_equal(sa.effort, sb.effort)
+
+
+def test_summary_and_counts(tmp_root):
+    out, summary = graph_run(tmp_root, 3, 'dsc_pe')
+    on_disk = json.loads((out / 'summary.json').read_text())
+    assert on_disk == summary
+    steps = round(DURATION * RATE)
+    assert summary['steps'] == steps
+    for name in (t.name for t in topics.RECORDED_TOPICS):
+        assert summary['topics'][name] == {'published': steps + 1, 'recorded': steps + 1}
+    for key in ('example', 'controller', 'mode', 'rate_hz', 'duration_s', 'wall_time_s',
+                'steps_per_s', 'rms_e1', 'max_abs_e1_after_1s'):
+        assert key in summary
+    assert summary['mode'] == 'lockstep' and summary['controller'] == 'dsc_pe'
+    assert 0 < summary['rms_e1'] < 0.05
+
+
+def test_bag_decodes_with_rosbags_anyreader(tmp_root):
+    out, _ = graph_run(tmp_root, 3, 'dsc_pe')
+    bag = out / 'bag'
+    assert (bag / 'metadata.yaml').is_file()
+    assert len(list(bag.glob('*.mcap'))) == 1
+    counts = {}
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        assert {c.topic for c in reader.connections} == {t.name for t in topics.RECORDED_TOPICS}
+        for connection, _, raw in reader.messages():
+            message = reader.deserialize(raw, connection.msgtype)
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            if connection.topic == topics.DIAGNOSTICS.name:
+                last_diagnostics = message
+    assert set(counts.values()) == {1001}
+    assert last_diagnostics.header.frame_id == 'dsc_pe'
+    names = list(last_diagnostics.name)
+    for prefix in ('e', 'f_hat', 'w_norm', 'nu', 'z', 'z_nn', 'x_hat'):
+        assert [f'{prefix}{i}' in names for i in (1, 2, 3)] == [True] * 3
+
+
+def test_bag_decodes_with_mcap_ros2(tmp_root):
+    out, _ = graph_run(tmp_root, 3, 'dsc_pe')
+    mcap_file = next((out / 'bag').glob('*.mcap'))
+    states = []
+    with open(mcap_file, 'rb') as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, _, _, message in reader.iter_decoded_messages(topics=['/plant/state']):
+            states.append((message.header.stamp.sec, message.header.stamp.nanosec,
+                           list(message.position)))
+    assert len(states) == 1001
+    assert states[0] == (0, 0, [0.0, 0.0, 0.0])
+    assert states[-1][:2] == (1, 0)
+    run = read_run(out / 'bag')
+    assert np.allclose(np.array([s[2] for s in states]), run.state.position, rtol=0, atol=0)
+
+
+def test_run_experiment_script_help():
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'run_experiment.py'),
+                             '--help'], capture_output=True, text=True, timeout=30)
+    assert result.returncode == 0
+    assert '--controller' in result.stdout and '--mode' in result.stdout
