@@ -11,6 +11,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -32,6 +33,13 @@ RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
 READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Executors a node can spin on (parameter ``executor``). Measured with
+#: scripts/bench_pingpong.py: EventsExecutor gives 2-3x the round trips of the
+#: SingleThreadedExecutor at a third of the CPU; MultiThreadedExecutor is far slower here.
+EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
+#: EventsExecutor runs no callback in a wait without timeout (rclpy 7.1): spin in slices.
+SPIN_SLICE_S = 0.5
 
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
@@ -85,7 +93,10 @@ def _short(error):
 
 
 def finish_parameters(node):
-    """Reject parameter overrides (YAML or --ros-args -p) that no declaration used."""
+    """Declare the executor choice, then reject parameter overrides (YAML or --ros-args -p)
+    that no declaration used."""
+    declare(node, 'executor', 'events', 'rclpy executor: events (EventsExecutor, fastest '
+            'here) or single (SingleThreadedExecutor)', choices=list(EXECUTORS))
     declared = set(node._parameters)  # rclpy keeps no public list of unused overrides
     unknown = sorted(set(node._parameter_overrides) - declared)
     if unknown:
@@ -151,9 +162,10 @@ def run_node(node_class, args=None):
     code = 0
     try:
         node = node_class()
-        executor = SingleThreadedExecutor()
+        executor = EXECUTORS[node.get_parameter('executor').value]()
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as error:

@@ -1,0 +1,418 @@
+"""Reports that compare runs: the DSC-PE vs DSC-CLASSIC A/B report and the open-loop
+re-evaluation comparison. Plain data in, Markdown / JSON-ready dicts / PNGs out.
+
+Used by ``scripts/ab_compare.py`` and ``scripts/reevaluate.py``. No rclpy import here
+(metrics come from :mod:`cndsc_graph.analysis`, bags from :mod:`cndsc_graph.bag_reader`).
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from cndsc_graph.analysis import KIND_LABELS, match_stamps
+
+__all__ = ['AB_KINDS', 'METRIC_ROWS', 'RATIO_EXCLUDED', 'ratio', 'metric_ratios',
+           'metric_keys', 'format_value', 'ab_table', 'input_checks', 'ab_report_markdown',
+           'write_json', 'reevaluation_comparison', 'reevaluation_markdown',
+           'plot_reevaluation']
+
+#: The two controllers of an A/B comparison, in column order.
+AB_KINDS = ('dsc_pe', 'dsc_classic')
+
+#: Rows of the metric tables: (metrics key or key prefix, title; ``{i}`` = network index).
+METRIC_ROWS = (
+    ('rms_e1', 'RMS e1'),
+    ('rms_e1_second_half', 'RMS e1, second half'),
+    ('max_abs_e1_after_1s', 'max |e1|, t ≥ 1 s'),
+    ('iae_e1', 'IAE ∫|e1| dt'),
+    ('rms_f_err', 'RMS(f̂{i} − f{i})'),
+    ('final_w_norm', 'final ‖ŵ{i}‖'),
+    ('max_abs_u', 'max |u|'),
+    ('e1_diagnostic_max_deviation', 'max |e1 diag − e1 plant|'),
+    ('samples', 'samples'),
+    ('t_end_s', 'end time [s]'),
+)
+#: Metrics without a PE / CLASSIC ratio: consistency checks (≈ 0) and counts.
+RATIO_EXCLUDED = ('e1_diagnostic_max_deviation', 'samples', 't_end_s')
+
+
+def ratio(numerator, denominator):
+    """``numerator / denominator``, or None if either is missing, not finite, or the
+    denominator is 0."""
+    if not isinstance(numerator, (int, float)) or not isinstance(denominator, (int, float)):
+        return None
+    if isinstance(numerator, bool) or isinstance(denominator, bool):
+        return None
+    if denominator == 0 or not (math.isfinite(numerator) and math.isfinite(denominator)):
+        return None
+    return float(numerator) / float(denominator)
+
+
+def metric_keys(metrics):
+    """The table's ``(key, title)`` rows present in any of ``metrics`` (dicts), in order."""
+    order = max((m.get('order') or 0 for m in metrics), default=0)
+    rows = []
+    for key, title in METRIC_ROWS:
+        expanded = ([(f'{key}{i}', title.format(i=i)) for i in range(1, order + 1)]
+                    if '{i}' in title else [(key, title)])
+        rows += [(k, text) for k, text in expanded if any(k in m for m in metrics)]
+    return rows
+
+
+def metric_ratios(numerator, denominator):
+    """Per metric of the table, ``numerator[key] / denominator[key]`` (None if undefined).
+
+    Parameters
+    ----------
+    numerator, denominator : dict
+        Metrics dicts from :func:`cndsc_graph.analysis.compute_metrics` (PE, CLASSIC).
+
+    Returns
+    -------
+    dict
+        key → ratio, for every key of :func:`metric_keys` not in :data:`RATIO_EXCLUDED`.
+    """
+    return {key: ratio(numerator.get(key), denominator.get(key))
+            for key, _title in metric_keys([numerator, denominator])
+            if key not in RATIO_EXCLUDED}
+
+
+def format_value(value):
+    """A metric for a Markdown table: 6 significant digits, '–' for missing."""
+    if value is None:
+        return '–'
+    if isinstance(value, bool) or not isinstance(value, float):
+        return str(value)
+    if not math.isfinite(value):
+        return str(value)
+    if value == 0 or 1e-3 <= abs(value) < 1e5:
+        return f'{value:.6g}'
+    return f'{value:.5e}'
+
+
+def _escape(text):
+    return text.replace('|', '\\|')
+
+
+def ab_table(pe, classic, ratios=None):
+    """Markdown table: metric | DSC-PE | DSC-CLASSIC | PE / CLASSIC.
+
+    Parameters
+    ----------
+    pe, classic : dict
+        Metrics of the two runs.
+    ratios : dict, optional
+        From :func:`metric_ratios` (computed if not given).
+    """
+    ratios = metric_ratios(pe, classic) if ratios is None else ratios
+    lines = [f'| metric | {KIND_LABELS["dsc_pe"]} | {KIND_LABELS["dsc_classic"]} '
+             '| PE / CLASSIC |', '|---|---:|---:|---:|']
+    for key, title in metric_keys([pe, classic]):
+        shown = format_value(ratios[key]) if key in ratios else ''
+        lines.append(f'| {_escape(title)} | {format_value(pe.get(key))} | '
+                     f'{format_value(classic.get(key))} | {shown} |')
+    return '\n'.join(lines) + '\n'
+
+
+def input_checks(run_a, run_b):
+    """Evidence that two runs had the same plant and reference: compare their streams.
+
+    Returns
+    -------
+    dict
+        ``reference_max_abs_diff`` (y_r and dy_r/dt over common stamps),
+        ``reference_stamps_identical``, ``initial_state_identical`` (x(t_0)),
+        ``initial_truth_identical`` (f_i, g_i at t_0: same plant functions at the same
+        state), ``controllers`` (the two diagnostics frame_ids).
+    """
+    ra, rb = run_a.reference, run_b.reference
+    ia, ib = match_stamps(ra.stamp_ns, rb.stamp_ns)
+    diff = 0.0
+    if len(ia):
+        diff = max(float(np.max(np.abs(ra.position[ia] - rb.position[ib]))),
+                   float(np.max(np.abs(ra.velocity[ia] - rb.velocity[ib]))))
+    return {
+        'reference_stamps_identical': bool(np.array_equal(ra.stamp_ns, rb.stamp_ns)),
+        'reference_max_abs_diff': diff if len(ia) else None,
+        'initial_state_identical': bool(run_a.state.names == run_b.state.names and np.array_equal(
+            run_a.state.position[0], run_b.state.position[0])),
+        'initial_truth_identical': bool(run_a.truth.names == run_b.truth.names and np.array_equal(
+            run_a.truth.position[0], run_b.truth.position[0])),
+        'controllers': [run_a.controller, run_b.controller],
+    }
+
+
+def _relative(path, start):
+    return os.path.relpath(Path(path), Path(start)).replace(os.sep, '/')
+
+
+def ab_report_markdown(data, out_dir):
+    """The A/B report (``report.md``) from the ``metrics.json`` data of ``ab_compare.py``.
+
+    Parameters
+    ----------
+    data : dict
+        ``command``, ``cwd``, ``created``, ``duration_s``, ``rate_hz``, ``mode``,
+        ``reference``, ``params``, ``wall_time_s`` and ``examples``: example number (str) →
+        ``presets``, ``runs`` (kind → ``dir``, ``summary``, ``metrics``), ``ratios``,
+        ``checks`` (:func:`input_checks`), ``figures`` (paths relative to ``out_dir``, or
+        absolute).
+    out_dir : path-like
+        Where the report goes; run directories and figures are linked relative to it.
+
+    Returns
+    -------
+    str
+    """
+    examples = data['examples']
+    lines = [
+        '# A/B comparison: DSC-PE vs DSC-CLASSIC',
+        '',
+        f'Example{"s" if len(examples) > 1 else ""} {", ".join(examples)}: '
+        f'{data["duration_s"]:g} s of simulated time at '
+        f'{data["rate_hz"]:g} Hz, {data["mode"]} mode, reference preset '
+        f'`{data["reference"]}`. Generated {data["created"]}.',
+        '',
+        'Command (run in `' + data['cwd'] + '`):',
+        '',
+        '```sh',
+        data['command'],
+        '```',
+        '',
+        '## What was run',
+        '',
+        'For each example both controllers ran on the node graph (plant, reference, '
+        'controller and recorder as separate processes, lockstep over DDS) with the same '
+        'plant and reference parameter files; only the controller node was swapped. The '
+        'streams confirm it: the /reference streams of the two runs are identical and the '
+        'plant starts from the same state (table below). Each run directory holds the bag, '
+        '`summary.json`, `run_params.yaml` and the node logs.',
+        '',
+    ]
+    if data.get('params'):
+        lines += ['Extra parameter files (given to both runs): '
+                  + ', '.join(f'`{p}`' for p in data['params']), '']
+    lines += ['| example | controller | run directory | steps | wall time [s] | steps/s | '
+              'same /reference | same x(0) |', '|---|---|---|---:|---:|---:|---|---|']
+    for number, ex in examples.items():
+        checks = ex['checks']
+        same_ref = ('yes' if checks['reference_stamps_identical']
+                    and checks['reference_max_abs_diff'] == 0 else
+                    f'no (max diff {format_value(checks["reference_max_abs_diff"])})')
+        same_x0 = 'yes' if checks['initial_state_identical'] else 'no'
+        for kind in AB_KINDS:
+            run = ex['runs'][kind]
+            summary = run['summary']
+            lines.append(f'| {number} | {KIND_LABELS[kind]} | [`{run["dir"]}`]({run["dir"]}) | '
+                         f'{summary["steps"]} | {summary["wall_time_s"]:.2f} | '
+                         f'{summary["steps_per_s"]:.0f} | {same_ref} | {same_x0} |')
+    lines += ['', f'Total wall time of the comparison: {data["wall_time_s"]:.1f} s.', '']
+    for number, ex in examples.items():
+        pe, classic = ex['runs']['dsc_pe']['metrics'], ex['runs']['dsc_classic']['metrics']
+        lines += [f'## Example {number}', '',
+                  'Presets: ' + ', '.join(f'`{Path(p).parent.parent.name}/config/'
+                                          f'{Path(p).name}`' for p in ex['presets']) + '.', '',
+                  '### Metrics', '',
+                  'e1 = x1 − y_r from the plant\'s /plant/state and /reference; f̂_i from the '
+                  'controller\'s diagnostics against the plant\'s /plant/truth. A ratio below 1 '
+                  'means DSC-PE has the smaller value.', '',
+                  ab_table(pe, classic, ex['ratios']),
+                  '### Figures', '',
+                  'Both controllers overlaid (DSC-PE blue, DSC-CLASSIC red).', '']
+        for path in ex['figures']:
+            name = Path(path).name
+            title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')
+            link = path if not Path(path).is_absolute() else _relative(path, out_dir)
+            lines += [f'![Example {number}: {title}]({link})', '']
+    return '\n'.join(lines)
+
+
+def write_json(path, data):
+    """Write ``data`` as indented JSON (via a temporary file, then renamed)."""
+    path = Path(path)
+    temporary = path.with_name(path.name + '.tmp')
+    temporary.write_text(json.dumps(data, indent=2, allow_nan=False) + '\n')
+    temporary.replace(path)
+    return path
+
+
+# --------------------------------------------------------------------------- re-evaluation
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
+
+
+def _max_abs(x):
+    return float(np.max(np.abs(x))) if len(x) else None
+
+
+def reevaluation_comparison(original, reevaluated, truth=None):
+    """Compare a re-evaluated controller's outputs with the original run's.
+
+    Parameters
+    ----------
+    original : cndsc_graph.bag_reader.Run
+        The recorded run (needs /control and /controller/diagnostics).
+    reevaluated : cndsc_graph.bag_reader.Run
+        The re-evaluation's bag (/control and /controller/diagnostics).
+    truth : cndsc_graph.bag_reader.Stream, optional
+        /plant/truth of the original run, for RMS(f̂_i − f_i) of both controllers.
+
+    Returns
+    -------
+    dict
+        ``original_controller``, ``reevaluated_controller``, ``steps_compared``,
+        ``u``: ``rms_diff``, ``max_abs_diff``, ``rms_original``, ``rms_reevaluated``;
+        ``f_hat``: i → ``rms_diff`` (f̂ new − f̂ original), ``max_abs_diff`` and, with
+        ``truth``, ``rms_err_original``, ``rms_err_reevaluated`` (RMS(f̂_i − f_i)) and
+        ``ratio`` (re-evaluated / original); ``final_w_norm``: i → both.
+    """
+    uo, un = original.control, reevaluated.control
+    io, inew = match_stamps(uo.stamp_ns, un.stamp_ns)
+    du = un['u'][inew] - uo['u'][io]
+    result = {
+        'original_controller': original.controller,
+        'reevaluated_controller': reevaluated.controller,
+        'steps_original': len(uo),
+        'steps_reevaluated': len(un),
+        'steps_compared': int(len(io)),
+        'u': {'rms_diff': _rms(du), 'max_abs_diff': _max_abs(du),
+              'rms_original': _rms(uo['u'][io]), 'rms_reevaluated': _rms(un['u'][inew]),
+              'max_abs_original': _max_abs(uo['u'][io]),
+              'max_abs_reevaluated': _max_abs(un['u'][inew])},
+        'f_hat': {},
+        'final_w_norm': {},
+    }
+    do, dn = original.diagnostics, reevaluated.diagnostics
+    jo, jn = match_stamps(do.stamp_ns, dn.stamp_ns)
+    for i in range(1, max(len(do.columns('f_hat')), len(dn.columns('f_hat'))) + 1):
+        name = f'f_hat{i}'
+        if name not in do or name not in dn:
+            continue
+        entry = {'rms_diff': _rms(dn[name][jn] - do[name][jo]),
+                 'max_abs_diff': _max_abs(dn[name][jn] - do[name][jo])}
+        if truth is not None and f'f{i}' in truth:
+            for label, diag in (('original', do), ('reevaluated', dn)):
+                ta, tb = match_stamps(truth.stamp_ns, diag.stamp_ns)
+                entry[f'rms_err_{label}'] = _rms(diag[name][tb] - truth[f'f{i}'][ta])
+            entry['ratio'] = ratio(entry['rms_err_reevaluated'], entry['rms_err_original'])
+        result['f_hat'][str(i)] = entry
+    for name in dn.columns('w_norm'):
+        result['final_w_norm'][name.removeprefix('w_norm')] = {
+            'original': float(do[name][-1]) if name in do else None,
+            'reevaluated': float(dn[name][-1])}
+    return result
+
+
+def reevaluation_markdown(comparison, info):
+    """``comparison.md`` of ``reevaluate.py``.
+
+    Parameters
+    ----------
+    comparison : dict
+        From :func:`reevaluation_comparison`.
+    info : dict
+        ``command``, ``cwd``, ``created``, ``source_bag``, ``bag``, ``example``,
+        ``rate_hz``, ``steps``, ``wall_time_s``, ``figure`` (relative path or None).
+    """
+    orig = KIND_LABELS.get(comparison['original_controller'],
+                           comparison['original_controller'] or '?')
+    new = KIND_LABELS.get(comparison['reevaluated_controller'],
+                          comparison['reevaluated_controller'] or '?')
+    u = comparison['u']
+    lines = [
+        f'# Open-loop re-evaluation: {new} on the trajectory of {orig}',
+        '',
+        f'Source bag `{info["source_bag"]}` (example {info["example"]}, '
+        f'{info["rate_hz"]:g} Hz, {info["steps"]} steps). Generated {info["created"]}.',
+        '',
+        'Command (run in `' + info['cwd'] + '`):',
+        '',
+        '```sh',
+        info['command'],
+        '```',
+        '',
+        f'The recorded /plant/state and /reference were fed, step by step in lockstep, to a '
+        f'fresh {new} controller node (its /control of step k received before step k+1 was '
+        f'fed). Its /control and /controller/diagnostics, with the fed inputs, are in '
+        f'`{info["bag"]}`. Open loop: the re-evaluated u is not applied to any plant, so '
+        f'both controllers see exactly the same states. Wall time '
+        f'{info["wall_time_s"]:.2f} s.',
+        '',
+        '## Control u',
+        '',
+        f'| quantity | original ({orig}) | re-evaluated ({new}) |',
+        '|---|---:|---:|',
+        f'| RMS u | {format_value(u["rms_original"])} | {format_value(u["rms_reevaluated"])} |',
+        f'| max \\|u\\| | {format_value(u["max_abs_original"])} | '
+        f'{format_value(u["max_abs_reevaluated"])} |',
+        '',
+        f'Over {comparison["steps_compared"]} common steps: RMS(u_re-evaluated − u_original) = '
+        f'{format_value(u["rms_diff"])}, max |difference| = {format_value(u["max_abs_diff"])}.',
+        '',
+        '## Function estimates f̂_i',
+        '',
+        f'| i | RMS(f̂_i − f_i), original ({orig}) | RMS(f̂_i − f_i), re-evaluated ({new}) | '
+        're-evaluated / original | RMS(f̂_i new − f̂_i original) | max \\|difference\\| |',
+        '|---|---:|---:|---:|---:|---:|',
+    ]
+    for i, entry in comparison['f_hat'].items():
+        lines.append(f'| {i} | {format_value(entry.get("rms_err_original"))} | '
+                     f'{format_value(entry.get("rms_err_reevaluated"))} | '
+                     f'{format_value(entry.get("ratio"))} | {format_value(entry["rms_diff"])} | '
+                     f'{format_value(entry["max_abs_diff"])} |')
+    lines += ['', '## Final weight norms', '', f'| i | original ({orig}) | re-evaluated ({new}) |',
+              '|---|---:|---:|']
+    for i, entry in comparison['final_w_norm'].items():
+        lines.append(f'| {i} | {format_value(entry["original"])} | '
+                     f'{format_value(entry["reevaluated"])} |')
+    if info.get('figure'):
+        lines += ['', '## Figure', '', f'![u and f̂_i, original vs re-evaluated]'
+                  f'({info["figure"]})']
+    return '\n'.join(lines) + '\n'
+
+
+def plot_reevaluation(original, reevaluated, path, truth=None):
+    """u (top) and f̂_i (one panel per i, with f_i if ``truth``), original vs re-evaluated.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    orig = KIND_LABELS.get(original.controller, original.controller or '?')
+    new = KIND_LABELS.get(reevaluated.controller, reevaluated.controller or '?')
+    order = len(reevaluated.diagnostics.columns('f_hat'))
+    fig = Figure(figsize=(9, 1.2 + 2.4 * (order + 1)), dpi=100, layout='constrained')
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(order + 1, 1, sharex=True, squeeze=False)[:, 0]
+    ax = axes[0]
+    ax.plot(original.control.t, original.control['u'], color='tab:blue', lw=1.0,
+            label=f'u original ({orig})')
+    ax.plot(reevaluated.control.t, reevaluated.control['u'], color='tab:red', lw=1.0, ls='--',
+            label=f'u re-evaluated ({new})')
+    ax.set_ylabel('u')
+    ax.set_title('Control on the recorded trajectory')
+    for i, ax in enumerate(axes[1:], start=1):
+        name = f'f_hat{i}'
+        if truth is not None and f'f{i}' in truth:
+            ax.plot(truth.t, truth[f'f{i}'], color='black', lw=2.2, alpha=0.4,
+                    label=f'$f_{i}$ (plant truth)')
+        if name in original.diagnostics:
+            ax.plot(original.diagnostics.t, original.diagnostics[name], color='tab:blue', lw=1.0,
+                    label=f'$\\hat f_{i}$ original ({orig})')
+        ax.plot(reevaluated.diagnostics.t, reevaluated.diagnostics[name], color='tab:red',
+                lw=1.0, ls='--', label=f'$\\hat f_{i}$ re-evaluated ({new})')
+        ax.set_ylabel(f'$f_{i}$, $\\hat f_{i}$')
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper right', fontsize='small')
+    axes[-1].set_xlabel('time t [s]')
+    fig.savefig(Path(path), format='png')
+    return Path(path)
