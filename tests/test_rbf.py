@@ -60,8 +60,10 @@ def test_bank_equals_networks_evaluated_one_by_one():
     bank = paper_bank()
     x = np.array([0.3, -1.2, 2.5])
     stacked = bank.activations(x)
+    # The bank expands |x - ξ|² into one matrix product: equal up to rounding, which is
+    # relative to the exponent (values far from every center carry ~1e-13 relative error).
     for i, (network, part) in enumerate(zip(bank.networks, bank.split(stacked))):
-        assert_allclose(part, network.activations(x[:i + 1]), rtol=1e-13)
+        assert_allclose(part, network.activations(x[:i + 1]), rtol=1e-11)
     w = np.random.default_rng(1).normal(size=bank.total_size)
     assert_allclose(bank.per_network_sum(w * stacked),
                     [wi @ ti for wi, ti in zip(bank.split(w), bank.split(stacked))], rtol=1e-12)

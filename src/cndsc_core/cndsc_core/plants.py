@@ -207,10 +207,13 @@ class StrictFeedbackPlant(KnownGains):
 
     def dynamics(self, t, x, u):
         """Right-hand side of (2)/(46): dx/dt at state ``x`` (n,) under input ``u`` (scalar)."""
-        xs = _as_list(x)
-        drives = xs[1:] + [float(u)]
-        return np.array([fi(*xs[:i + 1]) + gi(*xs[:i + 1]) * drives[i]
-                         for i, (fi, gi) in enumerate(zip(self._f, self._g))])
+        return np.array(self.derivative_list(_as_list(x), float(u)))
+
+    def derivative_list(self, xs, u):
+        """(2)/(46) on Python floats: ``xs`` list of n floats, returns a list (fast path)."""
+        drives = xs[1:] + [u]
+        return [fi(*xs[:i + 1]) + gi(*xs[:i + 1]) * drives[i]
+                for i, (fi, gi) in enumerate(zip(self._f, self._g))]
 
 
 def example_plant(example):

@@ -111,11 +111,14 @@ class RbfBank:
             rows = slice(self.starts[i], self.starts[i] + network.size)
             centers[rows, :i + 1] = network.centers
             mask[rows, :i + 1] = 1.0
-        self._centers = centers
-        self._mask = mask
         sigmas = np.array([network.sigma for network in networks])
-        self._neg_inv_two_sigma_sq = (-0.5 / sigmas ** 2)[self.node_network]
-        self._normalisation = np.array([n.normalisation for n in networks])[self.node_network]
+        neg = (-0.5 / sigmas ** 2)[self.node_network]
+        normalisation = np.array([n.normalisation for n in networks])[self.node_network]
+        # (4) in one matrix-vector product: with X_i = x̄_i zero-padded to n,
+        #   log θ_ij = log norm_i - (|ξ_j|² - 2 ξ_j·X + |X|²) / (2σ_i²)
+        #            = offset_j + [ξ_j/σ_i², -1/(2σ_i²)·mask_j] · [x, x²]
+        self._offset = np.log(normalisation) + neg * np.einsum('ij,ij->i', centers, centers)
+        self._linear = np.hstack([-2.0 * neg[:, None] * centers, neg[:, None] * mask])
 
     @property
     def total_size(self):
@@ -124,9 +127,7 @@ class RbfBank:
 
     def activations(self, x):
         """θ_i(x̄_i) of (4) for i = 1..n, concatenated; ``x`` shape (n,), returns (N_total,)."""
-        diff = (self._centers - x) * self._mask
-        squared = np.einsum('ij,ij->i', diff, diff)
-        return self._normalisation * np.exp(squared * self._neg_inv_two_sigma_sq)
+        return np.exp(self._offset + self._linear @ np.concatenate([x, x * x]))
 
     def per_network_sum(self, values):
         """Sum ``values`` (N_total,) over the nodes of each network; returns (n,)."""

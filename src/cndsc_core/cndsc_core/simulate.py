@@ -69,16 +69,22 @@ def sample_count(duration, dt):
 
 
 def rk4_step(plant, t, x, u, dt, substeps=1):
-    """Integrate the plant from t to t + dt with u held (classic RK4, ``substeps`` steps)."""
+    """Integrate the plant from t to t + dt with u held (classic RK4, ``substeps`` steps).
+
+    Works on Python floats (n is small; numpy's per-call cost would dominate).
+    """
     h = dt / substeps
+    u = float(u)
+    xs = [float(v) for v in x]
+    rate = plant.derivative_list
     for _ in range(substeps):
-        k1 = plant.dynamics(t, x, u)
-        k2 = plant.dynamics(t + h / 2, x + h / 2 * k1, u)
-        k3 = plant.dynamics(t + h / 2, x + h / 2 * k2, u)
-        k4 = plant.dynamics(t + h, x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t += h
-    return x
+        k1 = rate(xs, u)
+        k2 = rate([a + h / 2 * b for a, b in zip(xs, k1)], u)
+        k3 = rate([a + h / 2 * b for a, b in zip(xs, k2)], u)
+        k4 = rate([a + h * b for a, b in zip(xs, k3)], u)
+        xs = [a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+              for a, b1, b2, b3, b4 in zip(xs, k1, k2, k3, k4)]
+    return np.array(xs)
 
 
 def simulate_sampled(plant, controller, reference, duration, dt, x0=None, substeps=1):

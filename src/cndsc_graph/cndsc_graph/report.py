@@ -343,6 +343,20 @@ def reevaluation_markdown(comparison, info):
         f'both controllers see exactly the same states. Wall time '
         f'{info["wall_time_s"]:.2f} s.',
         '',
+        'Inputs fed = inputs recorded (stamps and values of /plant/state and /reference): '
+        + ('yes.' if comparison.get('inputs_identical') else '**no**.'),
+        '',
+    ]
+    if comparison['original_controller'] != comparison['reevaluated_controller']:
+        lines += [
+            f'Caveat: open loop, {new} does not steer the trajectory it sees. Its errors '
+            'e_2..e_n are taken against its own command filters x_i^c, which the recorded '
+            f'states (steered by {orig}) do not follow, so its u and f̂_i here are not its '
+            'closed-loop performance (run ab_compare.py for that); they show how the two '
+            'laws differ on the same inputs.',
+            '',
+        ]
+    lines += [
         '## Control u',
         '',
         f'| quantity | original ({orig}) | re-evaluated ({new}) |',

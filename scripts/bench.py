@@ -1,0 +1,142 @@
+#!/usr/bin/env python3
+"""Benchmarks of `make bench`: printed tables, nothing asserted.
+
+1. Core: DSC step time for n = 3 with 217 RBF nodes (target <= 30 µs) and the in-process
+   sampled loop rate (target >= 20 000 steps/s).
+2. Graph: lockstep steps/s of the four nodes with recording, from the bag's receive times,
+   against a raw rclpy ping-pong between two processes measured in the same run (target
+   >= 80 % of the ping-pong round-trip rate).
+3. Analysis of a 20 s, 1 kHz bag: metrics and all figures (target < 5 s).
+"""
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cndsc_core.experiment import build_controller, build_plant
+from cndsc_core.reference import Sine
+from cndsc_core.simulate import simulate_sampled
+from cndsc_graph.analysis import analyze_run_dir
+from cndsc_graph.bag_reader import read_run
+from cndsc_graph.orchestration import DomainLease, ExperimentSpec, run_experiment
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_pingpong import run_pingpong
+
+
+def machine():
+    """One line naming the machine the numbers come from."""
+    cpu = 'unknown CPU'
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                cpu = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f'{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}'
+
+
+def bench_controller_step(kind, steps=20000):
+    """Mean and median µs of controller.step_values on a recorded example-3 trajectory."""
+    plant = build_plant(3)
+    trajectory = simulate_sampled(plant, build_controller(kind, plant), Sine(), steps / 1000,
+                                  0.001)
+    controller = build_controller(kind, plant)
+    samples = np.empty(steps)
+    clock = time.perf_counter
+    for k in range(steps):
+        x = trajectory.x[k]
+        start = clock()
+        controller.step_values(trajectory.t[k], x, trajectory.y_r[k], trajectory.dy_r[k],
+                               0.001)
+        samples[k] = clock() - start
+    return 1e6 * samples.mean(), 1e6 * np.median(samples)
+
+
+def bench_loop(kind, duration=20.0):
+    """In-process sampled loop: steps per second."""
+    plant = build_plant(1)
+    controller = build_controller(kind, plant)
+    start = time.perf_counter()
+    simulate_sampled(plant, controller, Sine(), duration, 0.001)
+    return (round(duration * 1000) + 1) / (time.perf_counter() - start)
+
+
+def bag_steps_per_s(bag_dir):
+    """Lockstep rate seen by the recorder: steps / (last /control − first state) receive."""
+    run = read_run(bag_dir)
+    span_ns = run.control.recv_ns[-1] - run.state.recv_ns[0]
+    return (len(run.control) - 1) / (span_ns * 1e-9)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--duration', type=float, default=10.0,
+                        help='sim time of the graph runs [s]')
+    parser.add_argument('--round-trips', type=int, default=5000, help='ping-pong count')
+    args = parser.parse_args(argv)
+    print(f'Machine: {machine()}\n')
+
+    print('## Core (in-process, no ROS)\n')
+    print('| what | result | target |\n|---|---|---|')
+    for kind in ('dsc_pe', 'dsc_classic'):
+        mean, median = bench_controller_step(kind)
+        print(f'| {kind} step, n = 3, 217 nodes | mean {mean:.1f} µs, median {median:.1f} µs '
+              f'| <= 30 µs |')
+    for kind in ('dsc_pe', 'dsc_classic'):
+        print(f'| in-process loop, {kind} (RK4 plant + controller) | '
+              f'{bench_loop(kind):,.0f} steps/s | >= 20 000 steps/s |')
+
+    print('\n## Graph, lockstep with recording vs raw rclpy ping-pong (same run)\n')
+    with tempfile.TemporaryDirectory() as scratch:
+        rows = []
+        with DomainLease() as lease:
+            for variant in ('single', 'events'):
+                result = run_pingpong(variant, args.round_trips, lease.domain_id)
+                rows.append((f'ping-pong, {variant} executor', result))
+        graph = {}
+        for executor in ('events', 'single'):
+            params = Path(scratch) / f'{executor}.yaml'
+            params.write_text(''.join(
+                f'{node}:\n  ros__parameters:\n    executor: {executor}\n'
+                for node in ('plant', 'reference', 'dsc_pe', 'recorder')))
+            out = Path(scratch) / f'graph_{executor}'
+            summary = run_experiment(ExperimentSpec(
+                example=1, controller='dsc_pe', duration=args.duration, out=out,
+                params=[params]), progress=open('/dev/null', 'w'))
+            graph[executor] = (bag_steps_per_s(out / 'bag'), summary['steps_per_s'], out)
+        print('| what | steps or round trips /s | p50 round trip |\n|---|---|---|')
+        pingpong = {}
+        for label, result in rows:
+            rate = result.get('round_trips_per_s', float('nan'))
+            pingpong[label.rsplit(', ', 1)[1].split()[0]] = rate
+            print(f'| {label} | {rate:,.0f} ({result["status"]}) | '
+                  f'{result.get("p50_us", float("nan")):.0f} µs |')
+        for executor, (bag_rate, plant_rate, _) in graph.items():
+            print(f'| lockstep graph, 4 nodes + recording, {executor} executor | '
+                  f'{bag_rate:,.0f} (bag receive times; plant clock {plant_rate:,.0f}) | |')
+        for executor in ('events', 'single'):
+            ratio = graph[executor][0] / pingpong[executor]
+            print(f'\nLockstep / ping-pong, {executor} executor: {100 * ratio:.0f} % '
+                  '(target >= 80 %)')
+
+        print('\n## Analysis of a 20 s, 1 kHz bag\n')
+        out = Path(scratch) / 'analysis_run'
+        run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=20.0, out=out),
+                       progress=open('/dev/null', 'w'))
+        start = time.perf_counter()
+        analyze_run_dir(out, Path(scratch) / 'analysis')
+        print(f'analyze (read bag, metrics, 3 figures): {time.perf_counter() - start:.2f} s '
+              '(target < 5 s)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
