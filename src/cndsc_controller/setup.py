@@ -19,7 +19,6 @@ setup(
     maintainer_email='cndsc@example.org',
     description='Composite neural DSC controller nodes of cndsc',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'dsc_pe_node = cndsc_controller.dsc_pe_node:main',

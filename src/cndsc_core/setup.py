@@ -16,5 +16,4 @@ setup(
     maintainer_email='cndsc@example.org',
     description='ROS-free numpy core of composite neural dynamic surface control (DSC-PE).',
     license='Apache-2.0',
-    tests_require=['pytest'],
 )

@@ -17,7 +17,6 @@ setup(
     maintainer_email='cndsc@example.org',
     description='Shared pieces of the cndsc node graph',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'recorder_node = cndsc_graph.recorder_node:main',

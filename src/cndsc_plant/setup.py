@@ -19,7 +19,6 @@ setup(
     maintainer_email='cndsc@example.org',
     description='Plant simulator node of cndsc',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'plant_node = cndsc_plant.plant_node:main',

@@ -19,7 +19,6 @@ setup(
     maintainer_email='cndsc@example.org',
     description='Reference generator node of cndsc',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'reference_node = cndsc_reference.reference_node:main',

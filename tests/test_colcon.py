@@ -1,0 +1,54 @@
+"""The packages are proper ament_python packages: colcon builds the ros_ws/ workspace."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ['cndsc_controller', 'cndsc_core', 'cndsc_graph', 'cndsc_plant', 'cndsc_reference']
+ENTRY_POINTS = {'cndsc_plant': ['plant_node'], 'cndsc_reference': ['reference_node'],
+                'cndsc_controller': ['dsc_pe_node', 'dsc_classic_node'],
+                'cndsc_graph': ['recorder_node']}
+
+
+@pytest.fixture(scope='module')
+def colcon():
+    found = shutil.which('colcon', path=str(Path(sys.executable).parent))
+    assert found, 'colcon-common-extensions is in requirements.txt: run make setup'
+    return found
+
+
+def test_colcon_lists_every_package(colcon):
+    result = subprocess.run([colcon, 'list', '--names-only'], cwd=ROOT / 'ros_ws',
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert sorted(result.stdout.split()) == PACKAGES
+
+
+@pytest.mark.parametrize('symlink', [False, True], ids=['install', 'symlink-install'])
+def test_colcon_build_in_ros_ws(colcon, tmp_path, symlink):
+    # Build, install and log trees go to tmp_path so the source tree stays clean.
+    command = [colcon, '--log-base', str(tmp_path / 'log'), 'build',
+               '--build-base', str(tmp_path / 'build'),
+               '--install-base', str(tmp_path / 'install')]
+    if symlink:
+        command.append('--symlink-install')
+    result = subprocess.run(command, cwd=ROOT / 'ros_ws', capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'Summary: 5 packages finished' in result.stdout
+    install = tmp_path / 'install'
+    for package, scripts in ENTRY_POINTS.items():
+        for script in scripts:
+            assert (install / package / 'lib' / package / script).is_file()
+        assert (install / package / 'share' / package / 'package.xml').is_file()
+        marker = install / package / 'share' / 'ament_index' / 'resource_index' / 'packages'
+        assert (marker / package).is_file()
+    for package in ('cndsc_plant', 'cndsc_controller'):
+        config = install / package / 'share' / package / 'config'
+        assert sorted(p.name for p in config.glob('*.yaml')) == [
+            'example1.yaml', 'example2.yaml', 'example3.yaml']
+    assert (install / 'setup.bash').is_file()
