@@ -27,7 +27,7 @@ test: setup lint
 	$(PY) -m pytest -q tests
 
 demo: setup
-	$(PY) scripts/inprocess_compare.py --example 1
+	$(PY) scripts/ab_compare.py --example 1 --out runs/demo --overwrite
 
 bench: setup
 	$(PY) scripts/bench.py

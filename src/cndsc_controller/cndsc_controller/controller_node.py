@@ -67,6 +67,11 @@ class ControllerNode(Node):
         self.step_timeout = declare(self, 'step_timeout', 5.0,
                                     'wall time [s] a state or reference may wait for its '
                                     'partner', 0.01, 3600.0)
+        self.realtime = declare(self, 'mode', 'lockstep', 'lockstep (every step answered in '
+                                'order) or realtime (answer the newest state)',
+                                choices=['lockstep', 'realtime']) == 'realtime'
+        self.inject_delay = declare(self, 'inject_delay_s', 0.0, 'test knob: busy-wait this '
+                                    'long [s] before publishing each /control', 0.0, 1.0)
         roles = declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
         finish_parameters(self)
         if example == 0 and g == ['']:
@@ -114,8 +119,10 @@ class ControllerNode(Node):
         """Compute and publish u for t = ns once both state and reference are in."""
         if ns not in self.states or ns not in self.references:
             return
-        if ns % self.period_ns or (self.last_ns is not None
-                                   and ns != self.last_ns + self.period_ns):
+        if self.realtime:
+            self.drop_older_than(ns)
+        elif ns % self.period_ns or (self.last_ns is not None
+                                     and ns != self.last_ns + self.period_ns):
             raise GraphFault(f'step stamped {conversion.seconds(ns):.9f} s does not follow '
                              f'{conversion.seconds(self.last_ns or 0):.9f} s by one period '
                              f'({self.dt} s)')
@@ -131,11 +138,21 @@ class ControllerNode(Node):
         if bad:
             raise GraphFault(f'{bad[0]} is not finite at t = {conversion.seconds(ns):.6f} s')
         self.last_ns = ns
+        if self.inject_delay:
+            until = now() + self.inject_delay
+            while now() < until:
+                pass
         self.control_pub.publish(conversion.joint_state(ns, ['u'], effort=[u]))
         self.diagnostics_pub.publish(
             conversion.joint_state(ns, self.names, values, frame_id=self.kind))
         self.published[topics.CONTROL.name] += 1
         self.published[topics.DIAGNOSTICS.name] += 1
+
+    def drop_older_than(self, ns):
+        """Real time: a newer state makes older unanswered ones (and their references) moot."""
+        for pending in (self.states, self.references):
+            for old in [j for j in pending if j < ns]:
+                del pending[old]
 
     def on_watchdog(self):
         """A half pair older than step_timeout means its partner was lost: stop."""

@@ -258,7 +258,7 @@ class _Interrupted(Exception):
 
 def _write_run_params(spec, path, bag_dir):
     """The run's own parameters (last params file, so they win over the presets)."""
-    run = {'rate': float(spec.rate), 'graph_roles': ROLES}
+    run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
     data = {
         'plant': {'ros__parameters': {**run, 'duration': float(spec.duration),
                                       'step_timeout': float(spec.step_timeout)}},
@@ -430,10 +430,16 @@ def _supervise(spec, children, events, progress):
     _progress(progress, steps, steps, spec.duration, done['wall_time'])
     if progress.isatty():
         progress.write('\n')
+    # Lockstep: every count is known. Real time: the plant skips states on overruns, so wait
+    # until the recorder has reported the same counts twice (0.25 s apart) after the end.
     expected = expected_counts(steps)
+    unchanged = 0
     deadline = time.monotonic() + 30.0
-    while any(recorded.get(t, 0) < n for t, n in expected.items()) \
-            and time.monotonic() < deadline:
+    while time.monotonic() < deadline:
+        if spec.mode == 'lockstep' and all(recorded.get(t, 0) >= n for t, n in expected.items()):
+            break
+        if spec.mode == 'realtime' and unchanged >= 2:
+            break
         if recorder.process.poll() is not None:
             raise _failure(recorder, children, 'stopped before the run completed')
         try:
@@ -441,6 +447,7 @@ def _supervise(spec, children, events, progress):
         except queue.Empty:
             continue
         if event['event'] == 'recorded':
+            unchanged = unchanged + 1 if event['recorded'] == recorded else 0
             recorded = event['recorded']
     for child in children:
         if child.role != 'recorder':
@@ -461,7 +468,9 @@ def _supervise(spec, children, events, progress):
         published.update(child.counts.get('published', {}))
     recorded = recorder.counts['recorded']
     wall = done['wall_time']
-    return {'steps': steps, 'wall_time_s': wall, 'steps_per_s': steps / wall if wall else 0.0,
+    realtime = done.get('realtime', {})
+    return {**realtime, 'steps': steps, 'wall_time_s': wall,
+            'steps_per_s': steps / wall if wall else 0.0,
             'orchestrator_wall_s': time.monotonic() - (started_at or time.monotonic()),
             'topics': {name: {'published': published.get(name, 0),
                               'recorded': recorded.get(name, 0)}

@@ -7,7 +7,7 @@ the analysis scripts all take names and types from here (``shared/design/interfa
 from dataclasses import dataclass
 
 __all__ = ['Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS', 'READY',
-           'RECORDED_TOPICS', 'JOINT_STATE', 'topic_by_name']
+           'RECORDED_TOPICS', 'JOINT_STATE', 'TIMING', 'topic_by_name']
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 
@@ -50,6 +50,9 @@ CONTROL = Topic('/control', JOINT_STATE, 'controller', ('plant', 'recorder'),
                 'name u, effort = [u_k], stamp = t_k of the state it answers')
 DIAGNOSTICS = Topic('/controller/diagnostics', JOINT_STATE, 'controller', ('recorder',),
                     'name per signal, position = values; frame_id = controller kind')
+#: Live real-time statistics of the plant (realtime mode; not recorded: wall-clock paced).
+TIMING = Topic('/plant/timing', JOINT_STATE, 'plant', (),
+               'name = statistics (fresh_control_ratio, latency_p99_us, ...), position = values')
 #: Start-up handshake (not recorded): each node announces that its publishers are matched.
 READY = Topic('/cndsc/ready', 'std_msgs/msg/String', 'every node', ('plant',),
               'data = name of a node whose publishers are all matched')

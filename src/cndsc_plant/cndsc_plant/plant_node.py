@@ -1,11 +1,19 @@
-"""Plant simulator node: a strict-feedback plant (2)/(46) stepped in deterministic lockstep.
+"""Plant simulator node: a strict-feedback plant (2)/(46), in lockstep or in real time.
 
-Step k: publish /clock, /plant/state and /plant/truth stamped t_k = k·dt; wait for the
-/control stamped t_k; integrate to t_{k+1} with u held (RK4, ``substeps``); repeat for
-k = 0..N. A /control that does not come within ``step_timeout``, a wrong stamp, or a
-non-finite value stops the run (exit 1). The node is the graph's driver: it starts step 0
-only when every other node has announced on /cndsc/ready that its publishers are matched
-and its own publishers have all their subscriptions.
+Lockstep (``mode: lockstep``, deterministic): step k publishes /clock, /plant/state and
+/plant/truth stamped t_k = k·dt, waits for the /control stamped t_k, integrates to t_{k+1}
+with u held (RK4, ``substeps``); k = 0..N. A /control that does not come within
+``step_timeout``, a wrong stamp, or a non-finite value stops the run (exit 1).
+
+Real time (``mode: realtime``): a steady wall-clock timer ticks at the rate; each tick
+integrates the elapsed step(s) with the newest /control received and publishes the state of
+the tick, stamped with the sim time k·dt = time since start. Freshness of the applied
+control, latency, jitter and overruns (:mod:`cndsc_graph.timing`) go live to /plant/timing
+and into the final report.
+
+Either way the node is the graph's driver: it starts step 0 only when every other node has
+announced on /cndsc/ready that its publishers are matched and its own publishers have all
+their subscriptions.
 """
 
 import math
@@ -33,6 +41,7 @@ from cndsc_graph.node_support import (
     wall_timer,
 )
 from cndsc_graph.node_support import monotonic as now
+from cndsc_graph.timing import TIMING_NAMES, RealtimeStats
 
 
 class PlantNode(Node):
@@ -57,6 +66,8 @@ class PlantNode(Node):
                                      0.1, 3600.0)
         self.clock_every = declare(self, 'clock_period_steps', 1,
                                    'publish /clock every this many steps', 1, 1000000)
+        self.mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
+                            'realtime (steps on the wall clock)', choices=['lockstep', 'realtime'])
         roles = declare(self, 'graph_roles', list(DEFAULT_ROLES),
                         'roles present in the graph (sets the subscriptions to wait for)')
         finish_parameters(self)
@@ -91,6 +102,11 @@ class PlantNode(Node):
         self.started_at = None
         self.progress_at = 0.0
         self.timer = wall_timer(self, 0.02, self.on_tick)
+        if self.mode == 'realtime':
+            self.stats = RealtimeStats(self.dt)
+            self.timing_pub = self.create_publisher(JointState, topics.TIMING.name, DATA_QOS)
+            self.newest_control = (None, 0.0)  # (step k of its stamp, u)
+            self.step_timer = None
 
     def on_ready(self, message):
         self.waiting_for.discard(message.data)
@@ -105,6 +121,9 @@ class PlantNode(Node):
                 self.started_at = t
                 status('started', steps=self.steps, rate_hz=1.0 / self.dt)
                 self.publish_step()
+                if self.mode == 'realtime':
+                    self.stats.tick(t)
+                    self.step_timer = wall_timer(self, self.dt, self.on_realtime_tick)
             elif t - self.created_at > self.start_timeout:
                 missing = sorted(self.waiting_for) or [
                     f'{pub.topic_name} ({pub.get_subscription_count()}/{c} subscriptions)'
@@ -114,6 +133,15 @@ class PlantNode(Node):
                                  f'{", ".join(missing)}')
             return
         if self.done:
+            return
+        if self.mode == 'realtime':
+            if t - self.progress_at >= 0.5:
+                self.progress_at = t
+                summary = self.stats.summary()
+                self.timing_pub.publish(conversion.joint_state(
+                    self.k * self.period_ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
+                status('progress', step=self.k, sim_time=self.k * self.dt,
+                       wall_time=t - self.started_at)
             return
         if t - self.sent_at > self.step_timeout:
             raise GraphFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
@@ -130,15 +158,63 @@ class PlantNode(Node):
             self.clock_pub.publish(conversion.clock(ns))
             self.published[topics.CLOCK.name] += 1
         self.state_pub.publish(conversion.joint_state(ns, self.state_names, self.x))
-        values = np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
+        try:
+            values = np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
+        except (OverflowError, ValueError, ZeroDivisionError) as error:
+            raise self.divergence(f'f_i, g_i not computable at step {self.k} '
+                                  f'(x = {self.x.tolist()}): {error}') from None
         self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
         self.published[topics.STATE.name] += 1
         self.published[topics.TRUTH.name] += 1
         self.sent_at = now()
+        if self.mode == 'realtime':
+            self.stats.state_published(self.k, self.sent_at)
+
+    def integrate(self, u):
+        """x(t_k) -> x(t_{k+1}) with u held; a non-finite state stops the run."""
+        try:
+            x = rk4_step(self.plant, self.k * self.dt, self.x, u, self.dt, self.substeps)
+        except (OverflowError, ValueError, ZeroDivisionError) as error:
+            x = np.full(self.plant.order, np.nan)
+            self.get_logger().error(f'f_i or g_i failed integrating step {self.k}: {error}')
+        if not np.all(np.isfinite(x)):
+            raise self.divergence(f'state diverged at step {self.k + 1} '
+                                  f'(t = {(self.k + 1) * self.dt:.6f} s): x = '
+                                  f'{self.x.tolist()} -> {x.tolist()} under u = {u}')
+        self.x = x
+        self.k += 1
+
+    def divergence(self, message):
+        """The fault to raise for a diverged run (with the real-time statistics so far)."""
+        if self.mode == 'realtime':
+            message += f'; real-time statistics so far: {self.stats.summary()}'
+        return GraphFault(message)
+
+    def on_realtime_tick(self):
+        """Integrate every step due by now with the newest control; publish the last one."""
+        t = now()
+        due = min(int((t - self.started_at) / self.dt + 1e-6), self.steps)
+        if self.done or due <= self.k:
+            return
+        skipped = due - self.k - 1
+        while self.k < due:
+            control_k, u = self.newest_control
+            self.stats.step_applied(self.k, control_k)
+            self.integrate(u)
+        self.stats.tick(t, skipped)
+        self.publish_step()
+        if self.k == self.steps:
+            self.done = True
+            self.step_timer.cancel()
+            status('done', steps=self.steps, wall_time=now() - self.started_at,
+                   realtime=self.stats.summary())
 
     def on_control(self, message):
         """Apply u_k, integrate to t_{k+1}, publish the next step (or finish)."""
         ns = conversion.stamp_ns(message.header.stamp)
+        if self.mode == 'realtime':
+            self.on_realtime_control(ns, message)
+            return
         expected = self.k * self.period_ns
         if self.k < 0 or self.done or ns != expected:
             raise GraphFault(f'/control stamped {conversion.seconds(ns):.9f} s while waiting '
@@ -150,14 +226,18 @@ class PlantNode(Node):
             self.done = True
             status('done', steps=self.steps, wall_time=now() - self.started_at)
             return
-        x = rk4_step(self.plant, self.k * self.dt, self.x, message.effort[0], self.dt,
-                     self.substeps)
-        if not np.all(np.isfinite(x)):
-            raise GraphFault(f'state diverged at step {self.k + 1} '
-                             f'(t = {(self.k + 1) * self.dt:.6f} s): x = {x.tolist()}')
-        self.x = x
-        self.k += 1
+        self.integrate(message.effort[0])
         self.publish_step()
+
+    def on_realtime_control(self, ns, message):
+        """Keep the newest control; a stale or late one is counted, not a fault."""
+        k, remainder = divmod(ns, self.period_ns)
+        if remainder or len(message.effort) != 1 or not math.isfinite(message.effort[0]):
+            raise GraphFault(f'/control stamped {ns} ns with effort {list(message.effort)}: '
+                             'expected a stamp on the step grid and one finite value u')
+        self.stats.control_received(k, now())
+        if self.newest_control[0] is None or k > self.newest_control[0]:
+            self.newest_control = (k, message.effort[0])
 
     def close(self):
         """Report the published counts (the orchestrator checks them against the bag)."""

@@ -61,6 +61,9 @@ class ReferenceNode(Node):
         duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
         self.lookahead = declare(self, 'lookahead_steps', 1,
                                  'publish y_r(t_{k+1}) on x(t_k) (1) or y_r(t_k) (0)', 0, 1)
+        self.realtime = declare(self, 'mode', 'lockstep', 'lockstep or realtime (the plant '
+                                'may skip steps: follow it)',
+                                choices=['lockstep', 'realtime']) == 'realtime'
         roles = declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
         finish_parameters(self)
         for name in values:
@@ -80,13 +83,13 @@ class ReferenceNode(Node):
 
     def publish(self, k):
         """Publish y_r and dy_r/dt of t_k."""
-        if k != self.next_k:
+        if k != self.next_k and not (self.realtime and k > self.next_k):
             raise GraphFault(f'reference for step {k} requested, next is {self.next_k}')
         ns = k * self.period_ns
         y_r, dy_r = self.signal(conversion.seconds(ns))
         self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
         self.published += 1
-        self.next_k += 1
+        self.next_k = k + 1
 
     def on_state(self, data):
         """On x(t_k): publish y_r(t_k) (first step / no lookahead) and y_r(t_{k+1})."""
@@ -95,7 +98,7 @@ class ReferenceNode(Node):
         if remainder:
             raise GraphFault(f'/plant/state stamp {ns} ns is not a multiple of the period '
                              f'{self.period_ns} ns (rate mismatch between plant and reference)')
-        if k == self.next_k:
+        if k == self.next_k or (self.realtime and k > self.next_k):
             self.publish(k)
         if self.lookahead and k + 1 <= self.steps:
             self.publish(k + 1)

@@ -1,0 +1,204 @@
+"""scripts/ab_compare.py end to end: real node processes, both controllers, one report."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from cndsc_graph.analysis import compute_metrics
+from cndsc_graph.bag_reader import read_run
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / 'scripts' / 'ab_compare.py'
+DURATION = 1.0
+
+
+def ab_compare(*args, env=None, timeout=120):
+    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True,
+                          text=True, env=env, timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope='module')
+def ab_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp('ab') / 'ex1'
+    result = ab_compare('--example', 1, '--duration', DURATION, '--out', out)
+    assert result.returncode == 0, result.stderr
+    assert 'report:' in result.stdout
+    return out
+
+
+def table_rows(markdown, header_start):
+    """Rows (lists of cells) of the Markdown table whose header starts with header_start."""
+    lines = markdown.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header_start))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith('|'):
+            break
+        cells = re.split(r'(?<!\\)\|', line.strip())[1:-1]
+        rows.append([c.strip().replace('\\|', '|') for c in cells])
+    return rows
+
+
+def test_outputs_and_runs(ab_dir):
+    for name in ('report.md', 'metrics.json', 'ex1_tracking.png', 'ex1_weight_norms.png',
+                 'ex1_function_estimates.png', 'ex1_dsc_pe/bag/metadata.yaml',
+                 'ex1_dsc_classic/bag/metadata.yaml', 'ex1_dsc_pe/summary.json'):
+        assert (ab_dir / name).exists(), name
+    data = json.loads((ab_dir / 'metrics.json').read_text())
+    assert data['duration_s'] == DURATION and data['rate_hz'] == 1000.0
+    assert list(data['examples']) == ['1']
+    runs = data['examples']['1']['runs']
+    for kind in ('dsc_pe', 'dsc_classic'):
+        assert runs[kind]['summary']['steps'] == 1000
+        assert runs[kind]['summary']['controller'] == kind
+        assert runs[kind]['metrics']['controller'] == kind
+        # metrics.json holds what the bag says
+        again = compute_metrics(read_run(ab_dir / runs[kind]['dir'] / 'bag'))
+        assert again['rms_e1'] == runs[kind]['metrics']['rms_e1']
+        assert again['rms_f_err2'] == runs[kind]['metrics']['rms_f_err2']
+
+
+def test_only_the_controller_differs(ab_dir):
+    pe = yaml.safe_load((ab_dir / 'ex1_dsc_pe' / 'run_params.yaml').read_text())
+    classic = yaml.safe_load((ab_dir / 'ex1_dsc_classic' / 'run_params.yaml').read_text())
+    for node in ('plant', 'reference'):
+        assert pe[node] == classic[node]
+    assert 'dsc_pe' in pe and 'dsc_classic' in classic
+    a, b = read_run(ab_dir / 'ex1_dsc_pe' / 'bag'), read_run(ab_dir / 'ex1_dsc_classic' / 'bag')
+    np.testing.assert_array_equal(a.reference.position, b.reference.position)
+    np.testing.assert_array_equal(a.state.position[0], b.state.position[0])
+    assert not np.array_equal(a.control['u'], b.control['u'])
+    checks = json.loads((ab_dir / 'metrics.json').read_text())['examples']['1']['checks']
+    assert checks['reference_max_abs_diff'] == 0.0 and checks['initial_state_identical']
+    assert checks['controllers'] == ['dsc_pe', 'dsc_classic']
+
+
+def test_report_table_and_ratios(ab_dir):
+    data = json.loads((ab_dir / 'metrics.json').read_text())
+    ex = data['examples']['1']
+    pe, classic = ex['runs']['dsc_pe']['metrics'], ex['runs']['dsc_classic']['metrics']
+    ratios = ex['ratios']
+    for key in ('rms_e1', 'rms_e1_second_half', 'iae_e1', 'rms_f_err1', 'rms_f_err2',
+                'rms_f_err3', 'final_w_norm1', 'max_abs_u'):
+        assert ratios[key] == pytest.approx(pe[key] / classic[key], rel=1e-12)
+    assert 'samples' not in ratios
+    report = (ab_dir / 'report.md').read_text()
+    assert data['command'] in report and '--example 1' in data['command']
+    rows = {row[0]: row[1:] for row in table_rows(report, '| metric | DSC-PE | DSC-CLASSIC')}
+    assert len(rows) >= 12
+    for key, title in (('rms_e1', 'RMS e1'), ('iae_e1', 'IAE ∫|e1| dt'),
+                       ('rms_f_err2', 'RMS(f̂2 − f2)'), ('max_abs_u', 'max |u|')):
+        shown_pe, shown_classic, shown_ratio = (float(v) for v in rows[title])
+        assert shown_pe == pytest.approx(pe[key], rel=1e-5)
+        assert shown_classic == pytest.approx(classic[key], rel=1e-5)
+        assert shown_ratio == pytest.approx(pe[key] / classic[key], rel=1e-5)
+    assert rows['samples'][:2] == ['1001', '1001']
+    # the paper's claim on this short run already: DSC-PE estimates f_1 better
+    assert ratios['rms_f_err1'] < 1.0
+    run_rows = table_rows(report, '| example | controller')
+    assert [r[1] for r in run_rows] == ['DSC-PE', 'DSC-CLASSIC']
+
+
+def test_figures_linked_and_non_trivial(ab_dir):
+    from matplotlib.image import imread
+
+    report = (ab_dir / 'report.md').read_text()
+    links = re.findall(r'!\[[^\]]*\]\(([^)]+)\)', report)
+    assert links == ['ex1_tracking.png', 'ex1_weight_norms.png', 'ex1_function_estimates.png']
+    for link in links:
+        path = ab_dir / link
+        assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+        assert path.stat().st_size > 20_000
+        image = imread(path)
+        assert image.shape[0] > 400 and image.shape[1] > 600
+        colours = np.unique(image[..., :3].reshape(-1, 3), axis=0)
+        assert len(colours) > 50  # drawn lines and text, not a blank canvas
+        # both controllers' colours (tab:blue, tab:red) are on every figure
+        for rgb in ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16)):
+            assert np.any(np.all(np.abs(image[..., :3] - rgb) < 0.02, axis=-1)), (link, rgb)
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--example', '4'], 'invalid choice'),
+    (['--example', '1', '--duration', '-1'], '--duration'),
+    (['--example', '1', '--duration', 'nan'], '--duration'),
+    (['--example', '1', '--duration', '0.0005'], 'whole number of steps'),
+    (['--example', '1', '--rate', '3'], '--rate'),
+    (['--example', '1', '--params', '/nonexistent.yaml'], '--params'),
+    (['--example', '1', '--all'], 'not allowed with'),
+    ([], 'one of the arguments --example --all is required'),
+])
+def test_bad_arguments_exit_2_and_write_nothing(tmp_path, args, message):
+    out = tmp_path / 'out'
+    result = ab_compare(*args, '--out', out)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert 'Traceback' not in result.stderr
+    assert not out.exists()
+
+
+def test_existing_out_refused(tmp_path):
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'keep.txt').write_text('mine')
+    for extra in ([], ['--overwrite']):  # --overwrite replaces only a directory of this tool
+        result = ab_compare('--example', '1', '--duration', '1', '--out', out, *extra)
+        assert result.returncode == 2
+        assert len(result.stderr.strip().splitlines()) == 1
+        assert (out / 'keep.txt').read_text() == 'mine'
+        assert sorted(p.name for p in out.iterdir()) == ['keep.txt']
+
+
+def test_help():
+    result = ab_compare('--help')
+    assert result.returncode == 0 and '--example' in result.stdout and '--all' in result.stdout
+
+
+def test_run_failure_exits_non_zero(tmp_path):
+    params = tmp_path / 'diverge.yaml'
+    params.write_text('dsc_pe:\n  ros__parameters:\n    gamma: [1.0e9, 1.0e9, 1.0e9]\n')
+    out = tmp_path / 'out'
+    result = ab_compare('--example', '1', '--duration', '1', '--params', params, '--out', out)
+    assert result.returncode == 1
+    assert result.stderr.startswith('ab_compare.py: ') and 'exit code' in result.stderr
+    assert not (out / 'report.md').exists()
+    assert (out / 'ex1_dsc_pe' / 'logs').is_dir()  # the logs stay for the post-mortem
+
+
+def test_all_examples_in_one_report(tmp_path):
+    out = tmp_path / 'all'
+    result = ab_compare('--all', '--duration', '0.1', '--out', out, timeout=180)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((out / 'metrics.json').read_text())
+    assert list(data['examples']) == ['1', '2', '3']
+    report = (out / 'report.md').read_text()
+    for n in (1, 2, 3):
+        assert f'## Example {n}' in report
+        for kind in ('dsc_pe', 'dsc_classic'):
+            assert data['examples'][str(n)]['runs'][kind]['summary']['example'] == n
+            assert data['examples'][str(n)]['runs'][kind]['summary']['steps'] == 100
+        for name in ('tracking', 'weight_norms', 'function_estimates'):
+            assert f'](ex{n}_{name}.png)' in report
+            assert (out / f'ex{n}_{name}.png').stat().st_size > 20_000
+    # a 0.1 s run has no sample after 1 s: shown as '–', no ratio
+    assert data['examples']['1']['ratios']['max_abs_e1_after_1s'] is None
+    assert '| max \\|e1\\|, t ≥ 1 s | – | – | – |' in report
+
+
+def test_ratio_edge_cases():
+    from cndsc_graph.report import format_value, metric_ratios, ratio
+
+    assert ratio(1.0, 0.0) is None and ratio(None, 1.0) is None
+    assert ratio(1.0, float('nan')) is None and ratio(True, 1.0) is None
+    assert ratio(3.0, 2.0) == 1.5
+    ratios = metric_ratios({'order': 1, 'rms_e1': 1.0, 'samples': 3, 'rms_f_err1': 2.0},
+                           {'order': 1, 'rms_e1': 4.0, 'samples': 3, 'rms_f_err1': 0.0})
+    assert ratios == {'rms_e1': 0.25, 'rms_f_err1': None}
+    assert format_value(None) == '–' and format_value(0.25) == '0.25'

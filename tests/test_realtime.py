@@ -1,0 +1,80 @@
+"""Real-time mode: the statistics on synthetic timings, and a real run with injected delay."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cndsc_graph import topics
+from cndsc_graph.orchestration import ExperimentSpec, run_experiment
+from cndsc_graph.timing import RealtimeStats
+
+
+def test_statistics_on_synthetic_timing():
+    # 100 steps of 1 ms: even steps answered after 300 µs (fresh), odd after 1500 µs, i.e.
+    # after the next tick, so step k is integrated with the control of step k - 1 (stale).
+    stats = RealtimeStats(0.001)
+    newest = None
+    for k in range(100):
+        tick = k * 0.001 + (0.0001 if k % 10 == 5 else 0.0)  # every 10th tick 100 µs late
+        stats.tick(tick)
+        stats.state_published(k, tick)
+        if k % 2 == 0:
+            stats.control_received(k, tick + 0.0003)
+            newest = k
+        stats.step_applied(k, newest)
+        if k % 2 == 1:
+            stats.control_received(k, tick + 0.0015)
+            newest = k
+    summary = stats.summary()
+    assert summary['steps'] == 100
+    assert summary['fresh_control_ratio'] == pytest.approx(0.5)
+    assert summary['stale_steps'] == 50
+    assert summary['latency_p50_us'] == pytest.approx(np.percentile([300] * 50 + [1500] * 50,
+                                                                    50))
+    assert summary['latency_max_us'] == pytest.approx(1500.0)
+    # Ticks 5, 15, ... are 100 µs late: periods of 1.1 ms then 0.9 ms, |jitter| = 100 µs.
+    assert summary['jitter_p99_us'] == pytest.approx(100.0, abs=1e-6)
+    assert summary['overruns'] == 0
+
+
+def test_unanswered_states_and_overruns():
+    stats = RealtimeStats(0.001)
+    stats.state_published(0, 0.0)
+    stats.state_published(1, 0.001)
+    assert stats.control_received(1, 0.0014) == pytest.approx(0.0004)
+    assert stats.control_received(0, 0.0020) is None  # superseded: no latency sample
+    stats.step_applied(0, None)
+    stats.tick(0.0, 0)
+    stats.tick(0.003, 2)
+    summary = stats.summary()
+    assert summary['overruns'] == 2 and summary['stale_steps'] == 1
+    assert summary['latency_p99_us'] == pytest.approx(400.0)
+
+
+def realtime_run(out, delay):
+    params = out.parent / f'{out.name}.yaml'
+    params.write_text(f'dsc_pe:\n  ros__parameters:\n    inject_delay_s: {delay}\n')
+    return run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=2.0,
+                                         rate=500.0, mode='realtime', out=out,
+                                         params=[params]), progress=open('/dev/null', 'w'))
+
+
+def test_realtime_run_measures_an_injected_delay(tmp_path):
+    plain = realtime_run(tmp_path / 'plain', 0.0)
+    delayed = realtime_run(tmp_path / 'delayed', 0.0008)
+    for summary in (plain, delayed):
+        assert summary['mode'] == 'realtime' and summary['steps'] == 1000
+        for key in ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p99_us',
+                    'latency_max_us', 'jitter_p99_us', 'overruns'):
+            assert np.isfinite(summary[key])
+        for name in (t.name for t in topics.RECORDED_TOPICS):
+            assert summary['topics'][name]['published'] == summary['topics'][name]['recorded']
+        assert summary['topics']['/plant/state']['published'] + summary['overruns'] == 1001
+    # The controller busy-waits 800 µs before each /control: no latency can be shorter, and
+    # the median grows by about that much (measured here: +800 to +900 µs).
+    assert delayed['latency_p50_us'] >= 800.0
+    assert delayed['latency_p50_us'] - plain['latency_p50_us'] > 400.0
+    # Freshness depends on the machine's load: make bench reports it; here only its range.
+    assert 0.0 <= delayed['fresh_control_ratio'] <= plain['fresh_control_ratio'] + 0.2
+    assert Path(delayed['bag']).is_dir()
