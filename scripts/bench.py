@@ -24,7 +24,7 @@ from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_graph.analysis import analyze_run_dir
 from cndsc_graph.bag_reader import read_run
-from cndsc_graph.orchestration import DomainLease, ExperimentSpec, run_experiment
+from cndsc_graph.orchestration import DomainLease, ExperimentError, ExperimentSpec, run_experiment
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_pingpong import run_pingpong
@@ -74,6 +74,35 @@ def bag_steps_per_s(bag_dir):
     run = read_run(bag_dir)
     span_ns = run.control.recv_ns[-1] - run.state.recv_ns[0]
     return (len(run.control) - 1) / (span_ns * 1e-9)
+
+
+def realtime_table(scratch, duration):
+    """Markdown table mode × rate → steps/s, fresh ratio, latency, jitter, RMS e1."""
+    lines = ['| mode | rate | steps/s | fresh control | latency p50 / p99 | jitter p99 | '
+             'overruns | RMS e1 | RMS e1 / lockstep |', '|---|---|---|---|---|---|---|---|---|']
+    lockstep_rms = {}
+    for mode, rate in (('lockstep', 1000.0), ('realtime', 1000.0), ('lockstep', 500.0),
+                       ('realtime', 500.0)):
+        out = scratch / f'{mode}_{rate:.0f}'
+        try:
+            s = run_experiment(ExperimentSpec(example=1, controller='dsc_pe',
+                                              duration=duration, rate=rate, mode=mode,
+                                              out=out), progress=open('/dev/null', 'w'))
+        except ExperimentError as error:
+            lines.append(f'| {mode} | {rate:.0f} Hz | failed: {str(error).splitlines()[0]} |'
+                         ' | | | | | |')
+            continue
+        if mode == 'lockstep':
+            lockstep_rms[rate] = s['rms_e1']
+            timing = '| (waits) | | | |'
+        else:
+            timing = (f'| {100 * s["fresh_control_ratio"]:.2f} % | '
+                      f'{s["latency_p50_us"]:.0f} / {s["latency_p99_us"]:.0f} µs | '
+                      f'{s["jitter_p99_us"]:.0f} µs | {s["overruns"]} |')
+        ratio = s['rms_e1'] / lockstep_rms[rate] if rate in lockstep_rms else float('nan')
+        lines.append(f'| {mode} | {rate:.0f} Hz | {s["steps_per_s"]:,.0f} {timing} '
+                     f'{s["rms_e1"]:.3e} | {ratio:.3f} |')
+    return '\n'.join(lines)
 
 
 def main(argv=None):
@@ -126,6 +155,9 @@ def main(argv=None):
             ratio = graph[executor][0] / pingpong[executor]
             print(f'\nLockstep / ping-pong, {executor} executor: {100 * ratio:.0f} % '
                   '(target >= 80 %)')
+
+        print('\n## Lockstep and real time, 4 nodes + recording (example 1, DSC-PE)\n')
+        print(realtime_table(Path(scratch), args.duration))
 
         print('\n## Analysis of a 20 s, 1 kHz bag\n')
         out = Path(scratch) / 'analysis_run'
