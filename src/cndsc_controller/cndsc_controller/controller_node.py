@@ -83,6 +83,11 @@ class ControllerNode(Node):
         self.controller = build_controller(self.kind, gains, **law)
         self.period_ns = conversion.period_ns(rate)
         self.dt = conversion.seconds(self.period_ns)
+        if self.dt > self.controller.max_dt:
+            raise ParameterError(
+                f'rate: {rate} Hz gives dt = {self.dt} s, but the command filters need '
+                f'dt <= 0.5 × min(alpha) = {self.controller.max_dt} s, i.e. rate >= '
+                f'{1.0 / self.controller.max_dt:g} Hz (or larger alpha)')
         self.names = list(self.controller.diagnostic_names)
 
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)

@@ -134,6 +134,10 @@ class ExperimentSpec:
         if self.out.exists() and not self.overwrite:
             raise ExperimentError(f'--out: {self.out} exists; choose a new directory or pass '
                                   '--overwrite', 2)
+        if self.out.exists() and not (self.out.is_dir() and (
+                (self.out / 'run_params.yaml').is_file() or not any(self.out.iterdir()))):
+            raise ExperimentError(f'--out: {self.out} is not a run directory of this tool '
+                                  '(no run_params.yaml); --overwrite only replaces those', 2)
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
 
