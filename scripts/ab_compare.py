@@ -26,6 +26,7 @@ from cndsc_graph.analysis import compute_metrics, write_figures
 from cndsc_graph.bag_reader import BagError, read_run
 from cndsc_graph.conversion import period_ns
 from cndsc_graph.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_graph.output_dir import OutputDirError, check_output_dir
 from cndsc_graph.presets import PresetError, check_params_file, example_presets
 from cndsc_graph.report import (
     AB_KINDS,
@@ -102,19 +103,10 @@ def check_arguments(args):
             example_presets(example, args.reference)
         except PresetError as error:
             raise UsageError(str(error)) from None
-    out = args.out
-    if out.exists() or out.is_symlink():
-        if not args.overwrite:
-            raise UsageError(f'--out: {out} exists; choose a new directory or pass --overwrite')
-        if not out.is_dir():
-            raise UsageError(f'--out: {out} exists and is not a directory')
-        if any(out.iterdir()) and not (out / MARKER).exists():
-            raise UsageError(f'--out: {out} is not empty and was not written by {PROG}; '
-                             'refusing to replace it')
-    else:
-        existing = next(p for p in out.absolute().parents if p.exists())
-        if not existing.is_dir():
-            raise UsageError(f'--out: {existing} is not a directory')
+    try:
+        check_output_dir(args.out, args.overwrite, MARKER)
+    except OutputDirError as error:
+        raise UsageError(str(error)) from None
 
 
 def spec_for(args, example, kind):

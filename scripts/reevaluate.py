@@ -31,8 +31,6 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
 from cndsc_graph import topics
 from cndsc_graph.analysis import load_summary
 from cndsc_graph.bag_reader import BagError, header_stamp_ns, open_bag_dir, read_raw, read_run
@@ -44,7 +42,8 @@ from cndsc_graph.orchestration import (
     ExperimentError,
     ros_environment,
 )
-from cndsc_graph.presets import PresetError, check_params_file, preset_path
+from cndsc_graph.output_dir import OutputDirError, check_output_dir
+from cndsc_graph.presets import PresetError, check_params_file, preset_path, write_params_file
 from cndsc_graph.report import (
     plot_reevaluation,
     reevaluation_comparison,
@@ -114,18 +113,10 @@ def parse_arguments(argv=None):
 
 def check_out(out, overwrite):
     """Refuse an existing output directory unless --overwrite (and it is ours or empty)."""
-    if out.exists() or out.is_symlink():
-        if not overwrite:
-            raise UsageError(f'--out: {out} exists; choose a new directory or pass --overwrite')
-        if not out.is_dir():
-            raise UsageError(f'--out: {out} exists and is not a directory')
-        if any(out.iterdir()) and not (out / MARKER).exists():
-            raise UsageError(f'--out: {out} is not empty and was not written by {PROG}; '
-                             'refusing to replace it')
-    else:
-        existing = next(p for p in out.absolute().parents if p.exists())
-        if not existing.is_dir():
-            raise UsageError(f'--out: {existing} is not a directory')
+    try:
+        check_output_dir(out, overwrite, MARKER)
+    except OutputDirError as error:
+        raise UsageError(str(error)) from None
 
 
 def load_source(args):
@@ -197,22 +188,13 @@ def load_source(args):
             'summary': summary}
 
 
-class _NoAliasDumper(yaml.SafeDumper):
-    """rcl's YAML parser does not support aliases."""
-
-    def ignore_aliases(self, data):
-        return True
-
-
 def write_run_params(path, kind, rate, step_timeout, bag):
     """The controller's and recorder's own parameters (the last params file)."""
-    data = {
-        kind: {'ros__parameters': {'rate': float(rate), 'graph_roles': GRAPH_ROLES,
-                                   'step_timeout': float(step_timeout)}},
-        'recorder': {'ros__parameters': {'output': str(bag), 'graph_roles': GRAPH_ROLES,
-                                         'topics': RECORDED}},
-    }
-    path.write_text(yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))
+    write_params_file(path, {
+        kind: {'rate': float(rate), 'graph_roles': GRAPH_ROLES, 'mode': 'lockstep',
+               'step_timeout': float(step_timeout)},
+        'recorder': {'output': str(bag), 'graph_roles': GRAPH_ROLES, 'topics': RECORDED},
+    })
 
 
 class Feeder:

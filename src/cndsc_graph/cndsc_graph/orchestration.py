@@ -28,14 +28,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from cndsc_core.dsc import CONTROLLER_KINDS
 from cndsc_graph import topics
 from cndsc_graph.analysis import compute_metrics
 from cndsc_graph.bag_reader import BagError, read_run
 from cndsc_graph.conversion import period_ns
-from cndsc_graph.presets import PresetError, check_params_file, example_presets
+from cndsc_graph.output_dir import OutputDirError, check_output_dir
+from cndsc_graph.presets import PresetError, check_params_file, example_presets, write_params_file
 
 __all__ = ['ExperimentSpec', 'ExperimentError', 'NODE_MODULES', 'DomainLease',
            'run_experiment', 'expected_counts']
@@ -53,6 +52,8 @@ ROLES = ['plant', 'reference', 'controller', 'recorder']
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 MODES = ('lockstep', 'realtime')
 STOP_GRACE_S = 5.0
+#: Written into every run directory; --overwrite replaces only directories that hold it.
+RUN_MARKER = 'run_params.yaml'
 
 
 class ExperimentError(RuntimeError):
@@ -131,13 +132,10 @@ class ExperimentSpec:
                 check_params_file(path)
             except PresetError as error:
                 raise ExperimentError(f'--params: {error}', 2) from None
-        if self.out.exists() and not self.overwrite:
-            raise ExperimentError(f'--out: {self.out} exists; choose a new directory or pass '
-                                  '--overwrite', 2)
-        if self.out.exists() and not (self.out.is_dir() and (
-                (self.out / 'run_params.yaml').is_file() or not any(self.out.iterdir()))):
-            raise ExperimentError(f'--out: {self.out} is not a run directory of this tool '
-                                  '(no run_params.yaml); --overwrite only replaces those', 2)
+        try:
+            check_output_dir(self.out, self.overwrite, RUN_MARKER)
+        except OutputDirError as error:
+            raise ExperimentError(str(error), 2) from None
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
 
@@ -263,21 +261,13 @@ class _Interrupted(Exception):
 def _write_run_params(spec, path, bag_dir):
     """The run's own parameters (last params file, so they win over the presets)."""
     run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
-    data = {
-        'plant': {'ros__parameters': {**run, 'duration': float(spec.duration),
-                                      'step_timeout': float(spec.step_timeout)}},
-        'reference': {'ros__parameters': {**run, 'duration': float(spec.duration)}},
-        spec.controller: {'ros__parameters': {**run, 'step_timeout': float(spec.step_timeout)}},
-        'recorder': {'ros__parameters': {'output': str(bag_dir), 'graph_roles': ROLES}},
-    }
-    path.write_text(yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))
-
-
-class _NoAliasDumper(yaml.SafeDumper):
-    """rcl's YAML parser does not support aliases: write every list out."""
-
-    def ignore_aliases(self, data):
-        return True
+    write_params_file(path, {
+        'plant': {**run, 'duration': float(spec.duration),
+                  'step_timeout': float(spec.step_timeout)},
+        'reference': {**run, 'duration': float(spec.duration)},
+        spec.controller: {**run, 'step_timeout': float(spec.step_timeout)},
+        'recorder': {'output': str(bag_dir), 'graph_roles': ROLES},
+    })
 
 
 def _commands(spec, run_params):
@@ -337,7 +327,7 @@ def run_experiment(spec, progress=sys.stderr):
     out.mkdir(parents=True)
     (out / 'logs').mkdir()
     bag_dir = out / 'bag'
-    run_params = out / 'run_params.yaml'
+    run_params = out / RUN_MARKER
     _write_run_params(spec, run_params, bag_dir)
     try:
         commands = _commands(spec, run_params)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['PresetError', 'preset_path', 'example_presets', 'check_params_file']
+__all__ = ['PresetError', 'preset_path', 'example_presets', 'check_params_file',
+           'write_params_file']
 
 
 class PresetError(ValueError):
@@ -55,3 +56,16 @@ def check_params_file(path):
             raise PresetError(f'{path}: section {node!r} must hold exactly one '
                               '"ros__parameters:" mapping')
     return data
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    """rcl's YAML parser does not support aliases: write every list out."""
+
+    def ignore_aliases(self, data):
+        return True
+
+
+def write_params_file(path, sections):
+    """Write ``{node: {parameter: value}}`` as ROS parameter YAML that rcl can parse."""
+    data = {node: {'ros__parameters': parameters} for node, parameters in sections.items()}
+    Path(path).write_text(yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))
