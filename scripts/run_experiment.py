@@ -51,10 +51,12 @@ def main(argv=None):
     except ExperimentError as error:
         print(f'run_experiment.py: {error}', file=sys.stderr)
         return error.exit_code
+    late = summary['max_abs_e1_after_1s']
+    late = 'n/a (run shorter than 1 s)' if late is None else f'{late:.3e}'
     print(f'{summary["controller"]} on example {summary["example"]}: {summary["steps"]} steps '
           f'in {summary["wall_time_s"]:.2f} s ({summary["steps_per_s"]:.0f} steps/s), '
-          f'RMS e1 = {summary["rms_e1"]:.3e}, max |e1| after 1 s = '
-          f'{summary["max_abs_e1_after_1s"]:.3e}; bag and summary in {args.out}')
+          f'RMS e1 = {summary["rms_e1"]:.3e}, max |e1| after 1 s = {late}; '
+          f'bag and summary in {args.out}')
     return 0
 
 

@@ -19,10 +19,10 @@ from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_graph import conversion, topics
 from cndsc_graph.node_support import (
     DATA_QOS,
-    DEFAULT_ROLES,
     GraphFault,
     ReadyAnnouncer,
     declare,
+    declare_roles,
     expected_subscribers,
     finish_parameters,
     status,
@@ -72,7 +72,7 @@ class ControllerNode(Node):
                                 choices=['lockstep', 'realtime']) == 'realtime'
         self.inject_delay = declare(self, 'inject_delay_s', 0.0, 'test knob: busy-wait this '
                                     'long [s] before publishing each /control', 0.0, 1.0)
-        roles = declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
+        roles = declare_roles(self)
         finish_parameters(self)
         if example == 0 and g == ['']:
             raise ParameterError('g: example 0 needs the known gains g of the plant')

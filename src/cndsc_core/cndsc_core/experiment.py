@@ -81,6 +81,10 @@ def build_controller(kind, plant, **parameters):
     for name in ('grid_lower', 'grid_upper'):
         if len(p[name]) != n:
             raise ParameterError(f'{name}: needs {n} values, one per state (got {p[name]})')
+    for i, (low, high) in enumerate(zip(p['grid_lower'], p['grid_upper'])):
+        if not high > low:
+            raise ParameterError(f'grid_upper[{i}]: must be > grid_lower[{i}] = {low} '
+                                 f'(got {high})')
     bank = grid_bank(np.asarray(p['grid_lower'], float), np.asarray(p['grid_upper'], float),
                      split_counts(p['grid_counts'], n), p['sigma_scale'])
     return CONTROLLER_KINDS[kind](plant.g_list, bank, gains)

@@ -10,6 +10,8 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from cndsc_core.checks import ParameterError
+
 __all__ = ['NS_PER_S', 'period_ns', 'stamp', 'stamp_ns', 'seconds', 'joint_state', 'clock',
            'state_names', 'truth_names', 'stamp_ns_from_cdr']
 
@@ -20,10 +22,10 @@ _STAMP = struct.Struct('<iI')
 def period_ns(rate_hz, parameter='rate'):
     """Sample period in integer ns; the rate must divide one second into whole ns."""
     if not rate_hz > 0:
-        raise ValueError(f'{parameter}: must be > 0 Hz (got {rate_hz})')
+        raise ParameterError(f'{parameter}: must be > 0 Hz (got {rate_hz})')
     period = NS_PER_S / rate_hz
     if abs(period - round(period)) > 1e-6:
-        raise ValueError(
+        raise ParameterError(
             f'{parameter}: 1 s / {rate_hz} Hz is not a whole number of nanoseconds; '
             'choose a rate that divides 1e9 (e.g. 250, 500, 1000, 2000)')
     return int(round(period))

@@ -4,6 +4,7 @@ the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown 
 
 import json
 import math
+import signal
 import sys
 import time
 
@@ -18,7 +19,8 @@ from std_msgs.msg import String
 from cndsc_core.checks import ParameterError
 from cndsc_graph import topics
 
-__all__ = ['DATA_QOS', 'RECORDER_QOS', 'READY_QOS', 'GraphFault', 'declare', 'finish_parameters',
+__all__ = ['DATA_QOS', 'RECORDER_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
+           'finish_parameters',
            'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
 
 #: Every data topic: reliable, volatile. Lockstep has at most a step or two in flight.
@@ -87,6 +89,13 @@ def declare(node, name, default, description, low=None, high=None, choices=None)
     return list(value) if isinstance(value, (list, tuple)) else value
 
 
+def declare_roles(node):
+    """The ``graph_roles`` parameter: which roles the run has (sets the matches to wait for)."""
+    return declare(node, 'graph_roles', list(DEFAULT_ROLES),
+                   'roles present in the graph (sets the subscriptions to wait for)',
+                   choices=DEFAULT_ROLES)
+
+
 def _short(error):
     text = str(error).strip().splitlines()
     return text[-1] if text else type(error).__name__
@@ -152,6 +161,10 @@ def run_node(node_class, args=None):
     Exit codes: 0 after a normal stop (SIGINT / SIGTERM from the orchestrator), 2 for a bad
     parameter (one line naming it), 1 for a fault during the run.
     """
+    # rclpy's SIGINT handler shuts the context down and then calls the Python handler it
+    # found; make that one a no-op so no KeyboardInterrupt lands between two publishes of a
+    # callback: the spin loop ends after the callback, like on SIGTERM.
+    signal.signal(signal.SIGINT, lambda *_: None)
     try:
         rclpy.init(args=args)
     except Exception as error:  # rcl's argument / params-file errors

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -32,6 +33,7 @@ from cndsc_core.dsc import CONTROLLER_KINDS
 from cndsc_graph import topics
 from cndsc_graph.analysis import compute_metrics
 from cndsc_graph.bag_reader import BagError, read_run
+from cndsc_graph.bag_recovery import RecoveryError, recover_bag
 from cndsc_graph.conversion import period_ns
 from cndsc_graph.output_dir import OutputDirError, check_output_dir
 from cndsc_graph.presets import PresetError, check_params_file, example_presets, write_params_file
@@ -52,6 +54,8 @@ ROLES = ['plant', 'reference', 'controller', 'recorder']
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 MODES = ('lockstep', 'realtime')
 STOP_GRACE_S = 5.0
+#: A node's own one-line errors (node_support.run_node).
+_OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
 
@@ -129,7 +133,7 @@ class ExperimentSpec:
                                   f'steps at {self.rate} Hz', 2)
         for path in self.params:
             try:
-                check_params_file(path)
+                check_params_file(path, list(NODE_MODULES))
             except PresetError as error:
                 raise ExperimentError(f'--params: {error}', 2) from None
         try:
@@ -210,7 +214,7 @@ class Child:
         self.log_path = log_dir / f'{name}.log'
         self.tail = collections.deque(maxlen=12)
         self.counts = None
-        self._log = open(self.log_path, 'w')
+        self._log = open(self.log_path, 'w', buffering=1)
         self.process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                         text=True, bufsize=1, preexec_fn=_die_with_parent)
@@ -232,8 +236,10 @@ class Child:
                 self.tail.append(line.rstrip())
 
     def last_words(self):
-        """What the child printed last (its error, usually)."""
-        return '\n'.join(self.tail) or '(nothing printed)'
+        """What the child printed last: its own error line(s) if it printed any (rclpy's
+        callback dump around them is left in the log), else the tail of its output."""
+        own = [line for line in self.tail if _OWN_ERROR.match(line)]
+        return '\n'.join(own or self.tail) or '(nothing printed)'
 
     def stop(self, grace=STOP_GRACE_S):
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
@@ -354,12 +360,15 @@ def run_experiment(spec, progress=sys.stderr):
         _stop_all(children)
         name = signal.Signals(interrupted.signum).name
         raise ExperimentError(f'interrupted by {name}: nodes stopped, bag closed in '
-                              f'{bag_dir}', 128 + interrupted.signum) from None
+                              f'{bag_dir}{_salvage(children, bag_dir)}',
+                              128 + interrupted.signum) from None
     except ExperimentError as error:
         _stop_all(children)
         if error.exit_code == 2 and created:
             shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
-        raise
+            raise
+        raise ExperimentError(str(error) + _salvage(children, bag_dir),
+                              error.exit_code) from None
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -377,6 +386,22 @@ def run_experiment(spec, progress=sys.stderr):
         raise ExperimentError(f'recorded counts differ from published counts on '
                               f'{", ".join(mismatched)} (see {out / "summary.json"})', 1)
     return summary
+
+
+def _salvage(children, bag_dir):
+    """If the recorder died, its bag has no metadata.yaml and no MCAP summary: recover the
+    complete messages (cndsc_graph.bag_recovery) and say how much was kept."""
+    recorder = next((c for c in children if c.role == 'recorder'), None)
+    if recorder is None or recorder.process.returncode in (0, 2) or not bag_dir.is_dir() \
+            or (bag_dir / 'metadata.yaml').exists() or not any(bag_dir.glob('*.mcap')):
+        return ''
+    try:
+        kept = recover_bag(bag_dir)
+    except (RecoveryError, OSError) as error:
+        return f'\nbag not recoverable: {error}'
+    return (f'\nbag recovered: {kept["messages"]} complete messages kept ('
+            + ', '.join(f'{t} {n}' for t, n in kept['topics'].items())
+            + f'); damaged original: {kept["damaged"]}')
 
 
 def _stop_all(children):

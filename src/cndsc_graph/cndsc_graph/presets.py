@@ -32,10 +32,12 @@ def example_presets(example, reference='sine'):
             preset_path('cndsc_reference', f'{reference}.yaml')]
 
 
-def check_params_file(path):
+def check_params_file(path, nodes=None):
     """Check that ``path`` is readable ROS parameter YAML (``node: ros__parameters: {...}``).
 
-    Returns the parsed mapping; raises PresetError naming the file and the problem.
+    With ``nodes`` (the node names of the run), a section for any other name is an error:
+    rcl would ignore it silently. Returns the parsed mapping; raises PresetError naming the
+    file and the problem.
     """
     path = Path(path)
     try:
@@ -51,6 +53,9 @@ def check_params_file(path):
     if not isinstance(data, dict) or not data:
         raise PresetError(f'{path}: expected "node_name: ros__parameters: {{...}}" mappings')
     for node, section in data.items():
+        if nodes is not None and node not in nodes:
+            raise PresetError(f'{path}: section {node!r} is not a node of this graph (nodes: '
+                              f'{", ".join(nodes)})')
         if not isinstance(section, dict) or set(section) != {'ros__parameters'} \
                 or not isinstance(section['ros__parameters'], dict):
             raise PresetError(f'{path}: section {node!r} must hold exactly one '

@@ -20,10 +20,10 @@ from sensor_msgs.msg import JointState
 from cndsc_core.checks import ParameterError
 from cndsc_graph import topics
 from cndsc_graph.node_support import (
-    DEFAULT_ROLES,
     RECORDER_QOS,
     ReadyAnnouncer,
     declare,
+    declare_roles,
     finish_parameters,
     run_node,
     status,
@@ -41,7 +41,7 @@ class RecorderNode(Node):
         output = declare(self, 'output', '', 'bag directory to create (must not exist)')
         names = declare(self, 'topics', [t.name for t in topics.RECORDED_TOPICS],
                         'topics to record (from the topic table)')
-        declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
+        declare_roles(self)
         finish_parameters(self)
         if not output:
             raise ParameterError('output: the bag directory to write is required')

@@ -30,10 +30,10 @@ from cndsc_core.simulate import rk4_step, sample_count
 from cndsc_graph import conversion, topics
 from cndsc_graph.node_support import (
     DATA_QOS,
-    DEFAULT_ROLES,
     READY_QOS,
     GraphFault,
     declare,
+    declare_roles,
     expected_subscribers,
     finish_parameters,
     run_node,
@@ -68,8 +68,7 @@ class PlantNode(Node):
                                    'publish /clock every this many steps', 1, 1000000)
         self.mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
                             'realtime (steps on the wall clock)', choices=['lockstep', 'realtime'])
-        roles = declare(self, 'graph_roles', list(DEFAULT_ROLES),
-                        'roles present in the graph (sets the subscriptions to wait for)')
+        roles = declare_roles(self)
         finish_parameters(self)
         if example == 0 and (f == [''] or g == ['']):
             raise ParameterError('f: example 0 needs the expressions f and g of the plant')

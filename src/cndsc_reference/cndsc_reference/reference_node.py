@@ -18,10 +18,10 @@ from cndsc_core.simulate import sample_count
 from cndsc_graph import conversion, topics
 from cndsc_graph.node_support import (
     DATA_QOS,
-    DEFAULT_ROLES,
     GraphFault,
     ReadyAnnouncer,
     declare,
+    declare_roles,
     expected_subscribers,
     finish_parameters,
     run_node,
@@ -64,7 +64,7 @@ class ReferenceNode(Node):
         self.realtime = declare(self, 'mode', 'lockstep', 'lockstep or realtime (the plant '
                                 'may skip steps: follow it)',
                                 choices=['lockstep', 'realtime']) == 'realtime'
-        roles = declare(self, 'graph_roles', list(DEFAULT_ROLES), 'roles present in the graph')
+        roles = declare_roles(self)
         finish_parameters(self)
         for name in values:
             if name in self._parameter_overrides and name not in KIND_PARAMETERS[kind]:

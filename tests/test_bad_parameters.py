@@ -1,0 +1,404 @@
+"""Bad input (issue 6, case 1): every parameter of every node and of run_experiment.py.
+
+Each bad value must end the process quickly (exit 2, within 10 s) with one clear line that
+names the parameter, the bad value and what is allowed, and leave no output behind. Nodes
+are started directly (``python -m <module> --ros-args -p name:=value``, fast), the script
+with its own arguments and with user parameter files (``--params FILE.yaml``). The cases
+of one table run in parallel threads; every failing case is listed in the assertion.
+"""
+
+import re
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
+LIMIT_S = 10.0
+MODULES = {
+    'plant': 'cndsc_plant.plant_node',
+    'reference': 'cndsc_reference.reference_node',
+    'dsc_pe': 'cndsc_controller.dsc_pe_node',
+    'dsc_classic': 'cndsc_controller.dsc_classic_node',
+    'recorder': 'cndsc_graph.recorder_node',
+}
+#: Words by which a message says what is allowed.
+ALLOWED = re.compile(r'must|Min|Max|one of|known|allowed|expect|needs|choose|invalid choice'
+                     r'|only|required|not a|exists|does not|is not|cannot|unknown')
+#: What must never reach the user for a bad parameter: a traceback, rclpy's callback dump.
+NOISE = re.compile(r'Traceback|\[FATAL\]|Error occurred at|^\s+File "')
+
+
+def case(node, params, names, value, allowed=None):
+    """A bad-parameter case: ``params`` (list of 'name:=value'), the line must contain one
+    of ``names`` and ``value`` (and ``allowed`` or a word of :data:`ALLOWED`)."""
+    names = (names,) if isinstance(names, str) else tuple(names)
+    return {'node': node, 'params': params, 'names': names, 'value': value,
+            'allowed': allowed}
+
+
+def p(*assignments):
+    return list(assignments)
+
+
+PLANT = [
+    case('plant', p('example:=4'), 'example', '4'),
+    case('plant', p('example:=-1'), 'example', '-1'),
+    case('plant', p('example:=one'), 'example', 'one'),
+    case('plant', p('example:=0'), ('f', 'g'), 'example 0', 'needs'),
+    case('plant', p("f:=['x1', 'x2', '0']"), 'f', 'example 1', 'example: 0'),
+    case('plant', p('example:=0', "f:=['x1**', 'x2', '0']", "g:=['1', '1', '1']"),
+         'f', 'x1**'),
+    case('plant', p('example:=0', "f:=['x1', 'x3', '0']", "g:=['1', '1', '1']"),
+         'f', 'x3'),
+    case('plant', p('example:=0', "f:=['x1', 'x2', '0']", "g:=['1', '0', '1']"),
+         'g', 'zero'),
+    case('plant', p('example:=0', "f:=['x1', 'x2']", "g:=['1', '1', '1']"), ('f', 'g'), '2'),
+    case('plant', p('x0:=[0.0, nan, 0.0]'), 'x0[1]', 'nan'),
+    case('plant', p('x0:=[0.0, 0.0]'), 'x0', '2', 'needs 3'),
+    case('plant', p('rate:=0.0'), 'rate', '0.0'),
+    case('plant', p('rate:=nan'), 'rate', 'nan'),
+    case('plant', p('rate:=inf'), 'rate', 'inf'),
+    case('plant', p('rate:=3.0'), 'rate', '3.0'),
+    case('plant', p('rate:=2000000.0'), 'rate', '2000000.0'),
+    case('plant', p('rate:=fast'), 'rate', 'fast'),
+    case('plant', p('duration:=0.0'), 'duration', '0.0'),
+    case('plant', p('duration:=-1.0'), 'duration', '-1.0'),
+    case('plant', p('duration:=nan'), 'duration', 'nan'),
+    case('plant', p('substeps:=0'), 'substeps', '0'),
+    case('plant', p('step_timeout:=0.0'), 'step_timeout', '0.0'),
+    case('plant', p('step_timeout:=inf'), 'step_timeout', 'inf'),
+    case('plant', p('start_timeout:=-1.0'), 'start_timeout', '-1.0'),
+    case('plant', p('clock_period_steps:=0'), 'clock_period_steps', '0'),
+    case('plant', p('graph_roles:=[plant, bogus]'), 'graph_roles', 'bogus'),
+    case('plant', p('mode:=fast'), 'mode', 'fast', 'one of'),
+    case('plant', p('executor:=threads'), 'executor', 'threads', 'one of'),
+    case('plant', p('gain:=1.0'), 'gain', 'gain', 'known'),
+]
+
+REFERENCE = [
+    case('reference', p('kind:=square'), 'kind', 'square', 'one of'),
+    case('reference', p('amplitude:=nan'), 'amplitude', 'nan'),
+    case('reference', p('amplitude:=inf'), 'amplitude', 'inf'),
+    case('reference', p('frequency:=0.0'), 'frequency', '0.0'),
+    case('reference', p('frequency:=-1.0'), 'frequency', '-1.0'),
+    case('reference', p('phase:=nan'), 'phase', 'nan'),
+    case('reference', p('offset:=-inf'), 'offset', 'inf'),
+    case('reference', p('kind:=sum_of_sines', 'amplitudes:=[1.0, nan]'), 'amplitudes[1]',
+         'nan'),
+    case('reference', p('kind:=sum_of_sines', 'frequencies:=[1.0, -2.0]'), 'frequencies[1]',
+         '-2.0'),
+    case('reference', p('kind:=sum_of_sines', 'phases:=[inf, 0.0]'), 'phases[0]', 'inf'),
+    case('reference', p('kind:=sum_of_sines', 'amplitudes:=[1.0]'),
+         ('amplitudes', 'frequencies'), '1', 'needs'),
+    case('reference', p('kind:=filtered_step', 'step_time:=-1.0'), 'step_time', '-1.0'),
+    case('reference', p('kind:=filtered_step', 'bandwidth:=0.0'), 'bandwidth', '0.0'),
+    case('reference', p('amplitudes:=[1.0, 2.0]'), 'amplitudes', 'sine', 'not a parameter'),
+    case('reference', p('rate:=0.0'), 'rate', '0.0'),
+    case('reference', p('rate:=3.0'), 'rate', '3.0'),
+    case('reference', p('duration:=0.0'), 'duration', '0.0'),
+    case('reference', p('lookahead_steps:=2'), 'lookahead_steps', '2'),
+    case('reference', p('graph_roles:=[reference, bogus]'), 'graph_roles', 'bogus'),
+    case('reference', p('mode:=fast'), 'mode', 'fast', 'one of'),
+    case('reference', p('executor:=threads'), 'executor', 'threads', 'one of'),
+    case('reference', p('gain:=1.0'), 'gain', 'gain', 'known'),
+]
+
+
+def controller_cases(node):
+    cases = [
+        case(node, p('k:=[20.0, -1.0, 20.0]'), 'k[1]', '-1.0'),
+        case(node, p('k:=[0.0, 20.0, 20.0]'), 'k[0]', '0.0'),
+        case(node, p('k:=[20.0, nan, 20.0]'), 'k[1]', 'nan'),
+        case(node, p('k:=[20.0, 20.0, inf]'), 'k[2]', 'inf'),
+        case(node, p('k:=[20.0, 20.0]'), 'k', '2', 'needs 3'),
+        case(node, p('gamma:=[10.0, 0.0, 10.0]'), 'gamma[1]', '0.0'),
+        case(node, p('delta:=[-0.001, 0.001, 0.001]'), 'delta[0]', '-0.001'),
+        case(node, p('alpha:=[0.0, 0.005]'), 'alpha[0]', '0.0'),
+        case(node, p('alpha:=[0.005, -0.005]'), 'alpha[1]', '-0.005'),
+        case(node, p('alpha:=[nan, 0.005]'), 'alpha[0]', 'nan'),
+        case(node, p('alpha:=[0.005]'), 'alpha', '1', 'needs 2'),
+        case(node, p('grid_counts:=[21, 7, 7]'), 'grid_counts', '3', 'needs 6'),
+        case(node, p('grid_counts:=[0, 7, 7, 7, 7, 3]'), 'grid_counts[0]', '0'),
+        case(node, p('grid_lower:=[-1.0, -3.0]'), 'grid_lower', '-3.0', 'needs 3'),
+        case(node, p('grid_upper:=[1.0, nan, 5.0]'), 'grid_upper[1]', 'nan'),
+        case(node, p('grid_lower:=[1.0, 3.0, 5.0]', 'grid_upper:=[-1.0, -3.0, -5.0]'),
+             ('grid_lower', 'grid_upper'), '1.0', 'must'),
+        case(node, p('sigma_scale:=0.0'), 'sigma_scale', '0.0'),
+        case(node, p('example:=4'), 'example', '4'),
+        case(node, p('example:=0'), 'g', 'example 0', 'needs'),
+        case(node, p("g:=['1', '1', '1']"), 'g', 'example 1', 'example: 0'),
+        case(node, p('example:=0', "g:=['1', '0', '1']"), 'g', 'zero'),
+        case(node, p('rate:=0.0'), 'rate', '0.0'),
+        case(node, p('rate:=3.0'), 'rate', '3.0'),
+        # dt too large for the command filters: dt must be <= 0.5 * min(alpha), checked
+        # when the node starts (not at its first step, after the whole graph came up).
+        case(node, p('rate:=100.0'), ('rate', 'alpha'), '100', 'alpha'),
+        case(node, p('alpha:=[0.001, 0.001]'), ('rate', 'alpha'), '0.001', 'alpha'),
+        case(node, p('step_timeout:=0.0'), 'step_timeout', '0.0'),
+        case(node, p('mode:=fast'), 'mode', 'fast', 'one of'),
+        case(node, p('inject_delay_s:=-0.1'), 'inject_delay_s', '-0.1'),
+        case(node, p('inject_delay_s:=nan'), 'inject_delay_s', 'nan'),
+        case(node, p('graph_roles:=[controller, bogus]'), 'graph_roles', 'bogus'),
+        case(node, p('executor:=threads'), 'executor', 'threads', 'one of'),
+        case(node, p('gain:=1.0'), 'gain', 'gain', 'known'),
+    ]
+    if node == 'dsc_classic':
+        # Same node shell as DSC-PE (controller_node.py): a sample of the table, plus the
+        # parameters DSC-CLASSIC does not have.
+        keep = ('k:=[20.0, -1.0, 20.0]', 'alpha:=[0.0, 0.005]', 'grid_counts:=[21, 7, 7]',
+                'rate:=100.0', 'rate:=3.0', 'example:=0', 'mode:=fast', 'gain:=1.0')
+        cases = [c for c in cases if c['params'][0] in keep]
+    if node == 'dsc_pe':
+        cases += [case(node, p('beta:=[5.0, 0.0, 5.0]'), 'beta[1]', '0.0'),
+                  case(node, p('gamma_z:=[1.0, 1.0, -1.0]'), 'gamma_z[2]', '-1.0')]
+    else:
+        cases += [case(node, p('beta:=[5.0, 5.0, 5.0]'), 'beta', 'beta', 'known'),
+                  case(node, p('gamma_z:=[1.0, 1.0, 1.0]'), 'gamma_z', 'gamma_z', 'known')]
+    return cases
+
+
+def recorder_cases(tmp):
+    bag = str(tmp / 'bag')
+    existing = tmp / 'existing'
+    existing.mkdir()
+    return [
+        case('recorder', p(), 'output', 'output', 'required'),
+        case('recorder', p(f'output:={tmp}/missing/bag'), 'output', 'missing', 'does not'),
+        case('recorder', p(f'output:={existing}'), 'output', str(existing), 'exists'),
+        case('recorder', p(f'output:={bag}', 'topics:=[/plant/state, /bogus]'), 'topics',
+             '/bogus', 'not in the topic table'),
+        case('recorder', p(f'output:={bag}', 'graph_roles:=[recorder, bogus]'), 'graph_roles',
+             'bogus'),
+        case('recorder', p(f'output:={bag}', 'executor:=threads'), 'executor', 'threads',
+             'one of'),
+        case('recorder', p(f'output:={bag}', 'gain:=1.0'), 'gain', 'gain', 'known'),
+    ]
+
+
+# --------------------------------------------------------------------------- checking
+
+
+def message_problems(stderr, names, value, allowed, max_lines):
+    """What is wrong with the error output of a bad-parameter exit (empty list: fine)."""
+    lines = [line for line in stderr.splitlines() if line.strip()
+             and not line.startswith('step ')]  # progress lines of the orchestrator
+    problems = []
+    noise = [line for line in lines if NOISE.search(line)]
+    if noise:
+        problems.append(f'traceback / callback dump on stderr: {noise[0]!r}')
+    if max_lines is not None and len(lines) > max_lines:
+        problems.append(f'{len(lines)} lines on stderr (at most {max_lines})')
+    clear = [line for line in lines if any(name in line for name in names)
+             and value in line and (allowed in line if allowed else ALLOWED.search(line))]
+    if not clear:
+        problems.append(f'no line names {"/".join(names)}, the value {value!r} and what is '
+                        f'allowed ({allowed or "must / Min / one of / ..."})')
+    return problems
+
+
+def run_node_case(item, env):
+    command = [sys.executable, '-m', MODULES[item['node']], '--ros-args']
+    for assignment in item['params']:
+        command += ['-p', assignment]
+    started = time.monotonic()
+    try:
+        result = subprocess.run(command, env=env, capture_output=True, text=True,
+                                timeout=LIMIT_S, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired as timeout:  # subprocess.run killed it (its own pid)
+        return [f'still running after {LIMIT_S} s; stderr: '
+                f'{(timeout.stderr or b"")[-300:]!r}'], LIMIT_S
+    elapsed = time.monotonic() - started
+    problems = []
+    if result.returncode != 2:
+        problems.append(f'exit code {result.returncode}, expected 2')
+    problems += message_problems(result.stderr, item['names'], item['value'],
+                                 item['allowed'], max_lines=1)
+    if problems:
+        problems.append(f'stderr tail: {result.stderr.strip()[-400:]!r}')
+    return problems, elapsed
+
+
+def run_table(cases, env, workers=6):
+    with ThreadPoolExecutor(workers) as pool:
+        results = list(pool.map(lambda item: run_node_case(item, env), cases))
+    failures = [f'{item["node"]} {" ".join(item["params"])}: {"; ".join(problems)}'
+                for item, (problems, _) in zip(cases, results) if problems]
+    return failures, max(elapsed for _, elapsed in results)
+
+
+@pytest.mark.parametrize('node', ['plant', 'reference', 'dsc_pe', 'dsc_classic'])
+def test_node_rejects_bad_parameters(node, ros_env):
+    cases = {'plant': PLANT, 'reference': REFERENCE}.get(node) or controller_cases(node)
+    failures, slowest = run_table(cases, ros_env)
+    assert not failures, f'{len(failures)} of {len(cases)} cases:\n' + '\n'.join(failures)
+    assert slowest < LIMIT_S
+
+
+def test_recorder_rejects_bad_parameters(ros_env, tmp_path):
+    cases = recorder_cases(tmp_path)
+    failures, _ = run_table(cases, ros_env)
+    assert not failures, f'{len(failures)} of {len(cases)} cases:\n' + '\n'.join(failures)
+    assert not (tmp_path / 'bag').exists(), 'a recorder with a bad parameter created its bag'
+    assert not (tmp_path / 'missing').exists()
+
+
+def test_every_declared_parameter_has_a_bad_case():
+    """The tables above cover every parameter the nodes declare (read from the sources)."""
+    declared = {}
+    sources = {'plant': 'cndsc_plant/cndsc_plant/plant_node.py',
+               'reference': 'cndsc_reference/cndsc_reference/reference_node.py',
+               'dsc_pe': 'cndsc_controller/cndsc_controller/controller_node.py',
+               'recorder': 'cndsc_graph/cndsc_graph/recorder_node.py'}
+    for node, relative in sources.items():
+        text = (ROOT / 'src' / relative).read_text()
+        names = set(re.findall(r"declare\(self, '(\w+)'", text))
+        names |= set(re.findall(r"'(\w+)': \('", text)) if node == 'dsc_pe' else set()
+        declared[node] = names | {'executor'}
+    covered = {'plant': PLANT, 'reference': REFERENCE, 'dsc_pe': controller_cases('dsc_pe')}
+    uncovered = []
+    for node, cases in covered.items():
+        touched = {a.split(':=')[0] for c in cases for a in c['params']}
+        uncovered += [f'{node}.{name}' for name in sorted(declared[node] - touched)]
+    recorder_touched = {'output', 'topics', 'graph_roles', 'executor'}
+    uncovered += [f'recorder.{n}' for n in sorted(declared['recorder'] - recorder_touched)]
+    assert not uncovered, f'parameters without a bad-value case: {", ".join(uncovered)}'
+
+
+# --------------------------------------------------------------------------- the script
+
+
+def params_file(tmp, name, content):
+    path = tmp / f'{name}.yaml'
+    path.write_text(content if isinstance(content, str) else yaml.safe_dump(content))
+    return path
+
+
+def section(node, **values):
+    return {node: {'ros__parameters': values}}
+
+
+def script_cases(tmp):
+    """(label, extra arguments, names, value, allowed, controller)."""
+    files = {
+        'missing': tmp / 'no_such_file.yaml',
+        'directory': tmp,                         # unreadable as a file (root reads 000 files)
+        'malformed': params_file(tmp, 'malformed', 'plant:\n  ros__parameters: [x0: 1\n'),
+        'flat': params_file(tmp, 'flat', {'plant': {'x0': [0.0, 0.0, 0.0]}}),
+        'not_mapping': params_file(tmp, 'not_mapping', '- 1\n- 2\n'),
+        'unknown_node': params_file(tmp, 'unknown_node', section('plantt', x0=[0.1, 0.0, 0.0])),
+        'plant_x0': params_file(tmp, 'plant_x0', section('plant', x0=[0.0, float('nan'), 0.0])),
+        'plant_substeps': params_file(tmp, 'plant_substeps', section('plant', substeps=0)),
+        'plant_unknown': params_file(tmp, 'plant_unknown', section('plant', gain=2.0)),
+        'plant_f': params_file(tmp, 'plant_f', section('plant', example=0,
+                                                       f=['x1**', 'x2', '0'],
+                                                       g=['1', '1', '1'])),
+        'reference_kind': params_file(tmp, 'reference_kind', section('reference',
+                                                                     kind='square')),
+        'reference_freq': params_file(tmp, 'reference_freq', section('reference',
+                                                                     frequency=-1.0)),
+        'pe_k': params_file(tmp, 'pe_k', section('dsc_pe', k=[20.0, -1.0, 20.0])),
+        'pe_alpha_dt': params_file(tmp, 'pe_alpha_dt', section('dsc_pe', alpha=[0.001, 0.001])),
+        'pe_grid': params_file(tmp, 'pe_grid', section('dsc_pe', grid_counts=[21, 7, 7])),
+        'classic_beta': params_file(tmp, 'classic_beta', section('dsc_classic',
+                                                                 beta=[5.0, 5.0, 5.0])),
+        'classic_alpha': params_file(tmp, 'classic_alpha', section('dsc_classic',
+                                                                   alpha=[0.0, 0.005])),
+        'recorder_topics': params_file(tmp, 'recorder_topics', section('recorder',
+                                                                       topics=['/bogus'])),
+        'recorder_unknown': params_file(tmp, 'recorder_unknown', section('recorder',
+                                                                         compression='zstd')),
+    }
+    pe, classic = 'dsc_pe', 'dsc_classic'
+    cases = [
+        ('example', ['--example', '4'], '--example', '4', None, pe),
+        ('controller', ['--controller', 'pid'], '--controller', 'pid', None, None),
+        ('duration 0', ['--duration', '0'], '--duration', '0', None, pe),
+        ('duration -1', ['--duration', '-1'], '--duration', '-1', None, pe),
+        ('duration nan', ['--duration', 'nan'], '--duration', 'nan', None, pe),
+        ('duration steps', ['--duration', '0.0005'], '--duration', '0.0005', 'whole', pe),
+        ('rate 0', ['--rate', '0'], '--rate', '0', None, pe),
+        ('rate nan', ['--rate', 'nan'], '--rate', 'nan', None, pe),
+        ('rate 3', ['--rate', '3'], '--rate', '3', None, pe),
+        ('rate 100 vs alpha', ['--rate', '100'], ('rate', 'alpha'), '100', 'alpha', pe),
+        ('mode', ['--mode', 'fast'], '--mode', 'fast', None, pe),
+        ('reference', ['--reference', 'square'], '--reference', 'square', None, pe),
+        ('domain id', ['--domain-id', '999'], '--domain-id', '999', None, pe),
+        ('step timeout', ['--step-timeout', '0'], 'step_timeout', '0', None, pe),
+        ('step timeout nan', ['--step-timeout', 'nan'], 'step', 'nan', None, pe),
+    ]
+    yaml_cases = [
+        ('missing', '--params', str(files['missing']), 'cannot read', pe),
+        ('directory', '--params', str(files['directory']), 'cannot read', pe),
+        ('malformed', '--params', 'line', 'not valid YAML', pe),
+        ('flat', '--params', 'plant', 'ros__parameters', pe),
+        ('not_mapping', '--params', str(files['not_mapping']), 'expected', pe),
+        ('unknown_node', 'plantt', 'plantt', None, pe),
+        ('plant_x0', 'x0[1]', 'nan', None, pe),
+        ('plant_substeps', 'substeps', '0', None, pe),
+        ('plant_unknown', 'gain', 'gain', 'known', pe),
+        ('plant_f', 'f', 'x1**', None, pe),
+        ('reference_kind', 'kind', 'square', 'one of', pe),
+        ('reference_freq', 'frequency', '-1.0', None, pe),
+        ('pe_k', 'k[1]', '-1.0', None, pe),
+        ('pe_alpha_dt', ('rate', 'alpha'), '0.001', 'alpha', pe),
+        ('pe_grid', 'grid_counts', '3', 'needs 6', pe),
+        ('classic_beta', 'beta', 'beta', 'known', classic),
+        ('classic_alpha', 'alpha[0]', '0.0', None, classic),
+        ('recorder_topics', 'topics', '/bogus', None, pe),
+        ('recorder_unknown', 'compression', 'compression', 'known', pe),
+    ]
+    for label, names, value, allowed, controller in yaml_cases:
+        cases.append((f'--params {label}', ['--params', str(files[label])], names, value,
+                      allowed, controller))
+    return cases
+
+
+def run_script_case(tmp, index, label, extra, names, value, allowed, controller, env):
+    out = tmp / f'out{index}'
+    arguments = {'--example': '1', '--controller': controller or 'dsc_pe',
+                 '--duration': '0.5', '--out': str(out)}
+    for flag in list(arguments):
+        if flag in extra:
+            del arguments[flag]
+    command = [sys.executable, str(SCRIPT)] + [a for kv in arguments.items() for a in kv]
+    command += extra
+    started = time.monotonic()
+    try:
+        result = subprocess.run(command, env=env, capture_output=True, text=True,
+                                timeout=LIMIT_S + 5, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        return [f'{label}: still running after {LIMIT_S + 5} s']
+    elapsed = time.monotonic() - started
+    problems = []
+    if result.returncode != 2:
+        problems.append(f'exit code {result.returncode}, expected 2')
+    if elapsed > LIMIT_S:
+        problems.append(f'took {elapsed:.1f} s (limit {LIMIT_S} s)')
+    names = (names,) if isinstance(names, str) else names
+    problems += message_problems(result.stderr, names, value, allowed,
+                                 max_lines=None if result.stderr.startswith('usage:') else 2)
+    if out.exists():
+        problems.append(f'output directory {out.name} left behind: '
+                        f'{sorted(p.name for p in out.iterdir())}')
+    if problems:
+        problems.append(f'stderr tail: {result.stderr.strip()[-500:]!r}')
+    return [f'{label}: {"; ".join(problems)}'] if problems else []
+
+
+def test_run_experiment_rejects_bad_arguments_and_parameter_files(ros_env, tmp_path):
+    """run_experiment.py: every argument and a bad value in each node section of a user
+    parameter file; also malformed, unreadable and misstructured files and unknown node
+    sections. Each runs its own orchestrator (which leases its own ROS domain)."""
+    cases = script_cases(tmp_path)
+    with ThreadPoolExecutor(3) as pool:
+        results = list(pool.map(lambda item: run_script_case(tmp_path, item[0], *item[1],
+                                                             env=ros_env),
+                                enumerate(cases)))
+    failures = [line for lines in results for line in lines]
+    assert not failures, f'{len(failures)} of {len(cases)} cases:\n' + '\n'.join(failures)
