@@ -22,7 +22,7 @@ import numpy as np
 from cndsc_core.experiment import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
-from cndsc_graph.analysis import analyze_run_dir
+from cndsc_graph.analysis import analyze_run_dir, compute_metrics, write_figures
 from cndsc_graph.bag_reader import read_run
 from cndsc_graph.orchestration import DomainLease, ExperimentError, ExperimentSpec, run_experiment
 
@@ -74,6 +74,23 @@ def bag_steps_per_s(bag_dir):
     run = read_run(bag_dir)
     span_ns = run.control.recv_ns[-1] - run.state.recv_ns[0]
     return (len(run.control) - 1) / (span_ns * 1e-9)
+
+
+def bench_analysis(run_dir, scratch):
+    """Seconds to read a bag, compute the metrics, draw the figures, and all of analyze."""
+    start = time.perf_counter()
+    run = read_run(run_dir)
+    read = time.perf_counter()
+    compute_metrics(run)
+    metrics = time.perf_counter()
+    (scratch / 'figures').mkdir()
+    write_figures(run, scratch / 'figures')
+    figures = time.perf_counter()
+    analyze_run_dir(run_dir, scratch / 'analysis')
+    total = time.perf_counter() - figures
+    return (f'read {read - start:.2f} s, metrics {metrics - read:.3f} s, figures '
+            f'{figures - metrics:.2f} s; analyze_run_dir (all of it) {total:.2f} s '
+            f'(target < 5 s)')
 
 
 def realtime_table(scratch, duration):
@@ -163,10 +180,7 @@ def main(argv=None):
         out = Path(scratch) / 'analysis_run'
         run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=20.0, out=out),
                        progress=open('/dev/null', 'w'))
-        start = time.perf_counter()
-        analyze_run_dir(out, Path(scratch) / 'analysis')
-        print(f'analyze (read bag, metrics, 3 figures): {time.perf_counter() - start:.2f} s '
-              '(target < 5 s)')
+        print(bench_analysis(out, Path(scratch)))
     return 0
 
 

@@ -15,7 +15,6 @@ import math
 import os
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ from cndsc_graph.bag_reader import BagError, Run, read_run
 __all__ = ['KIND_LABELS', 'FIGURES', 'run_label', 'match_stamps', 'tracking_error',
            'estimate_errors', 'compute_metrics', 'metrics_markdown', 'plot_tracking',
            'plot_weight_norms', 'plot_function_estimates', 'write_figures', 'analyze_run_dir',
-           'load_summary', 'bench_analysis']
+           'load_summary']
 
 #: Display names of the controller kinds (diagnostics frame_id).
 KIND_LABELS = {'dsc_pe': 'DSC-PE', 'dsc_classic': 'DSC-CLASSIC'}
@@ -413,94 +412,3 @@ def analyze_run_dir(run_dir, out_dir):
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return metrics
-
-
-# --------------------------------------------------------------------------- bench
-
-
-def _write_synthetic_run(run_dir, duration, rate, order=3, kind='dsc_pe'):
-    """A synthetic run bag in the recorder's layout, serialized with rosbags (no rclpy)."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    from cndsc_graph import topics
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    JointState = store.types['sensor_msgs/msg/JointState']
-    Header = store.types['std_msgs/msg/Header']
-    Time = store.types['builtin_interfaces/msg/Time']
-    Clock = store.types['rosgraph_msgs/msg/Clock']
-    dt = round(1e9 / rate)
-    steps = int(round(duration * rate))
-    xs = [f'x{i}' for i in range(1, order + 1)]
-    fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
-    diag = [f'{g}{i}' for g in ('e', 'f_hat', 'w_norm', 'nu', 'z', 'z_nn', 'x_hat')
-            for i in range(1, order + 1)]
-    empty = np.zeros(0)
-
-    def js(ns, names, pos=empty, vel=empty, eff=empty, frame=''):
-        header = Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
-                        frame_id=frame)
-        return store.serialize_cdr(JointState(header=header, name=names, position=pos,
-                                              velocity=vel, effort=eff), topics.JOINT_STATE)
-
-    Path(run_dir).mkdir(parents=True, exist_ok=True)
-    with Writer(Path(run_dir) / 'bag', version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = [writer.add_connection(tp.name, tp.type, typestore=store)
-                 for tp in topics.RECORDED_TOPICS]
-        for k in range(steps + 1):
-            ns, t = k * dt, k * dt * 1e-9
-            x = np.array([math.sin(t) + 0.01 * math.sin(t)] + [math.cos(t)] * (order - 1))
-            payloads = [
-                store.serialize_cdr(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)),
-                                    topics.CLOCK.type),
-                js(ns, xs, x), js(ns, fg, np.concatenate([x ** 2, np.ones(order)])),
-                js(ns, ['yr'], np.array([math.sin(t)]), np.array([math.cos(t)])),
-                js(ns, ['u'], eff=np.array([math.cos(2 * t)])),
-                js(ns, diag, np.concatenate([[0.01 * math.sin(t)], np.zeros(order - 1),
-                                             x ** 2 + 0.1, np.full(order, 1 - math.exp(-t)),
-                                             np.zeros(4 * order)]), frame=kind),
-            ]
-            for j, (conn, data) in enumerate(zip(conns, payloads, strict=True)):
-                writer.write(conn, 1_765_000_000_000_000_000 + ns + 10_000 * j, data)
-    return Path(run_dir)
-
-
-def bench_analysis(run_dir=None, duration=20.0, rate=1000, out_dir=None):
-    """Time :func:`analyze_run_dir` (read + metrics + figures) and print the timings.
-
-    Parameters
-    ----------
-    run_dir : path-like, optional
-        A run directory to analyse; default: a synthetic ``duration`` s / ``rate`` Hz run
-        written to a temporary directory (its writing is not timed).
-    duration, rate : float
-        Size of the synthetic run.
-    out_dir : path-like, optional
-        Where to write the outputs (default: a temporary directory).
-
-    Returns
-    -------
-    dict
-        Seconds spent: ``read``, ``metrics``, ``figures``, ``total`` (``analyze_run_dir``).
-    """
-    with tempfile.TemporaryDirectory(prefix='cndsc-bench-') as scratch:
-        scratch = Path(scratch)
-        if run_dir is None:
-            run_dir = _write_synthetic_run(scratch / 'run', duration, rate)
-        out = Path(out_dir) if out_dir is not None else scratch / 'out'
-        t0 = time.perf_counter()
-        run = read_run(run_dir)
-        t1 = time.perf_counter()
-        compute_metrics(run)
-        t2 = time.perf_counter()
-        write_figures(run, scratch)
-        t3 = time.perf_counter()
-        analyze_run_dir(run_dir, out)
-        t4 = time.perf_counter()
-    timing = {'read': t1 - t0, 'metrics': t2 - t1, 'figures': t3 - t2, 'total': t4 - t3}
-    steps = sum(run.counts.values())
-    print(f'bench_analysis: {steps} messages ({len(run.state)} steps): read {timing["read"]:.2f} s'
-          f', metrics {timing["metrics"]:.2f} s, figures {timing["figures"]:.2f} s; '
-          f'analyze_run_dir total {timing["total"]:.2f} s')
-    return timing

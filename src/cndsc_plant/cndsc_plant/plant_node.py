@@ -151,12 +151,13 @@ class PlantNode(Node):
                    wall_time=t - self.started_at)
 
     def publish_step(self):
-        """Publish /clock (every clock_period_steps), /plant/state and /plant/truth of t_k."""
+        """Publish /plant/state, /clock (every clock_period_steps) and /plant/truth of t_k."""
         ns = self.k * self.period_ns
+        self.state_pub.publish(conversion.joint_state(ns, self.state_names, self.x))
+        self.sent_at = now()  # the state first: it is the critical path of the step
         if self.k % self.clock_every == 0:
             self.clock_pub.publish(conversion.clock(ns))
             self.published[topics.CLOCK.name] += 1
-        self.state_pub.publish(conversion.joint_state(ns, self.state_names, self.x))
         try:
             values = np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
         except (OverflowError, ValueError, ZeroDivisionError) as error:
@@ -165,7 +166,6 @@ class PlantNode(Node):
         self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
         self.published[topics.STATE.name] += 1
         self.published[topics.TRUTH.name] += 1
-        self.sent_at = now()
         if self.mode == 'realtime':
             self.stats.state_published(self.k, self.sent_at)
 
