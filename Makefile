@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 PACKAGES := cndsc_core cndsc_graph cndsc_plant cndsc_reference cndsc_controller
-PACKAGE_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) 2>/dev/null)
+PACKAGE_SOURCES := $(shell find src -name build -prune -o -name '*.egg-info' -prune -o -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) -print 2>/dev/null)
 STAMP := $(VENV)/.installed
 
 .PHONY: setup test demo bench lint colcon clean
@@ -14,6 +14,7 @@ $(VENV)/.requirements: requirements.txt
 	touch $@
 
 $(STAMP): $(VENV)/.requirements $(PACKAGE_SOURCES)
+	rm -rf $(addsuffix /build,$(addprefix src/,$(PACKAGES))) src/*/*.egg-info
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
 		--force-reinstall $(addprefix ./src/,$(PACKAGES))
 	touch $@

@@ -184,3 +184,47 @@ def expected_metrics(duration=2.0, rate=1000, order=3):
         out[f'rms_f_err{i}'] = abs(FHAT_OFFSET.get(i, 0.0))
         out[f'final_w_norm{i}'] = float(sig[f'w_norm{i}'][-1])
     return out
+
+
+def write_rosbags_run(run_dir, duration, rate, order=3, kind='dsc_pe'):
+    """A synthetic run bag in the recorder's layout, serialized with rosbags (no rclpy):
+    payloads without the trailing bytes of rclpy's serializer."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    JointState = store.types['sensor_msgs/msg/JointState']
+    Header = store.types['std_msgs/msg/Header']
+    Time = store.types['builtin_interfaces/msg/Time']
+    Clock = store.types['rosgraph_msgs/msg/Clock']
+    dt = round(1e9 / rate)
+    steps = int(round(duration * rate))
+    xs = [f'x{i}' for i in range(1, order + 1)]
+    fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
+    diag = [f'{g}{i}' for g in ('e', 'f_hat', 'w_norm', 'nu', 'z', 'z_nn', 'x_hat')
+            for i in range(1, order + 1)]
+    empty = np.zeros(0)
+
+    def js(ns, names, pos=empty, vel=empty, eff=empty, frame=''):
+        header = Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                        frame_id=frame)
+        return store.serialize_cdr(JointState(header=header, name=names, position=pos,
+                                              velocity=vel, effort=eff), topics.JOINT_STATE)
+
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    with Writer(Path(run_dir) / 'bag', version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = [writer.add_connection(tp.name, tp.type, typestore=store)
+                 for tp in topics.RECORDED_TOPICS]
+        for k in range(steps + 1):
+            ns, t = k * dt, k * dt * 1e-9
+            x = np.array([math.sin(t) + 0.01 * math.sin(t)] + [math.cos(t)] * (order - 1))
+            payloads = [
+                store.serialize_cdr(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)),
+                                    topics.CLOCK.type),
+                js(ns, xs, x), js(ns, fg, np.concatenate([x ** 2, np.ones(order)])),
+                js(ns, ['yr'], np.array([math.sin(t)]), np.array([math.cos(t)])),
+                js(ns, ['u'], eff=np.array([math.cos(2 * t)])),
+                js(ns, diag, np.concatenate([[0.01 * math.sin(t)], np.zeros(order - 1),
+                                             x ** 2 + 0.1, np.full(order, 1 - math.exp(-t)),
+                                             np.zeros(4 * order)]), frame=kind),
+            ]
+            for j, (conn, data) in enumerate(zip(conns, payloads, strict=True)):
+                writer.write(conn, 1_765_000_000_000_000_000 + ns + 10_000 * j, data)
+    return Path(run_dir)

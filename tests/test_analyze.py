@@ -218,9 +218,3 @@ def test_missing_topic(tmp_path):
     assert result.returncode == 2
     assert '/controller/diagnostics' in result.stderr and 'bag.mcap' in result.stderr
     assert not (tmp_path / 'out').exists()
-
-
-def test_bench_analysis_prints_a_timing(capsys):
-    timing = analysis.bench_analysis(duration=0.2, rate=1000)
-    assert set(timing) == {'read', 'metrics', 'figures', 'total'}
-    assert 'bench_analysis:' in capsys.readouterr().out

@@ -121,9 +121,7 @@ def test_names_that_change_are_an_error(tmp_path):
 
 def test_rosbags_serialized_messages_decode_too(tmp_path):
     """Payloads without rclpy's trailing bytes (rosbags' serializer) read the same way."""
-    from cndsc_graph.analysis import _write_synthetic_run
-
-    run = read_run(_write_synthetic_run(tmp_path / 'run', duration=0.05, rate=1000))
+    run = read_run(bagfactory.write_rosbags_run(tmp_path / 'run', duration=0.05, rate=1000))
     t = np.arange(51) / 1000
     np.testing.assert_allclose(run.reference['yr'], np.sin(t), atol=1e-15)
     np.testing.assert_allclose(run.diagnostics['e1'], 0.01 * np.sin(t), atol=1e-15)

@@ -173,7 +173,7 @@ BAD_PARAMETERS = [
     ({'grid_counts': [21, 7, 7]}, 'grid_counts: needs 6 integers for n = 3'),
     ({'grid_counts': [21, 7, 0, 7, 7, 3]}, 'network2.counts[1]: must be an integer >= 1 (got 0)'),
     ({'grid_lower': [-1.0, -3.0]}, 'grid_lower: needs 3 values'),
-    ({'grid_upper': [1.0, -5.0, 5.0]}, 'network2.upper[1]: must be > lower[1] = -3.0'),
+    ({'grid_upper': [1.0, -5.0, 5.0]}, 'grid_upper[1]: must be > grid_lower[1] = -3.0 (got -5.0)'),
     ({'kappa': 1.0}, 'kappa: unknown controller parameter'),
 ]
 

@@ -14,6 +14,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from cndsc_core.checks import ParameterError
@@ -41,7 +42,7 @@ READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 #: SingleThreadedExecutor at a third of the CPU; MultiThreadedExecutor is far slower here.
 EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 #: EventsExecutor runs no callback in a wait without timeout (rclpy 7.1): spin in slices.
-SPIN_SLICE_S = 0.5
+SPIN_SLICE_S = 0.1
 
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
@@ -161,12 +162,13 @@ def run_node(node_class, args=None):
     Exit codes: 0 after a normal stop (SIGINT / SIGTERM from the orchestrator), 2 for a bad
     parameter (one line naming it), 1 for a fault during the run.
     """
-    # rclpy's SIGINT handler shuts the context down and then calls the Python handler it
-    # found; make that one a no-op so no KeyboardInterrupt lands between two publishes of a
-    # callback: the spin loop ends after the callback, like on SIGTERM.
-    signal.signal(signal.SIGINT, lambda *_: None)
+    # Our own SIGINT / SIGTERM handlers only ask the spin loop to end: rclpy's would shut the
+    # context down at once, and a callback between two publishes would lose the second one.
+    stop = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda number, _frame: stop.append(number))
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rcl's argument / params-file errors
         print(f'{node_class.__name__}: bad arguments: {_short(error)}', file=sys.stderr,
               flush=True)
@@ -177,7 +179,7 @@ def run_node(node_class, args=None):
         node = node_class()
         executor = EXECUTORS[node.get_parameter('executor').value]()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and not stop:
             executor.spin_once(timeout_sec=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -54,10 +54,6 @@ ROLES = ['plant', 'reference', 'controller', 'recorder']
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 MODES = ('lockstep', 'realtime')
 STOP_GRACE_S = 5.0
-#: The recorder yields the CPU to the control loop (its deep queues absorb the lag). On 2
-#: cores, real time at 1 kHz, 10 s runs: fresh steps 11 % and 18 % at niceness 0, 26 % and
-#: 45 % at 10 (the loop is CPU-bound there; see README "Performance").
-RECORDER_NICENESS = 10
 #: A node's own one-line errors (node_support.run_node).
 _OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
 #: Written into every run directory; --overwrite replaces only directories that hold it.
@@ -202,22 +198,18 @@ def ros_environment(domain_id):
     return env
 
 
-def _child_setup(niceness):
-    """In the child: own session (Ctrl-C reaches only the orchestrator), SIGTERM if the
-    orchestrator itself dies (so no node outlives it), and its scheduling niceness."""
-    def setup():
-        os.setsid()
-        libc = ctypes.CDLL('libc.so.6', use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        if niceness:
-            os.nice(niceness)
-    return setup
+def _child_setup():
+    """In the child: own session (Ctrl-C reaches only the orchestrator), and SIGTERM if the
+    orchestrator itself dies, so no node outlives it."""
+    os.setsid()
+    libc = ctypes.CDLL('libc.so.6', use_errno=True)
+    libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 class Child:
     """One node process, its status events and the tail of what it printed."""
 
-    def __init__(self, name, role, command, env, events, log_dir, niceness=0):
+    def __init__(self, name, role, command, env, events, log_dir):
         self.name, self.role = name, role
         self.log_path = log_dir / f'{name}.log'
         self.tail = collections.deque(maxlen=12)
@@ -225,7 +217,7 @@ class Child:
         self._log = open(self.log_path, 'w', buffering=1)
         self.process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                        text=True, bufsize=1, preexec_fn=_child_setup(niceness))
+                                        text=True, bufsize=1, preexec_fn=_child_setup)
         self._threads = [threading.Thread(target=self._read, args=(stream, events), daemon=True)
                          for stream in (self.process.stdout, self.process.stderr)]
         for thread in self._threads:
@@ -362,8 +354,7 @@ def run_experiment(spec, progress=sys.stderr):
             signal.signal(s, on_signal)
         env = ros_environment(lease.domain_id)
         for name, role, command in commands:
-            niceness = RECORDER_NICENESS if role == 'recorder' else 0
-            children.append(Child(name, role, command, env, events, out / 'logs', niceness))
+            children.append(Child(name, role, command, env, events, out / 'logs'))
         summary = _supervise(spec, children, events, progress)
     except _Interrupted as interrupted:
         _stop_all(children)
