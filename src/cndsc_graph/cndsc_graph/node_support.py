@@ -24,12 +24,15 @@ __all__ = ['DATA_QOS', 'RECORDER_QOS', 'READY_QOS', 'GraphFault', 'declare', 'de
            'finish_parameters',
            'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
 
-#: Every data topic: reliable, volatile. Lockstep has at most a step or two in flight.
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+#: Every data topic: reliable, volatile. The depth is the writer's history, i.e. how far a
+#: slow reader (the recorder, under load) may fall behind before RELIABLE + KEEP_LAST drops
+#: samples it has not acknowledged: at depth 100 two runs at once lost 10-150 messages per
+#: topic in the bag; 20000 is 20 s of lag at 1 kHz.
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 #: The recorder's subscriptions: deep queue so a slow write never drops a message.
-RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 #: The ready handshake: latched, so a late subscriber still hears it.
