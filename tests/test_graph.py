@@ -49,10 +49,13 @@ def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
                             1e-9 * round(1e9 / RATE))
     assert_array_equal(run.state.stamp_ns, np.arange(summary['steps'] + 1) * 1_000_000)
     x = np.column_stack([run.state[f'x{i}'] for i in (1, 2, 3)])
-    assert np.max(np.abs(x - loop.x)) <= 1e-9
-    assert np.max(np.abs(run.control['u'] - loop.u)) <= 1e-9
-    for name in ('e1', 'f_hat3', 'w_norm2'):
-        assert np.max(np.abs(run.diagnostics[name] - loop.diagnostics[name])) <= 1e-9
+    # Same core, same arithmetic, same t_k = k·dt: equal to the last bit (the issue asks
+    # for <= 1e-9).
+    assert_array_equal(x, loop.x)
+    assert_array_equal(run.control['u'], loop.u)
+    assert_array_equal(run.reference['yr'], loop.y_r)
+    for name in loop.diagnostics:
+        assert_array_equal(run.diagnostics[name], loop.diagnostics[name])
     assert np.max(np.abs(loop.u)) > 1.0  # a real trajectory, not zeros
 
 

@@ -72,7 +72,8 @@ class ReferenceNode(Node):
                                      f'(it takes {", ".join(KIND_PARAMETERS[kind])})')
         self.signal = build_reference(kind, **{p: values[p] for p in KIND_PARAMETERS[kind]})
         self.period_ns = conversion.period_ns(rate)
-        self.steps = sample_count(duration, conversion.seconds(self.period_ns))
+        self.dt = conversion.seconds(self.period_ns)
+        self.steps = sample_count(duration, self.dt)
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS,
                                  raw=True)
@@ -86,7 +87,9 @@ class ReferenceNode(Node):
         if k != self.next_k and not (self.realtime and k > self.next_k):
             raise GraphFault(f'reference for step {k} requested, next is {self.next_k}')
         ns = k * self.period_ns
-        y_r, dy_r = self.signal(conversion.seconds(ns))
+        # t_k = k · dt, computed exactly as the in-process loop does (not ns · 1e-9, which
+        # can differ in the last bit and make the graph differ from the loop by ~1e-9 in u).
+        y_r, dy_r = self.signal(k * self.dt)
         self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
         self.published += 1
         self.next_k = k + 1
