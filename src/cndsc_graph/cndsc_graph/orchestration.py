@@ -420,6 +420,17 @@ def _failure(child, children, what):
                            2 if bad_parameter else 1)
 
 
+def _next_event(events, children):
+    """The next status event, or None after 0.1 s; a child that has exited is a failure."""
+    for child in children:
+        if child.process.poll() is not None:
+            raise _failure(child, children, 'stopped before the run completed')
+    try:
+        return events.get(timeout=0.1)[1]
+    except queue.Empty:
+        return None
+
+
 def _supervise(spec, children, events, progress):
     """Wait for the run to complete; stop in order; return counts and timings."""
     steps = spec.steps
@@ -428,12 +439,8 @@ def _supervise(spec, children, events, progress):
     recorded = {}
     last_progress = 0.0
     while done is None:
-        for child in children:
-            if child.process.poll() is not None:
-                raise _failure(child, children, 'stopped before the run completed')
-        try:
-            child, event = events.get(timeout=0.1)
-        except queue.Empty:
+        event = _next_event(events, children)
+        if event is None:
             continue
         kind = event['event']
         if kind == 'started':
@@ -459,13 +466,8 @@ def _supervise(spec, children, events, progress):
             break
         if spec.mode == 'realtime' and unchanged >= 2:
             break
-        if recorder.process.poll() is not None:
-            raise _failure(recorder, children, 'stopped before the run completed')
-        try:
-            child, event = events.get(timeout=0.1)
-        except queue.Empty:
-            continue
-        if event['event'] == 'recorded':
+        event = _next_event(events, children)
+        if event is not None and event['event'] == 'recorded':
             unchanged = unchanged + 1 if event['recorded'] == recorded else 0
             recorded = event['recorded']
     for child in children:

@@ -83,10 +83,26 @@ class RecorderNode(Node):
     def on_report(self):
         status('recorded', recorded=self.recorded)
 
+    def drain(self):
+        """Write every message still queued in the subscriptions (a stop request ends the
+        spin between callbacks, possibly with messages received but not yet handed over)."""
+        drained = 0
+        for subscription in self.subscriptions:
+            while True:
+                with subscription.handle:  # the executor's own take (rclpy Executor)
+                    taken = subscription.handle.take_message(subscription.msg_type, True)
+                if taken is None:
+                    break
+                subscription.callback(taken[0])
+                drained += 1
+        return drained
+
     def close(self):
-        """Close the bag (writes metadata.yaml) and report the counts."""
+        """Write what is still queued, close the bag (writes metadata.yaml), report counts."""
+        drained = self.drain()
         self.writer.close()
-        status('counts', role='recorder', recorded=self.recorded, bag=str(self.path))
+        status('counts', role='recorder', recorded=self.recorded, bag=str(self.path),
+               drained_at_stop=drained)
 
 
 def main(args=None):
