@@ -20,21 +20,18 @@ from std_msgs.msg import String
 from cndsc_core.checks import ParameterError
 from cndsc_graph import topics
 
-__all__ = ['DATA_QOS', 'RECORDER_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
+__all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'finish_parameters',
            'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
 
-#: Every data topic: reliable, volatile. The depth is the writer's history, i.e. how far a
-#: slow reader (the recorder, under load) may fall behind before RELIABLE + KEEP_LAST drops
-#: samples it has not acknowledged: at depth 100 two runs at once lost 10-150 messages per
-#: topic in the bag; 20000 is 20 s of lag at 1 kHz.
+#: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
+#: The depth is the writer's history, i.e. how far a slow reader (the recorder, under load)
+#: may fall behind before RELIABLE + KEEP_LAST drops samples it has not acknowledged: at
+#: depth 100 two runs at once lost 10-150 messages per topic in the bag; 20000 is 20 s of
+#: lag at 1 kHz, and the same depth on the recorder's side keeps a slow write from dropping.
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-#: The recorder's subscriptions: deep queue so a slow write never drops a message.
-RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
 #: The ready handshake: latched, so a late subscriber still hears it.
 READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,

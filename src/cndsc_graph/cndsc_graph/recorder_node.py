@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from cndsc_core.checks import ParameterError
 from cndsc_graph import topics
 from cndsc_graph.node_support import (
-    RECORDER_QOS,
+    DATA_QOS,
     ReadyAnnouncer,
     declare,
     declare_roles,
@@ -65,7 +65,7 @@ class RecorderNode(Node):
             connection = self.writer.add_connection(name, topic.type, typestore=typestore)
             self.recorded[name] = 0
             self.create_subscription(MESSAGE_CLASSES[topic.type], name,
-                                     self._writer_for(name, connection), RECORDER_QOS,
+                                     self._writer_for(name, connection), DATA_QOS,
                                      raw=True)
         self.path = path
         self.ready = ReadyAnnouncer(self, 'recorder', [])

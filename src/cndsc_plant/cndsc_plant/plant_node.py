@@ -133,20 +133,15 @@ class PlantNode(Node):
             return
         if self.done:
             return
-        if self.mode == 'realtime':
-            if t - self.progress_at >= 0.5:
-                self.progress_at = t
-                summary = self.stats.summary()
-                self.timing_pub.publish(conversion.joint_state(
-                    self.k * self.period_ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
-                status('progress', step=self.k, sim_time=self.k * self.dt,
-                       wall_time=t - self.started_at)
-            return
-        if t - self.sent_at > self.step_timeout:
+        if self.mode == 'lockstep' and t - self.sent_at > self.step_timeout:
             raise GraphFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
                              f'within step_timeout = {self.step_timeout} s')
         if t - self.progress_at >= 0.5:
             self.progress_at = t
+            if self.mode == 'realtime':
+                summary = self.stats.summary()
+                self.timing_pub.publish(conversion.joint_state(
+                    self.k * self.period_ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
             status('progress', step=self.k, sim_time=self.k * self.dt,
                    wall_time=t - self.started_at)
 
