@@ -243,19 +243,33 @@ class Child:
 
     def stop(self, grace=STOP_GRACE_S):
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-            if self.process.poll() is not None:
-                break
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
+        return stop_together([self], grace)[0]
+
+    def _finish(self):
         code = self.process.wait()
         for thread in self._threads:
             thread.join(2.0)
         self._log.close()
         return code
+
+
+def stop_together(children, grace=STOP_GRACE_S):
+    """Stop several children at once: SIGINT to all, then SIGTERM, then SIGKILL to those still
+    running, each after its wait; a process's DDS tear-down takes a few tenths of a second, so
+    one at a time would add them up. Returns the exit codes."""
+    for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        running = [c for c in children if c.process.poll() is None]
+        if not running:
+            break
+        for child in running:
+            child.process.send_signal(sig)
+        deadline = time.monotonic() + wait
+        for child in running:
+            try:
+                child.process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                continue
+    return [child._finish() for child in children]
 
 
 class _Interrupted(Exception):
@@ -405,9 +419,9 @@ def _salvage(children, bag_dir):
 
 
 def _stop_all(children):
-    """Stop every child still running: the graph first, the recorder last."""
-    for child in sorted(children, key=lambda c: c.role == 'recorder'):
-        child.stop()
+    """Stop every child still running: the graph first (together), the recorder last."""
+    stop_together([c for c in children if c.role != 'recorder'])
+    stop_together([c for c in children if c.role == 'recorder'])
 
 
 def _failure(child, children, what):
@@ -470,11 +484,10 @@ def _supervise(spec, children, events, progress):
         if event is not None and event['event'] == 'recorded':
             unchanged = unchanged + 1 if event['recorded'] == recorded else 0
             recorded = event['recorded']
-    for child in children:
-        if child.role != 'recorder':
-            code = child.stop()
-            if code != 0:
-                raise _failure(child, children, 'failed while stopping')
+    graph = [c for c in children if c.role != 'recorder']
+    for child, code in zip(graph, stop_together(graph)):
+        if code != 0:
+            raise _failure(child, children, 'failed while stopping')
     code = recorder.stop()
     if code != 0:
         raise _failure(recorder, children, 'failed while closing the bag')
