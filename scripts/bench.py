@@ -6,7 +6,10 @@
 2. Graph: lockstep steps/s of the four nodes with recording, from the bag's receive times,
    against a raw rclpy ping-pong between two processes measured in the same run (target
    >= 80 % of the ping-pong round-trip rate).
-3. Analysis of a 20 s, 1 kHz bag: metrics and all figures (target < 5 s).
+3. Lockstep and real time: mode × rate (and the real-time choices, each taken back once)
+   → steps/s, fresh control ratio, latency p50 / p99, jitter p99, overruns, RMS e1 and its
+   ratio to lockstep (targets at 1 kHz: fresh >= 99.5 %, p99 < 1 ms, RMS within 10 %).
+4. Analysis of a 20 s, 1 kHz bag: metrics and all figures (target < 5 s).
 """
 
 import argparse
@@ -93,21 +96,39 @@ def bench_analysis(run_dir, scratch):
             f'(target < 5 s)')
 
 
+#: (mode, rate, /clock period P, SCHED_FIFO priority of plant and controller); None = the
+#: run_experiment.py default (lockstep: P = 1, priority 0; real time: P = 10, priority 80
+#: where permitted). The real-time rows after the default one take one choice back each.
+REALTIME_VARIANTS = (
+    ('lockstep', 1000.0, None, None),
+    ('realtime', 1000.0, None, None),
+    ('realtime', 1000.0, 1, None),
+    ('realtime', 1000.0, None, 0),
+    ('realtime', 1000.0, 1, 0),
+    ('lockstep', 500.0, None, None),
+    ('realtime', 500.0, None, None),
+)
+
+
 def realtime_table(scratch, duration):
-    """Markdown table mode × rate → steps/s, fresh ratio, latency, jitter, RMS e1."""
-    lines = ['| mode | rate | steps/s | fresh control | latency p50 / p99 | jitter p99 | '
-             'overruns | RMS e1 | RMS e1 / lockstep |', '|---|---|---|---|---|---|---|---|---|']
+    """Markdown table mode × rate (× the real-time choices) → steps/s, fresh ratio, latency,
+    jitter, overruns, RMS e1 and its ratio to the lockstep run at the same rate."""
+    lines = ['| mode | rate | /clock every | priority | steps/s | fresh control | '
+             'latency p50 / p99 | jitter p99 | overruns | RMS e1 | RMS e1 / lockstep |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     lockstep_rms = {}
-    for mode, rate in (('lockstep', 1000.0), ('realtime', 1000.0), ('lockstep', 500.0),
-                       ('realtime', 500.0)):
-        out = scratch / f'{mode}_{rate:.0f}'
+    for index, (mode, rate, clock, priority) in enumerate(REALTIME_VARIANTS):
+        out = scratch / f'{mode}_{rate:.0f}_{index}'
         try:
             s = run_experiment(ExperimentSpec(example=1, controller='dsc_pe',
                                               duration=duration, rate=rate, mode=mode,
-                                              out=out), progress=open('/dev/null', 'w'))
+                                              out=out, clock_period_steps=clock,
+                                              realtime_priority=priority),
+                               progress=open('/dev/null', 'w'))
         except ExperimentError as error:
-            lines.append(f'| {mode} | {rate:.0f} Hz | failed: {str(error).splitlines()[0]} |'
-                         ' | | | | | |')
+            lines.append(f'| {mode} | {rate:.0f} Hz | {clock or "default"} | '
+                         f'{"default" if priority is None else priority} | failed: '
+                         f'{str(error).splitlines()[0]} | | | | | | |')
             continue
         if mode == 'lockstep':
             lockstep_rms[rate] = s['rms_e1']
@@ -117,7 +138,8 @@ def realtime_table(scratch, duration):
                       f'{s["latency_p50_us"]:.0f} / {s["latency_p99_us"]:.0f} µs | '
                       f'{s["jitter_p99_us"]:.0f} µs | {s["overruns"]} |')
         ratio = s['rms_e1'] / lockstep_rms[rate] if rate in lockstep_rms else float('nan')
-        lines.append(f'| {mode} | {rate:.0f} Hz | {s["steps_per_s"]:,.0f} {timing} '
+        lines.append(f'| {mode} | {rate:.0f} Hz | {s["clock_period_steps"]} steps | '
+                     f'{s["realtime_priority"]} | {s["steps_per_s"]:,.0f} {timing} '
                      f'{s["rms_e1"]:.3e} | {ratio:.3f} |')
     return '\n'.join(lines)
 
@@ -148,16 +170,25 @@ def main(argv=None):
                 result = run_pingpong(variant, args.round_trips, lease.domain_id)
                 rows.append((f'ping-pong, {variant} executor', result))
         graph = {}
-        for executor in ('events', 'single'):
+        #: (label, executor, /clock period, SCHED_FIFO priority of plant and controller)
+        variants = (('events', 'events', None, None), ('single', 'single', None, None),
+                    ('events, /clock every 10', 'events', 10, None),
+                    ('events, /clock every 10, SCHED_FIFO 80', 'events', 10, 80))
+        for index, (label, executor, clock, priority) in enumerate(variants):
             params = Path(scratch) / f'{executor}.yaml'
             params.write_text(''.join(
                 f'{node}:\n  ros__parameters:\n    executor: {executor}\n'
                 for node in ('plant', 'reference', 'dsc_pe', 'recorder')))
-            out = Path(scratch) / f'graph_{executor}'
-            summary = run_experiment(ExperimentSpec(
-                example=1, controller='dsc_pe', duration=args.duration, out=out,
-                params=[params]), progress=open('/dev/null', 'w'))
-            graph[executor] = (bag_steps_per_s(out / 'bag'), summary['steps_per_s'], out)
+            out = Path(scratch) / f'graph_{index}'
+            try:
+                summary = run_experiment(ExperimentSpec(
+                    example=1, controller='dsc_pe', duration=args.duration, out=out,
+                    params=[params], clock_period_steps=clock, realtime_priority=priority),
+                    progress=open('/dev/null', 'w'))
+            except ExperimentError as error:
+                print(f'lockstep graph, {label}: failed: {str(error).splitlines()[0]}')
+                continue
+            graph[label] = (executor, bag_steps_per_s(out / 'bag'), summary['steps_per_s'])
         print('| what | steps or round trips /s | p50 round trip |\n|---|---|---|')
         pingpong = {}
         for label, result in rows:
@@ -165,12 +196,12 @@ def main(argv=None):
             pingpong[label.rsplit(', ', 1)[1].split()[0]] = rate
             print(f'| {label} | {rate:,.0f} ({result["status"]}) | '
                   f'{result.get("p50_us", float("nan")):.0f} µs |')
-        for executor, (bag_rate, plant_rate, _) in graph.items():
-            print(f'| lockstep graph, 4 nodes + recording, {executor} executor | '
+        for label, (_, bag_rate, plant_rate) in graph.items():
+            print(f'| lockstep graph, 4 nodes + recording, {label} | '
                   f'{bag_rate:,.0f} (bag receive times; plant clock {plant_rate:,.0f}) | |')
-        for executor in ('events', 'single'):
-            ratio = graph[executor][0] / pingpong[executor]
-            print(f'\nLockstep / ping-pong, {executor} executor: {100 * ratio:.0f} % '
+        print()
+        for label, (executor, bag_rate, _) in graph.items():
+            print(f'Lockstep / ping-pong, {label}: {100 * bag_rate / pingpong[executor]:.0f} % '
                   '(target >= 80 %)')
 
         print('\n## Lockstep and real time, 4 nodes + recording (example 1, DSC-PE)\n')

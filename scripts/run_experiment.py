@@ -36,6 +36,13 @@ def parse_arguments(argv=None):
                         help='ROS_DOMAIN_ID (default: a free one, held for the run)')
     parser.add_argument('--step-timeout', type=float, default=5.0,
                         help='wall seconds a node waits for a message of the current step')
+    parser.add_argument('--clock-period-steps', type=int, default=None, metavar='P',
+                        help='the plant publishes /clock every P steps (default 1; in '
+                        'realtime mode 10): each /clock costs three deliveries')
+    parser.add_argument('--realtime-priority', type=int, default=None, metavar='PRIO',
+                        help='SCHED_FIFO priority 1-99 of the plant and controller, 0 = '
+                        'normal scheduling (default 0; in realtime mode 80 where the OS '
+                        'allows SCHED_FIFO, else 0, as summary.json says)')
     return parser.parse_args(argv)
 
 
@@ -45,7 +52,9 @@ def main(argv=None):
                           duration=args.duration, out=args.out, rate=args.rate, mode=args.mode,
                           params=args.params, overwrite=args.overwrite,
                           domain_id=args.domain_id, reference=args.reference,
-                          step_timeout=args.step_timeout)
+                          step_timeout=args.step_timeout,
+                          clock_period_steps=args.clock_period_steps,
+                          realtime_priority=args.realtime_priority)
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:
@@ -57,6 +66,14 @@ def main(argv=None):
           f'in {summary["wall_time_s"]:.2f} s ({summary["steps_per_s"]:.0f} steps/s), '
           f'RMS e1 = {summary["rms_e1"]:.3e}, max |e1| after 1 s = {late}; '
           f'bag and summary in {args.out}')
+    if summary['mode'] == 'realtime':
+        print(f'real time: fresh control {100 * summary["fresh_control_ratio"]:.2f} %, '
+              f'{summary["stale_steps"]} stale steps, latency p50 / p99 / max '
+              f'{summary["latency_p50_us"]:.0f} / {summary["latency_p99_us"]:.0f} / '
+              f'{summary["latency_max_us"]:.0f} µs, jitter p99 {summary["jitter_p99_us"]:.0f} '
+              f'µs, {summary["overruns"]} overruns; /clock every '
+              f'{summary["clock_period_steps"]} steps, realtime_priority '
+              f'{summary["realtime_priority"]} ({summary["realtime_priority_reason"]})')
     return 0
 
 

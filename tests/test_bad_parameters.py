@@ -75,6 +75,7 @@ PLANT = [
     case('plant', p('step_timeout:=inf'), 'step_timeout', 'inf'),
     case('plant', p('start_timeout:=-1.0'), 'start_timeout', '-1.0'),
     case('plant', p('clock_period_steps:=0'), 'clock_period_steps', '0'),
+    case('plant', p('realtime_priority:=100'), 'realtime_priority', '100'),
     case('plant', p('graph_roles:=[plant, bogus]'), 'graph_roles', 'bogus'),
     case('plant', p('mode:=fast'), 'mode', 'fast', 'one of'),
     case('plant', p('executor:=threads'), 'executor', 'threads', 'one of'),
@@ -102,7 +103,8 @@ REFERENCE = [
     case('reference', p('rate:=0.0'), 'rate', '0.0'),
     case('reference', p('rate:=3.0'), 'rate', '3.0'),
     case('reference', p('duration:=0.0'), 'duration', '0.0'),
-    case('reference', p('lookahead_steps:=2'), 'lookahead_steps', '2'),
+    case('reference', p('clock_period_steps:=0'), 'clock_period_steps', '0'),
+    case('reference', p('realtime_priority:=-1'), 'realtime_priority', '-1'),
     case('reference', p('graph_roles:=[reference, bogus]'), 'graph_roles', 'bogus'),
     case('reference', p('mode:=fast'), 'mode', 'fast', 'one of'),
     case('reference', p('executor:=threads'), 'executor', 'threads', 'one of'),
@@ -146,6 +148,7 @@ def controller_cases(node):
         case(node, p('inject_delay_s:=nan'), 'inject_delay_s', 'nan'),
         case(node, p('graph_roles:=[controller, bogus]'), 'graph_roles', 'bogus'),
         case(node, p('executor:=threads'), 'executor', 'threads', 'one of'),
+        case(node, p('realtime_priority:=100'), 'realtime_priority', '100'),
         case(node, p('gain:=1.0'), 'gain', 'gain', 'known'),
     ]
     if node == 'dsc_classic':
@@ -177,6 +180,8 @@ def recorder_cases(tmp):
              'bogus'),
         case('recorder', p(f'output:={bag}', 'executor:=threads'), 'executor', 'threads',
              'one of'),
+        case('recorder', p(f'output:={bag}', 'realtime_priority:=100'), 'realtime_priority',
+             '100'),
         case('recorder', p(f'output:={bag}', 'gain:=1.0'), 'gain', 'gain', 'known'),
     ]
 
@@ -313,6 +318,7 @@ def script_cases(tmp):
                                                                        topics=['/bogus'])),
         'recorder_unknown': params_file(tmp, 'recorder_unknown', section('recorder',
                                                                          compression='zstd')),
+        'run_level': params_file(tmp, 'run_level', section('plant', rate=500.0)),
     }
     pe, classic = 'dsc_pe', 'dsc_classic'
     cases = [
@@ -331,6 +337,10 @@ def script_cases(tmp):
         ('domain id', ['--domain-id', '999'], '--domain-id', '999', None, pe),
         ('step timeout', ['--step-timeout', '0'], 'step_timeout', '0', None, pe),
         ('step timeout nan', ['--step-timeout', 'nan'], 'step', 'nan', None, pe),
+        ('clock period 0', ['--clock-period-steps', '0'], '--clock-period-steps', '0', None,
+         pe),
+        ('priority 100', ['--realtime-priority', '100'], '--realtime-priority', '100', None,
+         pe),
     ]
     yaml_cases = [
         ('missing', '--params', str(files['missing']), 'cannot read', pe),
@@ -352,6 +362,7 @@ def script_cases(tmp):
         ('classic_alpha', 'alpha[0]', '0.0', None, classic),
         ('recorder_topics', 'topics', '/bogus', None, pe),
         ('recorder_unknown', 'compression', 'compression', 'known', pe),
+        ('run_level', 'plant.rate', 'plant.rate', 'use --rate', pe),
     ]
     for label, names, value, allowed, controller in yaml_cases:
         cases.append((f'--params {label}', ['--params', str(files[label])], names, value,

@@ -139,6 +139,27 @@ def test_initialisation_from_first_measurement():
     assert [diag[f'w_norm{i}'] for i in (1, 2, 3)] == [0.0, 0.0, 0.0]
 
 
+@pytest.mark.parametrize('kind', ['dsc_pe', 'dsc_classic'])
+def test_hold_integrates_skipped_samples_as_if_the_last_one_came_again(kind):
+    """Real time: hold(..., m, dt) over m skipped samples leaves the law exactly where m
+    repeated deliveries of the held sample would, and differs from not holding."""
+    plant = build_plant(1)
+    fed, held, frozen = (build_controller(kind, plant) for _ in range(3))
+    sample = (0.0, [0.2, -0.1, 0.3], 0.0, 1.0)
+    for law in (fed, held, frozen):
+        law.step_values(*sample, 0.001)
+    for k in (1, 2, 3):
+        fed.step_values(k * 0.001, *sample[1:], 0.001)
+    held.hold(*sample, 3, 0.001)
+    after = (0.004, [0.21, -0.12, 0.28], 0.004, 1.0)
+    u_fed, d_fed = fed.step_values(*after, 0.001)
+    u_held, d_held = held.step_values(*after, 0.001)
+    u_frozen, _ = frozen.step_values(*after, 0.001)
+    assert u_held == u_fed and d_held == d_fed
+    assert_allclose(held.state.pack(), fed.state.pack(), rtol=0, atol=0)
+    assert u_frozen != u_fed  # the check would notice a hold that does nothing
+
+
 def test_diagnostic_names():
     plant = build_plant(2)
     pe = build_controller('dsc_pe', plant)

@@ -190,14 +190,15 @@ def assert_contiguous(run):
 
 
 def assert_consistent_step_counts(run, dead=None):
-    """Counts of one lockstep prefix: plant topics K, reference K or K+1 (it looks one step
-    ahead), control and diagnostics K or K-1 (the last state may be unanswered). A node
-    that was killed may have stopped anywhere: only its partners' relations are checked."""
+    """Counts of one lockstep prefix: plant topics K, reference K to K+2 (on the /clock of
+    step c it publishes through c + 2), control and diagnostics K or K-1 (the last state may
+    be unanswered). A node that was killed may have stopped anywhere: only its partners'
+    relations are checked."""
     counts = run.counts
     k = counts['/plant/state']
     assert counts['/clock'] == counts['/plant/truth'] == k, counts
     if dead != 'reference':
-        assert counts['/reference'] in (k, k + 1), counts
+        assert k <= counts['/reference'] <= k + 2, counts
     if dead != 'dsc_pe':
         assert counts['/control'] == counts['/controller/diagnostics'], counts
         assert counts['/control'] in (k, k - 1), counts

@@ -27,10 +27,10 @@ RATE = 1000.0
 
 
 @functools.cache
-def graph_run(tmp_root, example, controller, tag=''):
+def graph_run(tmp_root, example, controller, tag='', clock_period_steps=None):
     out = Path(tmp_root) / f'ex{example}_{controller}{tag}'
     spec = ExperimentSpec(example=example, controller=controller, duration=DURATION, out=out,
-                          rate=RATE)
+                          rate=RATE, clock_period_steps=clock_period_steps)
     summary = run_experiment(spec, progress=open('/dev/null', 'w'))
     return out, summary
 
@@ -57,6 +57,19 @@ def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     for name in loop.diagnostics:
         assert_array_equal(run.diagnostics[name], loop.diagnostics[name])
     assert np.max(np.abs(loop.u)) > 1.0  # a real trajectory, not zeros
+
+
+def test_thinned_clock_changes_nothing_but_the_clock(tmp_root):
+    """/clock every 7 steps (not a divisor of N = 1000): the reference node, which publishes
+    on /clock, still gives every step its y_r in time; the run equals the every-step one."""
+    every, _ = graph_run(tmp_root, 3, 'dsc_pe')
+    thinned, summary = graph_run(tmp_root, 3, 'dsc_pe', tag='_clock7', clock_period_steps=7)
+    a, b = read_run(every / 'bag'), read_run(thinned / 'bag')
+    for topic in ('state', 'control', 'diagnostics', 'truth', 'reference'):
+        assert_array_equal(getattr(a, topic).position, getattr(b, topic).position)
+    assert_array_equal(b.clock.stamp_ns, np.arange(0, 1001, 7) * 1_000_000)
+    assert summary['topics']['/clock'] == {'published': 143, 'recorded': 143}
+    assert summary['clock_period_steps'] == 7
 
 
 def test_two_graph_runs_are_identical(tmp_root):

@@ -52,6 +52,32 @@ def test_unanswered_states_and_overruns():
     assert summary['latency_p99_us'] == pytest.approx(400.0)
 
 
+def test_live_summary_covers_only_the_samples_since_the_last_one():
+    stats = RealtimeStats(0.001)
+    for k in range(10):  # latency 100 µs, on time
+        stats.tick(k * 0.001)
+        stats.state_published(k, k * 0.001)
+        stats.control_received(k, k * 0.001 + 0.0001)
+        stats.step_applied(k, k)
+    first = stats.live_summary()
+    for k in range(10, 20):  # latency 700 µs, every tick 200 µs late after the first
+        tick = k * 0.001 + (0.0002 if k > 10 else 0.0)
+        stats.tick(tick)
+        stats.state_published(k, tick)
+        stats.control_received(k, tick + 0.0007)
+        stats.step_applied(k, k)
+    second = stats.live_summary()
+    assert first['latency_max_us'] == pytest.approx(100.0)
+    assert second['latency_p50_us'] == pytest.approx(700.0)  # none of the first window's
+    assert second['steps'] == 20 and second['fresh_control_ratio'] == 1.0  # counts: all
+    assert first['jitter_p99_us'] == pytest.approx(0.0, abs=1e-6)
+    # The window's periods start at the last tick of the previous one: 9 -> 10 is on time,
+    # 10 -> 11 is 200 µs long, then on time again.
+    assert second['jitter_p99_us'] == pytest.approx(np.percentile([0] + [200] + [0] * 8, 99))
+    whole = stats.summary()
+    assert whole['latency_p50_us'] == pytest.approx(400.0)  # the median of 100s and 700s
+
+
 def realtime_run(out, delay):
     params = out.parent / f'{out.name}.yaml'
     params.write_text(f'dsc_pe:\n  ros__parameters:\n    inject_delay_s: {delay}\n')
@@ -71,6 +97,14 @@ def test_realtime_run_measures_an_injected_delay(tmp_path):
         for name in (t.name for t in topics.RECORDED_TOPICS):
             assert summary['topics'][name]['published'] == summary['topics'][name]['recorded']
         assert summary['topics']['/plant/state']['published'] + summary['overruns'] == 1001
+        # Real-time defaults: /clock every 10 steps; SCHED_FIFO 80 where the OS allows it.
+        assert summary['clock_period_steps'] == 10
+        assert (summary['realtime_priority'], summary['realtime_priority_reason']) in (
+            (80, 'SCHED_FIFO permitted'), (0, summary['realtime_priority_reason']))
+        if summary['realtime_priority'] == 0:
+            assert 'refused' in summary['realtime_priority_reason']
+        # Every step the plant skipped is integrated by the controller with its sample held.
+        assert summary['controller_held_steps'] >= summary['overruns']
     # The controller busy-waits 800 µs before each /control: no latency can be shorter, and
     # the median grows (measured: +355 µs on a loaded machine, +800 to +900 µs on a quiet
     # one; the busy-wait overlaps the queueing a loaded machine adds to the plain run).

@@ -99,6 +99,8 @@ class ControllerNode(Node):
         self.states = {}
         self.references = {}
         self.last_ns = None
+        self.last_sample = None
+        self.held_steps = 0
         self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
         self.ready = ReadyAnnouncer(self, 'controller', [
             (self.control_pub, expected_subscribers(topics.CONTROL, roles)),
@@ -126,6 +128,7 @@ class ControllerNode(Node):
             return
         if self.realtime:
             self.drop_older_than(ns)
+            self.hold_over_skipped_steps(ns)
         elif ns % self.period_ns or (self.last_ns is not None
                                      and ns != self.last_ns + self.period_ns):
             raise GraphFault(f'step stamped {conversion.seconds(ns):.9f} s does not follow '
@@ -143,6 +146,7 @@ class ControllerNode(Node):
         if bad:
             raise GraphFault(f'{bad[0]} is not finite at t = {conversion.seconds(ns):.6f} s')
         self.last_ns = ns
+        self.last_sample = (conversion.seconds(ns), x, y_r, dy_r)
         if self.inject_delay:
             until = now() + self.inject_delay
             while now() < until:
@@ -159,6 +163,17 @@ class ControllerNode(Node):
             for old in [j for j in pending if j < ns]:
                 del pending[old]
 
+    def hold_over_skipped_steps(self, ns):
+        """Real time: steps between the last answered state and this one had no state here
+        (skipped by the plant or dropped as late): integrate the law's states over them with
+        the last sample held, so its filters and estimators keep the plant's time."""
+        if self.last_ns is None:
+            return
+        skipped = (ns - self.last_ns) // self.period_ns - 1
+        if skipped > 0:
+            self.controller.hold(*self.last_sample, skipped, self.dt)
+            self.held_steps += skipped
+
     def on_watchdog(self):
         """A half pair older than step_timeout means its partner was lost: stop."""
         t = now()
@@ -170,4 +185,5 @@ class ControllerNode(Node):
 
     def close(self):
         """Report the published counts."""
-        status('counts', role='controller', published=self.published)
+        status('counts', role='controller', published=self.published,
+               held_steps=self.held_steps)

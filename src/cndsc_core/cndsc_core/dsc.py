@@ -281,6 +281,16 @@ class DscController:
         return u, diagnostics
 
 
+    def hold(self, t, x, y_r, dy_r, steps, dt):
+        """Advance the states over ``steps`` samples of period ``dt`` with the sample
+        (x, y_r, dy_r) of time ``t`` held (zero-order hold); the outputs are dropped.
+
+        For samples that never came — in real time the plant publishes no state for the
+        steps it skipped — exactly as if the held sample had been delivered for each."""
+        for _ in range(steps):
+            self.step_values(t, x, y_r, dy_r, dt)
+
+
 class DscPe(DscController):
     """DSC-PE: composite update from compensated tracking and prediction errors."""
 

@@ -74,7 +74,8 @@ def truth_names(order):
 
 
 def stamp_ns_from_cdr(data):
-    """header.stamp [ns] of a serialized message whose first field is a std_msgs/Header.
+    """The first time [ns] of a serialized message that begins with a builtin_interfaces/Time:
+    the header.stamp of a message with a std_msgs/Header, or a rosgraph_msgs/Clock.
 
     Reads the little-endian CDR directly (4-byte encapsulation, then int32 sec, uint32
     nanosec), so a node that needs only the stamp skips deserialization.

@@ -4,6 +4,7 @@ the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown 
 
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -107,12 +108,30 @@ def finish_parameters(node):
     that no declaration used."""
     declare(node, 'executor', 'events', 'rclpy executor: events (EventsExecutor, fastest '
             'here) or single (SingleThreadedExecutor)', choices=list(EXECUTORS))
+    declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority of all the node\'s threads '
+            '(1-99; 0 = the normal time-sharing scheduler)', 0, 99)
     declared = set(node._parameters)  # rclpy keeps no public list of unused overrides
     unknown = sorted(set(node._parameter_overrides) - declared)
     if unknown:
         raise ParameterError(
             f'{unknown[0]}: unknown parameter of node {node.get_name()}; known: '
             f'{", ".join(sorted(declared - IMPLICIT_PARAMETERS))}')
+
+
+def use_realtime_priority(priority):
+    """Put every thread of this process (DDS's included; later ones inherit it) on
+    SCHED_FIFO at ``priority``; 0 leaves the normal scheduler. Raises ParameterError when
+    the OS refuses (no root, CAP_SYS_NICE or ``ulimit -r``)."""
+    if not priority:
+        return
+    try:
+        for thread_id in os.listdir('/proc/self/task'):
+            os.sched_setscheduler(int(thread_id), os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as error:
+        raise ParameterError(
+            f'realtime_priority: {priority} needs SCHED_FIFO, which this process may not use '
+            f'({error.strerror}); run as root or with CAP_SYS_NICE or an rtprio limit '
+            f'(ulimit -r), or set 0') from None
 
 
 def status(event, **fields):
@@ -159,6 +178,10 @@ class ReadyAnnouncer:
 def run_node(node_class, args=None):
     """``main()`` of every node: build, spin, report, shut down (Jazzy pattern).
 
+    A node may define ``poll()``: called after every ``spin_once``, it does the node's
+    own timed work and returns the timeout [s] of the next ``spin_once`` (a deadline loop
+    without a timer thread: the plant's real-time mode).
+
     Exit codes: 0 after a normal stop (SIGINT / SIGTERM from the orchestrator), 2 for a bad
     parameter (one line naming it), 1 for a fault during the run.
     """
@@ -179,8 +202,12 @@ def run_node(node_class, args=None):
         node = node_class()
         executor = EXECUTORS[node.get_parameter('executor').value]()
         executor.add_node(node)
+        use_realtime_priority(node.get_parameter('realtime_priority').value)
+        poll = getattr(node, 'poll', lambda: SPIN_SLICE_S)
+        timeout = SPIN_SLICE_S
         while rclpy.ok() and not stop:
-            executor.spin_once(timeout_sec=SPIN_SLICE_S)
+            executor.spin_once(timeout_sec=timeout)
+            timeout = poll()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as error:

@@ -53,6 +53,19 @@ ROLES = ['plant', 'reference', 'controller', 'recorder']
 #: Metrics of the bag that go into summary.json.
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 MODES = ('lockstep', 'realtime')
+#: The option that sets each node parameter the run itself sets (its params file comes
+#: last, so a user's value in --params would be overridden silently: it is refused).
+RUN_OPTIONS = {
+    'rate': '--rate', 'duration': '--duration', 'mode': '--mode',
+    'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
+    'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
+    'output': '--out', 'use_sim_time': 'nothing (every node but the plant is on sim time)',
+}
+#: /clock every this many steps in real time unless --clock-period-steps says otherwise:
+#: each /clock costs three deliveries; at 1 kHz, 10 took the fresh ratio from ~97 % to ~99 %.
+REALTIME_CLOCK_PERIOD_STEPS = 10
+#: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
+REALTIME_PRIORITY = 80
 STOP_GRACE_S = 5.0
 #: A node's own one-line errors (node_support.run_node).
 _OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
@@ -109,6 +122,8 @@ class ExperimentSpec:
     domain_id: int = None
     reference: str = 'sine'
     step_timeout: float = 5.0
+    clock_period_steps: int = None
+    realtime_priority: int = None
 
     def check(self):
         """Raise ExperimentError (exit 2) naming the bad argument."""
@@ -133,13 +148,37 @@ class ExperimentSpec:
                                   f'steps at {self.rate} Hz', 2)
         for path in self.params:
             try:
-                check_params_file(path, list(NODE_MODULES))
+                sections = check_params_file(path, list(NODE_MODULES))
             except PresetError as error:
                 raise ExperimentError(f'--params: {error}', 2) from None
+            run = run_sections(self, Path(self.out) / 'bag', 0)
+            for node, section in sections.items():
+                for name in section['ros__parameters']:
+                    if name in run.get(node, {}) or name == 'use_sim_time':
+                        raise ExperimentError(
+                            f'--params: {path}: {node}.{name} is set by the run (a value '
+                            f'here would be overridden); use {RUN_OPTIONS[name]}', 2)
         try:
             check_output_dir(self.out, self.overwrite, RUN_MARKER)
         except OutputDirError as error:
             raise ExperimentError(str(error), 2) from None
+        if self.clock_period_steps is not None and not (
+                isinstance(self.clock_period_steps, int)
+                and 1 <= self.clock_period_steps <= max(1, self.steps)):
+            raise ExperimentError(f'--clock-period-steps: must be a whole number from 1 to the '
+                                  f'step count {self.steps} (got {self.clock_period_steps})', 2)
+        if self.realtime_priority is not None:
+            if not (isinstance(self.realtime_priority, int) and 0 <= self.realtime_priority
+                    <= 99):
+                raise ExperimentError(f'--realtime-priority: must be 0 (normal scheduling) or '
+                                      f'a SCHED_FIFO priority 1-99 (got '
+                                      f'{self.realtime_priority})', 2)
+            refused = fifo_refused(self.realtime_priority)
+            if refused:
+                raise ExperimentError(f'--realtime-priority: {self.realtime_priority} needs '
+                                      f'SCHED_FIFO, which this user may not use ({refused}); '
+                                      'run as root or with CAP_SYS_NICE or an rtprio limit '
+                                      '(ulimit -r), or pass 0', 2)
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
 
@@ -147,6 +186,38 @@ class ExperimentSpec:
     def steps(self):
         """N: the run has states k = 0..N."""
         return round(self.duration * 1e9 / period_ns(self.rate))
+
+    @property
+    def clock_period(self):
+        """P: /clock every P steps (--clock-period-steps; default 1, in real time 10)."""
+        if self.clock_period_steps is not None:
+            return self.clock_period_steps
+        return 1 if self.mode == 'lockstep' else min(REALTIME_CLOCK_PERIOD_STEPS,
+                                                     max(1, self.steps))
+
+    def priority(self):
+        """SCHED_FIFO priority of the critical nodes, and why (--realtime-priority; default
+        0 in lockstep, in real time REALTIME_PRIORITY where the OS allows it, else 0)."""
+        if self.realtime_priority is not None:
+            return self.realtime_priority, 'as asked'
+        if self.mode == 'lockstep':
+            return 0, 'lockstep needs no priority'
+        refused = fifo_refused(REALTIME_PRIORITY)
+        if refused:
+            return 0, f'SCHED_FIFO refused here ({refused}): normal scheduling'
+        return REALTIME_PRIORITY, 'SCHED_FIFO permitted'
+
+
+def fifo_refused(priority):
+    """'' when a process of this user may use SCHED_FIFO at ``priority``, else the reason
+    (tried in a throwaway child process)."""
+    if not priority:
+        return ''
+    probe = subprocess.run(
+        [sys.executable, '-c', 'import os, sys\ntry:\n    os.sched_setscheduler(0, '
+         f'os.SCHED_FIFO, os.sched_param({int(priority)}))\nexcept OSError as e:\n'
+         '    sys.exit(e.strerror)'], capture_output=True, text=True, timeout=30)
+    return '' if probe.returncode == 0 else (probe.stderr.strip() or 'refused')
 
 
 def expected_counts(steps, clock_period_steps=1):
@@ -278,16 +349,19 @@ class _Interrupted(Exception):
         self.signum = signum
 
 
-def _write_run_params(spec, path, bag_dir):
-    """The run's own parameters (last params file, so they win over the presets)."""
+def run_sections(spec, bag_dir, priority):
+    """The run's own node parameters, ``{node: {name: value}}``: written as the last params
+    file, so they win over the presets."""
     run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
-    write_params_file(path, {
-        'plant': {**run, 'duration': float(spec.duration),
+    clock = {'clock_period_steps': spec.clock_period}
+    critical = {'realtime_priority': int(priority)}  # the critical path of a step
+    return {
+        'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
                   'step_timeout': float(spec.step_timeout)},
-        'reference': {**run, 'duration': float(spec.duration)},
-        spec.controller: {**run, 'step_timeout': float(spec.step_timeout)},
+        'reference': {**run, **clock, 'duration': float(spec.duration)},
+        spec.controller: {**run, **critical, 'step_timeout': float(spec.step_timeout)},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES},
-    })
+    }
 
 
 def _commands(spec, run_params):
@@ -348,7 +422,8 @@ def run_experiment(spec, progress=sys.stderr):
     (out / 'logs').mkdir()
     bag_dir = out / 'bag'
     run_params = out / RUN_MARKER
-    _write_run_params(spec, run_params, bag_dir)
+    priority, priority_reason = spec.priority()
+    write_params_file(run_params, run_sections(spec, bag_dir, priority))
     try:
         commands = _commands(spec, run_params)
     except PresetError as error:
@@ -389,7 +464,9 @@ def run_experiment(spec, progress=sys.stderr):
         lease.release()
     summary.update(example=spec.example, controller=spec.controller, mode=spec.mode,
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
-                   domain_id=lease.domain_id, bag=str(bag_dir))
+                   domain_id=lease.domain_id, bag=str(bag_dir),
+                   clock_period_steps=spec.clock_period, realtime_priority=priority,
+                   realtime_priority_reason=priority_reason)
     summary.update(summary_metrics(bag_dir))
     temporary = out / 'summary.json.tmp'
     temporary.write_text(json.dumps(summary, indent=2) + '\n')
@@ -472,7 +549,7 @@ def _supervise(spec, children, events, progress):
         progress.write('\n')
     # Lockstep: every count is known. Real time: the plant skips states on overruns, so wait
     # until the recorder has reported the same counts twice (0.25 s apart) after the end.
-    expected = expected_counts(steps)
+    expected = expected_counts(steps, spec.clock_period)
     unchanged = 0
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
@@ -503,6 +580,9 @@ def _supervise(spec, children, events, progress):
     recorded = recorder.counts['recorded']
     wall = done['wall_time']
     realtime = done.get('realtime', {})
+    if realtime:
+        controller = next(c for c in children if c.role == 'controller')
+        realtime['controller_held_steps'] = controller.counts.get('held_steps', 0)
     return {**realtime, 'steps': steps, 'wall_time_s': wall,
             'steps_per_s': steps / wall if wall else 0.0,
             'orchestrator_wall_s': time.monotonic() - (started_at or time.monotonic()),

@@ -38,6 +38,7 @@ class RealtimeStats:
         self.stale = 0
         self.overruns = 0
         self._ticks = []
+        self._live_from = (0, 0)  # (latency index, tick index) where the live window starts
 
     def state_published(self, k, wall):
         """x(t_k) left the plant at ``wall`` [s]."""
@@ -72,9 +73,20 @@ class RealtimeStats:
         return self.fresh + self.stale
 
     def summary(self):
-        """The statistics as a dict (latencies and jitter in µs)."""
-        latencies = np.asarray(self.latencies) * 1e6
-        periods = np.diff(np.asarray(self._ticks))
+        """The statistics of the whole run as a dict (latencies and jitter in µs)."""
+        return self._summary(self.latencies, self._ticks)
+
+    def live_summary(self):
+        """As :meth:`summary`, but latency and jitter over the samples since the previous
+        call only: cheap at any run length (percentiles of the whole run would cost the
+        plant about a millisecond per call after 10 000 steps, late ticks included)."""
+        latency_from, tick_from = self._live_from
+        self._live_from = (len(self.latencies), max(len(self._ticks) - 1, 0))
+        return self._summary(self.latencies[latency_from:], self._ticks[tick_from:])
+
+    def _summary(self, latencies, ticks):
+        latencies = np.asarray(latencies) * 1e6
+        periods = np.diff(np.asarray(ticks))
         jitter = np.abs(periods - self.period_s) * 1e6
 
         def percentile(values, q):

@@ -25,7 +25,7 @@ class Topic:
     publisher : str
         Role that publishes it.
     subscribers : tuple of str
-        Roles that subscribe to it in the standard lockstep graph.
+        Roles that subscribe to it in the standard graph, once per subscription.
     content : str
         What the message holds.
     """
@@ -37,10 +37,12 @@ class Topic:
     content: str
 
 
+#: The reference has two /clock subscriptions: its own (it publishes on /clock) and its
+#: use_sim_time TimeSource's; the controller has the latter only.
 CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'plant',
-              ('reference', 'controller', 'recorder'),
+              ('reference', 'reference', 'controller', 'recorder'),
               'simulation time t_k')
-STATE = Topic('/plant/state', JOINT_STATE, 'plant', ('controller', 'reference', 'recorder'),
+STATE = Topic('/plant/state', JOINT_STATE, 'plant', ('controller', 'recorder'),
               'name x1..xn, position = x(t_k)')
 TRUTH = Topic('/plant/truth', JOINT_STATE, 'plant', ('recorder',),
               'name f1..fn, g1..gn, position = f_i(x̄_i(t_k)), g_i(x̄_i(t_k))')

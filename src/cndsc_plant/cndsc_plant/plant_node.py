@@ -5,11 +5,14 @@ Lockstep (``mode: lockstep``, deterministic): step k publishes /clock, /plant/st
 with u held (RK4, ``substeps``); k = 0..N. A /control that does not come within
 ``step_timeout``, a wrong stamp, or a non-finite value stops the run (exit 1).
 
-Real time (``mode: realtime``): a steady wall-clock timer ticks at the rate; each tick
-integrates the elapsed step(s) with the newest /control received and publishes the state of
-the tick, stamped with the sim time k·dt = time since start. Freshness of the applied
-control, latency, jitter and overruns (:mod:`cndsc_graph.timing`) go live to /plant/timing
-and into the final report.
+Real time (``mode: realtime``): x(0) is published as in lockstep, and the wall clock
+starts at t_0, when u_0 arrives (the loop is closed; a u_0 that does not come within
+``step_timeout`` is a fault). Then the node's spin loop waits for the next tick t_0 + k·dt on
+the steady clock (``poll``: the executor's own wait with a timeout, so a /control wakes it
+early and a tick costs no timer thread); each tick integrates the elapsed step(s) with the
+newest /control received and publishes the state of the tick, stamped with the sim time
+k·dt = time since start. Freshness of the applied control, latency, jitter and overruns
+(:mod:`cndsc_graph.timing`) go live to /plant/timing and into the final report.
 
 Either way the node is the graph's driver: it starts step 0 only when every other node has
 announced on /cndsc/ready that its publishers are matched and its own publishers have all
@@ -31,6 +34,7 @@ from cndsc_graph import conversion, topics
 from cndsc_graph.node_support import (
     DATA_QOS,
     READY_QOS,
+    SPIN_SLICE_S,
     GraphFault,
     declare,
     declare_roles,
@@ -65,7 +69,8 @@ class PlantNode(Node):
                                      'wall time [s] to wait for the graph to be matched',
                                      0.1, 3600.0)
         self.clock_every = declare(self, 'clock_period_steps', 1,
-                                   'publish /clock every this many steps', 1, 1000000)
+                                   'publish /clock every this many steps (P; the reference '
+                                   'node publishes on /clock)', 1, 1000000)
         self.mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
                             'realtime (steps on the wall clock)', choices=['lockstep', 'realtime'])
         roles = declare_roles(self)
@@ -95,6 +100,7 @@ class PlantNode(Node):
         self.waiting_for = {role for role in roles if role != 'plant'}
         self.published = {t.name: 0 for t in (topics.CLOCK, topics.STATE, topics.TRUTH)}
         self.k = -1
+        self.next_clock_k = 0
         self.done = False
         self.created_at = now()
         self.sent_at = None
@@ -105,7 +111,7 @@ class PlantNode(Node):
             self.stats = RealtimeStats(self.dt)
             self.timing_pub = self.create_publisher(JointState, topics.TIMING.name, DATA_QOS)
             self.newest_control = (None, 0.0)  # (step k of its stamp, u)
-            self.step_timer = None
+            self.clock_started = False
 
     def on_ready(self, message):
         self.waiting_for.discard(message.data)
@@ -120,9 +126,6 @@ class PlantNode(Node):
                 self.started_at = t
                 status('started', steps=self.steps, rate_hz=1.0 / self.dt)
                 self.publish_step()
-                if self.mode == 'realtime':
-                    self.stats.tick(t)
-                    self.step_timer = wall_timer(self, self.dt, self.on_realtime_tick)
             elif t - self.created_at > self.start_timeout:
                 missing = sorted(self.waiting_for) or [
                     f'{pub.topic_name} ({pub.get_subscription_count()}/{c} subscriptions)'
@@ -131,28 +134,36 @@ class PlantNode(Node):
                                  f'{self.start_timeout} s; still waiting for: '
                                  f'{", ".join(missing)}')
             return
-        if self.done:
+        clock_running = self.mode == 'realtime' and self.clock_started
+        if self.done or clock_running:  # real time reports from poll()
             return
-        if self.mode == 'lockstep' and t - self.sent_at > self.step_timeout:
+        if t - self.sent_at > self.step_timeout:
             raise GraphFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
                              f'within step_timeout = {self.step_timeout} s')
-        if t - self.progress_at >= 0.5:
-            self.progress_at = t
-            if self.mode == 'realtime':
-                summary = self.stats.summary()
-                self.timing_pub.publish(conversion.joint_state(
-                    self.k * self.period_ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
-            status('progress', step=self.k, sim_time=self.k * self.dt,
-                   wall_time=t - self.started_at)
+        self.report_progress(t)
+
+    def report_progress(self, t):
+        """Every 0.5 s: progress to the orchestrator and, in real time, /plant/timing."""
+        if t - self.progress_at < 0.5:
+            return
+        self.progress_at = t
+        if self.mode == 'realtime':
+            summary = self.stats.live_summary()
+            self.timing_pub.publish(conversion.joint_state(
+                self.k * self.period_ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
+        status('progress', step=self.k, sim_time=self.k * self.dt,
+               wall_time=t - self.started_at)
 
     def publish_step(self):
-        """Publish /plant/state, /clock (every clock_period_steps) and /plant/truth of t_k."""
+        """Publish /plant/state, /clock (at steps 0, P, 2P, ...; in real time the first step
+        at or past each, as steps may be skipped) and /plant/truth of t_k."""
         ns = self.k * self.period_ns
         self.state_pub.publish(conversion.joint_state(ns, self.state_names, self.x))
         self.sent_at = now()  # the state first: it is the critical path of the step
-        if self.k % self.clock_every == 0:
+        if self.k >= self.next_clock_k:
             self.clock_pub.publish(conversion.clock(ns))
             self.published[topics.CLOCK.name] += 1
+            self.next_clock_k = (self.k // self.clock_every + 1) * self.clock_every
         try:
             values = np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
         except (OverflowError, ValueError, ZeroDivisionError) as error:
@@ -184,12 +195,23 @@ class PlantNode(Node):
             message += f'; real-time statistics so far: {self.stats.summary()}'
         return GraphFault(message)
 
-    def on_realtime_tick(self):
-        """Integrate every step due by now with the newest control; publish the last one."""
+    def poll(self):
+        """Real time: run the tick if it is due; the spin loop then waits until the next."""
+        if self.mode != 'realtime' or not self.clock_started or self.done:
+            return SPIN_SLICE_S
         t = now()
         due = min(int((t - self.started_at) / self.dt + 1e-6), self.steps)
-        if self.done or due <= self.k:
-            return
+        if due > self.k:
+            self.on_realtime_tick(t, due)
+            if self.done:
+                return SPIN_SLICE_S
+            # Right after a tick: the report uses the slack of the period, not a tick's time.
+            self.report_progress(t)
+            t = now()
+        return max(0.0, self.started_at + (self.k + 1) * self.dt - t)
+
+    def on_realtime_tick(self, t, due):
+        """Integrate every step due by t with the newest control; publish the last one."""
         skipped = due - self.k - 1
         while self.k < due:
             control_k, u = self.newest_control
@@ -199,7 +221,6 @@ class PlantNode(Node):
         self.publish_step()
         if self.k == self.steps:
             self.done = True
-            self.step_timer.cancel()
             status('done', steps=self.steps, wall_time=now() - self.started_at,
                    realtime=self.stats.summary())
 
@@ -229,9 +250,16 @@ class PlantNode(Node):
         if remainder or len(message.effort) != 1 or not math.isfinite(message.effort[0]):
             raise GraphFault(f'/control stamped {ns} ns with effort {list(message.effort)}: '
                              'expected a stamp on the step grid and one finite value u')
-        self.stats.control_received(k, now())
+        t = now()
+        self.stats.control_received(k, t)
         if self.newest_control[0] is None or k > self.newest_control[0]:
             self.newest_control = (k, message.effort[0])
+        if not self.clock_started and k == 0:
+            # The wall clock starts when the loop is closed: u_0, computed from x(0) by a
+            # controller that initialises from it, is in. Tick k then comes at t + k·dt.
+            self.clock_started = True
+            self.started_at = t
+            self.stats.tick(t)
 
     def close(self):
         """Report the published counts (the orchestrator checks them against the bag)."""

@@ -1,14 +1,16 @@
 """Reference generator node: y_r(t_k) and dy_r/dt(t_k) on /reference, one per plant step.
 
-The node follows /plant/state (reading only its stamp). With ``lookahead_steps`` = 1 (the
-default) it publishes the reference of t_{k+1} as soon as it sees the state of t_k — the
-lockstep period is fixed, so t_{k+1} is known — which takes this node off the critical
-path of a step: the controller already holds y_r(t_{k+1}) when x(t_{k+1}) arrives. With 0
-it answers each state with the reference of the same stamp. Either way exactly one
-/reference is published for every t_k, k = 0..N.
+The node follows /clock (reading only its stamp), which the plant publishes every
+``clock_period_steps`` = P steps. On the /clock of step c it publishes, in one burst, every
+reference not yet published up to step c + 2P: the step grid is fixed, so y_r ahead of time
+is known. That keeps the node off the critical path of a step (the controller already holds
+y_r(t_k) when x(t_k) arrives, with P steps to spare) and lets it wake once per P steps
+rather than once per step. Exactly one /reference is published for every t_k, k = 0..N, in
+both modes (in real time the controller simply drops those of steps the plant skipped).
 """
 
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from cndsc_core.checks import ParameterError
@@ -59,11 +61,11 @@ class ReferenceNode(Node):
         }
         rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
         duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
-        self.lookahead = declare(self, 'lookahead_steps', 1,
-                                 'publish y_r(t_{k+1}) on x(t_k) (1) or y_r(t_k) (0)', 0, 1)
-        self.realtime = declare(self, 'mode', 'lockstep', 'lockstep or realtime (the plant '
-                                'may skip steps: follow it)',
-                                choices=['lockstep', 'realtime']) == 'realtime'
+        clock_period = declare(self, 'clock_period_steps', 1, 'the plant publishes /clock '
+                               'every this many steps (P; must equal the plant\'s)', 1, 1000000)
+        declare(self, 'mode', 'lockstep', 'lockstep or realtime (no difference here: the '
+                'reference of every step is published either way)',
+                choices=['lockstep', 'realtime'])
         roles = declare_roles(self)
         finish_parameters(self)
         for name in values:
@@ -74,37 +76,33 @@ class ReferenceNode(Node):
         self.period_ns = conversion.period_ns(rate)
         self.dt = conversion.seconds(self.period_ns)
         self.steps = sample_count(duration, self.dt)
+        self.horizon = 2 * clock_period
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
-        self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS,
-                                 raw=True)
+        self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
         self.published = 0
         self.next_k = 0
         self.ready = ReadyAnnouncer(self, 'reference', [
             (self.publisher, expected_subscribers(topics.REFERENCE, roles))])
 
-    def publish(self, k):
-        """Publish y_r and dy_r/dt of t_k."""
-        if k != self.next_k and not (self.realtime and k > self.next_k):
-            raise GraphFault(f'reference for step {k} requested, next is {self.next_k}')
-        ns = k * self.period_ns
-        # t_k = k · dt, computed exactly as the in-process loop does (not ns · 1e-9, which
-        # can differ in the last bit and make the graph differ from the loop by ~1e-9 in u).
-        y_r, dy_r = self.signal(k * self.dt)
-        self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
-        self.published += 1
-        self.next_k = k + 1
+    def publish_through(self, last_k):
+        """Publish y_r and dy_r/dt of every step from the next unpublished one to last_k."""
+        for k in range(self.next_k, min(last_k, self.steps) + 1):
+            # t_k = k · dt, computed exactly as the in-process loop does (not ns · 1e-9,
+            # which can differ in the last bit and make the graph differ from the loop).
+            y_r, dy_r = self.signal(k * self.dt)
+            self.publisher.publish(conversion.joint_state(k * self.period_ns, ['yr'], [y_r],
+                                                          [dy_r]))
+            self.published += 1
+            self.next_k = k + 1
 
-    def on_state(self, data):
-        """On x(t_k): publish y_r(t_k) (first step / no lookahead) and y_r(t_{k+1})."""
+    def on_clock(self, data):
+        """On the /clock of step c: publish the references through step c + 2P."""
         ns = conversion.stamp_ns_from_cdr(data)
-        k, remainder = divmod(ns, self.period_ns)
+        c, remainder = divmod(ns, self.period_ns)
         if remainder:
-            raise GraphFault(f'/plant/state stamp {ns} ns is not a multiple of the period '
+            raise GraphFault(f'/clock {ns} ns is not a multiple of the period '
                              f'{self.period_ns} ns (rate mismatch between plant and reference)')
-        if k == self.next_k or (self.realtime and k > self.next_k):
-            self.publish(k)
-        if self.lookahead and k + 1 <= self.steps:
-            self.publish(k + 1)
+        self.publish_through(c + self.horizon)
 
     def close(self):
         """Report the published count."""
