@@ -17,6 +17,7 @@ import os
 import platform
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -94,6 +95,42 @@ def bench_analysis(run_dir, scratch):
     return (f'read {read - start:.2f} s, metrics {metrics - read:.3f} s, figures '
             f'{figures - metrics:.2f} s; analyze_run_dir (all of it) {total:.2f} s '
             f'(target < 5 s)')
+
+
+def wakeup_floor(priority, wakeups=5000, period_s=0.001):
+    """The platform's own noise: how late a lone thread wakes for absolute 1 ms deadlines
+    (SCHED_FIFO ``priority`` where permitted). Each step of the graph's critical path waits
+    for three or four such wake-ups; a step is stale when their lateness eats the slack.
+    Returns the row of the table, or why it could not be measured."""
+    def measure():
+        if priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            except OSError as error:
+                result.append(error.strerror)
+                return
+        late = np.empty(wakeups)
+        start = time.monotonic()
+        for k in range(wakeups):
+            deadline = start + (k + 1) * period_s
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+            late[k] = time.monotonic() - deadline
+        result.append(late * 1e6)
+
+    result = []
+    thread = threading.Thread(target=measure)  # its own scheduling policy, not the script's
+    thread.start()
+    thread.join()
+    late = result[0]
+    if isinstance(late, str):
+        return f'| SCHED_FIFO {priority} | not measured: {late} | |'
+
+    return (f'| {"SCHED_FIFO " + str(priority) if priority else "normal scheduling"} | '
+            f'p50 {np.percentile(late, 50):.0f} µs, p99 {np.percentile(late, 99):.0f} µs, '
+            f'p99.9 {np.percentile(late, 99.9):.0f} µs, max {late.max():.0f} µs | '
+            f'{100 * np.mean(late > 300):.2f} % / {100 * np.mean(late > 500):.2f} % |')
 
 
 #: (mode, rate, /clock period P, SCHED_FIFO priority of plant and controller); None = the
@@ -206,6 +243,11 @@ def main(argv=None):
 
         print('\n## Lockstep and real time, 4 nodes + recording (example 1, DSC-PE)\n')
         print(realtime_table(Path(scratch), args.duration))
+        print('\nThe platform\'s floor: lateness of a lone thread waking for 1 ms deadlines '
+              '(5 000 wake-ups, no graph running)\n')
+        print('| scheduling | lateness | late by > 300 µs / > 500 µs |\n|---|---|---|')
+        for priority in (0, 80):
+            print(wakeup_floor(priority))
 
         print('\n## Analysis of a 20 s, 1 kHz bag\n')
         out = Path(scratch) / 'analysis_run'

@@ -500,3 +500,47 @@ def test_sixty_seconds_at_one_kilohertz_lose_nothing(ros_env, tmp_path, experime
     run = read_run(run_dir / 'bag')
     assert set(run.counts.values()) == {60001}
     assert_contiguous(run)
+
+
+# --------------------------------------------------------------------------- clock mismatch
+
+CLOCK_PUBLISHER = '''
+import sys, time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+rclpy.init()
+node = rclpy.create_node('test_clock')
+pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE))
+deadline = time.monotonic() + 20
+while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+    time.sleep(0.05)
+for k in (0, 5, 10):  # every 5 steps at 1 kHz
+    message = Clock()
+    message.clock.nanosec = k * 1_000_000
+    pub.publish(message)
+    time.sleep(0.2)
+time.sleep(1)
+'''
+
+
+def test_reference_refuses_a_clock_thinner_than_its_clock_period(ros_env):
+    """Launched by hand (the orchestrator gives plant and reference one value), a plant on
+    clock_period_steps 5 and a reference on 1 would stall lockstep: the reference says so
+    at the second /clock, naming the parameter."""
+    reference = subprocess.Popen(
+        [sys.executable, '-m', 'cndsc_reference.reference_node', '--ros-args', '-p',
+         'clock_period_steps:=1', '-p', 'use_sim_time:=true'],
+        env=ros_env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    try:
+        subprocess.run([sys.executable, '-c', CLOCK_PUBLISHER], env=ros_env, timeout=40,
+                       check=True, capture_output=True)
+        _, stderr = reference.communicate(timeout=10)
+    finally:
+        if reference.poll() is None:
+            reference.kill()
+            reference.wait()
+    assert reference.returncode == 1, stderr
+    assert re.search(r'FAULT: /clock of step 5 follows step 0.*clock_period_steps = 1', stderr), \
+        stderr

@@ -63,9 +63,9 @@ class ReferenceNode(Node):
         duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
         clock_period = declare(self, 'clock_period_steps', 1, 'the plant publishes /clock '
                                'every this many steps (P; must equal the plant\'s)', 1, 1000000)
-        declare(self, 'mode', 'lockstep', 'lockstep or realtime (no difference here: the '
-                'reference of every step is published either way)',
-                choices=['lockstep', 'realtime'])
+        self.lockstep = declare(self, 'mode', 'lockstep', 'lockstep or realtime (in real time '
+                                'the plant may skip steps, and with them a /clock)',
+                                choices=['lockstep', 'realtime']) == 'lockstep'
         roles = declare_roles(self)
         finish_parameters(self)
         for name in values:
@@ -76,7 +76,9 @@ class ReferenceNode(Node):
         self.period_ns = conversion.period_ns(rate)
         self.dt = conversion.seconds(self.period_ns)
         self.steps = sample_count(duration, self.dt)
+        self.clock_period = clock_period
         self.horizon = 2 * clock_period
+        self.last_clock_k = None
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
         self.published = 0
@@ -102,6 +104,12 @@ class ReferenceNode(Node):
         if remainder:
             raise GraphFault(f'/clock {ns} ns is not a multiple of the period '
                              f'{self.period_ns} ns (rate mismatch between plant and reference)')
+        if self.lockstep and self.last_clock_k is not None \
+                and c - self.last_clock_k > self.clock_period:
+            raise GraphFault(f'/clock of step {c} follows step {self.last_clock_k}: more than '
+                             f'clock_period_steps = {self.clock_period} apart; give plant and '
+                             'reference the same clock_period_steps')
+        self.last_clock_k = c
         self.publish_through(c + self.horizon)
 
     def close(self):
