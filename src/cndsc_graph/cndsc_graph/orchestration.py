@@ -67,6 +67,9 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 STOP_GRACE_S = 5.0
+#: At most this long [s] the recorder may take, after the graph stopped, to report what the
+#: nodes last published (it reports every 0.1 s) before it is stopped too.
+RECORDER_CATCH_UP_S = 1.0
 #: A node's own one-line errors (node_support.run_node).
 _OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
 #: Written into every run directory; --overwrite replaces only directories that hold it.
@@ -446,13 +449,13 @@ def run_experiment(spec, progress=sys.stderr):
             children.append(Child(name, role, command, env, events, out / 'logs'))
         summary = _supervise(spec, children, events, progress)
     except _Interrupted as interrupted:
-        _stop_all(children)
+        _stop_all(children, events)
         name = signal.Signals(interrupted.signum).name
         raise ExperimentError(f'interrupted by {name}: nodes stopped, bag closed in '
                               f'{bag_dir}{_salvage(children, bag_dir)}',
                               128 + interrupted.signum) from None
     except ExperimentError as error:
-        _stop_all(children)
+        _stop_all(children, events)
         if error.exit_code == 2 and created:
             shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
             raise
@@ -495,15 +498,45 @@ def _salvage(children, bag_dir):
             + f'); damaged original: {kept["damaged"]}')
 
 
-def _stop_all(children):
-    """Stop every child still running: the graph first (together), the recorder last."""
-    stop_together([c for c in children if c.role != 'recorder'])
-    stop_together([c for c in children if c.role == 'recorder'])
+def _stop_all(children, events):
+    """Stop every child still running: the graph first (together); then, once the recorder
+    holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder."""
+    graph = [c for c in children if c.role != 'recorder']
+    stop_together(graph)
+    recorder = next((c for c in children if c.role == 'recorder'), None)
+    if recorder is not None:
+        _await_recorded(recorder, graph, events)
+        stop_together([recorder])
 
 
-def _failure(child, children, what):
+def _await_recorded(recorder, graph, events, timeout=None):
+    """After the graph has stopped: wait until the recorder reports at least the counts the
+    graph's nodes reported as published (their last messages may still be in flight when
+    they exit), at most ``timeout`` s (RECORDER_CATCH_UP_S). Keeps every 'counts' event."""
+    deadline = time.monotonic() + (RECORDER_CATCH_UP_S if timeout is None else timeout)
+    recorded = {}
+    while recorder.process.poll() is None:
+        published = {}
+        for child in graph:
+            published.update((child.counts or {}).get('published', {}))
+        if published and all(recorded.get(t, 0) >= n for t, n in published.items()):
+            return
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        try:
+            child, event = events.get(timeout=min(remaining, 0.05))
+        except queue.Empty:
+            continue
+        if event['event'] == 'counts':
+            child.counts = event
+        elif event['event'] == 'recorded' and child is recorder:
+            recorded = event['recorded']
+
+
+def _failure(child, children, events, what):
     others = [c for c in children if c is not child]
-    _stop_all(others)
+    _stop_all(others, events)
     child.stop(0.5)
     bad_parameter = child.process.returncode == 2
     return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
@@ -515,7 +548,7 @@ def _next_event(events, children):
     """The next status event, or None after 0.1 s; a child that has exited is a failure."""
     for child in children:
         if child.process.poll() is not None:
-            raise _failure(child, children, 'stopped before the run completed')
+            raise _failure(child, children, events, 'stopped before the run completed')
     try:
         return events.get(timeout=0.1)[1]
     except queue.Empty:
@@ -548,14 +581,14 @@ def _supervise(spec, children, events, progress):
     if progress.isatty():
         progress.write('\n')
     # Lockstep: every count is known. Real time: the plant skips states on overruns, so wait
-    # until the recorder has reported the same counts twice (0.25 s apart) after the end.
+    # until the recorder has reported the same counts three times (0.1 s apart) after the end.
     expected = expected_counts(steps, spec.clock_period)
     unchanged = 0
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         if spec.mode == 'lockstep' and all(recorded.get(t, 0) >= n for t, n in expected.items()):
             break
-        if spec.mode == 'realtime' and unchanged >= 2:
+        if spec.mode == 'realtime' and unchanged >= 3:
             break
         event = _next_event(events, children)
         if event is not None and event['event'] == 'recorded':
@@ -564,10 +597,11 @@ def _supervise(spec, children, events, progress):
     graph = [c for c in children if c.role != 'recorder']
     for child, code in zip(graph, stop_together(graph)):
         if code != 0:
-            raise _failure(child, children, 'failed while stopping')
+            raise _failure(child, children, events, 'failed while stopping')
+    _await_recorded(recorder, graph, events)
     code = recorder.stop()
     if code != 0:
-        raise _failure(recorder, children, 'failed while closing the bag')
+        raise _failure(recorder, children, events, 'failed while closing the bag')
     while not events.empty():
         child, event = events.get()
         if event['event'] == 'counts':

@@ -5,7 +5,7 @@ and write straight into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file, r
 schemas from the Jazzy typestore). A message's bag time is the wall-clock receive time,
 rosbag2's default; the simulation time stays in header.stamp. The bag is closed — its
 metadata.yaml written — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
-Counts per topic go to stdout every 0.25 s and at the end, for the orchestrator.
+Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 """
 
 import time
@@ -69,7 +69,7 @@ class RecorderNode(Node):
                                      raw=True)
         self.path = path
         self.ready = ReadyAnnouncer(self, 'recorder', [])
-        self.report = wall_timer(self, 0.25, self.on_report)
+        self.report = wall_timer(self, 0.1, self.on_report)
 
     def _writer_for(self, name, connection):
         write = self.writer.write
