@@ -149,12 +149,12 @@ class ExperimentSpec:
         if abs(steps - round(steps)) > 1e-6:
             raise ExperimentError(f'--duration: {self.duration} s is not a whole number of '
                                   f'steps at {self.rate} Hz', 2)
+        run = run_sections(self, Path(self.out) / 'bag', 0)
         for path in self.params:
             try:
                 sections = check_params_file(path, list(NODE_MODULES))
             except PresetError as error:
                 raise ExperimentError(f'--params: {error}', 2) from None
-            run = run_sections(self, Path(self.out) / 'bag', 0)
             for node, section in sections.items():
                 for name in section['ros__parameters']:
                     if name in run.get(node, {}) or name == 'use_sim_time':
@@ -509,16 +509,22 @@ def _stop_all(children, events):
         stop_together([recorder])
 
 
-def _await_recorded(recorder, graph, events, timeout=None):
+def _published(children):
+    """Messages per topic the children reported as published (those that reported)."""
+    published = {}
+    for child in children:
+        published.update((child.counts or {}).get('published', {}))
+    return published
+
+
+def _await_recorded(recorder, graph, events):
     """After the graph has stopped: wait until the recorder reports at least the counts the
     graph's nodes reported as published (their last messages may still be in flight when
-    they exit), at most ``timeout`` s (RECORDER_CATCH_UP_S). Keeps every 'counts' event."""
-    deadline = time.monotonic() + (RECORDER_CATCH_UP_S if timeout is None else timeout)
+    they exit), at most RECORDER_CATCH_UP_S. Keeps every 'counts' event."""
+    deadline = time.monotonic() + RECORDER_CATCH_UP_S
     recorded = {}
     while recorder.process.poll() is None:
-        published = {}
-        for child in graph:
-            published.update((child.counts or {}).get('published', {}))
+        published = _published(graph)
         if published and all(recorded.get(t, 0) >= n for t, n in published.items()):
             return
         remaining = deadline - time.monotonic()
@@ -606,11 +612,10 @@ def _supervise(spec, children, events, progress):
         child, event = events.get()
         if event['event'] == 'counts':
             child.counts = event
-    published = {}
     for child in children:
         if child.counts is None:
             raise ExperimentError(f'{child.name} stopped without reporting its counts', 1)
-        published.update(child.counts.get('published', {}))
+    published = _published(children)
     recorded = recorder.counts['recorded']
     wall = done['wall_time']
     realtime = done.get('realtime', {})
