@@ -8,6 +8,7 @@ of one table run in parallel threads; every failing case is listed in the assert
 """
 
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -212,20 +213,24 @@ def run_node_case(item, env):
     for assignment in item['params']:
         command += ['-p', assignment]
     started = time.monotonic()
-    try:
-        result = subprocess.run(command, env=env, capture_output=True, text=True,
-                                timeout=LIMIT_S, stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired as timeout:  # subprocess.run killed it (its own pid)
-        return [f'still running after {LIMIT_S} s; stderr: '
-                f'{(timeout.stderr or b"")[-300:]!r}'], LIMIT_S
+    with subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True, stdin=subprocess.DEVNULL) as child:
+        try:
+            _, stderr = child.communicate(timeout=LIMIT_S)
+        except subprocess.TimeoutExpired:  # ask for its stacks (run_node: SIGUSR1), then kill
+            child.send_signal(signal.SIGUSR1)
+            time.sleep(1.0)
+            child.kill()
+            _, stderr = child.communicate()
+            return [f'still running after {LIMIT_S} s; stderr: {stderr[-3000:]!r}'], LIMIT_S
     elapsed = time.monotonic() - started
     problems = []
-    if result.returncode != 2:
-        problems.append(f'exit code {result.returncode}, expected 2')
-    problems += message_problems(result.stderr, item['names'], item['value'],
+    if child.returncode != 2:
+        problems.append(f'exit code {child.returncode}, expected 2')
+    problems += message_problems(stderr, item['names'], item['value'],
                                  item['allowed'], max_lines=1)
     if problems:
-        problems.append(f'stderr tail: {result.stderr.strip()[-400:]!r}')
+        problems.append(f'stderr tail: {stderr.strip()[-400:]!r}')
     return problems, elapsed
 
 

@@ -2,11 +2,14 @@
 the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown pattern.
 """
 
+import faulthandler
+import gc
 import json
 import math
 import os
 import signal
 import sys
+import threading
 import time
 
 import rclpy
@@ -44,6 +47,11 @@ READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 #: EventsExecutor runs no callback in a wait without timeout (rclpy 7.1): spin in slices.
 SPIN_SLICE_S = 0.1
+
+#: Wall time [s] the teardown after the spin loop (destroy the node, shut rclpy down, free
+#: the DDS participant) may take before the process gives up on it and exits: a rare hang
+#: in DDS teardown must not leave a stopped node running.
+TEARDOWN_LIMIT_S = 5.0
 
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
@@ -183,8 +191,10 @@ def run_node(node_class, args=None):
     without a timer thread: the plant's real-time mode).
 
     Exit codes: 0 after a normal stop (SIGINT / SIGTERM from the orchestrator), 2 for a bad
-    parameter (one line naming it), 1 for a fault during the run.
+    parameter (one line naming it), 1 for a fault during the run. SIGUSR1 prints the
+    Python stack of every thread on stderr (for a node that seems stuck).
     """
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     # Our own SIGINT / SIGTERM handlers only ask the spin loop to end: rclpy's would shut the
     # context down at once, and a callback between two publishes would lose the second one.
     stop = []
@@ -219,9 +229,31 @@ def run_node(node_class, args=None):
     finally:
         if node is not None:
             node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        _tear_down(node, node_class.__name__, code)
     return code
+
+
+def _tear_down(node, name, code):
+    """Destroy the node, shut rclpy down and free the DDS participant, in that order and
+    while the interpreter still runs; exit ``code`` at once should it hang (DDS teardown
+    can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
+    watchdog = threading.Timer(TEARDOWN_LIMIT_S, _abandon_teardown, args=(name, code))
+    watchdog.daemon = True
+    watchdog.start()
+    if node is not None:
+        node.destroy_node()
+    gc.collect()  # a node whose __init__ failed is garbage in a cycle: free its handle now
+    rclpy.try_shutdown()
+    rclpy.get_default_context().destroy()
+    watchdog.cancel()
+
+
+def _abandon_teardown(name, code):
+    print(f'{name}: shutting down took more than {TEARDOWN_LIMIT_S} s (stuck in rclpy / DDS '
+          f'teardown, stacks below); exiting with code {code} anyway', file=sys.stderr,
+          flush=True)
+    faulthandler.dump_traceback(all_threads=True)
+    os._exit(code)
 
 
 monotonic = time.monotonic

@@ -1,0 +1,56 @@
+"""A node's exit after its spin loop (node_support.run_node): never stuck in teardown.
+
+Each case runs a real rclpy process: a minimal node that faults at its first poll (exit
+code 1), once with a normal teardown and once with a ``destroy_node`` that never returns,
+standing for the rare DDS teardown hang seen in CI (a bad-parameter node still running
+10 s after printing its error).
+"""
+
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+NODE = textwrap.dedent('''
+    import sys, time
+    from rclpy.node import Node
+    from cndsc_graph import node_support
+    node_support.TEARDOWN_LIMIT_S = 1.0
+
+    class FaultingNode(Node):
+        def __init__(self):
+            super().__init__('faulting')
+            node_support.finish_parameters(self)
+
+        def poll(self):
+            raise node_support.GraphFault('first poll')
+
+        def close(self):
+            print('closed', flush=True)
+
+        def destroy_node(self):
+            if {stuck}:
+                time.sleep(60)
+            super().destroy_node()
+
+    sys.exit(node_support.run_node(FaultingNode))
+''')
+
+
+@pytest.mark.parametrize('stuck', [False, True], ids=['normal', 'stuck'])
+def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-c', NODE.format(stuck=stuck)], env=ros_env,
+                            capture_output=True, text=True, timeout=30,
+                            stdin=subprocess.DEVNULL)
+    elapsed = time.monotonic() - started
+    assert result.returncode == 1, result.stderr
+    assert 'FaultingNode: FAULT: first poll' in result.stderr
+    assert result.stdout.splitlines() == ['closed']  # close() runs before the watchdog
+    abandoned = 'FaultingNode: shutting down took more than 1.0 s' in result.stderr
+    assert abandoned == stuck, result.stderr
+    if stuck:
+        assert 'in destroy_node' in result.stderr  # the stacks say where it hung
+        assert elapsed < 20, f'exited after {elapsed:.1f} s, the node sleeps 60 s'
