@@ -50,8 +50,9 @@ SPIN_SLICE_S = 0.1
 
 #: Wall time [s] the teardown after the spin loop (destroy the node, shut rclpy down, free
 #: the DDS participant) may take before the process gives up on it and exits: a rare hang
-#: in DDS teardown must not leave a stopped node running.
-TEARDOWN_LIMIT_S = 5.0
+#: in DDS teardown must not leave a stopped node running. It normally takes 0.1-0.2 s; the
+#: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
+TEARDOWN_LIMIT_S = 3.0
 
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
