@@ -190,15 +190,18 @@ def assert_contiguous(run):
 
 
 def assert_consistent_step_counts(run, dead=None):
-    """Counts of one lockstep prefix: plant topics K, reference K to K+2 (on the /clock of
-    step c it publishes through c + 2), control and diagnostics K or K-1 (the last state may
-    be unanswered). A node that was killed may have stopped anywhere: only its partners'
-    relations are checked."""
+    """Counts of one lockstep prefix of K steps, as any stop may leave it: plant topics K;
+    control and diagnostics K or K-1 (the last state may be unanswered); reference K-1 to
+    K+2 (on the /clock of step c it publishes through c + 2, and state K-1 needs reference
+    K-2; the graph's nodes are stopped together, so the reference may go before it hears the
+    last /clock); never a control without its reference. A node that was killed may have
+    stopped anywhere: only its partners' relations are checked."""
     counts = run.counts
     k = counts['/plant/state']
     assert counts['/clock'] == counts['/plant/truth'] == k, counts
     if dead != 'reference':
-        assert k <= counts['/reference'] <= k + 2, counts
+        assert k - 1 <= counts['/reference'] <= k + 2, counts
+        assert counts['/control'] <= counts['/reference'], counts
     if dead != 'dsc_pe':
         assert counts['/control'] == counts['/controller/diagnostics'], counts
         assert counts['/control'] in (k, k - 1), counts
