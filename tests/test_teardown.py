@@ -10,8 +10,11 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
+
+from cndsc_graph import node_support
 
 NODE = textwrap.dedent('''
     import sys, time
@@ -54,3 +57,20 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
     if stuck:
         assert 'in destroy_node' in result.stderr  # the stacks say where it hung
         assert elapsed < 20, f'exited after {elapsed:.1f} s, the node sleeps 60 s'
+
+
+def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path):
+    for name in node_support.PROFILE_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    node_support.use_fastdds_profile()
+    ours = node_support.os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']
+    assert ours == str(node_support.FASTDDS_PROFILE)
+    assert '<heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec>' in Path(ours).read_text()
+    for name in node_support.PROFILE_VARIABLES:
+        for other in node_support.PROFILE_VARIABLES:
+            monkeypatch.delenv(other, raising=False)
+        monkeypatch.setenv(name, str(tmp_path / 'mine.xml'))
+        node_support.use_fastdds_profile()
+        assert [node_support.os.environ.get(n) for n in node_support.PROFILE_VARIABLES
+                if n != name] == [None], name
+        assert node_support.os.environ[name] == str(tmp_path / 'mine.xml')

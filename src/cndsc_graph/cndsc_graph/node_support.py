@@ -11,10 +11,12 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -53,6 +55,15 @@ SPIN_SLICE_S = 0.1
 #: in DDS teardown must not leave a stopped node running. It normally takes 0.1-0.2 s; the
 #: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
 TEARDOWN_LIMIT_S = 3.0
+
+#: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
+#: (with the 50 ms heartbeat of FASTDDS_PROFILE at once, a repaired sample within ~0.1 s); a
+#: reader that died without leaving (kill -9) never acknowledges, so this bounds the wait.
+ACK_WAIT_S = 0.25
+#: The Fast DDS profile of every node's writers (heartbeat 50 ms instead of 3 s).
+FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
+#: Environment variables by which the user gives Fast DDS a profile of their own.
+PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
@@ -196,6 +207,7 @@ def run_node(node_class, args=None):
     Python stack of every thread on stderr (for a node that seems stuck).
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    use_fastdds_profile()
     # Our own SIGINT / SIGTERM handlers only ask the spin loop to end: rclpy's would shut the
     # context down at once, and a callback between two publishes would lose the second one.
     stop = []
@@ -229,9 +241,29 @@ def run_node(node_class, args=None):
         code = 1
     finally:
         if node is not None:
+            _await_acknowledged(node, node_class.__name__)
             node.close()
         _tear_down(node, node_class.__name__, code)
     return code
+
+
+def use_fastdds_profile():
+    """Give Fast DDS FASTDDS_PROFILE (before rclpy.init), unless the user set a profile."""
+    if not any(os.environ.get(name) for name in PROFILE_VARIABLES):
+        os.environ[PROFILE_VARIABLES[0]] = str(FASTDDS_PROFILE)
+
+
+def _await_acknowledged(node, name):
+    """Before a node goes: wait (at most ACK_WAIT_S) until every live reader acknowledged
+    every message, so that none is lost with the node's writers; warn about those that did
+    not."""
+    deadline = time.monotonic() + ACK_WAIT_S
+    unacknowledged = [publisher.topic_name for publisher in node.publishers
+                      if not publisher.wait_for_all_acked(
+                          Duration(seconds=max(0.0, deadline - time.monotonic())))]
+    if unacknowledged:
+        print(f'{name}: WARNING: {", ".join(unacknowledged)} not acknowledged by every '
+              f'reader within {ACK_WAIT_S} s (a reader died?)', file=sys.stderr, flush=True)
 
 
 def _tear_down(node, name, code):
