@@ -6,6 +6,7 @@ standing for the rare DDS teardown hang seen in CI (a bad-parameter node still r
 10 s after printing its error).
 """
 
+import signal
 import subprocess
 import sys
 import textwrap
@@ -65,7 +66,7 @@ def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path
     node_support.use_fastdds_profile()
     ours = node_support.os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']
     assert ours == str(node_support.FASTDDS_PROFILE)
-    assert '<heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec>' in Path(ours).read_text()
+    assert '<heartbeatPeriod><sec>0</sec><nanosec>500000000</nanosec>' in Path(ours).read_text()
     for name in node_support.PROFILE_VARIABLES:
         for other in node_support.PROFILE_VARIABLES:
             monkeypatch.delenv(other, raising=False)
@@ -74,3 +75,44 @@ def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path
         assert [node_support.os.environ.get(n) for n in node_support.PROFILE_VARIABLES
                 if n != name] == [None], name
         assert node_support.os.environ[name] == str(tmp_path / 'mine.xml')
+
+
+STOPPED_BY_SIGNAL = textwrap.dedent('''
+    import sys, time
+    from rclpy.node import Node
+    from cndsc_graph import node_support
+
+    class WaitingNode(Node):
+        def __init__(self):
+            super().__init__('waiting')
+            node_support.finish_parameters(self)
+            print('spinning', flush=True)
+
+        def close(self):
+            print('closed', flush=True)
+
+        def destroy_node(self):
+            time.sleep(60)
+
+    sys.exit(node_support.run_node(WaitingNode))
+''')
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_sigterm_hurries_the_teardown(signum, ros_env):
+    """SIGINT: the stuck teardown is given TEARDOWN_LIMIT_S; SIGTERM (the orchestrator's
+    stop when a node has died): HURRIED_TEARDOWN_LIMIT_S. Both exit 0 after close()."""
+    with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL], env=ros_env, text=True,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          stdin=subprocess.DEVNULL) as child:
+        assert child.stdout.readline() == 'spinning\n'
+        child.send_signal(signum)
+        sent = time.monotonic()
+        stdout, stderr = child.communicate(timeout=30)
+        elapsed = time.monotonic() - sent
+    limit = (node_support.HURRIED_TEARDOWN_LIMIT_S if signum == signal.SIGTERM
+             else node_support.TEARDOWN_LIMIT_S)
+    assert child.returncode == 0, stderr
+    assert stdout == 'closed\n'
+    assert f'WaitingNode: shutting down took more than {limit} s' in stderr
+    assert limit <= elapsed < limit + 10, elapsed

@@ -55,12 +55,16 @@ SPIN_SLICE_S = 0.1
 #: in DDS teardown must not leave a stopped node running. It normally takes 0.1-0.2 s; the
 #: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
 TEARDOWN_LIMIT_S = 3.0
+#: The same after SIGTERM (stop at once: a peer may have died). After a peer's kill -9,
+#: rclpy's logging shutdown (its /rosout writer) or the exit-time clean-up stalled 2-3 s in
+#: ~1 of 15 stops with a 50 ms heartbeat; a hurried node also skips the exit-time clean-up.
+HURRIED_TEARDOWN_LIMIT_S = 0.5
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
-#: (with the 50 ms heartbeat of FASTDDS_PROFILE at once, a repaired sample within ~0.1 s); a
+#: (within one 0.5 s heartbeat period of FASTDDS_PROFILE, a repaired sample included); a
 #: reader that died without leaving (kill -9) never acknowledges, so this bounds the wait.
-ACK_WAIT_S = 0.25
-#: The Fast DDS profile of every node's writers (heartbeat 50 ms instead of 3 s).
+ACK_WAIT_S = 1.0
+#: The Fast DDS profile of every node's writers (heartbeat 0.5 s instead of 3 s).
 FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
 #: Environment variables by which the user gives Fast DDS a profile of their own.
 PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
@@ -202,9 +206,13 @@ def run_node(node_class, args=None):
     own timed work and returns the timeout [s] of the next ``spin_once`` (a deadline loop
     without a timer thread: the plant's real-time mode).
 
-    Exit codes: 0 after a normal stop (SIGINT / SIGTERM from the orchestrator), 2 for a bad
-    parameter (one line naming it), 1 for a fault during the run. SIGUSR1 prints the
-    Python stack of every thread on stderr (for a node that seems stuck).
+    SIGINT stops the node in order: it waits (at most ACK_WAIT_S) until its readers have
+    acknowledged everything it published, then goes. SIGTERM stops it at once (the
+    orchestrator's choice when a node has died and will never acknowledge). SIGUSR1 prints
+    the Python stack of every thread on stderr (for a node that seems stuck).
+
+    Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
+    it), 1 for a fault during the run.
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     use_fastdds_profile()
@@ -241,9 +249,16 @@ def run_node(node_class, args=None):
         code = 1
     finally:
         if node is not None:
-            _await_acknowledged(node, node_class.__name__)
+            if signal.SIGTERM not in stop:
+                _await_acknowledged(node, node_class.__name__)
             node.close()
-        _tear_down(node, node_class.__name__, code)
+        hurried = signal.SIGTERM in stop
+        _tear_down(node, node_class.__name__, code,
+                   HURRIED_TEARDOWN_LIMIT_S if hurried else TEARDOWN_LIMIT_S)
+    if hurried:  # skip the interpreter's and Fast DDS's exit-time clean-up (it stalled 2-3 s)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
 
 
@@ -266,11 +281,11 @@ def _await_acknowledged(node, name):
               f'reader within {ACK_WAIT_S} s (a reader died?)', file=sys.stderr, flush=True)
 
 
-def _tear_down(node, name, code):
+def _tear_down(node, name, code, limit):
     """Destroy the node, shut rclpy down and free the DDS participant, in that order and
     while the interpreter still runs; exit ``code`` at once should it hang (DDS teardown
     can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
-    watchdog = threading.Timer(TEARDOWN_LIMIT_S, _abandon_teardown, args=(name, code))
+    watchdog = threading.Timer(limit, _abandon_teardown, args=(name, code, limit))
     watchdog.daemon = True
     watchdog.start()
     if node is not None:
@@ -281,8 +296,8 @@ def _tear_down(node, name, code):
     watchdog.cancel()
 
 
-def _abandon_teardown(name, code):
-    print(f'{name}: shutting down took more than {TEARDOWN_LIMIT_S} s (stuck in rclpy / DDS '
+def _abandon_teardown(name, code, limit):
+    print(f'{name}: shutting down took more than {limit} s (stuck in rclpy / DDS '
           f'teardown, stacks below); exiting with code {code} anyway', file=sys.stderr,
           flush=True)
     faulthandler.dump_traceback(all_threads=True)

@@ -327,11 +327,16 @@ class Child:
         return code
 
 
-def stop_together(children, grace=STOP_GRACE_S):
-    """Stop several children at once: SIGINT to all, then SIGTERM, then SIGKILL to those still
-    running, each after its wait; a process's DDS tear-down takes a few tenths of a second, so
-    one at a time would add them up. Returns the exit codes."""
-    for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+def stop_together(children, grace=STOP_GRACE_S, hurry=False):
+    """Stop several children at once: SIGINT to all (SIGTERM when ``hurry``: a node then goes
+    without waiting for its readers' acknowledgements, see node_support.run_node), then
+    SIGTERM, then SIGKILL to those still running, each after its wait; a process's DDS
+    tear-down takes a few tenths of a second, so one at a time would add them up. Returns
+    the exit codes."""
+    first = signal.SIGTERM if hurry else signal.SIGINT
+    escalation = [(first, grace)] + [(sig, 2.0) for sig in (signal.SIGTERM, signal.SIGKILL)
+                                     if sig != first]
+    for sig, wait in escalation:
         running = [c for c in children if c.process.poll() is None]
         if not running:
             break
@@ -498,15 +503,17 @@ def _salvage(children, bag_dir):
             + f'); damaged original: {kept["damaged"]}')
 
 
-def _stop_all(children, events):
+def _stop_all(children, events, hurry=False):
     """Stop every child still running: the graph first (together); then, once the recorder
-    holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder."""
+    holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder.
+    ``hurry`` (a node has died): SIGTERM, nobody waits for acknowledgements the dead node will
+    never send."""
     graph = [c for c in children if c.role != 'recorder']
-    stop_together(graph)
+    stop_together(graph, hurry=hurry)
     recorder = next((c for c in children if c.role == 'recorder'), None)
     if recorder is not None:
         _await_recorded(recorder, graph, events)
-        stop_together([recorder])
+        stop_together([recorder], hurry=hurry)
 
 
 def _published(children):
@@ -542,7 +549,7 @@ def _await_recorded(recorder, graph, events):
 
 def _failure(child, children, events, what):
     others = [c for c in children if c is not child]
-    _stop_all(others, events)
+    _stop_all(others, events, hurry=True)
     child.stop(0.5)
     bad_parameter = child.process.returncode == 2
     return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
