@@ -57,7 +57,7 @@ SPIN_SLICE_S = 0.1
 TEARDOWN_LIMIT_S = 3.0
 #: The same after SIGTERM (stop at once: a peer may have died). After a peer's kill -9,
 #: rclpy's logging shutdown (its /rosout writer) or the exit-time clean-up stalled 2-3 s in
-#: ~1 of 15 stops with a 50 ms heartbeat; a hurried node also skips the exit-time clean-up.
+#: ~1 of 15 stops with a 50 ms heartbeat.
 HURRIED_TEARDOWN_LIMIT_S = 0.5
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
@@ -212,7 +212,8 @@ def run_node(node_class, args=None):
     the Python stack of every thread on stderr (for a node that seems stuck).
 
     Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
-    it), 1 for a fault during the run.
+    it), 1 for a fault during the run. Once the node is built, this never returns: the process
+    ends with ``os._exit`` after the teardown.
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     use_fastdds_profile()
@@ -252,14 +253,13 @@ def run_node(node_class, args=None):
             if signal.SIGTERM not in stop:
                 _await_acknowledged(node, node_class.__name__)
             node.close()
-        hurried = signal.SIGTERM in stop
         _tear_down(node, node_class.__name__, code,
-                   HURRIED_TEARDOWN_LIMIT_S if hurried else TEARDOWN_LIMIT_S)
-    if hurried:  # skip the interpreter's and Fast DDS's exit-time clean-up (it stalled 2-3 s)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-    return code
+                   HURRIED_TEARDOWN_LIMIT_S if signal.SIGTERM in stop else TEARDOWN_LIMIT_S)
+    # Everything is released; skip the interpreter's and Fast DDS's exit-time clean-up, where
+    # a node once hung past its SIGKILL (and, after a peer's kill -9, stalled 2-3 s).
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def use_fastdds_profile():
