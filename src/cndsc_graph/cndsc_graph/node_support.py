@@ -244,6 +244,12 @@ def run_node(node_class, args=None):
         pass
     except ParameterError as error:
         print(f'{node_class.__name__}: bad parameter: {error}', file=sys.stderr, flush=True)
+        if node is None:
+            # A node whose __init__ failed holds nothing of value, and freeing its DDS entities
+            # (when ``error`` and its traceback go) hung past 10 s in ~1 of 10 suite runs,
+            # stack at this line. Leave them to the OS, as after a kill -9.
+            sys.stdout.flush()
+            os._exit(2)
         code = 2
     except GraphFault as error:
         print(f'{node_class.__name__}: FAULT: {error}', file=sys.stderr, flush=True)
@@ -290,7 +296,7 @@ def _tear_down(node, name, code, limit):
     watchdog.start()
     if node is not None:
         node.destroy_node()
-    gc.collect()  # a node whose __init__ failed is garbage in a cycle: free its handle now
+    gc.collect()  # what cycles still hold of rclpy goes now, while the context lives
     rclpy.try_shutdown()
     rclpy.get_default_context().destroy()
     watchdog.cancel()
