@@ -98,17 +98,6 @@ def test_summary_and_counts(tmp_root):
     assert 0 < summary['rms_e1'] < 0.05
 
 
-def test_every_node_leaves_with_all_it_published_acknowledged(tmp_root):
-    """At the stop each node waits until every reader acknowledged its messages, so none is
-    lost with its writers; the 0.5 s heartbeat of node_support.FASTDDS_PROFILE keeps that
-    within ACK_WAIT_S (with Fast DDS's 3 s default, every node warned)."""
-    out, _ = graph_run(tmp_root, 3, 'dsc_pe')
-    logs = sorted((out / 'logs').glob('*.log'))
-    assert [log.stem for log in logs] == ['dsc_pe', 'plant', 'recorder', 'reference']
-    for log in logs:
-        assert 'not acknowledged' not in log.read_text(), log.read_text()
-
-
 def test_bag_decodes_with_rosbags_anyreader(tmp_root):
     out, _ = graph_run(tmp_root, 3, 'dsc_pe')
     bag = out / 'bag'

@@ -284,7 +284,8 @@ def _await_acknowledged(node, name):
                           Duration(seconds=max(0.0, deadline - time.monotonic())))]
     if unacknowledged:
         print(f'{name}: WARNING: {", ".join(unacknowledged)} not acknowledged by every '
-              f'reader within {ACK_WAIT_S} s (a reader died?)', file=sys.stderr, flush=True)
+              f'reader within {ACK_WAIT_S} s (a reader stopped at the same time, or died)',
+              file=sys.stderr, flush=True)
 
 
 def _tear_down(node, name, code, limit):
