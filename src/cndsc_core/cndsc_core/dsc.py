@@ -280,7 +280,6 @@ class DscController:
         state.w = state.w + dt * rate.w
         return u, diagnostics
 
-
     def hold(self, t, x, y_r, dy_r, steps, dt):
         """Advance the states over ``steps`` samples of period ``dt`` with the sample
         (x, y_r, dy_r) of time ``t`` held (zero-order hold); the outputs are dropped.

@@ -248,8 +248,7 @@ def run_node(node_class, args=None):
             # A node whose __init__ failed holds nothing of value, and freeing its DDS entities
             # (when ``error`` and its traceback go) hung past 10 s in ~1 of 10 suite runs,
             # stack at this line. Leave them to the OS, as after a kill -9.
-            sys.stdout.flush()
-            os._exit(2)
+            _exit_now(2)
         code = 2
     except GraphFault as error:
         print(f'{node_class.__name__}: FAULT: {error}', file=sys.stderr, flush=True)
@@ -263,6 +262,11 @@ def run_node(node_class, args=None):
                    HURRIED_TEARDOWN_LIMIT_S if signal.SIGTERM in stop else TEARDOWN_LIMIT_S)
     # Everything is released; skip the interpreter's and Fast DDS's exit-time clean-up, where
     # a node once hung past its SIGKILL (and, after a peer's kill -9, stalled 2-3 s).
+    _exit_now(code)
+
+
+def _exit_now(code):
+    """End the process with ``code`` at once (no exit-time clean-up), output flushed."""
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
@@ -308,7 +312,7 @@ def _abandon_teardown(name, code, limit):
           f'teardown, stacks below); exiting with code {code} anyway', file=sys.stderr,
           flush=True)
     faulthandler.dump_traceback(all_threads=True)
-    os._exit(code)
+    os._exit(code)  # not _exit_now: the stuck main thread may hold the stdout buffer's lock
 
 
 monotonic = time.monotonic
