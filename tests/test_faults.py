@@ -25,7 +25,7 @@ import yaml
 from mcap.reader import make_reader
 from numpy.testing import assert_array_equal
 
-from cndsc_graph import topics
+from cndsc_graph import orchestration, topics
 from cndsc_graph.bag_reader import BagError, read_raw, read_run
 from cndsc_graph.bag_recovery import RecoveryError, recover_bag, scan_mcap
 
@@ -142,12 +142,20 @@ def alive(pid):
 
 def wait_gone(pids, timeout):
     """Seconds until every pid is gone (or None if some outlive ``timeout``)."""
+    times = gone_times(dict(enumerate(pids)), timeout)
+    return None if None in times.values() else max(times.values(), default=0.0)
+
+
+def gone_times(pids, timeout):
+    """Name -> seconds until that process was gone (None if it outlived ``timeout``)."""
     start = time.monotonic()
-    while time.monotonic() - start < timeout:
-        if not any(alive(pid) for pid in pids):
-            return time.monotonic() - start
+    times = dict.fromkeys(pids)
+    while time.monotonic() - start < timeout and None in times.values():
+        for name, pid in pids.items():
+            if times[name] is None and not alive(pid):
+                times[name] = round(time.monotonic() - start, 3)
         time.sleep(0.01)
-    return None
+    return times
 
 
 @pytest.fixture
@@ -291,10 +299,11 @@ def kill_run(node, env, root):
     try:
         pids = experiment.find_children()
         step = experiment.wait_for_bag(KILL_AT_BYTES)
-        others = [pid for name, pid in pids.items() if name != node]
+        others = {name: pid for name, pid in pids.items() if name != node}
         killed_at = time.monotonic()
         os.kill(pids[node], signal.SIGKILL)
-        others_gone = wait_gone(others, 10.0)
+        gone = gone_times(others, 10.0)
+        others_gone = None if None in gone.values() else max(gone.values())
         code = experiment.wait(15)
         exited = time.monotonic() - killed_at
         stray = [pid for pid in pids.values() if alive(pid)]
@@ -308,7 +317,8 @@ def kill_run(node, env, root):
     for damaged in out.glob('*.mcap'):
         shutil.copy2(damaged, snapshot / damaged.name)
     return {'out': out, 'snapshot': snapshot, 'code': code, 'stderr': experiment.stderr(),
-            'bytes': step, 'others_gone_s': others_gone, 'exit_s': exited, 'stray': stray}
+            'bytes': step, 'others_gone_s': others_gone, 'gone_s': gone, 'exit_s': exited,
+            'stray': stray}
 
 
 @pytest.mark.parametrize('node', ['plant', 'reference', 'dsc_pe', 'recorder'])
@@ -316,9 +326,10 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
     result = killed_runs.setdefault(node, kill_run(node, ros_env,
                                                    tmp_path_factory.mktemp('kill')))
     print(f'kill -9 {node} at {result["bytes"]} bytes of bag: others gone after '
-          f'{result["others_gone_s"]} s, orchestrator exit after {result["exit_s"]:.2f} s')
+          f'{result["gone_s"]} s, orchestrator exit after {result["exit_s"]:.2f} s')
     assert result['code'] == 1, result['stderr']
-    assert result['others_gone_s'] is not None and result['others_gone_s'] <= 2.0, result
+    assert result['others_gone_s'] is not None and result['others_gone_s'] <= 2.0, \
+        f'others gone after {result["gone_s"]} s\n{result["stderr"]}'
     assert result['exit_s'] <= 2.0 + (3.0 if node == 'recorder' else 0.0), result
     assert not result['stray'], f'processes left running: {result["stray"]}'
     assert node in result['stderr'] and re.search(r'SIGKILL|killed|-9', result['stderr']), \
@@ -333,6 +344,35 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
             assert_consistent_step_counts(run, dead=node)
         for topic, count in published_counts(result['out']).items():
             assert run.counts[topic] == count, (topic, count, run.counts)
+
+
+def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
+    """After a node's death, a graph node that does not stop within HURRIED_STOP_GRACE_S of
+    its SIGTERM is killed, and the error says so. The controller stands for a node stuck in
+    DDS (a send to the dead node's locked shared-memory port): it busy-waits 5 s in its
+    first callback, where SIGTERM only sets the flag its spin loop reads afterwards."""
+    params = params_file(tmp_path / 'stuck.yaml',
+                         {'dsc_pe': {'ros__parameters': {'inject_delay_s': 5.0}}})
+    experiment = start(experiments, tmp_path / 'run', ros_env, '--params', str(params),
+                       duration=2.0)
+    pids = experiment.find_children()
+    plant_log = tmp_path / 'run' / 'logs' / 'plant.log'
+    deadline = time.monotonic() + 30.0
+    while '"started"' not in (plant_log.read_text() if plant_log.exists() else ''):
+        assert time.monotonic() < deadline, f'the plant never started: {experiment.stderr()}'
+        time.sleep(0.05)
+    time.sleep(0.5)  # the controller is now in its 5 s busy-wait on step 0
+    killed_at = time.monotonic()
+    os.kill(pids['plant'], signal.SIGKILL)
+    gone = gone_times({n: p for n, p in pids.items() if n != 'plant'}, 10.0)
+    assert experiment.wait(15) == 1, experiment.stderr()
+    stderr = experiment.stderr()
+    grace = orchestration.HURRIED_STOP_GRACE_S
+    assert f'dsc_pe did not stop within {grace} s of SIGTERM' in stderr, stderr
+    assert 'plant stopped before the run completed (exit code -9)' in stderr, stderr
+    assert grace - 0.1 <= gone['dsc_pe'] <= grace + 0.9, (gone, stderr)
+    assert max(gone.values()) <= 2.0, (gone, stderr)
+    assert time.monotonic() - killed_at < 5.0  # long before its busy-wait would have ended
 
 
 def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory, tmp_path):

@@ -71,7 +71,7 @@ class ControllerNode(Node):
                                 'order) or realtime (answer the newest state)',
                                 choices=['lockstep', 'realtime']) == 'realtime'
         self.inject_delay = declare(self, 'inject_delay_s', 0.0, 'test knob: busy-wait this '
-                                    'long [s] before publishing each /control', 0.0, 1.0)
+                                    'long [s] before publishing each /control', 0.0, 10.0)
         roles = declare_roles(self)
         finish_parameters(self)
         if example == 0 and g == ['']:

@@ -67,6 +67,13 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 STOP_GRACE_S = 5.0
+#: After a node has died, how long [s] each other graph node gets from SIGTERM to exit before
+#: SIGKILL (it normally takes 0.05-0.3 s). A node killed while it held the lock of its
+#: shared-memory port (Fast DDS's SHM transport, which rmw_fastrtps always adds on
+#: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) leaves it locked: every later send to it waits
+#: out Fast DDS's 1 s lock timeout, and a peer stuck in one publish after another took
+#: 2-3 s to stop (py-spy: SharedMemManager::Port::try_push), ~1 in 10 kills of the recorder.
+HURRIED_STOP_GRACE_S = 1.0
 #: At most this long [s] the recorder may take, after the graph stopped, to report what the
 #: nodes last published (it reports every 0.1 s) before it is stopped too.
 RECORDER_CATCH_UP_S = 1.0
@@ -328,14 +335,16 @@ class Child:
 
 
 def stop_together(children, grace=STOP_GRACE_S, hurry=False):
-    """Stop several children at once: SIGINT to all (SIGTERM when ``hurry``: a node then goes
-    without waiting for its readers' acknowledgements, see node_support.run_node), then
-    SIGTERM, then SIGKILL to those still running, each after its wait; a process's DDS
-    tear-down takes a few tenths of a second, so one at a time would add them up. Returns
-    the exit codes."""
-    first = signal.SIGTERM if hurry else signal.SIGINT
-    escalation = [(first, grace)] + [(sig, 2.0) for sig in (signal.SIGTERM, signal.SIGKILL)
-                                     if sig != first]
+    """Stop several children at once: SIGINT to all, then SIGTERM, then SIGKILL to those
+    still running, each after its wait (``grace``, then 2 s); a process's DDS tear-down takes
+    a few tenths of a second, so one at a time would add them up. ``hurry`` (a node has
+    died): SIGTERM first (a node then goes without waiting for its readers'
+    acknowledgements, see node_support.run_node), SIGKILL after ``grace``. Returns the exit
+    codes."""
+    if hurry:
+        escalation = [(signal.SIGTERM, grace), (signal.SIGKILL, 2.0)]
+    else:
+        escalation = [(signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)]
     for sig, wait in escalation:
         running = [c for c in children if c.process.poll() is None]
         if not running:
@@ -507,13 +516,17 @@ def _stop_all(children, events, hurry=False):
     """Stop every child still running: the graph first (together); then, once the recorder
     holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder.
     ``hurry`` (a node has died): SIGTERM, nobody waits for acknowledgements the dead node will
-    never send."""
+    never send, and a graph node still running HURRIED_STOP_GRACE_S later is killed (the
+    recorder, which must close the bag, keeps STOP_GRACE_S). Returns the names of the graph
+    nodes that had to be killed."""
     graph = [c for c in children if c.role != 'recorder']
-    stop_together(graph, hurry=hurry)
+    was_running = [c for c in graph if c.process.poll() is None]
+    stop_together(graph, HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S, hurry)
     recorder = next((c for c in children if c.role == 'recorder'), None)
     if recorder is not None:
         _await_recorded(recorder, graph, events)
         stop_together([recorder], hurry=hurry)
+    return [c.name for c in was_running if c.process.returncode == -signal.SIGKILL]
 
 
 def _published(children):
@@ -549,11 +562,14 @@ def _await_recorded(recorder, graph, events):
 
 def _failure(child, children, events, what):
     others = [c for c in children if c is not child]
-    _stop_all(others, events, hurry=True)
+    killed = _stop_all(others, events, hurry=True)
     child.stop(0.5)
     bad_parameter = child.process.returncode == 2
+    stuck = (f'\n{", ".join(killed)} did not stop within {HURRIED_STOP_GRACE_S} s of SIGTERM '
+             f'(stuck in DDS, e.g. sending to the dead node\'s shared-memory port) and '
+             f'{"was" if len(killed) == 1 else "were"} killed' if killed else '')
     return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
-                           f'its last words:\n{child.last_words()}',
+                           f'its last words:\n{child.last_words()}{stuck}',
                            2 if bad_parameter else 1)
 
 
