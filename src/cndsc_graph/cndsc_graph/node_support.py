@@ -56,8 +56,8 @@ SPIN_SLICE_S = 0.1
 #: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
 TEARDOWN_LIMIT_S = 3.0
 #: The same after SIGTERM (stop at once: a peer may have died). After a peer's kill -9,
-#: rclpy's logging shutdown (its /rosout writer) or the exit-time clean-up stalled 2-3 s in
-#: ~1 of 15 stops with a 50 ms heartbeat.
+#: rclpy's logging shutdown (its /rosout writer) stalled in sends to the dead peer's locked
+#: shared-memory port (see orchestration.HURRIED_STOP_GRACE_S).
 HURRIED_TEARDOWN_LIMIT_S = 0.5
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
