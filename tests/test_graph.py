@@ -40,6 +40,22 @@ def tmp_root(tmp_path_factory):
     return str(tmp_path_factory.mktemp('graph'))
 
 
+def shared_memory_segments():
+    """Fast DDS's shared-memory segments in /dev/shm (one per participant, ~0.5 MB)."""
+    return {path.name for path in Path('/dev/shm').glob('fastrtps_*')
+            if 'port' not in path.name and not path.name.endswith('_el')}
+
+
+def test_a_run_leaves_no_shared_memory_behind(tmp_path):
+    """The nodes exit through Fast DDS's exit-time clean-up, which removes their segments
+    (an os._exit after the teardown left all four behind, run after run)."""
+    before = shared_memory_segments()
+    spec = ExperimentSpec(example=1, controller='dsc_pe', duration=0.5, out=tmp_path / 'run',
+                          rate=RATE)
+    run_experiment(spec, progress=open('/dev/null', 'w'))
+    assert not shared_memory_segments() - before
+
+
 @pytest.mark.parametrize('controller', ['dsc_pe', 'dsc_classic'])
 def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     out, summary = graph_run(tmp_root, 3, controller)

@@ -60,6 +60,22 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
         assert elapsed < 20, f'exited after {elapsed:.1f} s, the node sleeps 60 s'
 
 
+def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
+    """After the teardown the node exits through the interpreter's and Fast DDS's exit-time
+    clean-up, bounded by EXIT_LIMIT_S: an atexit handler that never returns stands for a
+    hang there (a reference once hung until its SIGKILL)."""
+    hung_at_exit = 'import atexit, time\natexit.register(time.sleep, 60)\n'
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, '-c', hung_at_exit + NODE.format(stuck=False)],
+                            env=ros_env, capture_output=True, text=True, timeout=30,
+                            stdin=subprocess.DEVNULL)
+    elapsed = time.monotonic() - started
+    assert result.returncode == -signal.SIGALRM, result.stderr
+    assert 'FaultingNode: FAULT: first poll' in result.stderr
+    assert result.stdout.splitlines() == ['closed']
+    assert node_support.EXIT_LIMIT_S <= elapsed < 20, elapsed
+
+
 def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path):
     for name in node_support.PROFILE_VARIABLES:
         monkeypatch.delenv(name, raising=False)

@@ -59,6 +59,13 @@ TEARDOWN_LIMIT_S = 3.0
 #: rclpy's logging shutdown (its /rosout writer) stalled in sends to the dead peer's locked
 #: shared-memory port (see orchestration.HURRIED_STOP_GRACE_S).
 HURRIED_TEARDOWN_LIMIT_S = 0.5
+#: Wall time [s] the interpreter's and Fast DDS's exit-time clean-up may take after the
+#: teardown (after SIGINT, and after SIGTERM) before SIGALRM ends the process: a reference
+#: once hung there until its SIGKILL. The clean-up must run: it is what removes the node's
+#: shared-memory segments from /dev/shm (with ``os._exit`` instead, each run left its four
+#: ~0.5 MB segments behind). The orchestrator accepts this SIGALRM as a stop (it warns).
+EXIT_LIMIT_S = 2.0
+HURRIED_EXIT_LIMIT_S = 0.5
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
 #: (within one 0.5 s heartbeat period of FASTDDS_PROFILE, a repaired sample included); a
@@ -212,8 +219,8 @@ def run_node(node_class, args=None):
     the Python stack of every thread on stderr (for a node that seems stuck).
 
     Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
-    it), 1 for a fault during the run. Once the node is built, this never returns: the process
-    ends with ``os._exit`` after the teardown.
+    it), 1 for a fault during the run; killed by SIGALRM (-14) if the exit-time clean-up
+    hung past EXIT_LIMIT_S. Once the node is built, this never returns: the process exits.
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     use_fastdds_profile()
@@ -258,11 +265,19 @@ def run_node(node_class, args=None):
             if signal.SIGTERM not in stop:
                 _await_acknowledged(node, node_class.__name__)
             node.close()
+        hurried = signal.SIGTERM in stop
         _tear_down(node, node_class.__name__, code,
-                   HURRIED_TEARDOWN_LIMIT_S if signal.SIGTERM in stop else TEARDOWN_LIMIT_S)
-    # Everything is released; skip the interpreter's and Fast DDS's exit-time clean-up, where
-    # a node once hung past its SIGKILL (and, after a peer's kill -9, stalled 2-3 s).
-    _exit_now(code)
+                   HURRIED_TEARDOWN_LIMIT_S if hurried else TEARDOWN_LIMIT_S)
+    _exit_within(code, HURRIED_EXIT_LIMIT_S if hurried else EXIT_LIMIT_S)
+
+
+def _exit_within(code, limit):
+    """Exit with ``code`` through the interpreter's and Fast DDS's exit-time clean-up; should
+    it take more than ``limit`` [s], SIGALRM (default action: terminate, which works inside
+    C++ destructors, where no Python watchdog runs any more) ends the process."""
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.setitimer(signal.ITIMER_REAL, limit)
+    sys.exit(code)
 
 
 def _exit_now(code):

@@ -584,6 +584,16 @@ def _next_event(events, children):
         return None
 
 
+def _stopped(child, code, stream):
+    """Whether ``child`` stopped as asked: exit code 0, or SIGALRM, by which a node ends its
+    exit-time clean-up when it hangs (node_support.EXIT_LIMIT_S), after it has released
+    everything and reported its counts (then a warning on ``stream``)."""
+    if code == -signal.SIGALRM:
+        stream.write(f'warning: {child.name}: its exit-time clean-up hung and was cut short '
+                     f'(SIGALRM) after it had stopped\n')
+    return code in (0, -signal.SIGALRM)
+
+
 def _supervise(spec, children, events, progress):
     """Wait for the run to complete; stop in order; return counts and timings."""
     steps = spec.steps
@@ -625,11 +635,10 @@ def _supervise(spec, children, events, progress):
             recorded = event['recorded']
     graph = [c for c in children if c.role != 'recorder']
     for child, code in zip(graph, stop_together(graph)):
-        if code != 0:
+        if not _stopped(child, code, progress):
             raise _failure(child, children, events, 'failed while stopping')
     _await_recorded(recorder, graph, events)
-    code = recorder.stop()
-    if code != 0:
+    if not _stopped(recorder, recorder.stop(), progress):
         raise _failure(recorder, children, events, 'failed while closing the bag')
     while not events.empty():
         child, event = events.get()
