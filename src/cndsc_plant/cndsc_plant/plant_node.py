@@ -261,8 +261,9 @@ class PlantNode(Node):
             self.started_at = t
             self.stats.tick(t)
 
-    def close(self):
-        """Report the published counts (the orchestrator checks them against the bag)."""
+    def close(self, at_once=False):
+        """Report the published counts (the orchestrator checks them against the bag; the
+        same for a stop at once)."""
         status('counts', role='plant', published=self.published)
 
 
