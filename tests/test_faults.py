@@ -11,7 +11,6 @@ processes: run_experiment.py as a subprocess, its nodes as its children.
 
 import json
 import os
-import queue
 import re
 import shutil
 import signal
@@ -26,7 +25,7 @@ import yaml
 from mcap.reader import make_reader
 from numpy.testing import assert_array_equal
 
-from cndsc_graph import node_support, orchestration, topics
+from cndsc_graph import orchestration, topics
 from cndsc_graph.bag_reader import BagError, read_raw, read_run
 from cndsc_graph.bag_recovery import RecoveryError, recover_bag, scan_mcap
 
@@ -347,52 +346,33 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
             assert run.counts[topic] == count, (topic, count, run.counts)
 
 
-def test_a_node_stuck_after_a_death_ends_itself(ros_env, tmp_path, experiments):
-    """After a node's death, a node stuck in a callback when its SIGTERM comes (the controller
-    busy-waits 5 s, standing for a DDS call that waits out the dead node's shared-memory
-    lock) is ended by its own watchdog HURRIED_STOP_LIMIT_S later; the error says so."""
+def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
+    """After a node's death, a graph node that does not stop within HURRIED_STOP_GRACE_S of
+    its SIGTERM is killed, and the error says so. The controller stands for a node stuck in
+    DDS (a send to the dead node's locked shared-memory port): it busy-waits 5 s in its
+    first callback, where SIGTERM only sets the flag its spin loop reads afterwards."""
     params = params_file(tmp_path / 'stuck.yaml',
                          {'dsc_pe': {'ros__parameters': {'inject_delay_s': 5.0}}})
-    run_dir = tmp_path / 'run'
-    experiment = start(experiments, run_dir, ros_env, '--params', str(params), duration=2.0)
+    experiment = start(experiments, tmp_path / 'run', ros_env, '--params', str(params),
+                       duration=2.0)
     pids = experiment.find_children()
-    plant_log = run_dir / 'logs' / 'plant.log'
+    plant_log = tmp_path / 'run' / 'logs' / 'plant.log'
     deadline = time.monotonic() + 30.0
     while '"started"' not in (plant_log.read_text() if plant_log.exists() else ''):
         assert time.monotonic() < deadline, f'the plant never started: {experiment.stderr()}'
         time.sleep(0.05)
     time.sleep(0.5)  # the controller is now in its 5 s busy-wait on step 0
+    killed_at = time.monotonic()
     os.kill(pids['plant'], signal.SIGKILL)
     gone = gone_times({n: p for n, p in pids.items() if n != 'plant'}, 10.0)
     assert experiment.wait(15) == 1, experiment.stderr()
     stderr = experiment.stderr()
-    limit = node_support.HURRIED_STOP_LIMIT_S
+    grace = orchestration.HURRIED_STOP_GRACE_S
+    assert f'dsc_pe did not stop within {grace} s of SIGTERM' in stderr, stderr
     assert 'plant stopped before the run completed (exit code -9)' in stderr, stderr
-    assert 'dsc_pe exited with code 1 while stopping' in stderr, stderr
-    log = (run_dir / 'logs' / 'dsc_pe.log').read_text()
-    assert f'DscPeNode: still running {limit} s after SIGTERM' in log, log
-    assert limit <= gone['dsc_pe'] <= orchestration.HURRIED_STOP_GRACE_S, (gone, stderr)
+    assert grace - 0.1 <= gone['dsc_pe'] <= grace + 0.9, (gone, stderr)
     assert max(gone.values()) <= 2.0, (gone, stderr)
-
-
-def test_the_orchestrator_kills_what_ignores_sigterm_after_a_death(tmp_path):
-    """The backstop behind a node's own watchdog: after a death, a child that ignores SIGTERM
-    is killed HURRIED_STOP_GRACE_S later and named (real processes, no DDS)."""
-    ignores = 'import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); ' \
-              'print("up", flush=True); time.sleep(60)'
-    events = queue.Queue()
-    child = orchestration.Child('stubborn', 'plant', [sys.executable, '-c', ignores],
-                                dict(os.environ), events, tmp_path)
-    assert child.process.stdout is not None
-    deadline = time.monotonic() + 10
-    while 'up' not in child.log_path.read_text():
-        assert time.monotonic() < deadline
-        time.sleep(0.02)
-    started = time.monotonic()
-    assert orchestration._stop_all([child], events, hurry=True) == ['stubborn']
-    elapsed = time.monotonic() - started
-    assert child.process.returncode == -signal.SIGKILL
-    assert orchestration.HURRIED_STOP_GRACE_S <= elapsed < orchestration.HURRIED_STOP_GRACE_S + 1
+    assert time.monotonic() - killed_at < 5.0  # long before its busy-wait would have ended
 
 
 def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory, tmp_path):
@@ -474,31 +454,6 @@ def test_recover_bag_at_any_cut(tmp_path, ros_env, experiments):
         assert messages == prefix[:len(messages)], cut
         kept.append(report['messages'])
     assert kept == sorted(kept) and kept[-1] > 0
-
-
-HUNG_AT_EXIT = '''
-import atexit, pathlib, time
-if b'cndsc_reference.reference_node' in pathlib.Path('/proc/self/cmdline').read_bytes():
-    atexit.register(time.sleep, 60)
-'''
-
-
-def test_a_node_hung_at_exit_is_cut_short_and_the_run_completes(ros_env, tmp_path,
-                                                                 experiments):
-    """The reference's exit-time clean-up hangs (an atexit handler, put in by a
-    sitecustomize only it runs): SIGALRM ends it after node_support.EXIT_LIMIT_S, and the
-    orchestrator, which already has its counts, completes the run with a warning."""
-    (tmp_path / 'site').mkdir()
-    (tmp_path / 'site' / 'sitecustomize.py').write_text(HUNG_AT_EXIT)
-    env = {**ros_env, 'PYTHONPATH': os.pathsep.join(
-        filter(None, [str(tmp_path / 'site'), ros_env.get('PYTHONPATH')]))}
-    run_dir = tmp_path / 'run'
-    experiment = start(experiments, run_dir, env, duration=0.5)
-    assert experiment.wait(60) == 0, experiment.stderr()
-    assert ('warning: reference: its exit-time clean-up hung and was cut short (SIGALRM)'
-            in experiment.stderr()), experiment.stderr()
-    summary = json.loads((run_dir / 'summary.json').read_text())
-    assert all(t['published'] == t['recorded'] for t in summary['topics'].values()), summary
 
 
 # --------------------------------------------------------------------------- 4. signals

@@ -31,7 +31,7 @@ NODE = textwrap.dedent('''
         def poll(self):
             raise node_support.GraphFault('first poll')
 
-        def close(self, at_once):
+        def close(self):
             print('closed', flush=True)
 
         def destroy_node(self):
@@ -99,24 +99,13 @@ STOPPED_BY_SIGNAL = textwrap.dedent('''
     from cndsc_graph import node_support
 
     class WaitingNode(Node):
-        """Spins idle; its teardown never ends; STUCK: its first poll never returns either
-        (a sleep stands for a DDS call that waits out a dead peer's lock)."""
-
         def __init__(self):
             super().__init__('waiting')
             node_support.finish_parameters(self)
             print('spinning', flush=True)
 
-        def poll(self):
-            if STUCK:
-                time.sleep(60)
-            return 0.1
-
-        def close(self, at_once):
-            print(f'closed at_once={at_once}', flush=True)
-
-        def abandon(self):
-            print('abandoned', flush=True)
+        def close(self):
+            print('closed', flush=True)
 
         def destroy_node(self):
             time.sleep(60)
@@ -125,50 +114,21 @@ STOPPED_BY_SIGNAL = textwrap.dedent('''
 ''')
 
 
-def stop_by_signal(signum, env, stuck=False):
-    """Start a WaitingNode, send ``signum`` once it spins; (exit code, stdout, stderr, seconds
-    from the signal to the exit)."""
-    source = f'STUCK = {stuck}\n' + STOPPED_BY_SIGNAL
-    with subprocess.Popen([sys.executable, '-c', source], env=env, text=True,
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_sigterm_hurries_the_teardown(signum, ros_env):
+    """SIGINT: the stuck teardown is given TEARDOWN_LIMIT_S; SIGTERM (the orchestrator's
+    stop when a node has died): HURRIED_TEARDOWN_LIMIT_S. Both exit 0 after close()."""
+    with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL], env=ros_env, text=True,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           stdin=subprocess.DEVNULL) as child:
         assert child.stdout.readline() == 'spinning\n'
-        time.sleep(0.3)  # STUCK: the first poll is now in its sleep
         child.send_signal(signum)
         sent = time.monotonic()
         stdout, stderr = child.communicate(timeout=30)
-        return child.returncode, stdout, stderr, time.monotonic() - sent
-
-
-def test_sigint_bounds_a_stuck_teardown(ros_env):
-    """SIGINT: the orderly stop; a teardown that hangs is given TEARDOWN_LIMIT_S, then the
-    node exits 0 all the same (close() ran before)."""
-    code, stdout, stderr, elapsed = stop_by_signal(signal.SIGINT, ros_env)
-    limit = node_support.TEARDOWN_LIMIT_S
-    assert code == 0, stderr
-    assert stdout == 'closed at_once=False\n'
+        elapsed = time.monotonic() - sent
+    limit = (node_support.HURRIED_TEARDOWN_LIMIT_S if signum == signal.SIGTERM
+             else node_support.TEARDOWN_LIMIT_S)
+    assert child.returncode == 0, stderr
+    assert stdout == 'closed\n'
     assert f'WaitingNode: shutting down took more than {limit} s' in stderr
     assert limit <= elapsed < limit + 10, elapsed
-
-
-def test_sigterm_closes_and_exits_without_teardown(ros_env):
-    """SIGTERM (the orchestrator's stop when a node has died): close(at_once=True), then exit
-    0 at once; the teardown that would hang is not even tried."""
-    code, stdout, stderr, elapsed = stop_by_signal(signal.SIGTERM, ros_env)
-    assert code == 0, stderr
-    assert stdout == 'closed at_once=True\n'
-    assert 'shutting down took' not in stderr
-    assert elapsed < node_support.TEARDOWN_LIMIT_S, elapsed
-
-
-def test_a_node_stuck_after_sigterm_is_ended_by_its_watchdog(ros_env):
-    """SIGTERM while the main thread is stuck (here a 60 s sleep in a poll, standing for a DDS
-    call; its Python signal handler cannot run): HURRIED_STOP_LIMIT_S later the watchdog
-    thread prints the stacks, calls abandon() and exits 1."""
-    code, stdout, stderr, elapsed = stop_by_signal(signal.SIGTERM, ros_env, stuck=True)
-    limit = node_support.HURRIED_STOP_LIMIT_S
-    assert code == 1, stderr
-    assert stdout == 'abandoned\n'
-    assert f'WaitingNode: still running {limit} s after SIGTERM' in stderr
-    assert 'in poll' in stderr  # the stacks say where it was stuck
-    assert limit <= elapsed < limit + 5, elapsed

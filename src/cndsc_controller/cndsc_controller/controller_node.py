@@ -183,7 +183,7 @@ class ControllerNode(Node):
                     raise GraphFault(f'no {label} for t = {conversion.seconds(ns):.6f} s '
                                      f'within step_timeout = {self.step_timeout} s')
 
-    def close(self, at_once=False):
-        """Report the published counts (the same for a stop at once)."""
+    def close(self):
+        """Report the published counts."""
         status('counts', role='controller', published=self.published,
                held_steps=self.held_steps)

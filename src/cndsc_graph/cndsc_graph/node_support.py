@@ -55,20 +55,17 @@ SPIN_SLICE_S = 0.1
 #: in DDS teardown must not leave a stopped node running. It normally takes 0.1-0.2 s; the
 #: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
 TEARDOWN_LIMIT_S = 3.0
+#: The same after SIGTERM (stop at once: a peer may have died). After a peer's kill -9,
+#: rclpy's logging shutdown (its /rosout writer) stalled in sends to the dead peer's locked
+#: shared-memory port (see orchestration.HURRIED_STOP_GRACE_S).
+HURRIED_TEARDOWN_LIMIT_S = 0.5
 #: Wall time [s] the interpreter's and Fast DDS's exit-time clean-up may take after the
-#: teardown before SIGALRM ends the process: a reference once hung there until its SIGKILL.
-#: The clean-up must run: it is what removes the node's shared-memory segments from /dev/shm
-#: (with ``os._exit`` instead, each run left its four ~0.5 MB segments behind). The
-#: orchestrator accepts this SIGALRM as a stop (it warns).
+#: teardown (after SIGINT, and after SIGTERM) before SIGALRM ends the process: a reference
+#: once hung there until its SIGKILL. The clean-up must run: it is what removes the node's
+#: shared-memory segments from /dev/shm (with ``os._exit`` instead, each run left its four
+#: ~0.5 MB segments behind). The orchestrator accepts this SIGALRM as a stop (it warns).
 EXIT_LIMIT_S = 2.0
-#: After SIGTERM (stop at once: the orchestrator's stop when a node has died) a node closes
-#: (counts reported, bag closed) and exits with ``os._exit``, no teardown. Should it still
-#: run this long [s] after the SIGTERM, stuck in a DDS call, a watchdog thread ends it: a
-#: node killed while it held the lock of its shared-memory port leaves it locked, and every
-#: later send to it waits out Fast DDS's 1 s lock timeout (peers took 2-3 s to stop, py-spy
-#: stacks in SharedMemManager::Port::try_push; the recorder, in DataReaderImpl::read_or_take
-#: behind its receive thread).
-HURRIED_STOP_LIMIT_S = 0.4
+HURRIED_EXIT_LIMIT_S = 0.5
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
 #: (within one 0.5 s heartbeat period of FASTDDS_PROFILE, a repaired sample included); a
@@ -216,22 +213,14 @@ def run_node(node_class, args=None):
     own timed work and returns the timeout [s] of the next ``spin_once`` (a deadline loop
     without a timer thread: the plant's real-time mode).
 
-    Every node defines ``close(at_once)``: report its counts (the recorder: write what is
-    queued and close the bag); ``at_once`` after SIGTERM. A node may define ``abandon()``:
-    called from another thread when the node is stuck in DDS HURRIED_STOP_LIMIT_S after a
-    SIGTERM, it saves what it can (the recorder closes the bag) before the process exits.
-
     SIGINT stops the node in order: it waits (at most ACK_WAIT_S) until its readers have
-    acknowledged everything it published, closes, tears down (destroy the node, shut rclpy
-    down) and exits through the exit-time clean-up. SIGTERM stops it at once (the
-    orchestrator's choice when a node has died and will never acknowledge): close, then
-    ``os._exit``, and at most HURRIED_STOP_LIMIT_S whatever DDS does. SIGUSR1 prints the
-    Python stack of every thread on stderr (for a node that seems stuck).
+    acknowledged everything it published, then goes. SIGTERM stops it at once (the
+    orchestrator's choice when a node has died and will never acknowledge). SIGUSR1 prints
+    the Python stack of every thread on stderr (for a node that seems stuck).
 
     Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
-    it), 1 for a fault during the run or a node stuck after SIGTERM; killed by SIGALRM (-14)
-    if the exit-time clean-up hung past EXIT_LIMIT_S. Once the node is built, this never
-    returns: the process exits.
+    it), 1 for a fault during the run; killed by SIGALRM (-14) if the exit-time clean-up
+    hung past EXIT_LIMIT_S. Once the node is built, this never returns: the process exits.
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     use_fastdds_profile()
@@ -240,7 +229,6 @@ def run_node(node_class, args=None):
     stop = []
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda number, _frame: stop.append(number))
-    at_once = _StopAtOnce(node_class.__name__)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rcl's argument / params-file errors
@@ -250,7 +238,7 @@ def run_node(node_class, args=None):
     node = None
     code = 0
     try:
-        node = at_once.node = node_class()
+        node = node_class()
         executor = EXECUTORS[node.get_parameter('executor').value]()
         executor.add_node(node)
         use_realtime_priority(node.get_parameter('realtime_priority').value)
@@ -273,43 +261,14 @@ def run_node(node_class, args=None):
         print(f'{node_class.__name__}: FAULT: {error}', file=sys.stderr, flush=True)
         code = 1
     finally:
-        hurried = signal.SIGTERM in stop
         if node is not None:
-            if not hurried:
+            if signal.SIGTERM not in stop:
                 _await_acknowledged(node, node_class.__name__)
-            node.close(at_once=hurried)
-        if hurried:  # the rest, DDS teardown included, is left to the OS (a kill -9 peer)
-            _exit_now(code)
-        _tear_down(node, node_class.__name__, code)
-    _exit_within(code, EXIT_LIMIT_S)
-
-
-class _StopAtOnce:
-    """SIGTERM's bound: a thread that reads the signal wake-up fd (which CPython's C-level
-    handler writes at once, even while the main thread is stuck in a DDS call and its Python
-    handler cannot run) and, HURRIED_STOP_LIMIT_S after a SIGTERM, prints the stacks, calls
-    the node's ``abandon()`` if it has one, and exits with code 1. A process that exits in
-    time never hears of it."""
-
-    def __init__(self, name):
-        self.name = name
-        self.node = None
-        read_end, write_end = os.pipe()
-        os.set_blocking(write_end, False)
-        signal.set_wakeup_fd(write_end, warn_on_full_buffer=False)
-        threading.Thread(target=self._watch, args=(read_end,), daemon=True).start()
-
-    def _watch(self, read_end):
-        while signal.SIGTERM not in os.read(read_end, 64):
-            pass
-        time.sleep(HURRIED_STOP_LIMIT_S)
-        print(f'{self.name}: still running {HURRIED_STOP_LIMIT_S} s after SIGTERM (stuck in '
-              f'DDS, stacks below); exiting with code 1', file=sys.stderr, flush=True)
-        faulthandler.dump_traceback(all_threads=True)
-        abandon = getattr(self.node, 'abandon', None)
-        if abandon is not None:
-            abandon()
-        os._exit(1)
+            node.close()
+        hurried = signal.SIGTERM in stop
+        _tear_down(node, node_class.__name__, code,
+                   HURRIED_TEARDOWN_LIMIT_S if hurried else TEARDOWN_LIMIT_S)
+    _exit_within(code, HURRIED_EXIT_LIMIT_S if hurried else EXIT_LIMIT_S)
 
 
 def _exit_within(code, limit):
@@ -348,11 +307,10 @@ def _await_acknowledged(node, name):
               file=sys.stderr, flush=True)
 
 
-def _tear_down(node, name, code):
+def _tear_down(node, name, code, limit):
     """Destroy the node, shut rclpy down and free the DDS participant, in that order and
-    while the interpreter still runs; exit ``code`` after TEARDOWN_LIMIT_S should it hang
-    (DDS teardown can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
-    limit = TEARDOWN_LIMIT_S
+    while the interpreter still runs; exit ``code`` at once should it hang (DDS teardown
+    can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
     watchdog = threading.Timer(limit, _abandon_teardown, args=(name, code, limit))
     watchdog.daemon = True
     watchdog.start()

@@ -67,18 +67,16 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 STOP_GRACE_S = 5.0
-#: After a node has died, how long [s] each other node gets from SIGTERM to exit before
-#: SIGKILL. A node killed while it held the lock of its shared-memory port (Fast DDS's SHM
-#: transport, which rmw_fastrtps always adds on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)
-#: leaves it locked: every later send to it waits out Fast DDS's 1 s lock timeout, and peers
-#: stuck in one DDS call after another took 2-3 s to stop. A node bounds that itself
-#: (node_support.HURRIED_STOP_LIMIT_S, 0.4 s); this is the backstop.
+#: After a node has died, how long [s] each other graph node gets from SIGTERM to exit before
+#: SIGKILL (it normally takes 0.05-0.3 s). A node killed while it held the lock of its
+#: shared-memory port (Fast DDS's SHM transport, which rmw_fastrtps always adds on
+#: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) leaves it locked: every later send to it waits
+#: out Fast DDS's 1 s lock timeout, and a peer stuck in one publish after another took
+#: 2-3 s to stop (py-spy: SharedMemManager::Port::try_push), ~1 in 10 kills of the recorder.
 HURRIED_STOP_GRACE_S = 1.0
 #: At most this long [s] the recorder may take, after the graph stopped, to report what the
-#: nodes last published (it reports every 0.1 s) before it is stopped too; after a node's
-#: death, HURRIED_CATCH_UP_S (a recorder stuck in DDS would hold the stop up).
+#: nodes last published (it reports every 0.1 s) before it is stopped too.
 RECORDER_CATCH_UP_S = 1.0
-HURRIED_CATCH_UP_S = 0.3
 #: A node's own one-line errors (node_support.run_node).
 _OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
 #: Written into every run directory; --overwrite replaces only directories that hold it.
@@ -518,17 +516,16 @@ def _stop_all(children, events, hurry=False):
     """Stop every child still running: the graph first (together); then, once the recorder
     holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder.
     ``hurry`` (a node has died): SIGTERM, nobody waits for acknowledgements the dead node will
-    never send, and a node still running HURRIED_STOP_GRACE_S later is killed. Returns the
-    names of the nodes that had to be killed."""
+    never send, and a graph node still running HURRIED_STOP_GRACE_S later is killed (the
+    recorder, which must close the bag, keeps STOP_GRACE_S). Returns the names of the graph
+    nodes that had to be killed."""
     graph = [c for c in children if c.role != 'recorder']
-    was_running = [c for c in children if c.process.poll() is None]
-    grace = HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S
-    stop_together(graph, grace, hurry)
+    was_running = [c for c in graph if c.process.poll() is None]
+    stop_together(graph, HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S, hurry)
     recorder = next((c for c in children if c.role == 'recorder'), None)
     if recorder is not None:
-        _await_recorded(recorder, graph, events,
-                        HURRIED_CATCH_UP_S if hurry else RECORDER_CATCH_UP_S)
-        stop_together([recorder], grace, hurry)
+        _await_recorded(recorder, graph, events)
+        stop_together([recorder], hurry=hurry)
     return [c.name for c in was_running if c.process.returncode == -signal.SIGKILL]
 
 
@@ -540,11 +537,11 @@ def _published(children):
     return published
 
 
-def _await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
+def _await_recorded(recorder, graph, events):
     """After the graph has stopped: wait until the recorder reports at least the counts the
     graph's nodes reported as published (their last messages may still be in flight when
-    they exit), at most ``limit`` [s]. Keeps every 'counts' event."""
-    deadline = time.monotonic() + limit
+    they exit), at most RECORDER_CATCH_UP_S. Keeps every 'counts' event."""
+    deadline = time.monotonic() + RECORDER_CATCH_UP_S
     recorded = {}
     while recorder.process.poll() is None:
         published = _published(graph)
@@ -568,19 +565,11 @@ def _failure(child, children, events, what):
     killed = _stop_all(others, events, hurry=True)
     child.stop(0.5)
     bad_parameter = child.process.returncode == 2
-    notes = ''
-    if killed:
-        notes += (f'\n{", ".join(killed)} did not stop within {HURRIED_STOP_GRACE_S} s of '
-                  f'SIGTERM (stuck in DDS, e.g. sending to the dead node\'s shared-memory '
-                  f'port) and {"was" if len(killed) == 1 else "were"} killed')
-    for other in others:
-        if other.name not in killed and other.process.returncode not in (0, -signal.SIGALRM):
-            notes += (f'\n{other.name} exited with code {other.process.returncode} while '
-                      f'stopping (see {other.log_path})')
-    if any((c.counts or {}).get('abandoned') for c in others):
-        notes += '\nthe recorder closed the bag with what it had written when it got stuck'
+    stuck = (f'\n{", ".join(killed)} did not stop within {HURRIED_STOP_GRACE_S} s of SIGTERM '
+             f'(stuck in DDS, e.g. sending to the dead node\'s shared-memory port) and '
+             f'{"was" if len(killed) == 1 else "were"} killed' if killed else '')
     return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
-                           f'its last words:\n{child.last_words()}{notes}',
+                           f'its last words:\n{child.last_words()}{stuck}',
                            2 if bad_parameter else 1)
 
 

@@ -5,12 +5,9 @@ and write straight into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file, r
 schemas from the Jazzy typestore). A message's bag time is the wall-clock receive time,
 rosbag2's default; the simulation time stays in header.stamp. The bag is closed — its
 metadata.yaml written — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
-Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator. A
-recorder stuck in DDS after a SIGTERM (node_support.HURRIED_STOP_LIMIT_S) closes the bag with
-what it has from the watchdog thread (``abandon``).
+Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 """
 
-import threading
 import time
 from pathlib import Path
 
@@ -61,9 +58,6 @@ class RecorderNode(Node):
                                  f'({", ".join(table)})')
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
-        #: Held while writing and closing: ``abandon`` may close from another thread.
-        self.bag_lock = threading.Lock()
-        self.closed = False
         typestore = get_typestore(Stores.ROS2_JAZZY)
         self.recorded = {}
         for name in names:
@@ -80,14 +74,10 @@ class RecorderNode(Node):
     def _writer_for(self, name, connection):
         write = self.writer.write
         recorded = self.recorded
-        lock = self.bag_lock
 
         def on_message(data):
-            with lock:
-                if self.closed:
-                    return
-                write(connection, time.time_ns(), data)
-                recorded[name] += 1
+            write(connection, time.time_ns(), data)
+            recorded[name] += 1
         return on_message
 
     def on_report(self):
@@ -107,24 +97,12 @@ class RecorderNode(Node):
                 drained += 1
         return drained
 
-    def close(self, at_once=False):
-        """Write what is still queued, close the bag (writes metadata.yaml), report counts
-        (the same for a stop at once)."""
-        self._close_bag(drained=self.drain())
-
-    def abandon(self):
-        """Close the bag with what is written (from the watchdog thread: the main thread is
-        stuck in DDS after a SIGTERM) and report the counts, ``abandoned`` set."""
-        self._close_bag(abandoned=True)
-
-    def _close_bag(self, **report):
-        with self.bag_lock:
-            if self.closed:
-                return
-            self.closed = True
-            self.writer.close()
-            status('counts', role='recorder', recorded=self.recorded, bag=str(self.path),
-                   **report)
+    def close(self):
+        """Write what is still queued, close the bag (writes metadata.yaml), report counts."""
+        drained = self.drain()
+        self.writer.close()
+        status('counts', role='recorder', recorded=self.recorded, bag=str(self.path),
+               drained_at_stop=drained)
 
 
 def main(args=None):

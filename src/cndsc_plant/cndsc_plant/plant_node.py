@@ -261,9 +261,8 @@ class PlantNode(Node):
             self.started_at = t
             self.stats.tick(t)
 
-    def close(self, at_once=False):
-        """Report the published counts (the orchestrator checks them against the bag; the
-        same for a stop at once)."""
+    def close(self):
+        """Report the published counts (the orchestrator checks them against the bag)."""
         status('counts', role='plant', published=self.published)
 
 

@@ -112,8 +112,8 @@ class ReferenceNode(Node):
         self.last_clock_k = c
         self.publish_through(c + self.horizon)
 
-    def close(self, at_once=False):
-        """Report the published count (the same for a stop at once)."""
+    def close(self):
+        """Report the published count."""
         status('counts', role='reference', published={topics.REFERENCE.name: self.published})
 
 
