@@ -114,21 +114,35 @@ STOPPED_BY_SIGNAL = textwrap.dedent('''
 ''')
 
 
-@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_sigterm_hurries_the_teardown(signum, ros_env):
-    """SIGINT: the stuck teardown is given TEARDOWN_LIMIT_S; SIGTERM (the orchestrator's
-    stop when a node has died): HURRIED_TEARDOWN_LIMIT_S. Both exit 0 after close()."""
-    with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL], env=ros_env, text=True,
+def stop_by_signal(signum, env):
+    """Start a WaitingNode, send ``signum`` once it spins; (exit code, stdout, stderr, seconds
+    from the signal to the exit)."""
+    with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL], env=env, text=True,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           stdin=subprocess.DEVNULL) as child:
         assert child.stdout.readline() == 'spinning\n'
         child.send_signal(signum)
         sent = time.monotonic()
         stdout, stderr = child.communicate(timeout=30)
-        elapsed = time.monotonic() - sent
-    limit = (node_support.HURRIED_TEARDOWN_LIMIT_S if signum == signal.SIGTERM
-             else node_support.TEARDOWN_LIMIT_S)
-    assert child.returncode == 0, stderr
+        return child.returncode, stdout, stderr, time.monotonic() - sent
+
+
+def test_sigint_bounds_a_stuck_teardown(ros_env):
+    """SIGINT, the orderly stop: the teardown that hangs is given TEARDOWN_LIMIT_S, then the
+    node exits 0 all the same (close() ran before)."""
+    code, stdout, stderr, elapsed = stop_by_signal(signal.SIGINT, ros_env)
+    limit = node_support.TEARDOWN_LIMIT_S
+    assert code == 0, stderr
     assert stdout == 'closed\n'
     assert f'WaitingNode: shutting down took more than {limit} s' in stderr
     assert limit <= elapsed < limit + 10, elapsed
+
+
+def test_sigterm_closes_and_exits_without_teardown(ros_env):
+    """SIGTERM (the orchestrator's stop when a node has died): close(), then exit 0 at once;
+    the teardown, which would hang here, is not even tried."""
+    code, stdout, stderr, elapsed = stop_by_signal(signal.SIGTERM, ros_env)
+    assert code == 0, stderr
+    assert stdout == 'closed\n'
+    assert 'shutting down took' not in stderr
+    assert elapsed < node_support.TEARDOWN_LIMIT_S, elapsed

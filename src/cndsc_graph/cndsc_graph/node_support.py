@@ -55,17 +55,12 @@ SPIN_SLICE_S = 0.1
 #: in DDS teardown must not leave a stopped node running. It normally takes 0.1-0.2 s; the
 #: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
 TEARDOWN_LIMIT_S = 3.0
-#: The same after SIGTERM (stop at once: a peer may have died). After a peer's kill -9,
-#: rclpy's logging shutdown (its /rosout writer) stalled in sends to the dead peer's locked
-#: shared-memory port (see orchestration.HURRIED_STOP_GRACE_S).
-HURRIED_TEARDOWN_LIMIT_S = 0.5
 #: Wall time [s] the interpreter's and Fast DDS's exit-time clean-up may take after the
-#: teardown (after SIGINT, and after SIGTERM) before SIGALRM ends the process: a reference
-#: once hung there until its SIGKILL. The clean-up must run: it is what removes the node's
-#: shared-memory segments from /dev/shm (with ``os._exit`` instead, each run left its four
-#: ~0.5 MB segments behind). The orchestrator accepts this SIGALRM as a stop (it warns).
+#: teardown before SIGALRM ends the process: a reference once hung there until its SIGKILL.
+#: The clean-up must run: it is what removes the node's shared-memory segments from /dev/shm
+#: (with ``os._exit`` instead, each run left its four ~0.5 MB segments behind). The
+#: orchestrator accepts this SIGALRM as a stop (it warns).
 EXIT_LIMIT_S = 2.0
-HURRIED_EXIT_LIMIT_S = 0.5
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
 #: (within one 0.5 s heartbeat period of FASTDDS_PROFILE, a repaired sample included); a
@@ -214,8 +209,11 @@ def run_node(node_class, args=None):
     without a timer thread: the plant's real-time mode).
 
     SIGINT stops the node in order: it waits (at most ACK_WAIT_S) until its readers have
-    acknowledged everything it published, then goes. SIGTERM stops it at once (the
-    orchestrator's choice when a node has died and will never acknowledge). SIGUSR1 prints
+    acknowledged everything it published, closes (counts reported, the recorder's bag
+    closed), tears down (destroy the node, shut rclpy down) and exits through the exit-time
+    clean-up. SIGTERM stops it at once (the orchestrator's choice when a node has died): it
+    closes and ends with ``os._exit``, DDS teardown left to the OS as after a kill -9 (after a
+    peer's death DDS calls can stall, see orchestration.HURRIED_STOP_GRACE_S). SIGUSR1 prints
     the Python stack of every thread on stderr (for a node that seems stuck).
 
     Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
@@ -261,14 +259,15 @@ def run_node(node_class, args=None):
         print(f'{node_class.__name__}: FAULT: {error}', file=sys.stderr, flush=True)
         code = 1
     finally:
+        hurried = signal.SIGTERM in stop
         if node is not None:
-            if signal.SIGTERM not in stop:
+            if not hurried:
                 _await_acknowledged(node, node_class.__name__)
             node.close()
-        hurried = signal.SIGTERM in stop
-        _tear_down(node, node_class.__name__, code,
-                   HURRIED_TEARDOWN_LIMIT_S if hurried else TEARDOWN_LIMIT_S)
-    _exit_within(code, HURRIED_EXIT_LIMIT_S if hurried else EXIT_LIMIT_S)
+        if hurried:
+            _exit_now(code)
+        _tear_down(node, node_class.__name__, code)
+    _exit_within(code, EXIT_LIMIT_S)
 
 
 def _exit_within(code, limit):
@@ -307,10 +306,11 @@ def _await_acknowledged(node, name):
               file=sys.stderr, flush=True)
 
 
-def _tear_down(node, name, code, limit):
+def _tear_down(node, name, code):
     """Destroy the node, shut rclpy down and free the DDS participant, in that order and
-    while the interpreter still runs; exit ``code`` at once should it hang (DDS teardown
-    can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
+    while the interpreter still runs; exit ``code`` after TEARDOWN_LIMIT_S should it hang
+    (DDS teardown can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
+    limit = TEARDOWN_LIMIT_S
     watchdog = threading.Timer(limit, _abandon_teardown, args=(name, code, limit))
     watchdog.daemon = True
     watchdog.start()

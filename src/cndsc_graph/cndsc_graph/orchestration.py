@@ -67,16 +67,20 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 STOP_GRACE_S = 5.0
-#: After a node has died, how long [s] each other graph node gets from SIGTERM to exit before
-#: SIGKILL (it normally takes 0.05-0.3 s). A node killed while it held the lock of its
+#: After a node has died, how long [s] each other node gets from SIGTERM to exit before
+#: SIGKILL (it normally takes 0.02-0.3 s). A node killed while it held the lock of its
 #: shared-memory port (Fast DDS's SHM transport, which rmw_fastrtps always adds on
 #: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) leaves it locked: every later send to it waits
-#: out Fast DDS's 1 s lock timeout, and a peer stuck in one publish after another took
-#: 2-3 s to stop (py-spy: SharedMemManager::Port::try_push), ~1 in 10 kills of the recorder.
+#: out Fast DDS's 1 s lock timeout, and peers stuck in one DDS call after another took 2-3 s
+#: to stop (py-spy: SharedMemManager::Port::try_push in a publish; the recorder in
+#: DataReaderImpl::read_or_take). rclpy holds the GIL there, so no thread of the node itself
+#: can end it. A recorder killed so leaves its bag to _salvage.
 HURRIED_STOP_GRACE_S = 1.0
 #: At most this long [s] the recorder may take, after the graph stopped, to report what the
-#: nodes last published (it reports every 0.1 s) before it is stopped too.
+#: nodes last published (it reports every 0.1 s) before it is stopped too; after a node's
+#: death, HURRIED_CATCH_UP_S (a recorder stuck in DDS would hold the stop up).
 RECORDER_CATCH_UP_S = 1.0
+HURRIED_CATCH_UP_S = 0.3
 #: A node's own one-line errors (node_support.run_node).
 _OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
 #: Written into every run directory; --overwrite replaces only directories that hold it.
@@ -516,16 +520,17 @@ def _stop_all(children, events, hurry=False):
     """Stop every child still running: the graph first (together); then, once the recorder
     holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder.
     ``hurry`` (a node has died): SIGTERM, nobody waits for acknowledgements the dead node will
-    never send, and a graph node still running HURRIED_STOP_GRACE_S later is killed (the
-    recorder, which must close the bag, keeps STOP_GRACE_S). Returns the names of the graph
-    nodes that had to be killed."""
+    never send, and a node still running HURRIED_STOP_GRACE_S later is killed. Returns the
+    names of the nodes that had to be killed."""
     graph = [c for c in children if c.role != 'recorder']
-    was_running = [c for c in graph if c.process.poll() is None]
-    stop_together(graph, HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S, hurry)
+    was_running = [c for c in children if c.process.poll() is None]
+    grace = HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S
+    stop_together(graph, grace, hurry)
     recorder = next((c for c in children if c.role == 'recorder'), None)
     if recorder is not None:
-        _await_recorded(recorder, graph, events)
-        stop_together([recorder], hurry=hurry)
+        _await_recorded(recorder, graph, events,
+                        HURRIED_CATCH_UP_S if hurry else RECORDER_CATCH_UP_S)
+        stop_together([recorder], grace, hurry)
     return [c.name for c in was_running if c.process.returncode == -signal.SIGKILL]
 
 
@@ -537,11 +542,11 @@ def _published(children):
     return published
 
 
-def _await_recorded(recorder, graph, events):
+def _await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
     """After the graph has stopped: wait until the recorder reports at least the counts the
     graph's nodes reported as published (their last messages may still be in flight when
-    they exit), at most RECORDER_CATCH_UP_S. Keeps every 'counts' event."""
-    deadline = time.monotonic() + RECORDER_CATCH_UP_S
+    they exit), at most ``limit`` [s]. Keeps every 'counts' event."""
+    deadline = time.monotonic() + limit
     recorded = {}
     while recorder.process.poll() is None:
         published = _published(graph)
