@@ -330,7 +330,11 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
     assert result['code'] == 1, result['stderr']
     assert result['others_gone_s'] is not None and result['others_gone_s'] <= 2.0, \
         f'others gone after {result["gone_s"]} s\n{result["stderr"]}'
-    assert result['exit_s'] <= 2.0 + (3.0 if node == 'recorder' else 0.0), result
+    # A recorder stuck in DDS after the death (the dead node held its shared-memory lock) is
+    # killed too; then its bag is recovered like a killed recorder's, and may lack the end.
+    recorder_killed = 'recorder did not stop in time' in result['stderr']
+    recovered = node == 'recorder' or recorder_killed
+    assert result['exit_s'] <= 2.0 + (3.0 if recovered else 0.0), result
     assert not result['stray'], f'processes left running: {result["stray"]}'
     assert node in result['stderr'] and re.search(r'SIGKILL|killed|-9', result['stderr']), \
         result['stderr']
@@ -338,7 +342,9 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
     run = read_run(result['out'] / 'bag')
     assert_contiguous(run)
     assert len(run.state) >= KILL_AT_STEP
-    if node != 'recorder':
+    if recovered:
+        assert 'bag recovered:' in result['stderr'], result['stderr']
+    else:
         # The recorder survived: it holds everything the surviving nodes published.
         if node != 'plant':  # a killed plant may stop between /clock and /plant/state
             assert_consistent_step_counts(run, dead=node)
@@ -368,7 +374,7 @@ def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
     assert experiment.wait(15) == 1, experiment.stderr()
     stderr = experiment.stderr()
     grace = orchestration.HURRIED_STOP_GRACE_S
-    assert f'dsc_pe did not stop within {grace} s of SIGTERM' in stderr, stderr
+    assert 'dsc_pe did not stop in time after SIGTERM' in stderr, stderr
     assert 'plant stopped before the run completed (exit code -9)' in stderr, stderr
     assert grace - 0.1 <= gone['dsc_pe'] <= grace + 0.9, (gone, stderr)
     assert max(gone.values()) <= 2.0, (gone, stderr)

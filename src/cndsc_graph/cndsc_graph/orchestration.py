@@ -67,15 +67,19 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 STOP_GRACE_S = 5.0
-#: After a node has died, how long [s] each other node gets from SIGTERM to exit before
-#: SIGKILL (it normally takes 0.02-0.3 s). A node killed while it held the lock of its
-#: shared-memory port (Fast DDS's SHM transport, which rmw_fastrtps always adds on
-#: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) leaves it locked: every later send to it waits
-#: out Fast DDS's 1 s lock timeout, and peers stuck in one DDS call after another took 2-3 s
-#: to stop (py-spy: SharedMemManager::Port::try_push in a publish; the recorder in
-#: DataReaderImpl::read_or_take). rclpy holds the GIL there, so no thread of the node itself
-#: can end it. A recorder killed so leaves its bag to _salvage.
-HURRIED_STOP_GRACE_S = 1.0
+#: After a node has died, how long [s] each other graph node gets from SIGTERM to exit before
+#: SIGKILL (it normally takes 0.02-0.15 s), and the time [s] by which the recorder, stopped
+#: after them, must be gone too (it gets what is left, at least HURRIED_RECORDER_GRACE_S).
+#: A node killed while it held the lock of its shared-memory port (Fast DDS's SHM transport,
+#: which rmw_fastrtps always adds on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) leaves it
+#: locked: every later send to it waits out Fast DDS's 1 s lock timeout, and peers stuck in
+#: one DDS call after another took 2-3 s to stop (py-spy: SharedMemManager::Port::try_push
+#: in a publish; the recorder in DataReaderImpl::read_or_take). rclpy holds the GIL there,
+#: so no thread of the node itself can end it. A recorder killed so leaves its bag to
+#: _salvage.
+HURRIED_STOP_GRACE_S = 0.8
+HURRIED_STOP_LIMIT_S = 1.5
+HURRIED_RECORDER_GRACE_S = 0.4
 #: At most this long [s] the recorder may take, after the graph stopped, to report what the
 #: nodes last published (it reports every 0.1 s) before it is stopped too; after a node's
 #: death, HURRIED_CATCH_UP_S (a recorder stuck in DDS would hold the stop up).
@@ -520,17 +524,20 @@ def _stop_all(children, events, hurry=False):
     """Stop every child still running: the graph first (together); then, once the recorder
     holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder.
     ``hurry`` (a node has died): SIGTERM, nobody waits for acknowledgements the dead node will
-    never send, and a node still running HURRIED_STOP_GRACE_S later is killed. Returns the
-    names of the nodes that had to be killed."""
+    never send, and whoever is still running after HURRIED_STOP_GRACE_S (the graph) or at
+    HURRIED_STOP_LIMIT_S (the recorder) is killed. Returns the names of the nodes that had
+    to be killed."""
+    started = time.monotonic()
     graph = [c for c in children if c.role != 'recorder']
     was_running = [c for c in children if c.process.poll() is None]
-    grace = HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S
-    stop_together(graph, grace, hurry)
+    stop_together(graph, HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S, hurry)
     recorder = next((c for c in children if c.role == 'recorder'), None)
     if recorder is not None:
         _await_recorded(recorder, graph, events,
                         HURRIED_CATCH_UP_S if hurry else RECORDER_CATCH_UP_S)
-        stop_together([recorder], grace, hurry)
+        left = started + HURRIED_STOP_LIMIT_S - time.monotonic()
+        stop_together([recorder], max(HURRIED_RECORDER_GRACE_S, left) if hurry
+                      else STOP_GRACE_S, hurry)
     return [c.name for c in was_running if c.process.returncode == -signal.SIGKILL]
 
 
@@ -570,8 +577,8 @@ def _failure(child, children, events, what):
     killed = _stop_all(others, events, hurry=True)
     child.stop(0.5)
     bad_parameter = child.process.returncode == 2
-    stuck = (f'\n{", ".join(killed)} did not stop within {HURRIED_STOP_GRACE_S} s of SIGTERM '
-             f'(stuck in DDS, e.g. sending to the dead node\'s shared-memory port) and '
+    stuck = (f'\n{", ".join(killed)} did not stop in time after SIGTERM (stuck in DDS, e.g. '
+             f'sending to the dead node\'s shared-memory port) and '
              f'{"was" if len(killed) == 1 else "were"} killed' if killed else '')
     return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
                            f'its last words:\n{child.last_words()}{stuck}',
