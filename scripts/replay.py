@@ -160,6 +160,8 @@ def main(argv=None):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
+    from cndsc_graph.node_support import limit_time_left
+
     stop = []
     rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
     previous = {sig: signal.signal(sig, lambda *_: stop.append(True))
@@ -221,6 +223,7 @@ def main(argv=None):
         print(f'replayed {sent} messages from {mcap} in {elapsed:.3f} s'
               f'{" (interrupted)" if stop else ""}')
     finally:
+        limit_time_left()  # a rare DDS teardown hang must not keep a finished replay running
         node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous.items():

@@ -197,20 +197,23 @@ def assert_contiguous(run):
             assert np.all(np.isfinite(values)), f'{stream.topic} holds non-finite values'
 
 
-def assert_consistent_step_counts(run, dead=None):
+def assert_consistent_step_counts(run, dead=()):
     """Counts of one lockstep prefix of K steps, as any stop may leave it: plant topics K;
     control and diagnostics K or K-1 (the last state may be unanswered); reference K-1 to
     K+2 (on the /clock of step c it publishes through c + 2, and state K-1 needs reference
     K-2; the graph's nodes are stopped together, so the reference may go before it hears the
-    last /clock); never a control without its reference. A node that was killed may have
-    stopped anywhere: only its partners' relations are checked."""
+    last /clock); never a control without its reference. The nodes in ``dead`` were killed
+    and may have stopped anywhere: only the relations between the others are checked."""
     counts = run.counts
-    k = counts['/plant/state']
-    assert counts['/clock'] == counts['/plant/truth'] == k, counts
-    if dead != 'reference':
-        assert k - 1 <= counts['/reference'] <= k + 2, counts
+    k, clocks = counts['/plant/state'], counts['/clock']
+    if 'plant' in dead:  # it publishes state, /clock, truth: a kill may fall in between
+        assert k - 1 <= clocks <= k and clocks - 1 <= counts['/plant/truth'] <= clocks, counts
+    else:
+        assert clocks == counts['/plant/truth'] == k, counts
+    if 'reference' not in dead:
+        assert clocks - 1 <= counts['/reference'] <= clocks + 2, counts
         assert counts['/control'] <= counts['/reference'], counts
-    if dead != 'dsc_pe':
+    if 'dsc_pe' not in dead:
         assert counts['/control'] == counts['/controller/diagnostics'], counts
         assert counts['/control'] in (k, k - 1), counts
 
@@ -345,9 +348,11 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
     if recovered:
         assert 'bag recovered:' in result['stderr'], result['stderr']
     else:
-        # The recorder survived: it holds everything the surviving nodes published.
-        if node != 'plant':  # a killed plant may stop between /clock and /plant/state
-            assert_consistent_step_counts(run, dead=node)
+        # The recorder survived: it holds everything the surviving nodes published (those
+        # the orchestrator had to kill reported nothing, like the dead node).
+        killed = re.search(r'\n(.*) did not stop in time after SIGTERM', result['stderr'])
+        dead = {node, *(killed.group(1).split(', ') if killed else [])}
+        assert_consistent_step_counts(run, dead=dead)
         for topic, count in published_counts(result['out']).items():
             assert run.counts[topic] == count, (topic, count, run.counts)
 

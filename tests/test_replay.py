@@ -51,6 +51,8 @@ SUBSCRIBER = textwrap.dedent('''
     while time.monotonic() < min(quiet_until, end):
         rclpy.spin_once(node, timeout_sec=0.05)
     print(json.dumps(got), flush=True)
+    import signal
+    signal.setitimer(signal.ITIMER_REAL, 3.0)  # SIGALRM ends a DDS teardown hang (seen once)
     node.destroy_node()
     rclpy.try_shutdown()
 ''')
@@ -101,7 +103,9 @@ def _finish(listener, replay):
     out, err = replay.communicate(timeout=25)
     assert replay.returncode == 0, err
     got, lerr = listener.communicate(timeout=25)
-    assert listener.returncode == 0, lerr
+    # The listener is the test's instrument: what it heard is printed before its teardown,
+    # which once hung past 25 s; its SIGALRM (3 s) ends such a hang.
+    assert listener.returncode in (0, -signal.SIGALRM), lerr
     return json.loads(got.strip().splitlines()[-1]), out, err
 
 

@@ -27,7 +27,7 @@ from cndsc_core.checks import ParameterError
 from cndsc_graph import topics
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
-           'finish_parameters',
+           'finish_parameters', 'limit_time_left',
            'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
 
 #: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
@@ -271,12 +271,19 @@ def run_node(node_class, args=None):
 
 
 def _exit_within(code, limit):
-    """Exit with ``code`` through the interpreter's and Fast DDS's exit-time clean-up; should
-    it take more than ``limit`` [s], SIGALRM (default action: terminate, which works inside
-    C++ destructors, where no Python watchdog runs any more) ends the process."""
+    """Exit with ``code`` through the interpreter's and Fast DDS's exit-time clean-up, within
+    ``limit`` [s] (limit_time_left)."""
+    limit_time_left(limit)
+    sys.exit(code)
+
+
+def limit_time_left(limit=EXIT_LIMIT_S):
+    """From now on the process may run at most ``limit`` [s] more (for the rclpy / DDS
+    teardown and the exit-time clean-up once its work is done): then SIGALRM's default action
+    ends it, which works inside C++ destructors and while a C call holds the GIL, where no
+    Python watchdog runs."""
     signal.signal(signal.SIGALRM, signal.SIG_DFL)
     signal.setitimer(signal.ITIMER_REAL, limit)
-    sys.exit(code)
 
 
 def _exit_now(code):
