@@ -11,6 +11,7 @@ processes: run_experiment.py as a subprocess, its nodes as its children.
 
 import json
 import os
+import queue
 import re
 import shutil
 import signal
@@ -384,6 +385,39 @@ def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
     assert grace - 0.1 <= gone['dsc_pe'] <= grace + 0.9, (gone, stderr)
     assert max(gone.values()) <= 2.0, (gone, stderr)
     assert time.monotonic() - killed_at < 5.0  # long before its busy-wait would have ended
+
+
+def stub_child(tmp_path, name, role, source):
+    """An orchestration.Child running ``source`` (no DDS), once it has printed 'up'."""
+    child = orchestration.Child(name, role, [sys.executable, '-c', source], dict(os.environ),
+                                queue.Queue(), tmp_path)
+    deadline = time.monotonic() + 10
+    while 'up' not in child.log_path.read_text():
+        assert time.monotonic() < deadline, f'{name} did not start'
+        time.sleep(0.02)
+    return child
+
+
+@pytest.mark.parametrize('dead_code', [1, 2], ids=['fault', 'bad_parameter'])
+def test_after_a_death_what_ignores_sigterm_is_killed(tmp_path, dead_code):
+    """The orchestrator's backstop (real processes, no DDS): after a node's death, a child
+    that ignores SIGTERM is killed HURRIED_STOP_GRACE_S later and named in the error; not
+    after a bad parameter, where the parameter's line is the whole message."""
+    dead = stub_child(tmp_path, 'reference', 'reference',
+                      f'print("up", flush=True); print("ReferenceNode: FAULT: x", flush=True); '
+                      f'import time; time.sleep(0.5); raise SystemExit({dead_code})')
+    stubborn = stub_child(tmp_path, 'plant', 'plant',
+                          'import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); '
+                          'print("up", flush=True); time.sleep(60)')
+    dead.process.wait(10)
+    started = time.monotonic()
+    error = orchestration._failure(dead, [dead, stubborn], queue.Queue(), 'stopped')
+    elapsed = time.monotonic() - started
+    assert stubborn.process.returncode == -signal.SIGKILL
+    grace = orchestration.HURRIED_STOP_GRACE_S
+    assert grace <= elapsed < grace + 1.0, elapsed
+    assert error.exit_code == dead_code
+    assert ('plant did not stop in time after SIGTERM' in str(error)) == (dead_code == 1), error
 
 
 def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory, tmp_path):

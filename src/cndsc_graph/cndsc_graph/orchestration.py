@@ -577,9 +577,11 @@ def _failure(child, children, events, what):
     killed = _stop_all(others, events, hurry=True)
     child.stop(0.5)
     bad_parameter = child.process.returncode == 2
+    # A bad parameter is the whole story (one line): nothing ran, whoever had to be killed.
     stuck = (f'\n{", ".join(killed)} did not stop in time after SIGTERM (stuck in DDS, e.g. '
              f'sending to the dead node\'s shared-memory port) and '
-             f'{"was" if len(killed) == 1 else "were"} killed' if killed else '')
+             f'{"was" if len(killed) == 1 else "were"} killed'
+             if killed and not bad_parameter else '')
     return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
                            f'its last words:\n{child.last_words()}{stuck}',
                            2 if bad_parameter else 1)
