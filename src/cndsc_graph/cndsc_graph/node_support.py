@@ -267,13 +267,7 @@ def run_node(node_class, args=None):
         if hurried:
             _exit_now(code)
         _tear_down(node, node_class.__name__, code)
-    _exit_within(code, EXIT_LIMIT_S)
-
-
-def _exit_within(code, limit):
-    """Exit with ``code`` through the interpreter's and Fast DDS's exit-time clean-up, within
-    ``limit`` [s] (limit_time_left)."""
-    limit_time_left(limit)
+    limit_time_left(EXIT_LIMIT_S)  # the exit-time clean-up below removes the /dev/shm segment
     sys.exit(code)
 
 
@@ -317,8 +311,7 @@ def _tear_down(node, name, code):
     """Destroy the node, shut rclpy down and free the DDS participant, in that order and
     while the interpreter still runs; exit ``code`` after TEARDOWN_LIMIT_S should it hang
     (DDS teardown can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
-    limit = TEARDOWN_LIMIT_S
-    watchdog = threading.Timer(limit, _abandon_teardown, args=(name, code, limit))
+    watchdog = threading.Timer(TEARDOWN_LIMIT_S, _abandon_teardown, args=(name, code))
     watchdog.daemon = True
     watchdog.start()
     if node is not None:
@@ -329,8 +322,8 @@ def _tear_down(node, name, code):
     watchdog.cancel()
 
 
-def _abandon_teardown(name, code, limit):
-    print(f'{name}: shutting down took more than {limit} s (stuck in rclpy / DDS '
+def _abandon_teardown(name, code):
+    print(f'{name}: shutting down took more than {TEARDOWN_LIMIT_S} s (stuck in rclpy / DDS '
           f'teardown, stacks below); exiting with code {code} anyway', file=sys.stderr,
           flush=True)
     faulthandler.dump_traceback(all_threads=True)
