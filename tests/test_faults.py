@@ -143,7 +143,11 @@ def alive(pid):
 
 def wait_gone(pids, timeout):
     """Seconds until every pid is gone (or None if some outlive ``timeout``)."""
-    times = gone_times(dict(enumerate(pids)), timeout)
+    return slowest(gone_times(dict(enumerate(pids)), timeout))
+
+
+def slowest(times):
+    """The last time of ``gone_times`` (None if some process outlived its timeout)."""
     return None if None in times.values() else max(times.values(), default=0.0)
 
 
@@ -307,7 +311,7 @@ def kill_run(node, env, root):
         killed_at = time.monotonic()
         os.kill(pids[node], signal.SIGKILL)
         gone = gone_times(others, 10.0)
-        others_gone = None if None in gone.values() else max(gone.values())
+        others_gone = slowest(gone)
         code = experiment.wait(15)
         exited = time.monotonic() - killed_at
         stray = [pid for pid in pids.values() if alive(pid)]

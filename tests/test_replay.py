@@ -24,7 +24,7 @@ NS = 1_000_000_000
 
 SUBSCRIBER = textwrap.dedent('''
     """Count what arrives; print JSON {topic: [[monotonic_s, stamp_ns], ...]} at the end."""
-    import json, sys, time
+    import json, signal, sys, time
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
@@ -51,7 +51,6 @@ SUBSCRIBER = textwrap.dedent('''
     while time.monotonic() < min(quiet_until, end):
         rclpy.spin_once(node, timeout_sec=0.05)
     print(json.dumps(got), flush=True)
-    import signal
     signal.setitimer(signal.ITIMER_REAL, 3.0)  # SIGALRM ends a DDS teardown hang (seen once)
     node.destroy_node()
     rclpy.try_shutdown()
