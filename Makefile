@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-PACKAGES := cndsc_core cndsc_graph cndsc_plant cndsc_reference cndsc_controller
+PACKAGES := cndsc_core cndsc_analysis cndsc_runtime cndsc_plant cndsc_reference cndsc_controller cndsc_tools
 PACKAGE_SOURCES := $(shell find src -name build -prune -o -name '*.egg-info' -prune -o -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) -print 2>/dev/null)
 STAMP := $(VENV)/.installed
 
@@ -13,10 +13,15 @@ $(VENV)/.requirements: requirements.txt
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r requirements.txt
 	touch $@
 
+# pip builds a local path in place: the build/ and egg-info copies it leaves go at once, so the
+# tree holds each module once.
+BUILD_LEFTOVERS := $(addsuffix /build,$(addprefix src/,$(PACKAGES))) src/*/*.egg-info
+
 $(STAMP): $(VENV)/.requirements $(PACKAGE_SOURCES)
-	rm -rf $(addsuffix /build,$(addprefix src/,$(PACKAGES))) src/*/*.egg-info
+	rm -rf $(BUILD_LEFTOVERS)
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
 		--force-reinstall $(addprefix ./src/,$(PACKAGES))
+	rm -rf $(BUILD_LEFTOVERS)
 	touch $@
 
 setup: $(STAMP)

@@ -22,19 +22,19 @@ import sys
 import time
 from pathlib import Path
 
-from cndsc_graph.analysis import compute_metrics, write_figures
-from cndsc_graph.bag_reader import BagError, read_run
-from cndsc_graph.conversion import period_ns
-from cndsc_graph.orchestration import ExperimentError, ExperimentSpec, run_experiment
-from cndsc_graph.output_dir import OutputDirError, check_output_dir
-from cndsc_graph.presets import PresetError, check_params_file, example_presets
-from cndsc_graph.report import (
+from cndsc_analysis.analysis import compute_metrics, write_figures
+from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.reports import (
     AB_KINDS,
     ab_report_markdown,
     input_checks,
     metric_ratios,
     write_json,
 )
+from cndsc_core.timebase import period_ns
+from cndsc_tools.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_tools.output_dir import OutputDirError, check_output_dir
+from cndsc_tools.presets import PresetError, check_params_file, example_presets
 
 PROG = 'ab_compare.py'
 #: Marks a directory this tool wrote (``--overwrite`` replaces only such directories).

@@ -12,8 +12,8 @@ import argparse
 import sys
 import time
 
-from cndsc_graph.analysis import FIGURES, analyze_run_dir
-from cndsc_graph.bag_reader import BagError
+from cndsc_analysis.analysis import FIGURES, analyze_run_dir
+from cndsc_analysis.bag import BagError
 
 
 def parse_args(argv=None):

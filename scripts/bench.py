@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_core.experiment import build_controller, build_plant
+from cndsc_analysis.analysis import analyze_run_dir, compute_metrics, write_figures
+from cndsc_analysis.bag import read_run
+from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
-from cndsc_graph.analysis import analyze_run_dir, compute_metrics, write_figures
-from cndsc_graph.bag_reader import read_run
-from cndsc_graph.orchestration import DomainLease, ExperimentError, ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import DomainLease, ExperimentError, ExperimentSpec, run_experiment
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_pingpong import run_pingpong

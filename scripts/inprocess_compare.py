@@ -8,8 +8,8 @@ ratio. The same numpy core runs inside the node graph.
 import argparse
 import sys
 
+from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.checks import ParameterError
-from cndsc_core.experiment import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled, tracking_metrics
 

@@ -31,25 +31,25 @@ import sys
 import time
 from pathlib import Path
 
-from cndsc_graph import topics
-from cndsc_graph.analysis import load_summary
-from cndsc_graph.bag_reader import BagError, header_stamp_ns, open_bag_dir, read_raw, read_run
-from cndsc_graph.conversion import period_ns
-from cndsc_graph.orchestration import (
+from cndsc_analysis.analysis import load_summary
+from cndsc_analysis.bag import BagError, header_stamp_ns, open_bag_dir, read_raw, read_run
+from cndsc_analysis.reports import (
+    plot_reevaluation,
+    reevaluation_comparison,
+    reevaluation_markdown,
+    write_json,
+)
+from cndsc_core import topics
+from cndsc_core.timebase import period_ns
+from cndsc_tools.orchestration import (
     NODE_MODULES,
     Child,
     DomainLease,
     ExperimentError,
     ros_environment,
 )
-from cndsc_graph.output_dir import OutputDirError, check_output_dir
-from cndsc_graph.presets import PresetError, check_params_file, preset_path, write_params_file
-from cndsc_graph.report import (
-    plot_reevaluation,
-    reevaluation_comparison,
-    reevaluation_markdown,
-    write_json,
-)
+from cndsc_tools.output_dir import OutputDirError, check_output_dir
+from cndsc_tools.presets import PresetError, check_params_file, preset_path, write_params_file
 
 PROG = 'reevaluate.py'
 MARKER = '.reevaluate'
@@ -208,7 +208,7 @@ class Feeder:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
-        from cndsc_graph.node_support import DATA_QOS, READY_QOS, expected_subscribers
+        from cndsc_runtime.node_support import DATA_QOS, READY_QOS, expected_subscribers
 
         self.children, self.events = children, events
         self.step_timeout, self.startup_timeout = step_timeout, startup_timeout

@@ -26,8 +26,8 @@ import signal
 import sys
 import time
 
-from cndsc_graph import topics
-from cndsc_graph.bag_reader import BagError, header_stamp_ns, read_raw
+from cndsc_analysis.bag import BagError, header_stamp_ns, read_raw
+from cndsc_core import topics
 
 NS = 1_000_000_000
 
@@ -160,7 +160,7 @@ def main(argv=None):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    from cndsc_graph.node_support import limit_time_left
+    from cndsc_runtime.node_support import limit_time_left
 
     stop = []
     rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)

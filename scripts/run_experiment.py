@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from cndsc_graph.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import ExperimentError, ExperimentSpec, run_experiment
 
 
 def parse_arguments(argv=None):

@@ -23,8 +23,8 @@ from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from cndsc_graph import topics
-from cndsc_graph.conversion import clock, joint_state, period_ns, state_names, truth_names
+from cndsc_core import topics
+from cndsc_runtime.conversion import clock, joint_state, period_ns, state_names, truth_names
 
 __all__ = ['E1_AMPLITUDE', 'FHAT_OFFSET', 'U_AMPLITUDE', 'WALL_START_NS', 'signals',
            'write_run', 'write_bag', 'write_foreign_bag', 'expected_metrics']

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from cndsc_graph.analysis import compute_metrics
-from cndsc_graph.bag_reader import read_run
+from cndsc_analysis.analysis import compute_metrics
+from cndsc_analysis.bag import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'ab_compare.py'
@@ -193,7 +193,7 @@ def test_all_examples_in_one_report(tmp_path):
 
 
 def test_ratio_edge_cases():
-    from cndsc_graph.report import format_value, metric_ratios, ratio
+    from cndsc_analysis.reports import format_value, metric_ratios, ratio
 
     assert ratio(1.0, 0.0) is None and ratio(None, 1.0) is None
     assert ratio(1.0, float('nan')) is None and ratio(True, 1.0) is None

@@ -12,8 +12,8 @@ import bagfactory
 import numpy as np
 import pytest
 
-from cndsc_graph import analysis
-from cndsc_graph.bag_reader import read_run
+from cndsc_analysis import analysis
+from cndsc_analysis.bag import read_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'analyze.py'
@@ -22,7 +22,7 @@ DURATION, RATE = 2.0, 1000
 
 def _env():
     env = dict(os.environ)
-    src = [str(ROOT / 'src' / 'cndsc_core'), str(ROOT / 'src' / 'cndsc_graph')]
+    src = [str(ROOT / 'src' / 'cndsc_core'), str(ROOT / 'src' / 'cndsc_analysis')]
     env['PYTHONPATH'] = os.pathsep.join(src + [env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
     env['MPLBACKEND'] = 'Agg'
     return env

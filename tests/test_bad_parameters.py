@@ -26,7 +26,7 @@ MODULES = {
     'reference': 'cndsc_reference.reference_node',
     'dsc_pe': 'cndsc_controller.dsc_pe_node',
     'dsc_classic': 'cndsc_controller.dsc_classic_node',
-    'recorder': 'cndsc_graph.recorder_node',
+    'recorder': 'cndsc_runtime.recorder_node',
 }
 #: Words by which a message says what is allowed.
 ALLOWED = re.compile(r'must|Min|Max|one of|known|allowed|expect|needs|choose|invalid choice'
@@ -264,7 +264,7 @@ def test_every_declared_parameter_has_a_bad_case():
     sources = {'plant': 'cndsc_plant/cndsc_plant/plant_node.py',
                'reference': 'cndsc_reference/cndsc_reference/reference_node.py',
                'dsc_pe': 'cndsc_controller/cndsc_controller/controller_node.py',
-               'recorder': 'cndsc_graph/cndsc_graph/recorder_node.py'}
+               'recorder': 'cndsc_runtime/cndsc_runtime/recorder_node.py'}
     for node, relative in sources.items():
         text = (ROOT / 'src' / relative).read_text()
         names = set(re.findall(r"declare\(self, '(\w+)'", text))

@@ -10,9 +10,9 @@ from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from cndsc_graph import topics
-from cndsc_graph.bag_reader import BagError, read_run, read_streams
-from cndsc_graph.conversion import joint_state
+from cndsc_analysis.bag import BagError, read_run, read_streams
+from cndsc_core import topics
+from cndsc_runtime.conversion import joint_state
 
 DURATION, RATE = 2.0, 1000
 STEPS = int(DURATION * RATE) + 1

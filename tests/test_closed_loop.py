@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from cndsc_core.experiment import build_controller, build_plant
+from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.plants import example_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import rk4_step, simulate_continuous, simulate_sampled, tracking_metrics

@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ['cndsc_controller', 'cndsc_core', 'cndsc_graph', 'cndsc_plant', 'cndsc_reference']
+PACKAGES = ['cndsc_analysis', 'cndsc_controller', 'cndsc_core', 'cndsc_plant', 'cndsc_reference',
+            'cndsc_runtime', 'cndsc_tools']
 ENTRY_POINTS = {'cndsc_plant': ['plant_node'], 'cndsc_reference': ['reference_node'],
                 'cndsc_controller': ['dsc_pe_node', 'dsc_classic_node'],
-                'cndsc_graph': ['recorder_node']}
+                'cndsc_runtime': ['recorder_node']}
 
 
 @pytest.fixture(scope='module')
@@ -39,7 +40,7 @@ def test_colcon_build_in_ros_ws(colcon, tmp_path, symlink):
     result = subprocess.run(command, cwd=ROOT / 'ros_ws', capture_output=True, text=True,
                             timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert 'Summary: 5 packages finished' in result.stdout
+    assert f'Summary: {len(PACKAGES)} packages finished' in result.stdout
     install = tmp_path / 'install'
     for package, scripts in ENTRY_POINTS.items():
         for script in scripts:

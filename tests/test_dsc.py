@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.checks import ParameterError
 from cndsc_core.dsc import DivergenceError, DscGains
-from cndsc_core.experiment import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 

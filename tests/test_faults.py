@@ -26,15 +26,16 @@ import yaml
 from mcap.reader import make_reader
 from numpy.testing import assert_array_equal
 
-from cndsc_graph import orchestration, topics
-from cndsc_graph.bag_reader import BagError, read_raw, read_run
-from cndsc_graph.bag_recovery import RecoveryError, recover_bag, scan_mcap
+from cndsc_analysis.bag import BagError, read_raw, read_run
+from cndsc_analysis.recovery import RecoveryError, recover_bag, scan_mcap
+from cndsc_core import topics
+from cndsc_tools import orchestration
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 PERIOD_NS = 1_000_000
 NAMES = {'plant': 'cndsc_plant.plant_node', 'reference': 'cndsc_reference.reference_node',
-         'dsc_pe': 'cndsc_controller.dsc_pe_node', 'recorder': 'cndsc_graph.recorder_node'}
+         'dsc_pe': 'cndsc_controller.dsc_pe_node', 'recorder': 'cndsc_runtime.recorder_node'}
 NOISE = re.compile(r'Traceback|^\s+File "')
 STREAMS = ('clock', 'state', 'truth', 'reference', 'control', 'diagnostics')
 

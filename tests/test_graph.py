@@ -14,12 +14,12 @@ from numpy.testing import assert_array_equal
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from cndsc_core.experiment import build_controller, build_plant
+from cndsc_analysis.bag import read_run
+from cndsc_core import topics
+from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
-from cndsc_graph import topics
-from cndsc_graph.bag_reader import read_run
-from cndsc_graph.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 1.0

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cndsc_graph import topics
-from cndsc_graph.orchestration import ExperimentSpec, run_experiment
-from cndsc_graph.timing import RealtimeStats
+from cndsc_core import topics
+from cndsc_plant.timing import RealtimeStats
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
 
 def test_statistics_on_synthetic_timing():

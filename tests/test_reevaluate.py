@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cndsc_core.experiment import build_controller
+from cndsc_analysis.bag import read_run
+from cndsc_core import topics
+from cndsc_core.builders import build_controller
 from cndsc_core.plants import EXAMPLES, KnownGains
-from cndsc_graph import topics
-from cndsc_graph.bag_reader import read_run
-from cndsc_graph.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'reevaluate.py'

@@ -16,7 +16,7 @@ from pathlib import Path
 import bagfactory
 import pytest
 
-from cndsc_graph import topics
+from cndsc_core import topics
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'replay.py'

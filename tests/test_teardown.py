@@ -15,12 +15,12 @@ from pathlib import Path
 
 import pytest
 
-from cndsc_graph import node_support
+from cndsc_runtime import node_support
 
 NODE = textwrap.dedent('''
     import sys, time
     from rclpy.node import Node
-    from cndsc_graph import node_support
+    from cndsc_runtime import node_support
     node_support.TEARDOWN_LIMIT_S = 1.0
 
     class FaultingNode(Node):
@@ -96,7 +96,7 @@ def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path
 STOPPED_BY_SIGNAL = textwrap.dedent('''
     import sys, time
     from rclpy.node import Node
-    from cndsc_graph import node_support
+    from cndsc_runtime import node_support
 
     class WaitingNode(Node):
         def __init__(self):

@@ -12,12 +12,13 @@ import math
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from cndsc_core import topics
+from cndsc_core.builders import DEFAULT_CONTROLLER_PARAMETERS, build_controller
 from cndsc_core.checks import ParameterError
 from cndsc_core.dsc import DivergenceError
-from cndsc_core.experiment import DEFAULT_CONTROLLER_PARAMETERS, build_controller
 from cndsc_core.plants import EXAMPLES, KnownGains
-from cndsc_graph import conversion, topics
-from cndsc_graph.node_support import (
+from cndsc_runtime import conversion
+from cndsc_runtime.node_support import (
     DATA_QOS,
     GraphFault,
     ReadyAnnouncer,
@@ -28,7 +29,7 @@ from cndsc_graph.node_support import (
     status,
     wall_timer,
 )
-from cndsc_graph.node_support import monotonic as now
+from cndsc_runtime.node_support import monotonic as now
 
 #: Descriptions (with symbols and units) of the law's parameters, by name.
 LAW_PARAMETERS = {

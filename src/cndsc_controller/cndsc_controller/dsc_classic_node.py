@@ -1,7 +1,7 @@
 """DSC-CLASSIC controller node: /plant/state + /reference -> /control + /controller/diagnostics."""
 
 from cndsc_controller.controller_node import ControllerNode
-from cndsc_graph.node_support import run_node
+from cndsc_runtime.node_support import run_node
 
 
 class DscClassicNode(ControllerNode):

@@ -1,7 +1,7 @@
 """DSC-PE controller node: /plant/state + /reference -> /control + /controller/diagnostics."""
 
 from cndsc_controller.controller_node import ControllerNode
-from cndsc_graph.node_support import run_node
+from cndsc_runtime.node_support import run_node
 
 
 class DscPeNode(ControllerNode):

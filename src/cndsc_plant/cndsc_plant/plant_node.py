@@ -12,7 +12,7 @@ the steady clock (``poll``: the executor's own wait with a timeout, so a /contro
 early and a tick costs no timer thread); each tick integrates the elapsed step(s) with the
 newest /control received and publishes the state of the tick, stamped with the sim time
 k·dt = time since start. Freshness of the applied control, latency, jitter and overruns
-(:mod:`cndsc_graph.timing`) go live to /plant/timing and into the final report.
+(:mod:`cndsc_plant.timing`) go live to /plant/timing and into the final report.
 
 Either way the node is the graph's driver: it starts step 0 only when every other node has
 announced on /cndsc/ready that its publishers are matched and its own publishers have all
@@ -27,11 +27,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from cndsc_core import topics
+from cndsc_core.builders import build_plant
 from cndsc_core.checks import ParameterError, finite_vector
-from cndsc_core.experiment import build_plant
 from cndsc_core.simulate import rk4_step, sample_count
-from cndsc_graph import conversion, topics
-from cndsc_graph.node_support import (
+from cndsc_plant.timing import TIMING_NAMES, RealtimeStats
+from cndsc_runtime import conversion
+from cndsc_runtime.node_support import (
     DATA_QOS,
     READY_QOS,
     SPIN_SLICE_S,
@@ -44,8 +46,7 @@ from cndsc_graph.node_support import (
     status,
     wall_timer,
 )
-from cndsc_graph.node_support import monotonic as now
-from cndsc_graph.timing import TIMING_NAMES, RealtimeStats
+from cndsc_runtime.node_support import monotonic as now
 
 
 class PlantNode(Node):

@@ -13,12 +13,13 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from cndsc_core import topics
+from cndsc_core.builders import build_reference
 from cndsc_core.checks import ParameterError
-from cndsc_core.experiment import build_reference
 from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.simulate import sample_count
-from cndsc_graph import conversion, topics
-from cndsc_graph.node_support import (
+from cndsc_runtime import conversion
+from cndsc_runtime.node_support import (
     DATA_QOS,
     GraphFault,
     ReadyAnnouncer,

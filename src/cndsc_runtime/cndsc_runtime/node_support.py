@@ -23,8 +23,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
+from cndsc_core import topics
 from cndsc_core.checks import ParameterError
-from cndsc_graph import topics
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'finish_parameters', 'limit_time_left',

@@ -1,7 +1,7 @@
 """The one bag reader every script shares: a recorded run as numpy arrays.
 
 A run's bag (``shared/design/interface.md``, "Bags") is a rosbag2 directory with one
-``.mcap`` file holding the topics of :data:`cndsc_graph.topics.RECORDED_TOPICS`. The
+``.mcap`` file holding the topics of :data:`cndsc_core.topics.RECORDED_TOPICS`. The
 container is read with rosbags' ``AnyReader`` (``Stores.ROS2_JAZZY`` typestore); the CDR
 payloads are decoded here, vectorised with numpy, because
 
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_graph import topics
+from cndsc_core import topics
 
 __all__ = ['BagError', 'Stream', 'Run', 'read_run', 'read_streams', 'read_raw', 'open_bag_dir',
            'header_stamp_ns', 'REQUIRED_TOPICS']

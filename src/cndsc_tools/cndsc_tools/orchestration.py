@@ -29,14 +29,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cndsc_analysis.analysis import compute_metrics
+from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.recovery import RecoveryError, recover_bag
+from cndsc_core import topics
 from cndsc_core.dsc import CONTROLLER_KINDS
-from cndsc_graph import topics
-from cndsc_graph.analysis import compute_metrics
-from cndsc_graph.bag_reader import BagError, read_run
-from cndsc_graph.bag_recovery import RecoveryError, recover_bag
-from cndsc_graph.conversion import period_ns
-from cndsc_graph.output_dir import OutputDirError, check_output_dir
-from cndsc_graph.presets import PresetError, check_params_file, example_presets, write_params_file
+from cndsc_core.timebase import period_ns
+from cndsc_tools.output_dir import OutputDirError, check_output_dir
+from cndsc_tools.presets import PresetError, check_params_file, example_presets, write_params_file
 
 __all__ = ['ExperimentSpec', 'ExperimentError', 'NODE_MODULES', 'DomainLease',
            'run_experiment', 'expected_counts']
@@ -47,7 +47,7 @@ NODE_MODULES = {
     'reference': 'cndsc_reference.reference_node',
     'dsc_pe': 'cndsc_controller.dsc_pe_node',
     'dsc_classic': 'cndsc_controller.dsc_classic_node',
-    'recorder': 'cndsc_graph.recorder_node',
+    'recorder': 'cndsc_runtime.recorder_node',
 }
 ROLES = ['plant', 'reference', 'controller', 'recorder']
 #: Metrics of the bag that go into summary.json.
@@ -506,7 +506,7 @@ def run_experiment(spec, progress=sys.stderr):
 
 def _salvage(children, bag_dir):
     """If the recorder died, its bag has no metadata.yaml and no MCAP summary: recover the
-    complete messages (cndsc_graph.bag_recovery) and say how much was kept."""
+    complete messages (cndsc_analysis.recovery) and say how much was kept."""
     recorder = next((c for c in children if c.role == 'recorder'), None)
     if recorder is None or recorder.process.returncode in (0, 2) or not bag_dir.is_dir() \
             or (bag_dir / 'metadata.yaml').exists() or not any(bag_dir.glob('*.mcap')):

@@ -1,9 +1,9 @@
 <?xml version="1.0"?>
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
-  <name>cndsc_graph</name>
+  <name>cndsc_runtime</name>
   <version>0.1.0</version>
-  <description>Shared pieces of the cndsc node graph: topic table, message conversion, node support, the MCAP recorder node and the bag reader.</description>
+  <description>The rclpy layer every cndsc node shares: message conversion, parameters with descriptors, the start-up handshake, the node main loop with the Jazzy shutdown pattern, the Fast DDS profile, and the MCAP recorder node.</description>
   <maintainer email="cndsc@example.org">cndsc developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -14,7 +14,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>cndsc_core</exec_depend>
-  <!-- rosbags (recorder, bag reader) has no rosdep key: pip install rosbags==0.11.9 -->
+  <!-- rosbags (recorder) has no rosdep key: pip install rosbags==0.11.9 -->
 
   <test_depend>python3-pytest</test_depend>
 

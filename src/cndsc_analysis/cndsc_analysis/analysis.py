@@ -1,4 +1,4 @@
-"""Metrics and the paper's figures from recorded runs (:class:`cndsc_graph.bag_reader.Run`).
+"""Metrics and the paper's figures from recorded runs (:class:`cndsc_analysis.bag.Run`).
 
 Every plotting function takes one run or several, so an A/B script overlays DSC-PE and
 DSC-CLASSIC on the same axes (labelled by controller kind). Figures are drawn with
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_graph.bag_reader import BagError, Run, read_run
+from cndsc_analysis.bag import BagError, Run, read_run
 
 __all__ = ['KIND_LABELS', 'FIGURES', 'run_label', 'match_stamps', 'tracking_error',
            'estimate_errors', 'compute_metrics', 'metrics_markdown', 'plot_tracking',

@@ -17,9 +17,9 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from cndsc_core import topics
 from cndsc_core.checks import ParameterError
-from cndsc_graph import topics
-from cndsc_graph.node_support import (
+from cndsc_runtime.node_support import (
     DATA_QOS,
     ReadyAnnouncer,
     declare,

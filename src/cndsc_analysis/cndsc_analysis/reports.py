@@ -2,7 +2,7 @@
 re-evaluation comparison. Plain data in, Markdown / JSON-ready dicts / PNGs out.
 
 Used by ``scripts/ab_compare.py`` and ``scripts/reevaluate.py``. No rclpy import here
-(metrics come from :mod:`cndsc_graph.analysis`, bags from :mod:`cndsc_graph.bag_reader`).
+(metrics come from :mod:`cndsc_analysis.analysis`, bags from :mod:`cndsc_analysis.bag`).
 """
 
 import json
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_graph.analysis import KIND_LABELS, match_stamps
+from cndsc_analysis.analysis import KIND_LABELS, match_stamps
 
 __all__ = ['AB_KINDS', 'METRIC_ROWS', 'RATIO_EXCLUDED', 'ratio', 'metric_ratios',
            'metric_keys', 'format_value', 'ab_table', 'input_checks', 'ab_report_markdown',
@@ -68,7 +68,7 @@ def metric_ratios(numerator, denominator):
     Parameters
     ----------
     numerator, denominator : dict
-        Metrics dicts from :func:`cndsc_graph.analysis.compute_metrics` (PE, CLASSIC).
+        Metrics dicts from :func:`cndsc_analysis.analysis.compute_metrics` (PE, CLASSIC).
 
     Returns
     -------
@@ -255,11 +255,11 @@ def reevaluation_comparison(original, reevaluated, truth=None):
 
     Parameters
     ----------
-    original : cndsc_graph.bag_reader.Run
+    original : cndsc_analysis.bag.Run
         The recorded run (needs /control and /controller/diagnostics).
-    reevaluated : cndsc_graph.bag_reader.Run
+    reevaluated : cndsc_analysis.bag.Run
         The re-evaluation's bag (/control and /controller/diagnostics).
-    truth : cndsc_graph.bag_reader.Stream, optional
+    truth : cndsc_analysis.bag.Stream, optional
         /plant/truth of the original run, for RMS(f̂_i − f_i) of both controllers.
 
     Returns

@@ -1,0 +1,44 @@
+"""The sample-time grid every part of cndsc shares: t_k = k · dt in integer nanoseconds.
+
+Times travel as integer nanoseconds, so every node derives the same stamp for step k; the
+core computes in float seconds. No ROS import: nodes, bags and tools all use this module.
+"""
+
+import struct
+
+from cndsc_core.checks import ParameterError
+
+__all__ = ['NS_PER_S', 'period_ns', 'seconds', 'stamp_ns_from_cdr']
+
+NS_PER_S = 1_000_000_000
+_STAMP = struct.Struct('<iI')
+
+
+def period_ns(rate_hz, parameter='rate'):
+    """Sample period in integer ns; the rate must divide one second into whole ns."""
+    if not rate_hz > 0:
+        raise ParameterError(f'{parameter}: must be > 0 Hz (got {rate_hz})')
+    period = NS_PER_S / rate_hz
+    if abs(period - round(period)) > 1e-6:
+        raise ParameterError(
+            f'{parameter}: 1 s / {rate_hz} Hz is not a whole number of nanoseconds; '
+            'choose a rate that divides 1e9 (e.g. 250, 500, 1000, 2000)')
+    return int(round(period))
+
+
+def seconds(ns):
+    """Float seconds of integer nanoseconds (the core's time)."""
+    return ns * 1e-9
+
+
+def stamp_ns_from_cdr(data):
+    """The first time [ns] of a serialized message that begins with a builtin_interfaces/Time:
+    the header.stamp of a message with a std_msgs/Header, or a rosgraph_msgs/Clock.
+
+    Reads the little-endian CDR directly (4-byte encapsulation, then int32 sec, uint32
+    nanosec), so a reader that needs only the stamp skips deserialization.
+    """
+    if len(data) < 12 or data[1] != 1:
+        raise ValueError('not a little-endian CDR message with a header')
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * NS_PER_S + nanosec
