@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from cndsc_tools.orchestration import DomainLease, ros_environment
+from cndsc_tools.supervision import DomainLease, ros_environment
 
 
 @pytest.fixture

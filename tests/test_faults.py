@@ -29,7 +29,7 @@ from numpy.testing import assert_array_equal
 from cndsc_analysis.bag import BagError, read_raw, read_run
 from cndsc_analysis.recovery import RecoveryError, recover_bag, scan_mcap
 from cndsc_core import topics
-from cndsc_tools import orchestration
+from cndsc_tools import supervision
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
@@ -384,7 +384,7 @@ def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
     gone = gone_times({n: p for n, p in pids.items() if n != 'plant'}, 10.0)
     assert experiment.wait(15) == 1, experiment.stderr()
     stderr = experiment.stderr()
-    grace = orchestration.HURRIED_STOP_GRACE_S
+    grace = supervision.HURRIED_STOP_GRACE_S
     assert 'dsc_pe did not stop in time after SIGTERM' in stderr, stderr
     assert 'plant stopped before the run completed (exit code -9)' in stderr, stderr
     assert grace - 0.1 <= gone['dsc_pe'] <= grace + 0.9, (gone, stderr)
@@ -393,8 +393,8 @@ def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
 
 
 def stub_child(tmp_path, name, role, source):
-    """An orchestration.Child running ``source`` (no DDS), once it has printed 'up'."""
-    child = orchestration.Child(name, role, [sys.executable, '-c', source], dict(os.environ),
+    """An supervision.Child running ``source`` (no DDS), once it has printed 'up'."""
+    child = supervision.Child(name, role, [sys.executable, '-c', source], dict(os.environ),
                                 queue.Queue(), tmp_path)
     deadline = time.monotonic() + 10
     while 'up' not in child.log_path.read_text():
@@ -416,10 +416,10 @@ def test_after_a_death_what_ignores_sigterm_is_killed(tmp_path, dead_code):
                           'print("up", flush=True); time.sleep(60)')
     dead.process.wait(10)
     started = time.monotonic()
-    error = orchestration._failure(dead, [dead, stubborn], queue.Queue(), 'stopped')
+    error = supervision.failure(dead, [dead, stubborn], queue.Queue(), 'stopped')
     elapsed = time.monotonic() - started
     assert stubborn.process.returncode == -signal.SIGKILL
-    grace = orchestration.HURRIED_STOP_GRACE_S
+    grace = supervision.HURRIED_STOP_GRACE_S
     assert grace <= elapsed < grace + 1.0, elapsed
     assert error.exit_code == dead_code
     assert ('plant did not stop in time after SIGTERM' in str(error)) == (dead_code == 1), error
