@@ -3,7 +3,7 @@
 <package format="3">
   <name>cndsc_runtime</name>
   <version>0.1.0</version>
-  <description>The rclpy layer every cndsc node shares: message conversion, parameters with descriptors, the start-up handshake, the node main loop with the Jazzy shutdown pattern, the Fast DDS profile, and the MCAP recorder node.</description>
+  <description>The rclpy layer every cndsc node shares: message conversion, parameters with descriptors, the start-up handshake, the node main loop with the Jazzy shutdown pattern, the Fast DDS profile, the MCAP recorder node, and the feeder node that replays a recorded run's inputs to a controller.</description>
   <maintainer email="cndsc@example.org">cndsc developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -14,6 +14,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>cndsc_core</exec_depend>
+  <exec_depend>cndsc_analysis</exec_depend>
   <!-- rosbags (recorder) has no rosdep key: pip install rosbags==0.11.9 -->
 
   <test_depend>python3-pytest</test_depend>

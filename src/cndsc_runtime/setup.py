@@ -20,6 +20,7 @@ setup(
     entry_points={
         'console_scripts': [
             'recorder_node = cndsc_runtime.recorder_node:main',
+            'feeder_node = cndsc_runtime.feeder_node:main',
         ],
     },
 )

@@ -1,0 +1,134 @@
+"""Feeder node: a recorded run's /reference and /plant/state, fed in lockstep to a controller.
+
+Stands in for plant and reference in an open-loop re-evaluation (role 'plant', the graph's
+driver). Once the controller and the recorder have announced on /cndsc/ready and both feeds
+are matched, it publishes the recorded /reference and /plant/state bytes of step k, waits
+for the /control stamped t_k, then feeds step k+1: deterministic, no timing dependence.
+A /control with another stamp, or none within ``step_timeout``, stops the run (exit 1).
+"""
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from cndsc_analysis.bag import BagError
+from cndsc_analysis.feed import load_feed
+from cndsc_core import topics
+from cndsc_core.checks import ParameterError
+from cndsc_core.timebase import stamp_ns_from_cdr
+from cndsc_runtime.node_support import (
+    DATA_QOS,
+    READY_QOS,
+    GraphFault,
+    declare,
+    declare_roles,
+    expected_subscribers,
+    finish_parameters,
+    monotonic,
+    run_node,
+    status,
+    wall_timer,
+)
+
+
+class FeederNode(Node):
+    """The feeder (role 'plant'); see the module docstring."""
+
+    def __init__(self):
+        super().__init__('feeder')
+        source = declare(self, 'source', '', 'recorded bag directory whose inputs to feed')
+        self.step_timeout = declare(self, 'step_timeout', 5.0,
+                                    'wall time [s] to wait for /control of a step', 0.01, 3600.0)
+        self.start_timeout = declare(self, 'start_timeout', 30.0,
+                                     'wall time [s] to wait for the graph to be matched',
+                                     0.1, 3600.0)
+        roles = declare_roles(self)
+        finish_parameters(self)
+        if not source:
+            raise ParameterError('source: the recorded bag to feed is required')
+        try:
+            self.feed = load_feed(source)
+        except BagError as error:
+            raise ParameterError(f'source: {error}') from None
+        self.reference_pub = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
+        self.state_pub = self.create_publisher(JointState, topics.STATE.name, DATA_QOS)
+        self.expected = [(self.reference_pub, expected_subscribers(topics.REFERENCE, roles)),
+                         (self.state_pub, expected_subscribers(topics.STATE, roles))]
+        self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS,
+                                 raw=True)
+        self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
+        self.waiting_for = {role for role in roles if role in ('controller', 'recorder')}
+        self.k = -1
+        self.fed = 0
+        self.created_at = monotonic()
+        self.started_at = self.sent_at = None
+        self.progress_at = 0.0
+        self.timer = wall_timer(self, 0.02, self.on_tick)
+
+    @property
+    def steps(self):
+        """N: the feed has steps k = 0..N."""
+        return len(self.feed.stamps) - 1
+
+    def on_ready(self, message):
+        self.waiting_for.discard(message.data)
+
+    def on_tick(self):
+        """Start when matched; watch the step timeout; report progress every 0.5 s."""
+        t = monotonic()
+        if self.k < 0:
+            matched = all(pub.get_subscription_count() >= c for pub, c in self.expected)
+            if matched and not self.waiting_for:
+                self.k = 0
+                self.started_at = t
+                status('started', steps=self.steps, rate_hz=self.feed.rate)
+                self.publish_step()
+            elif t - self.created_at > self.start_timeout:
+                raise GraphFault(f'graph not matched within start_timeout = '
+                                 f'{self.start_timeout} s; still waiting for: '
+                                 f'{", ".join(sorted(self.waiting_for)) or "subscriptions"}')
+            return
+        if self.k > self.steps:
+            return
+        if t - self.sent_at > self.step_timeout:
+            ns = self.feed.stamps[self.k]
+            raise GraphFault(f'no /control for t = {ns * 1e-9:.6f} s (step {self.k}) within '
+                             f'step_timeout = {self.step_timeout} s')
+        if t - self.progress_at >= 0.5:
+            self.progress_at = t
+            status('progress', step=self.k, sim_time=self.k / self.feed.rate,
+                   wall_time=t - self.started_at)
+
+    def publish_step(self):
+        """The recorded reference, then the state, of step k."""
+        self.reference_pub.publish(self.feed.reference[self.k])
+        self.state_pub.publish(self.feed.state[self.k])
+        self.sent_at = monotonic()
+        self.fed += 1
+
+    def on_control(self, data):
+        """The answer to step k: feed step k + 1, or finish."""
+        ns = stamp_ns_from_cdr(bytes(data))
+        expected = self.feed.stamps[self.k] if 0 <= self.k <= self.steps else None
+        if ns != expected:
+            raise GraphFault(f'/control stamped {ns * 1e-9:.9f} s while waiting for step '
+                             f'{self.k}')
+        self.k += 1
+        if self.k > self.steps:
+            status('done', steps=self.steps, wall_time=monotonic() - self.started_at)
+            return
+        self.publish_step()
+
+    def close(self):
+        """Report the published counts."""
+        status('counts', role='plant', published={topics.REFERENCE.name: self.fed,
+                                                  topics.STATE.name: self.fed})
+
+
+def main(args=None):
+    """Entry point ``feeder_node``."""
+    return run_node(FeederNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
