@@ -8,14 +8,16 @@ lockstep grid, or a diverging law stop the run (exit 1).
 """
 
 import math
+from contextlib import contextmanager
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from cndsc_controller.pairing import PairingFault, StepPairing
 from cndsc_core import topics
 from cndsc_core.builders import DEFAULT_CONTROLLER_PARAMETERS, build_controller
 from cndsc_core.checks import ParameterError
-from cndsc_core.dsc import DivergenceError
+from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
 from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -46,6 +48,15 @@ LAW_PARAMETERS = {
 }
 #: Parameters DSC-CLASSIC does not have.
 COMPOSITE_ONLY = ('beta', 'gamma_z')
+
+
+@contextmanager
+def graph_faults():
+    """Raise the pairing's faults as GraphFault (same message): the run stops, exit 1."""
+    try:
+        yield
+    except PairingFault as error:
+        raise GraphFault(str(error)) from None
 
 
 class ControllerNode(Node):
@@ -87,8 +98,8 @@ class ControllerNode(Node):
         if self.dt > self.controller.max_dt:
             raise ParameterError(
                 f'rate: {rate} Hz gives dt = {self.dt} s, but the command filters need '
-                f'dt <= 0.5 × min(alpha) = {self.controller.max_dt} s, i.e. rate >= '
-                f'{1.0 / self.controller.max_dt:g} Hz (or larger alpha)')
+                f'dt <= {MAX_DT_OVER_ALPHA} × min(alpha) = {self.controller.max_dt} s, i.e. '
+                f'rate >= {1.0 / self.controller.max_dt:g} Hz (or larger alpha)')
         self.names = list(self.controller.diagnostic_names)
 
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
@@ -97,11 +108,8 @@ class ControllerNode(Node):
         self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS)
         self.create_subscription(JointState, topics.REFERENCE.name, self.on_reference,
                                  DATA_QOS)
-        self.states = {}
-        self.references = {}
-        self.last_ns = None
-        self.last_sample = None
-        self.held_steps = 0
+        self.pairing = StepPairing(self.period_ns, self.controller.order, self.step_timeout,
+                                   self.realtime)
         self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
         self.ready = ReadyAnnouncer(self, 'controller', [
             (self.control_pub, expected_subscribers(topics.CONTROL, roles)),
@@ -109,45 +117,33 @@ class ControllerNode(Node):
         self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
 
     def on_state(self, message):
-        ns = conversion.stamp_ns(message.header.stamp)
-        if len(message.position) != self.controller.order:
-            raise GraphFault(f'/plant/state has {len(message.position)} values, the '
-                             f'controller is for n = {self.controller.order}')
-        self.states[ns] = (now(), list(message.position))
-        self.answer(ns)
+        with graph_faults():
+            pair = self.pairing.add_state(conversion.stamp_ns(message.header.stamp),
+                                          message.position, now())
+        self.answer(pair)
 
     def on_reference(self, message):
-        ns = conversion.stamp_ns(message.header.stamp)
-        if len(message.position) != 1 or len(message.velocity) != 1:
-            raise GraphFault('/reference must carry position [y_r] and velocity [dy_r/dt]')
-        self.references[ns] = (now(), message.position[0], message.velocity[0])
-        self.answer(ns)
+        with graph_faults():
+            pair = self.pairing.add_reference(conversion.stamp_ns(message.header.stamp),
+                                              message.position, message.velocity, now())
+        self.answer(pair)
 
-    def answer(self, ns):
-        """Compute and publish u for t = ns once both state and reference are in."""
-        if ns not in self.states or ns not in self.references:
+    def answer(self, pair):
+        """Compute and publish u of a step whose state and reference are both in."""
+        if pair is None:
             return
-        if self.realtime:
-            self.drop_older_than(ns)
-            self.hold_over_skipped_steps(ns)
-        elif ns % self.period_ns or (self.last_ns is not None
-                                     and ns != self.last_ns + self.period_ns):
-            raise GraphFault(f'step stamped {conversion.seconds(ns):.9f} s does not follow '
-                             f'{conversion.seconds(self.last_ns or 0):.9f} s by one period '
-                             f'({self.dt} s)')
-        _, x = self.states.pop(ns)
-        _, y_r, dy_r = self.references.pop(ns)
+        ns, (t, x, y_r, dy_r) = pair.ns, pair.sample
         try:
-            u, values = self.controller.step_values(conversion.seconds(ns), x, y_r, dy_r,
-                                                    self.dt)
+            if pair.skipped:
+                # Steps with no state here (skipped by the plant or dropped as late):
+                # advance the law's states over them with the last sample held.
+                self.controller.hold(*pair.held, pair.skipped, self.dt)
+            u, values = self.controller.step_values(t, x, y_r, dy_r, self.dt)
         except DivergenceError as error:
-            raise GraphFault(f'control diverged at t = {conversion.seconds(ns):.6f} s: '
-                             f'{error}') from None
+            raise GraphFault(f'control diverged at t = {t:.6f} s: {error}') from None
         bad = [name for name, value in zip(self.names, values) if not math.isfinite(value)]
         if bad:
-            raise GraphFault(f'{bad[0]} is not finite at t = {conversion.seconds(ns):.6f} s')
-        self.last_ns = ns
-        self.last_sample = (conversion.seconds(ns), x, y_r, dy_r)
+            raise GraphFault(f'{bad[0]} is not finite at t = {t:.6f} s')
         if self.inject_delay:
             until = now() + self.inject_delay
             while now() < until:
@@ -158,33 +154,12 @@ class ControllerNode(Node):
         self.published[topics.CONTROL.name] += 1
         self.published[topics.DIAGNOSTICS.name] += 1
 
-    def drop_older_than(self, ns):
-        """Real time: a newer state makes older unanswered ones (and their references) moot."""
-        for pending in (self.states, self.references):
-            for old in [j for j in pending if j < ns]:
-                del pending[old]
-
-    def hold_over_skipped_steps(self, ns):
-        """Real time: steps between the last answered state and this one had no state here
-        (skipped by the plant or dropped as late): integrate the law's states over them with
-        the last sample held, so its filters and estimators keep the plant's time."""
-        if self.last_ns is None:
-            return
-        skipped = (ns - self.last_ns) // self.period_ns - 1
-        if skipped > 0:
-            self.controller.hold(*self.last_sample, skipped, self.dt)
-            self.held_steps += skipped
-
     def on_watchdog(self):
-        """A half pair older than step_timeout means its partner was lost: stop."""
-        t = now()
-        for label, pending in (('/reference', self.states), ('/plant/state', self.references)):
-            for ns, entry in pending.items():
-                if t - entry[0] > self.step_timeout:
-                    raise GraphFault(f'no {label} for t = {conversion.seconds(ns):.6f} s '
-                                     f'within step_timeout = {self.step_timeout} s')
+        """A half older than step_timeout means its partner was lost: stop."""
+        with graph_faults():
+            self.pairing.check_timeout(now())
 
     def close(self):
         """Report the published counts."""
         status('counts', role='controller', published=self.published,
-               held_steps=self.held_steps)
+               held_steps=self.pairing.skipped_steps)

@@ -1,0 +1,183 @@
+"""Pairing of /plant/state and /reference by stamp, for the controller node (no ROS).
+
+The two halves of step k, the state x(t_k) and the reference (y_r, dy_r/dt)(t_k), arrive
+separately and in any order, keyed by their stamp t_k in integer ns. A step is answered
+as soon as both halves are in:
+
+* lockstep: its stamp must lie on the step grid and follow the previously answered stamp
+  by exactly one period, otherwise the run stops;
+* real time: answering it drops every older unanswered half (the plant has moved on), and
+  the steps between the previously answered stamp and this one count as skipped, for the
+  controller to integrate with the last sample held.
+
+A half that waits longer than ``step_timeout`` for its partner stops the run.
+"""
+
+from typing import NamedTuple
+
+from cndsc_core import topics
+from cndsc_core.timebase import seconds
+
+__all__ = ['PairingFault', 'Sample', 'Pair', 'StepPairing']
+
+
+class PairingFault(RuntimeError):
+    """The run must stop: a message of the wrong shape, a stamp off the lockstep grid, or a
+    half whose partner did not come in time (the node raises it as a GraphFault)."""
+
+
+class Sample(NamedTuple):
+    """The controller's input of one step.
+
+    Attributes
+    ----------
+    t : float
+        t_k [s].
+    x : list of float
+        Plant state x(t_k).
+    y_r, dy_r : float
+        Reference y_r(t_k) and its derivative dy_r/dt(t_k).
+    """
+
+    t: float
+    x: list
+    y_r: float
+    dy_r: float
+
+
+class Pair(NamedTuple):
+    """A step ready to be answered.
+
+    Attributes
+    ----------
+    ns : int
+        Its stamp t_k [ns].
+    sample : Sample
+        Its state and reference.
+    skipped : int
+        Steps between the previously answered one and this one (0 in lockstep).
+    held : Sample or None
+        The previously answered sample, to hold over the skipped steps (None at first).
+    """
+
+    ns: int
+    sample: Sample
+    skipped: int
+    held: Sample | None
+
+
+class StepPairing:
+    """Pair states and references by stamp and check the step order.
+
+    Parameters
+    ----------
+    period_ns : int
+        Step period dt [ns].
+    order : int
+        n, the number of states a /plant/state must carry.
+    step_timeout : float
+        Wall time [s] a half may wait for its partner.
+    realtime : bool
+        Real-time behaviour (drop older halves, count skipped steps) instead of lockstep.
+    """
+
+    def __init__(self, period_ns, order, step_timeout, realtime=False):
+        self.period_ns = period_ns
+        self.dt = seconds(period_ns)
+        self.order = order
+        self.step_timeout = step_timeout
+        self.realtime = realtime
+        self.states = {}  # ns -> (wall [s] at arrival, x)
+        self.references = {}  # ns -> (wall [s] at arrival, y_r, dy_r)
+        self.last_ns = None
+        self.last_sample = None
+        self.skipped_steps = 0
+
+    def add_state(self, ns, x, wall):
+        """Take x(t_k) stamped ``ns`` [ns], received at ``wall`` [s].
+
+        Returns
+        -------
+        Pair or None
+            The step, if its reference is in too.
+        """
+        if len(x) != self.order:
+            raise PairingFault(f'{topics.STATE.name} has {len(x)} values, the '
+                               f'controller is for n = {self.order}')
+        self.states[ns] = (wall, list(x))
+        return self._pair(ns)
+
+    def add_reference(self, ns, position, velocity, wall):
+        """Take ``position`` = [y_r] and ``velocity`` = [dy_r/dt] stamped ``ns`` [ns],
+        received at ``wall`` [s].
+
+        Returns
+        -------
+        Pair or None
+            The step, if its state is in too.
+        """
+        if len(position) != 1 or len(velocity) != 1:
+            raise PairingFault(f'{topics.REFERENCE.name} must carry position [y_r] and '
+                               'velocity [dy_r/dt]')
+        self.references[ns] = (wall, position[0], velocity[0])
+        return self._pair(ns)
+
+    def _pair(self, ns):
+        if ns not in self.states or ns not in self.references:
+            return None
+        if self.realtime:
+            self._drop_older_than(ns)
+            skipped = self._skipped_before(ns)
+        else:
+            self._check_grid(ns)
+            skipped = 0
+        _, x = self.states.pop(ns)
+        _, y_r, dy_r = self.references.pop(ns)
+        held = self.last_sample
+        self.last_ns = ns
+        self.last_sample = Sample(seconds(ns), x, y_r, dy_r)
+        self.skipped_steps += skipped
+        return Pair(ns, self.last_sample, skipped, held)
+
+    def _check_grid(self, ns):
+        """Lockstep: the stamp is on the grid and one period after the last answered."""
+        if ns % self.period_ns or (self.last_ns is not None
+                                   and ns != self.last_ns + self.period_ns):
+            raise PairingFault(f'step stamped {seconds(ns):.9f} s does not follow '
+                               f'{seconds(self.last_ns or 0):.9f} s by one period '
+                               f'({self.dt} s)')
+
+    def _drop_older_than(self, ns):
+        """Real time: halves older than the step answered now will never be answered."""
+        for pending in (self.states, self.references):
+            for old in [j for j in pending if j < ns]:
+                del pending[old]
+
+    def _skipped_before(self, ns):
+        """Real time: whole steps between the last answered stamp and ``ns``."""
+        if self.last_ns is None:
+            return 0
+        return max((ns - self.last_ns) // self.period_ns - 1, 0)
+
+    def overdue(self, wall):
+        """The first half that has waited longer than step_timeout at ``wall`` [s].
+
+        Returns
+        -------
+        (str, int) or None
+            The topic that did not deliver the partner, and the stamp [ns].
+        """
+        for missing, pending in ((topics.REFERENCE.name, self.states),
+                                 (topics.STATE.name, self.references)):
+            for ns, entry in pending.items():
+                if wall - entry[0] > self.step_timeout:
+                    return missing, ns
+        return None
+
+    def check_timeout(self, wall):
+        """Raise PairingFault if a half has waited longer than step_timeout at ``wall`` [s]."""
+        late = self.overdue(wall)
+        if late is not None:
+            missing, ns = late
+            raise PairingFault(f'no {missing} for t = {seconds(ns):.6f} s '
+                               f'within step_timeout = {self.step_timeout} s')
