@@ -1,0 +1,284 @@
+"""Stepping the plant (no ROS): in lockstep on each /control, or in real time on the clock.
+
+Both steppers hold x(t_k) at step k = 0..N (t_k = k·dt) and integrate it to t_{k+1} with
+:func:`cndsc_core.simulate.rk4_step`, u held, exactly as
+:func:`cndsc_core.simulate.simulate_sampled` does. The node publishes x(t_k), tells the
+stepper when (:meth:`Stepper.state_sent`), which answers whether /clock goes out with it.
+
+* :class:`LockstepStepper`: step k waits for the /control stamped t_k; a wrong stamp, a
+  non-finite u or a /control after the last step is a fault.
+* :class:`RealtimeStepper`: the clock starts when u_0 arrives; tick k is due at
+  started_at + k·dt on the monotonic clock, and a tick integrates every step due by then
+  with the newest control received, statistics in :class:`cndsc_plant.timing.RealtimeStats`.
+
+Wall times are monotonic seconds given by the caller.
+"""
+
+import math
+
+import numpy as np
+
+from cndsc_core.simulate import rk4_step
+from cndsc_core.timebase import seconds
+from cndsc_plant.timing import RealtimeStats
+
+__all__ = ['PlantFault', 'ClockSchedule', 'Stepper', 'LockstepStepper', 'RealtimeStepper',
+           'STEPPERS']
+
+
+class PlantFault(RuntimeError):
+    """The run must stop: a wrong /control, a missing one, or a diverged state (the node
+    raises it as a GraphFault)."""
+
+
+class ClockSchedule:
+    """Which published steps carry /clock: steps 0, P, 2P, ...; when steps are skipped
+    (real time), the first published step at or past each of them.
+
+    Parameters
+    ----------
+    period_steps : int
+        P >= 1.
+    """
+
+    def __init__(self, period_steps):
+        self.period_steps = period_steps
+        self.next_k = 0
+
+    def due(self, k):
+        """Whether the state of step ``k`` (published now, k increasing) carries /clock."""
+        if k < self.next_k:
+            return False
+        self.next_k = (k // self.period_steps + 1) * self.period_steps
+        return True
+
+
+class Stepper:
+    """What both steppers share: x(t_k), step k, integration, the /clock schedule.
+
+    Parameters
+    ----------
+    plant : cndsc_core.plants.StrictFeedbackPlant
+    x0 : ndarray (n,)
+        x(0).
+    period_ns : int
+        Step period dt [ns].
+    steps : int
+        N: the run ends at step N.
+    substeps : int
+        RK4 sub-steps per step.
+    clock_period_steps : int
+        P: /clock every P steps.
+    step_timeout : float
+        Wall time [s] a step may wait for its /control.
+    log : callable, optional
+        ``log(text)`` for errors worth a line that do not stop the run by themselves.
+    """
+
+    #: Real-time statistics (None in lockstep).
+    stats = None
+
+    def __init__(self, plant, x0, period_ns, steps, substeps=1, clock_period_steps=1,
+                 step_timeout=5.0, log=None):
+        self.plant = plant
+        self.x = x0
+        self.period_ns = period_ns
+        self.dt = seconds(period_ns)
+        self.steps = steps
+        self.substeps = substeps
+        self.step_timeout = step_timeout
+        self.clock = ClockSchedule(clock_period_steps)
+        self.log = log or (lambda text: None)
+        self.k = -1
+        self.done = False
+        self.started_at = None
+        self.sent_at = None
+
+    @property
+    def started(self):
+        """Whether step 0 has begun."""
+        return self.k >= 0
+
+    @property
+    def ns(self):
+        """t_k of the current step [ns]."""
+        return self.k * self.period_ns
+
+    def start(self, wall):
+        """Begin step 0 at ``wall`` [s] (the graph is matched)."""
+        self.k = 0
+        self.started_at = wall
+
+    def state_sent(self, wall):
+        """x(t_k) was published at ``wall`` [s]; returns whether /clock of t_k goes too."""
+        self.sent_at = wall
+        return self.clock.due(self.k)
+
+    def truth(self):
+        """[f_1..f_n, g_1..g_n] at x(t_k) (ground truth); a failure is divergence."""
+        try:
+            return np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
+        except (OverflowError, ValueError, ZeroDivisionError) as error:
+            raise self.divergence(f'f_i, g_i not computable at step {self.k} '
+                                  f'(x = {self.x.tolist()}): {error}') from None
+
+    def integrate(self, u):
+        """x(t_k) -> x(t_{k+1}) with ``u`` held, k -> k + 1; a non-finite state is a fault."""
+        try:
+            x = rk4_step(self.plant, self.k * self.dt, self.x, u, self.dt, self.substeps)
+        except (OverflowError, ValueError, ZeroDivisionError) as error:
+            x = np.full(self.plant.order, np.nan)
+            self.log(f'f_i or g_i failed integrating step {self.k}: {error}')
+        if not np.all(np.isfinite(x)):
+            raise self.divergence(f'state diverged at step {self.k + 1} '
+                                  f'(t = {(self.k + 1) * self.dt:.6f} s): x = '
+                                  f'{self.x.tolist()} -> {x.tolist()} under u = {u}')
+        self.x = x
+        self.k += 1
+
+    def divergence(self, message):
+        """The fault for a diverged run."""
+        return PlantFault(message)
+
+    @property
+    def awaiting_control(self):
+        """Whether the step timeout applies now (a /control is due before anything else)."""
+        return not self.done
+
+    def check_timeout(self, wall):
+        """Raise PlantFault if x(t_k) has waited longer than step_timeout at ``wall`` [s]."""
+        if wall - self.sent_at > self.step_timeout:
+            raise PlantFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
+                             f'within step_timeout = {self.step_timeout} s')
+
+    def control(self, ns, effort, wall):
+        """A /control stamped ``ns`` [ns] with ``effort`` (list of float) came at ``wall``.
+
+        Returns
+        -------
+        bool
+            Whether a new step is to be published now.
+        """
+        raise NotImplementedError
+
+    @property
+    def ticking(self):
+        """Whether steps are due on the clock (:meth:`advance`)."""
+        return False
+
+    def advance(self, wall):
+        """Integrate the steps due by ``wall`` [s]; returns whether one is to be published."""
+        return False
+
+    def wait_s(self, wall):
+        """Wall time [s] from ``wall`` to the next due step."""
+        raise NotImplementedError
+
+    def live_timing(self):
+        """Statistics since the previous call, for /plant/timing (None: none kept)."""
+        return None
+
+    def report(self):
+        """Extra fields of the final report."""
+        return {}
+
+
+class LockstepStepper(Stepper):
+    """Step k waits for the /control stamped t_k (see :class:`Stepper` for parameters)."""
+
+    def control(self, ns, effort, wall):
+        """Apply u_k and integrate to t_{k+1} (True: publish it), or finish at step N."""
+        effort = list(effort)
+        expected = self.k * self.period_ns
+        if self.k < 0 or self.done or ns != expected:
+            raise PlantFault(f'/control stamped {seconds(ns):.9f} s while waiting '
+                             f'for step {self.k} (t = {seconds(expected):.9f} s)')
+        if len(effort) != 1 or not math.isfinite(effort[0]):
+            raise PlantFault(f'/control of step {self.k} has effort {effort}; '
+                             'expected one finite value u')
+        if self.k == self.steps:
+            self.done = True
+            return False
+        self.integrate(effort[0])
+        return True
+
+
+class RealtimeStepper(Stepper):
+    """Steps on the monotonic clock (see :class:`Stepper` for parameters).
+
+    The clock starts when u_0 arrives (the loop is closed); tick k is due at
+    started_at + k·dt. Each step is integrated with the newest control received: fresh if
+    stamped t_k, stale otherwise (u = 0 before any).
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.stats = RealtimeStats(self.dt)
+        self.newest_control = (None, 0.0)  # (step of its stamp, u)
+        self.clock_started = False
+
+    def state_sent(self, wall):
+        self.stats.state_published(self.k, wall)
+        return super().state_sent(wall)
+
+    def divergence(self, message):
+        """The fault for a diverged run, with the real-time statistics so far."""
+        return PlantFault(f'{message}; real-time statistics so far: {self.stats.summary()}')
+
+    @property
+    def awaiting_control(self):
+        """Only u_0 has a timeout: once the clock runs, a late control is stale, no fault."""
+        return not self.clock_started
+
+    def control(self, ns, effort, wall):
+        """Keep the newest control; start the clock on u_0. Never publishes (False)."""
+        effort = list(effort)
+        k, remainder = divmod(ns, self.period_ns)
+        if remainder or len(effort) != 1 or not math.isfinite(effort[0]):
+            raise PlantFault(f'/control stamped {ns} ns with effort {effort}: '
+                             'expected a stamp on the step grid and one finite value u')
+        self.stats.control_received(k, wall)
+        if self.newest_control[0] is None or k > self.newest_control[0]:
+            self.newest_control = (k, effort[0])
+        if not self.clock_started and k == 0:
+            self.clock_started = True
+            self.started_at = wall
+            self.stats.tick(wall)
+        return False
+
+    @property
+    def ticking(self):
+        return self.clock_started and not self.done
+
+    def due(self, wall):
+        """The last step due at ``wall`` [s] (at most N)."""
+        return min(int((wall - self.started_at) / self.dt + 1e-6), self.steps)
+
+    def advance(self, wall):
+        """Integrate every step due by ``wall`` [s] with the newest control; True when a
+        step is to be published (the last one due; the periods before it were skipped)."""
+        due = self.due(wall)
+        if due <= self.k:
+            return False
+        skipped = due - self.k - 1
+        while self.k < due:
+            control_k, u = self.newest_control
+            self.stats.step_applied(self.k, control_k)
+            self.integrate(u)
+        self.stats.tick(wall, skipped)
+        if self.k == self.steps:
+            self.done = True
+        return True
+
+    def wait_s(self, wall):
+        return max(0.0, self.started_at + (self.k + 1) * self.dt - wall)
+
+    def live_timing(self):
+        return self.stats.live_summary()
+
+    def report(self):
+        return {'realtime': self.stats.summary()}
+
+
+#: Stepper class by the node's ``mode``.
+STEPPERS = {'lockstep': LockstepStepper, 'realtime': RealtimeStepper}
