@@ -7,6 +7,7 @@ is known. That keeps the node off the critical path of a step (the controller al
 y_r(t_k) when x(t_k) arrives, with P steps to spare) and lets it wake once per P steps
 rather than once per step. Exactly one /reference is published for every t_k, k = 0..N, in
 both modes (in real time the controller simply drops those of steps the plant skipped).
+The schedule is ROS-free (:mod:`cndsc_reference.schedule`); this node publishes it.
 """
 
 from rclpy.node import Node
@@ -18,6 +19,7 @@ from cndsc_core.builders import build_reference
 from cndsc_core.checks import ParameterError
 from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.simulate import sample_count
+from cndsc_reference.schedule import ReferenceSchedule, ScheduleFault
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
     DATA_QOS,
@@ -64,54 +66,34 @@ class ReferenceNode(Node):
         duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
         clock_period = declare(self, 'clock_period_steps', 1, 'the plant publishes /clock '
                                'every this many steps (P; must equal the plant\'s)', 1, 1000000)
-        self.lockstep = declare(self, 'mode', 'lockstep', 'lockstep or realtime (in real time '
-                                'the plant may skip steps, and with them a /clock)',
-                                choices=['lockstep', 'realtime']) == 'lockstep'
+        lockstep = declare(self, 'mode', 'lockstep', 'lockstep or realtime (in real time '
+                           'the plant may skip steps, and with them a /clock)',
+                           choices=['lockstep', 'realtime']) == 'lockstep'
         roles = declare_roles(self)
         finish_parameters(self)
         for name in values:
             if name in self._parameter_overrides and name not in KIND_PARAMETERS[kind]:
                 raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} '
                                      f'(it takes {", ".join(KIND_PARAMETERS[kind])})')
-        self.signal = build_reference(kind, **{p: values[p] for p in KIND_PARAMETERS[kind]})
-        self.period_ns = conversion.period_ns(rate)
-        self.dt = conversion.seconds(self.period_ns)
-        self.steps = sample_count(duration, self.dt)
-        self.clock_period = clock_period
-        self.horizon = 2 * clock_period
-        self.last_clock_k = None
+        signal = build_reference(kind, **{p: values[p] for p in KIND_PARAMETERS[kind]})
+        period_ns = conversion.period_ns(rate)
+        steps = sample_count(duration, conversion.seconds(period_ns))
+        self.schedule = ReferenceSchedule(signal, period_ns, steps, clock_period, lockstep)
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
         self.published = 0
-        self.next_k = 0
         self.ready = ReadyAnnouncer(self, 'reference', [
             (self.publisher, expected_subscribers(topics.REFERENCE, roles))])
 
-    def publish_through(self, last_k):
-        """Publish y_r and dy_r/dt of every step from the next unpublished one to last_k."""
-        for k in range(self.next_k, min(last_k, self.steps) + 1):
-            # t_k = k · dt, computed exactly as the in-process loop does (not ns · 1e-9,
-            # which can differ in the last bit and make the graph differ from the loop).
-            y_r, dy_r = self.signal(k * self.dt)
-            self.publisher.publish(conversion.joint_state(k * self.period_ns, ['yr'], [y_r],
-                                                          [dy_r]))
-            self.published += 1
-            self.next_k = k + 1
-
     def on_clock(self, data):
         """On the /clock of step c: publish the references through step c + 2P."""
-        ns = conversion.stamp_ns_from_cdr(data)
-        c, remainder = divmod(ns, self.period_ns)
-        if remainder:
-            raise GraphFault(f'/clock {ns} ns is not a multiple of the period '
-                             f'{self.period_ns} ns (rate mismatch between plant and reference)')
-        if self.lockstep and self.last_clock_k is not None \
-                and c - self.last_clock_k > self.clock_period:
-            raise GraphFault(f'/clock of step {c} follows step {self.last_clock_k}: more than '
-                             f'clock_period_steps = {self.clock_period} apart; give plant and '
-                             'reference the same clock_period_steps')
-        self.last_clock_k = c
-        self.publish_through(c + self.horizon)
+        try:
+            burst = self.schedule.on_clock(conversion.stamp_ns_from_cdr(data))
+        except ScheduleFault as error:
+            raise GraphFault(str(error)) from None
+        for ns, y_r, dy_r in burst:
+            self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
+            self.published += 1
 
     def close(self):
         """Report the published count."""
