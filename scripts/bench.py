@@ -28,10 +28,8 @@ from cndsc_analysis.bag import read_run
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
-from cndsc_tools.orchestration import DomainLease, ExperimentError, ExperimentSpec, run_experiment
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_pingpong import run_pingpong
+from cndsc_tools.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_tools.pingpong import run_pingpong
 
 
 def machine():
@@ -202,10 +200,9 @@ def main(argv=None):
     print('\n## Graph, lockstep with recording vs raw rclpy ping-pong (same run)\n')
     with tempfile.TemporaryDirectory() as scratch:
         rows = []
-        with DomainLease() as lease:
-            for variant in ('single', 'events'):
-                result = run_pingpong(variant, args.round_trips, lease.domain_id)
-                rows.append((f'ping-pong, {variant} executor', result))
+        for variant in ('single', 'events'):
+            result = run_pingpong(variant, args.round_trips)
+            rows.append((f'ping-pong, {variant} executor', result))
         graph = {}
         #: (label, executor, /clock period, SCHED_FIFO priority of plant and controller)
         variants = (('events', 'events', None, None), ('single', 'single', None, None),
