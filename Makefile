@@ -6,7 +6,7 @@ PACKAGES := cndsc_core cndsc_analysis cndsc_runtime cndsc_plant cndsc_reference 
 PACKAGE_SOURCES := $(shell find src -name build -prune -o -name '*.egg-info' -prune -o -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) -print 2>/dev/null)
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo bench lint colcon clean
+.PHONY: setup test test-fast demo bench lint colcon clean
 
 $(VENV)/.requirements: requirements.txt
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ lint: setup
 
 test: setup lint
 	$(PY) -m pytest -q tests
+
+# Every test that starts no ROS process and builds nothing (core, node logic, bags, analysis).
+test-fast: setup
+	$(PY) -m pytest -q -m 'not graph and not build' tests
 
 demo: setup
 	$(PY) scripts/ab_compare.py --example 1 --out runs/demo --overwrite

@@ -1,9 +1,11 @@
-"""Shared fixtures: every test that talks DDS gets its own ROS domain, localhost only."""
+"""Shared fixtures: every test that talks DDS gets its own ROS domain, localhost only; a test
+that starts node processes must be marked ``graph`` (``make test-fast`` leaves those out)."""
 
 import os
 
 import pytest
 
+from cndsc_tools import supervision
 from cndsc_tools.supervision import DomainLease, ros_environment
 
 
@@ -20,3 +22,15 @@ def _no_inherited_domain(monkeypatch):
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if 'ROS_DOMAIN_ID' in os.environ:
         monkeypatch.delenv('ROS_DOMAIN_ID')
+
+
+@pytest.fixture(autouse=True)
+def _graph_tests_are_marked(request, monkeypatch):
+    """A test outside the graph tier that starts a supervised node process fails at once."""
+    if request.node.get_closest_marker('graph'):
+        return
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError(f'{request.node.nodeid} starts node processes: mark it '
+                             'pytest.mark.graph')
+    monkeypatch.setattr(supervision.Child, '__init__', refuse)

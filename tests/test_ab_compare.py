@@ -13,6 +13,8 @@ import yaml
 from cndsc_analysis.analysis import compute_metrics
 from cndsc_analysis.bag import read_run
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'ab_compare.py'
 DURATION = 1.0

@@ -15,7 +15,7 @@ from cndsc_core.simulate import simulate_sampled
 
 
 class Transcription:
-    """A literal, loop-per-equation transcription of shared/design/equations.md for n = 3.
+    """A literal, loop-per-equation transcription of docs/design/equations.md for n = 3.
 
     Written independently of cndsc_core.dsc (scalar Python, one node at a time). With
     ``gains_known=False`` it is Section IV's form (9)-(35) (g_i = 1 hard-wired); otherwise

@@ -31,6 +31,8 @@ from cndsc_analysis.recovery import RecoveryError, recover_bag, scan_mcap
 from cndsc_core import topics
 from cndsc_tools import supervision
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 PERIOD_NS = 1_000_000

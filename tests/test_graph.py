@@ -21,6 +21,8 @@ from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 1.0
 RATE = 1000.0

@@ -9,6 +9,8 @@ from cndsc_core import topics
 from cndsc_plant.timing import RealtimeStats
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
+pytestmark = pytest.mark.graph
+
 
 def test_statistics_on_synthetic_timing():
     # 100 steps of 1 ms: even steps answered after 300 µs (fresh), odd after 1500 µs, i.e.

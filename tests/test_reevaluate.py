@@ -15,6 +15,8 @@ from cndsc_core.builders import build_controller
 from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'reevaluate.py'
 DURATION = 1.0

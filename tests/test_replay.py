@@ -18,6 +18,8 @@ import pytest
 
 from cndsc_core import topics
 
+pytestmark = pytest.mark.graph
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'replay.py'
 NS = 1_000_000_000

@@ -17,6 +17,8 @@ import pytest
 
 from cndsc_runtime import node_support
 
+pytestmark = pytest.mark.graph
+
 NODE = textwrap.dedent('''
     import sys, time
     from rclpy.node import Node

@@ -3,7 +3,7 @@
     f̂_i = ŵ_iᵀ θ_i(x̄_i),   θ_ij(X) = exp(-|X - ξ_j|² / (2σ_i²)) / (√(2π) σ_i)^M   (4)
 
 M = dim(X) = i. Centers ξ_j lie on the product of evenly spaced axes. The paper gives no
-width; our convention (``shared/design/equations.md``): σ_i = ``sigma_scale`` × the
+width; our convention (``docs/design/equations.md``): σ_i = ``sigma_scale`` × the
 smallest spacing between neighbouring centers along any axis of network i.
 
 :class:`RbfNetwork` is one network; :class:`RbfBank` stacks the n networks of a DSC

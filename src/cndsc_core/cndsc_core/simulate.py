@@ -1,6 +1,6 @@
 """Closed loops in-process: the sampled loop a node graph runs, and the continuous truth.
 
-:func:`simulate_sampled` is the sampled realization of ``shared/design/equations.md``: at
+:func:`simulate_sampled` is the sampled realization of ``docs/design/equations.md``: at
 t_k = k·dt the controller reads x(t_k), y_r(t_k), dy_r(t_k), returns u_k and advances its
 states; the plant integrates from t_k to t_{k+1} with u_k held (RK4, optional sub-steps).
 The lockstep node graph performs exactly these operations, in the same order.

@@ -1,7 +1,7 @@
 """The topic table: the one place that names the graph's topics, types and roles.
 
 Plain data (no rclpy import): nodes, the recorder, the orchestrator, the bag reader and
-the analysis scripts all take names and types from here (``shared/design/interface.md``).
+the analysis scripts all take names and types from here (``docs/graph.md``).
 """
 
 from dataclasses import dataclass
