@@ -31,10 +31,8 @@ __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
 
 #: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
-#: The depth is the writer's history, i.e. how far a slow reader (the recorder, under load)
-#: may fall behind before RELIABLE + KEEP_LAST drops samples it has not acknowledged: at
-#: depth 100 two runs at once lost 10-150 messages per topic in the bag; 20000 is 20 s of
-#: lag at 1 kHz, and the same depth on the recorder's side keeps a slow write from dropping.
+#: The depth bounds how far a slow reader (the recorder, under load) may fall behind before
+#: KEEP_LAST drops samples it has not acknowledged: 20000 is 20 s of lag at 1 kHz.
 DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
@@ -43,23 +41,19 @@ READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-#: Executors a node can spin on (parameter ``executor``). Measured with
-#: scripts/bench_pingpong.py: EventsExecutor gives 2-3x the round trips of the
-#: SingleThreadedExecutor at a third of the CPU; MultiThreadedExecutor is far slower here.
+#: Executors a node can spin on (parameter ``executor``); events is the fastest here
+#: (docs/performance.md).
 EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 #: EventsExecutor runs no callback in a wait without timeout (rclpy 7.1): spin in slices.
 SPIN_SLICE_S = 0.1
 
 #: Wall time [s] the teardown after the spin loop (destroy the node, shut rclpy down, free
-#: the DDS participant) may take before the process gives up on it and exits: a rare hang
-#: in DDS teardown must not leave a stopped node running. It normally takes 0.1-0.2 s; the
-#: orchestrator sends SIGTERM 5 s after SIGINT (orchestration.STOP_GRACE_S).
+#: the DDS participant) may take before the process exits anyway; within the supervisor's
+#: SIGINT grace (cndsc_tools.supervision.STOP_GRACE_S).
 TEARDOWN_LIMIT_S = 3.0
 #: Wall time [s] the interpreter's and Fast DDS's exit-time clean-up may take after the
-#: teardown before SIGALRM ends the process: a reference once hung there until its SIGKILL.
-#: The clean-up must run: it is what removes the node's shared-memory segments from /dev/shm
-#: (with ``os._exit`` instead, each run left its four ~0.5 MB segments behind). The
-#: orchestrator accepts this SIGALRM as a stop (it warns).
+#: teardown before SIGALRM ends the process. The clean-up must run: it removes the node's
+#: shared-memory segments from /dev/shm. The supervisor accepts this SIGALRM as a stop.
 EXIT_LIMIT_S = 2.0
 
 #: At a stop, how long [s] a node waits for every live reader to acknowledge what it published
@@ -213,7 +207,7 @@ def run_node(node_class, args=None):
     closed), tears down (destroy the node, shut rclpy down) and exits through the exit-time
     clean-up. SIGTERM stops it at once (the orchestrator's choice when a node has died): it
     closes and ends with ``os._exit``, DDS teardown left to the OS as after a kill -9 (after a
-    peer's death DDS calls can stall, see orchestration.HURRIED_STOP_GRACE_S). SIGUSR1 prints
+    peer's death DDS calls can stall, see supervision.HURRIED_STOP_GRACE_S). SIGUSR1 prints
     the Python stack of every thread on stderr (for a node that seems stuck).
 
     Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
@@ -250,9 +244,8 @@ def run_node(node_class, args=None):
     except ParameterError as error:
         print(f'{node_class.__name__}: bad parameter: {error}', file=sys.stderr, flush=True)
         if node is None:
-            # A node whose __init__ failed holds nothing of value, and freeing its DDS entities
-            # (when ``error`` and its traceback go) hung past 10 s in ~1 of 10 suite runs,
-            # stack at this line. Leave them to the OS, as after a kill -9.
+            # A node whose __init__ failed holds nothing of value; freeing its DDS entities can
+            # hang, so they are left to the OS, as after a kill -9.
             _exit_now(2)
         code = 2
     except GraphFault as error:

@@ -34,22 +34,16 @@ STOP_GRACE_S = 5.0
 #: A node's own one-line errors (cndsc_runtime.node_support.run_node).
 _OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
 
-#: After a node has died, how long [s] each other graph node gets from SIGTERM to exit before
-#: SIGKILL (it normally takes 0.02-0.15 s), and the time [s] by which the recorder, stopped
-#: after them, must be gone too (it gets what is left, at least HURRIED_RECORDER_GRACE_S).
-#: A node killed while it held the lock of its shared-memory port (Fast DDS's SHM transport,
-#: which rmw_fastrtps always adds on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) leaves it
-#: locked: every later send to it waits out Fast DDS's 1 s lock timeout, and peers stuck in
-#: one DDS call after another took 2-3 s to stop (py-spy: SharedMemManager::Port::try_push
-#: in a publish; the recorder in DataReaderImpl::read_or_take). rclpy holds the GIL there,
-#: so no thread of the node itself can end it. A recorder killed so leaves its bag to
-#: salvage_bag.
+#: After a node has died: each other graph node gets HURRIED_STOP_GRACE_S [s] from SIGTERM
+#: before SIGKILL, and the recorder, stopped after them, must be gone HURRIED_STOP_LIMIT_S
+#: after the stop began (at least HURRIED_RECORDER_GRACE_S of its own). A node killed while
+#: it held its Fast DDS shared-memory port lock stalls its peers' sends to it (1 s per send;
+#: docs/troubleshooting.md), so survivors may need SIGKILL; a killed recorder's bag is salvaged.
 HURRIED_STOP_GRACE_S = 0.8
 HURRIED_STOP_LIMIT_S = 1.5
 HURRIED_RECORDER_GRACE_S = 0.4
-#: At most this long [s] the recorder may take, after the graph stopped, to report what the
-#: nodes last published (it reports every 0.1 s) before it is stopped too; after a node's
-#: death, HURRIED_CATCH_UP_S (a recorder stuck in DDS would hold the stop up).
+#: After the graph stopped, the recorder has at most this long [s] to report what the nodes
+#: last published before it is stopped too (HURRIED_CATCH_UP_S after a node's death).
 RECORDER_CATCH_UP_S = 1.0
 HURRIED_CATCH_UP_S = 0.3
 
