@@ -1,4 +1,4 @@
-# Paper example 2 (Section VI): plant of the table in shared/design/equations.md, x(0) = 0.
+# Paper example 2 (Section VI): plant of the table in docs/design/equations.md, x(0) = 0.
 plant:
   ros__parameters:
     example: 2
