@@ -1,8 +1,9 @@
 """The controller node shell shared by DSC-PE and DSC-CLASSIC (the core does the maths).
 
-For every step it pairs /plant/state and /reference of the same stamp t_k, calls
-``controller.step_values`` of :mod:`cndsc_core.dsc`, and publishes /control (stamp t_k,
-effort [u_k]) and /controller/diagnostics (stamp t_k, names per signal, frame_id = kind).
+For every step it pairs /plant/state and /reference of the same stamp t_k (ROS-free, in
+:mod:`cndsc_controller.pairing`), calls ``controller.step_values`` of :mod:`cndsc_core.dsc`,
+and publishes /control (stamp t_k, effort [u_k]) and /controller/diagnostics (stamp t_k,
+names per signal, frame_id = kind).
 A state or reference left without its partner for ``step_timeout``, stamps off the
 lockstep grid, or a diverging law stop the run (exit 1).
 """

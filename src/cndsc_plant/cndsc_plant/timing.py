@@ -78,8 +78,7 @@ class RealtimeStats:
 
     def live_summary(self):
         """As :meth:`summary`, but latency and jitter over the samples since the previous
-        call only: cheap at any run length (percentiles of the whole run would cost the
-        plant about a millisecond per call after 10 000 steps, late ticks included)."""
+        call only, so a call costs the same at any run length (the counts are the run's)."""
         latency_from, tick_from = self._live_from
         self._live_from = (len(self.latencies), max(len(self._ticks) - 1, 0))
         return self._summary(self.latencies[latency_from:], self._ticks[tick_from:])
