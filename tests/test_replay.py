@@ -22,7 +22,6 @@ pytestmark = pytest.mark.graph
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'replay.py'
-NS = 1_000_000_000
 
 SUBSCRIBER = textwrap.dedent('''
     """Count what arrives; print JSON {topic: [[monotonic_s, stamp_ns], ...]} at the end."""

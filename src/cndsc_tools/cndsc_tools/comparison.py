@@ -24,8 +24,12 @@ from cndsc_analysis.reports import (
     metric_ratios,
     write_json,
 )
-from cndsc_core.timebase import period_ns
-from cndsc_tools.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import (
+    ExperimentError,
+    ExperimentSpec,
+    check_time_grid,
+    run_experiment,
+)
 from cndsc_tools.output_dir import OutputDirError, check_output_dir
 from cndsc_tools.presets import PresetError, check_params_file, example_presets
 
@@ -45,19 +49,7 @@ def check_comparison(args):
     ExperimentError
         Exit code 2, one line naming the argument.
     """
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        raise ExperimentError(f'--duration: must be a finite number > 0 s (got '
-                              f'{args.duration})', 2)
-    if not math.isfinite(args.rate):
-        raise ExperimentError(f'--rate: must be finite (got {args.rate})', 2)
-    try:
-        period = period_ns(args.rate, '--rate')
-    except ValueError as error:
-        raise ExperimentError(str(error), 2) from None
-    steps = args.duration * 1e9 / period
-    if abs(steps - round(steps)) > 1e-6:
-        raise ExperimentError(f'--duration: {args.duration} s is not a whole number of steps '
-                              f'at {args.rate} Hz', 2)
+    check_time_grid(args.duration, args.rate)
     if not (math.isfinite(args.step_timeout) and 0.01 <= args.step_timeout <= 3600):
         raise ExperimentError(f'--step-timeout: must be 0.01..3600 s (got {args.step_timeout})',
                               2)

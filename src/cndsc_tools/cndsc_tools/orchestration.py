@@ -23,7 +23,7 @@ from cndsc_analysis.analysis import compute_metrics
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_core import topics
 from cndsc_core.dsc import CONTROLLER_KINDS
-from cndsc_core.timebase import period_ns
+from cndsc_core.timebase import NS_PER_S, period_ns
 from cndsc_tools.output_dir import OutputDirError, check_output_dir
 from cndsc_tools.presets import PresetError, check_params_file, example_presets, write_params_file
 from cndsc_tools.supervision import (
@@ -34,7 +34,7 @@ from cndsc_tools.supervision import (
     supervise,
 )
 
-__all__ = ['ExperimentSpec', 'ExperimentError', 'NODE_MODULES', 'DomainLease',
+__all__ = ['check_time_grid', 'ExperimentSpec', 'ExperimentError', 'NODE_MODULES', 'DomainLease',
            'run_experiment', 'expected_counts']
 
 #: Python module of each node, by node name.
@@ -64,6 +64,23 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 REALTIME_PRIORITY = 80
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
+
+
+def check_time_grid(duration, rate):
+    """``--duration`` [s] and ``--rate`` [Hz] give a whole number of whole-ns steps; raises
+    ExperimentError (exit 2) naming the option otherwise."""
+    if not (math.isfinite(duration) and duration > 0):
+        raise ExperimentError(f'--duration: must be a finite number > 0 s (got {duration})', 2)
+    if not math.isfinite(rate):
+        raise ExperimentError(f'--rate: must be finite (got {rate})', 2)
+    try:
+        period = period_ns(rate, '--rate')
+    except ValueError as error:
+        raise ExperimentError(str(error), 2) from None
+    steps = duration * NS_PER_S / period
+    if abs(steps - round(steps)) > 1e-6:
+        raise ExperimentError(f'--duration: {duration} s is not a whole number of steps at '
+                              f'{rate} Hz', 2)
 
 
 @dataclass
@@ -120,17 +137,7 @@ class ExperimentSpec:
         if self.mode not in MODES:
             raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
                                   f'(got {self.mode})', 2)
-        if not (math.isfinite(self.duration) and self.duration > 0):
-            raise ExperimentError(f'--duration: must be a finite number > 0 s '
-                                  f'(got {self.duration})', 2)
-        try:
-            period = period_ns(self.rate, '--rate')
-        except ValueError as error:
-            raise ExperimentError(str(error), 2) from None
-        steps = self.duration * 1e9 / period
-        if abs(steps - round(steps)) > 1e-6:
-            raise ExperimentError(f'--duration: {self.duration} s is not a whole number of '
-                                  f'steps at {self.rate} Hz', 2)
+        check_time_grid(self.duration, self.rate)
         run = run_sections(self, Path(self.out) / 'bag', 0)
         for path in self.params:
             try:
@@ -170,7 +177,7 @@ class ExperimentSpec:
     @property
     def steps(self):
         """N: the run has states k = 0..N."""
-        return round(self.duration * 1e9 / period_ns(self.rate))
+        return round(self.duration * NS_PER_S / period_ns(self.rate))
 
     @property
     def clock_period(self):
