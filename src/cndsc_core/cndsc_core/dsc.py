@@ -1,13 +1,13 @@
 """Neural dynamic surface control: DSC-PE (Xu et al. 2014) and the DSC-CLASSIC baseline.
 
 The laws are the known-gain form of Remark 9, (47)-(51), which reduces to Section IV's
-(9)-(35) for g_i = 1. With n states, networks f̂_i = ŵ_iᵀ θ_i(x̄_i), first-order command
+(8)-(35) for g_i = 1. With n states, networks f̂_i = ŵ_iᵀ θ_i(x̄_i), first-order command
 filters α_{i+1} dx_{i+1}^c/dt + x_{i+1}^c = x_{i+1}^d (10), (20):
 
-    e_1 = x_1 - y_r,  e_i = x_i - x_i^c                                      (9), (19)
-    x_2^d = (-f̂_1 - k_1 e_1 + dy_r/dt) / g_1                                (11), (47)
-    x_{i+1}^d = (-f̂_i - k_i e_i - g_{i-1} e_{i-1} + dx_i^c/dt) / g_i       (21), (47)
-    u = (-f̂_n - k_n e_n - g_{n-1} e_{n-1} + dx_n^c/dt) / g_n                (30), (47)
+    e_1 = x_1 - y_r,  e_i = x_i - x_i^c                                (8), (18), (28)
+    x_2^d = (-f̂_1 - k_1 e_1 + dy_r/dt) / g_1                                 (9), (47)
+    x_{i+1}^d = (-f̂_i - k_i e_i - g_{i-1} e_{i-1} + dx_i^c/dt) / g_i       (19), (47)
+    u = (-f̂_n - k_n e_n - g_{n-1} e_{n-1} + dx_n^c/dt) / g_n                (29), (47)
 
 DSC-PE adds compensating signals z (12), (22), (31) / (48), (50), compensated errors
 ν = e - z (13), (23), (32), a serial-parallel estimator x̂ (15), (25), (34) / (49), (51)
@@ -206,12 +206,12 @@ class DscController:
         e = [0.0] * n
         x_d = [0.0] * n
         dx_c = [0.0] * n
-        e[0] = xs[0] - y_r  # (9)
+        e[0] = xs[0] - y_r  # (8)
         filter_rate = dy_r
         for i in range(n):
             if i > 0:
-                e[i] = xs[i] - x_c[i]  # (19)
-            command = -f_hat[i] - k[i] * e[i] + filter_rate  # (11), (21), (30) / (47)
+                e[i] = xs[i] - x_c[i]  # (18), (28)
+            command = -f_hat[i] - k[i] * e[i] + filter_rate  # (9), (19), (29) / (47)
             if i > 0:
                 command -= g[i - 1] * e[i - 1]
             command /= g[i]

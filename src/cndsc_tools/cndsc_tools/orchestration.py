@@ -55,7 +55,9 @@ RUN_OPTIONS = {
     'rate': '--rate', 'duration': '--duration', 'mode': '--mode',
     'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
     'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
-    'output': '--out', 'use_sim_time': 'nothing (every node but the plant is on sim time)',
+    'output': '--out',
+    'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
+                    'on the wall clock)',
 }
 #: /clock every this many steps in real time unless --clock-period-steps says otherwise:
 #: each /clock costs three deliveries; at 1 kHz, 10 took the fresh ratio from ~97 % to ~99 %.
