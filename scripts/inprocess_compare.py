@@ -33,8 +33,9 @@ def markdown(rows):
     by_key = {(example, kind): m for example, kind, m in rows}
     for example, kind, m in rows:
         ratio = m['rms_e1'] / by_key[(example, 'dsc_classic')]['rms_e1']
+        late = m['max_abs_e1_after_1s']
         lines.append(f'| {example} | {kind} | {m["rms_e1"]:.3e} | '
-                     f'{m["max_abs_e1_after_1s"]:.3e} | {ratio:.3f} |')
+                     f'{"–" if late is None else f"{late:.3e}"} | {ratio:.3f} |')
     return '\n'.join(lines)
 
 

@@ -176,8 +176,25 @@ def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,
 
 
 def tracking_metrics(t, e1):
-    """RMS e1 and max |e1| after 1 s, the headline numbers of the tables."""
+    """RMS e1 and max |e1| after 1 s: the headline numbers of every table.
+
+    The one definition of the two: :func:`cndsc_analysis.metrics.compute_metrics` calls it
+    on a recorded run's e1, so a bag and the in-process loop report the same numbers.
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s].
+    e1 : array_like
+        Tracking error y − y_r at ``t``.
+
+    Returns
+    -------
+    dict
+        ``rms_e1`` (None without samples) and ``max_abs_e1_after_1s`` (max |e1| over
+        t ≥ 1 s; None if no sample is that late).
+    """
     e1 = np.asarray(e1)
     late = np.asarray(t) >= 1.0
-    return {'rms_e1': float(np.sqrt(np.mean(e1 ** 2))),
-            'max_abs_e1_after_1s': float(np.max(np.abs(e1[late]))) if late.any() else float('nan')}
+    return {'rms_e1': float(np.sqrt(np.mean(np.square(e1)))) if e1.size else None,
+            'max_abs_e1_after_1s': float(np.max(np.abs(e1[late]))) if late.any() else None}
