@@ -12,8 +12,10 @@ import argparse
 import sys
 import time
 
-from cndsc_analysis.analysis import FIGURES, analyze_run_dir
 from cndsc_analysis.bag import BagError
+from cndsc_analysis.figures import FIGURES
+from cndsc_analysis.metrics import format_value
+from cndsc_analysis.run_dir import analyze_run_dir
 
 
 def parse_args(argv=None):
@@ -40,8 +42,8 @@ def main(argv=None):
     except OSError as exc:
         print(f'analyze.py: error: {exc}', file=sys.stderr)
         return 2
-    print(f'{metrics["controller"] or "?"}: RMS e1 {metrics["rms_e1"]:.4g}, '
-          f'max |e1| after 1 s {metrics["max_abs_e1_after_1s"]}, '
+    print(f'{metrics["controller"] or "?"}: RMS e1 {format_value(metrics["rms_e1"])}, '
+          f'max |e1| after 1 s {format_value(metrics["max_abs_e1_after_1s"])}, '
           f'{metrics["samples"]} samples; wrote {args.out} '
           f'in {time.perf_counter() - start:.2f} s')
     return 0

@@ -26,10 +26,9 @@ import signal
 import sys
 import time
 
-from cndsc_analysis.bag import BagError, header_stamp_ns, read_raw
+from cndsc_analysis.bag import BagError, RunReader
 from cndsc_core import topics
-
-NS = 1_000_000_000
+from cndsc_core.timebase import NS_PER_S, stamp_ns_from_cdr
 
 
 def parse_args(argv=None):
@@ -85,38 +84,36 @@ def load(args):
     ``schedule`` is a list of ``(bag_ns, topic, payload bytes, stamp_ns or None)`` in bag
     order, starting at ``--start-offset``.
     """
-    _bag_dir, mcap, types, _ = read_raw(args.bag, topic_names=())
-    if args.topics:
-        unknown = [name for name in args.topics if name not in types]
-        if unknown:
-            raise BagError(f'{mcap}: no topic {", ".join(unknown)} in the bag '
-                           f'(it has {", ".join(sorted(types)) or "no topics"})')
-    selected = list(args.topics) if args.topics else sorted(types)
-    if args.clock:
-        selected = [name for name in selected if name != topics.CLOCK.name]
-    _bag_dir, mcap, types, raw = read_raw(args.bag, topic_names=selected)
-    schedule = []
-    for topic, (recv, datas) in raw.items():
-        stamped = types[topic] in (topics.JOINT_STATE, topics.CLOCK.type)
-        for bag_ns, data in zip(recv, datas, strict=True):
-            data = bytes(data)
+    with RunReader(args.bag) as reader:
+        mcap, types = reader.mcap, reader.types
+        if args.topics:
+            unknown = [name for name in args.topics if name not in types]
+            if unknown:
+                raise BagError(f'{mcap}: no topic {", ".join(unknown)} in the bag '
+                               f'(it has {", ".join(sorted(types)) or "no topics"})')
+        selected = list(args.topics) if args.topics else sorted(types)
+        if args.clock:
+            selected = [name for name in selected if name != topics.CLOCK.name]
+        schedule = []
+        for record in reader.raw(selected):
+            data = bytes(record.data)
             stamp = None
-            if stamped and args.clock:
+            if args.clock and record.msgtype in (topics.JOINT_STATE, topics.CLOCK.type):
                 try:
-                    stamp = header_stamp_ns(data)
+                    stamp = stamp_ns_from_cdr(data)
                 except ValueError:
-                    raise BagError(f'{mcap}: {topic}: a message has no readable stamp') \
-                        from None
-            schedule.append((bag_ns, topic, data, stamp))
+                    raise BagError(f'{mcap}: {record.topic}: a message has no readable '
+                                   'stamp') from None
+            schedule.append((record.recv_ns, record.topic, data, stamp))
     if not schedule:
         raise BagError(f'{mcap}: no messages to replay')
     schedule.sort(key=lambda item: item[0])
     first, last = schedule[0][0], schedule[-1][0]
-    begin = first + round(args.start_offset * NS)
+    begin = first + round(args.start_offset * NS_PER_S)
     schedule = [item for item in schedule if item[0] >= begin]
     if not schedule:
         raise BagError(f'{mcap}: --start-offset {args.start_offset} s is past the end of the '
-                       f'bag ({(last - first) / NS:.3f} s long)')
+                       f'bag ({(last - first) / NS_PER_S:.3f} s long)')
     return mcap, types, schedule, begin
 
 
@@ -187,7 +184,7 @@ def main(argv=None):
                           file=sys.stderr)
                     return 3
                 time.sleep(0.01)
-        span_s = (schedule[-1][0] - begin) / NS
+        span_s = (schedule[-1][0] - begin) / NS_PER_S
         progress = Progress(len(schedule), span_s, args.quiet)
         inv_rate = 1.0 / args.rate
         loop = 0
@@ -196,7 +193,7 @@ def main(argv=None):
             t0 = time.monotonic()
             last_stamp = None
             for done, (bag_ns, topic, data, stamp) in enumerate(schedule, start=1):
-                due = t0 + (bag_ns - begin) / NS * inv_rate
+                due = t0 + (bag_ns - begin) / NS_PER_S * inv_rate
                 now = time.monotonic()
                 if due > now:
                     time.sleep(due - now)
@@ -205,13 +202,13 @@ def main(argv=None):
                     break
                 if clock_pub is not None and stamp is not None and stamp != last_stamp:
                     msg = clock_cls()
-                    msg.clock.sec, msg.clock.nanosec = divmod(stamp, NS)
+                    msg.clock.sec, msg.clock.nanosec = divmod(stamp, NS_PER_S)
                     clock_pub.publish(msg)
                     last_stamp = stamp
                 pubs[topic].publish(data)
                 sent += 1
-                progress.update(now, done, (bag_ns - begin) / NS, now - due, loop)
-            progress.update(time.monotonic(), done, (bag_ns - begin) / NS,
+                progress.update(now, done, (bag_ns - begin) / NS_PER_S, now - due, loop)
+            progress.update(time.monotonic(), done, (bag_ns - begin) / NS_PER_S,
                             time.monotonic() - due, loop, force=True)
             loop += 1
             if not args.loop:

@@ -1,9 +1,10 @@
-"""Synthetic rosbag2 bags written exactly the way the recorder writes them.
+"""Synthetic rosbag2 bags written the way the recorder writes them, without ROS.
 
 ``rosbags.rosbag2.Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)``, one connection
-per recorded topic with the ``Stores.ROS2_JAZZY`` typestore, CDR bytes from
-``rclpy.serialization.serialize_message`` of real ``sensor_msgs/JointState`` and
-``rosgraph_msgs/Clock`` messages, bag time = a wall-clock-like receive time in ns.
+per recorded topic with the ``Stores.ROS2_JAZZY`` typestore, bag time = a wall-clock-like
+receive time in ns. Payloads are serialized by rosbags (``Typestore.serialize_cdr``), which
+gives the bytes the recorder stores for the same message (CDR as received from DDS); rclpy's
+``serialize_message`` would not do: its buffer has trailing bytes that rosbags rejects.
 
 The signals are analytic so that tests can assert metrics exactly:
 
@@ -19,22 +20,23 @@ import math
 from pathlib import Path
 
 import numpy as np
-from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from cndsc_core import topics
-from cndsc_runtime.conversion import clock, joint_state, period_ns, state_names, truth_names
+from cndsc_core.timebase import NS_PER_S, period_ns
 
-__all__ = ['E1_AMPLITUDE', 'FHAT_OFFSET', 'U_AMPLITUDE', 'WALL_START_NS', 'signals',
-           'write_run', 'write_bag', 'write_foreign_bag', 'expected_metrics']
+__all__ = ['E1_AMPLITUDE', 'FHAT_OFFSET', 'U_AMPLITUDE', 'WALL_START_NS', 'TYPESTORE',
+           'signals', 'joint_state', 'clock', 'serialize', 'write_messages', 'write_run',
+           'write_bag', 'write_foreign_bag', 'expected_metrics']
 
 E1_AMPLITUDE = 0.01
 FHAT_OFFSET = {1: 0.1, 2: -0.2, 3: 0.3}
 U_AMPLITUDE = 4.0
 WALL_START_NS = 1_765_000_000_000_000_000
 
-_TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+_T = TYPESTORE.types
 
 
 def signals(t, order=3):
@@ -52,6 +54,52 @@ def signals(t, order=3):
         out[f'f_hat{i}'] = out[f'f{i}'] + FHAT_OFFSET.get(i, 0.0)
         out[f'w_norm{i}'] = i * (1.0 - np.exp(-t))
     return out
+
+
+def _time(ns):
+    return _T['builtin_interfaces/msg/Time'](sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
+
+
+def joint_state(ns, names, position=(), velocity=(), effort=(), frame_id=''):
+    """A sensor_msgs/JointState (rosbags' message class) stamped ``ns``."""
+    header = _T['std_msgs/msg/Header'](stamp=_time(ns), frame_id=frame_id)
+    return _T[topics.JOINT_STATE](header=header, name=list(names),
+                                  position=np.asarray(position, dtype=np.float64),
+                                  velocity=np.asarray(velocity, dtype=np.float64),
+                                  effort=np.asarray(effort, dtype=np.float64))
+
+
+def clock(ns):
+    """A rosgraph_msgs/Clock (rosbags' message class) at ``ns``."""
+    return _T[topics.CLOCK.type](clock=_time(ns))
+
+
+def serialize(message, little_endian=True):
+    """CDR bytes of a rosbags message, as the recorder would store them."""
+    return bytes(TYPESTORE.serialize_cdr(message, message.__msgtype__,
+                                         little_endian=little_endian))
+
+
+def write_messages(bag, payloads_by_topic, types=None):
+    """A rosbag2 MCAP directory with the given payloads, 1 µs of bag time apart per topic.
+
+    Parameters
+    ----------
+    bag : path-like
+        The directory to create.
+    payloads_by_topic : dict
+        Topic → list of CDR payloads (bytes).
+    types : dict, optional
+        Topic → ROS type name (default: the topic table's type).
+    """
+    types = types or {}
+    with Writer(Path(bag), version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for name, payloads in payloads_by_topic.items():
+            msgtype = types.get(name) or topics.topic_by_name(name).type
+            conn = writer.add_connection(name, msgtype, typestore=TYPESTORE)
+            for k, data in enumerate(payloads):
+                writer.write(conn, WALL_START_NS + k * 1000, data)
+    return Path(bag)
 
 
 def _diag_names(order, kind):
@@ -104,12 +152,14 @@ def write_run(run_dir, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
 
 
 def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
-              wall_period_ns=None, wall_start_ns=WALL_START_NS, topic_names=None):
+              wall_period_ns=None, wall_start_ns=WALL_START_NS, topic_names=None,
+              little_endian=True):
     """Write one rosbag2 MCAP directory ``bag`` with the recorder's message layout.
 
     Per step the messages go in the lockstep order (clock, state, truth, reference,
     control, diagnostics), each 10 µs of bag time after the previous one.
-    ``topic_names`` (optional) restricts the topics written.
+    ``topic_names`` (optional) restricts the topics written; ``little_endian=False`` writes
+    big-endian CDR (valid, though no DDS on this machine produces it).
     """
     dt_ns = period_ns(rate)
     wall_dt = dt_ns if wall_period_ns is None else int(wall_period_ns)
@@ -117,49 +167,45 @@ def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
     wanted = [tp for tp in topics.RECORDED_TOPICS
               if tp.name not in set(omit) and (topic_names is None or tp.name in topic_names)]
     diag = _diag_names(order, kind)
-    xs, fg = state_names(order), truth_names(order)
-    writer = Writer(Path(bag), version=9, storage_plugin=StoragePlugin.MCAP)
-    with writer:
-        conns = {tp.name: writer.add_connection(tp.name, tp.type, typestore=_TYPESTORE)
+    xs = [f'x{i}' for i in range(1, order + 1)]
+    fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
+    t_all = np.arange(steps + 1) * dt_ns * 1e-9
+    sig = signals(t_all, order)
+    zero = np.zeros_like(t_all)
+
+    def rows(names):
+        return np.column_stack([sig.get(n, zero) for n in names])
+
+    x_rows, fg_rows, diag_rows = rows(xs), rows(fg), rows(diag)
+    yr, yr_dot, u = sig['yr'], sig['yr_dot'], sig['u']
+    builders = {
+        topics.CLOCK.name: lambda k, ns: clock(ns),
+        topics.STATE.name: lambda k, ns: joint_state(ns, xs, x_rows[k]),
+        topics.TRUTH.name: lambda k, ns: joint_state(ns, fg, fg_rows[k]),
+        topics.REFERENCE.name: lambda k, ns: joint_state(ns, ['yr'], yr[k:k + 1],
+                                                         yr_dot[k:k + 1]),
+        topics.CONTROL.name: lambda k, ns: joint_state(ns, ['u'], effort=u[k:k + 1]),
+        topics.DIAGNOSTICS.name: lambda k, ns: joint_state(ns, diag, diag_rows[k],
+                                                           frame_id=kind),
+    }
+    with Writer(Path(bag), version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {tp.name: writer.add_connection(tp.name, tp.type, typestore=TYPESTORE)
                  for tp in wanted}
-        t_all = np.arange(steps + 1) * dt_ns * 1e-9
-        sig = signals(t_all, order)
-        zero = np.zeros_like(t_all)
-
-        def rows(names):
-            return np.column_stack([sig.get(n, zero) for n in names]).tolist()
-
-        x_rows, fg_rows, diag_rows = rows(xs), rows(fg), rows(diag)
-        yr, yr_dot, u = sig['yr'].tolist(), sig['yr_dot'].tolist(), sig['u'].tolist()
-        builders = {
-            topics.CLOCK.name: lambda k, ns: clock(ns),
-            topics.STATE.name: lambda k, ns: joint_state(ns, xs, x_rows[k]),
-            topics.TRUTH.name: lambda k, ns: joint_state(ns, fg, fg_rows[k]),
-            topics.REFERENCE.name: lambda k, ns: joint_state(ns, ['yr'], [yr[k]], [yr_dot[k]]),
-            topics.CONTROL.name: lambda k, ns: joint_state(ns, ['u'], effort=[u[k]]),
-            topics.DIAGNOSTICS.name: lambda k, ns: joint_state(ns, diag, diag_rows[k],
-                                                               frame_id=kind),
-        }
         for k in range(steps + 1):
             ns = k * dt_ns
             wall = wall_start_ns + k * wall_dt
             for j, tp in enumerate(wanted):
                 writer.write(conns[tp.name], wall + j * 10_000,
-                             serialize_message(builders[tp.name](k, ns)))
+                             serialize(builders[tp.name](k, ns), little_endian))
     return Path(bag)
 
 
 def write_foreign_bag(bag, count=10):
     """A valid rosbag2 MCAP bag that holds only ``/chatter`` (std_msgs/String)."""
-    from std_msgs.msg import String
-
-    writer = Writer(Path(bag), version=9, storage_plugin=StoragePlugin.MCAP)
-    with writer:
-        conn = writer.add_connection('/chatter', 'std_msgs/msg/String', typestore=_TYPESTORE)
-        for k in range(count):
-            writer.write(conn, WALL_START_NS + k * 1_000_000,
-                         serialize_message(String(data=f'hello {k}')))
-    return Path(bag)
+    string = _T['std_msgs/msg/String']
+    return write_messages(bag, {'/chatter': [serialize(string(data=f'hello {k}'))
+                                             for k in range(count)]},
+                          types={'/chatter': 'std_msgs/msg/String'})
 
 
 def expected_metrics(duration=2.0, rate=1000, order=3):
@@ -184,47 +230,3 @@ def expected_metrics(duration=2.0, rate=1000, order=3):
         out[f'rms_f_err{i}'] = abs(FHAT_OFFSET.get(i, 0.0))
         out[f'final_w_norm{i}'] = float(sig[f'w_norm{i}'][-1])
     return out
-
-
-def write_rosbags_run(run_dir, duration, rate, order=3, kind='dsc_pe'):
-    """A synthetic run bag in the recorder's layout, serialized with rosbags (no rclpy):
-    payloads without the trailing bytes of rclpy's serializer."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    JointState = store.types['sensor_msgs/msg/JointState']
-    Header = store.types['std_msgs/msg/Header']
-    Time = store.types['builtin_interfaces/msg/Time']
-    Clock = store.types['rosgraph_msgs/msg/Clock']
-    dt = round(1e9 / rate)
-    steps = int(round(duration * rate))
-    xs = [f'x{i}' for i in range(1, order + 1)]
-    fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
-    diag = [f'{g}{i}' for g in ('e', 'f_hat', 'w_norm', 'nu', 'z', 'z_nn', 'x_hat')
-            for i in range(1, order + 1)]
-    empty = np.zeros(0)
-
-    def js(ns, names, pos=empty, vel=empty, eff=empty, frame=''):
-        header = Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
-                        frame_id=frame)
-        return store.serialize_cdr(JointState(header=header, name=names, position=pos,
-                                              velocity=vel, effort=eff), topics.JOINT_STATE)
-
-    Path(run_dir).mkdir(parents=True, exist_ok=True)
-    with Writer(Path(run_dir) / 'bag', version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = [writer.add_connection(tp.name, tp.type, typestore=store)
-                 for tp in topics.RECORDED_TOPICS]
-        for k in range(steps + 1):
-            ns, t = k * dt, k * dt * 1e-9
-            x = np.array([math.sin(t) + 0.01 * math.sin(t)] + [math.cos(t)] * (order - 1))
-            payloads = [
-                store.serialize_cdr(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)),
-                                    topics.CLOCK.type),
-                js(ns, xs, x), js(ns, fg, np.concatenate([x ** 2, np.ones(order)])),
-                js(ns, ['yr'], np.array([math.sin(t)]), np.array([math.cos(t)])),
-                js(ns, ['u'], eff=np.array([math.cos(2 * t)])),
-                js(ns, diag, np.concatenate([[0.01 * math.sin(t)], np.zeros(order - 1),
-                                             x ** 2 + 0.1, np.full(order, 1 - math.exp(-t)),
-                                             np.zeros(4 * order)]), frame=kind),
-            ]
-            for j, (conn, data) in enumerate(zip(conns, payloads, strict=True)):
-                writer.write(conn, 1_765_000_000_000_000_000 + ns + 10_000 * j, data)
-    return Path(run_dir)

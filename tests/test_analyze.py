@@ -1,36 +1,83 @@
-"""analyze.py and the analysis module: exact metrics of a synthetic run, real figures,
-overlays of several runs, and bad input that writes nothing."""
+"""analyze.py and the analysis modules: exact metrics of a synthetic run, real figures,
+overlays of several runs, one metric table for every report, no ROS needed, and bad input
+that writes nothing."""
 
 import json
 import math
 import os
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import bagfactory
 import numpy as np
 import pytest
 
-from cndsc_analysis import analysis
-from cndsc_analysis.bag import read_run
+from cndsc_analysis import figures, metrics, reports
+from cndsc_analysis.bag import Run, Stream, read_run
+from cndsc_analysis.metrics import METRICS, Metric, compute_metrics, format_value
+from cndsc_core import topics
+from cndsc_core.builders import build_controller, build_plant
+from cndsc_core.reference import Sine
+from cndsc_core.simulate import simulate_sampled, tracking_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'analyze.py'
 DURATION, RATE = 2.0, 1000
 
+#: Runs a script (argv[1], its arguments after it) in a process that cannot import ROS: rclpy,
+#: the message packages and the cndsc packages built on them. Any attempt, even one the
+#: script would catch, is reported on stderr.
+NO_ROS = textwrap.dedent('''
+    import runpy, sys
+    PREFIXES = ('rclpy', 'rcl', 'rmw', 'rosidl', 'rpyutils', 'ament', 'cndsc_runtime',
+                'cndsc_tools', 'cndsc_plant', 'cndsc_reference', 'cndsc_controller')
+
+    def is_ros(name):
+        top = name.partition('.')[0]
+        return top.startswith(PREFIXES) or top.endswith(('_msgs', '_interfaces'))
+
+    class NoRos:
+        attempts = []
+
+        def find_spec(self, name, path=None, target=None):
+            if is_ros(name):
+                self.attempts.append(name)
+                raise ModuleNotFoundError(f'No module named {name!r} (no ROS here)')
+            return None
+
+    loaded = sorted(name for name in sys.modules if is_ros(name))
+    assert not loaded, f'imported before the script: {loaded}'
+    sys.meta_path.insert(0, NoRos())
+    sys.argv = sys.argv[1:]
+    try:
+        runpy.run_path(sys.argv[0], run_name='__main__')
+    finally:
+        if NoRos.attempts:
+            print('ROS imports attempted: ' + ', '.join(NoRos.attempts), file=sys.stderr)
+''')
+
 
 def _env():
     env = dict(os.environ)
-    src = [str(ROOT / 'src' / 'cndsc_core'), str(ROOT / 'src' / 'cndsc_analysis')]
-    env['PYTHONPATH'] = os.pathsep.join(src + [env.get('PYTHONPATH', '')]).rstrip(os.pathsep)
+    env['PYTHONPATH'] = os.pathsep.join([str(ROOT / 'src' / 'cndsc_core'),
+                                         str(ROOT / 'src' / 'cndsc_analysis')])
     env['MPLBACKEND'] = 'Agg'
     return env
 
 
+def no_ros(script, *args):
+    """Run ``script`` with ``args`` where ROS cannot be imported (see :data:`NO_ROS`)."""
+    return subprocess.run([sys.executable, '-c', NO_ROS, str(script), *map(str, args)],
+                          env=_env(), capture_output=True, text=True, timeout=60)
+
+
 def analyze(*args):
-    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], env=_env(),
-                          capture_output=True, text=True, timeout=60)
+    """analyze.py with ``args``, always without ROS; an attempted ROS import fails the test."""
+    result = no_ros(SCRIPT, *args)
+    assert 'ROS imports attempted' not in result.stderr, result.stderr
+    return result
 
 
 @pytest.fixture(scope='module')
@@ -46,6 +93,22 @@ def analysed(run_dir, tmp_path_factory):
     result = analyze(run_dir, '--out', out)
     assert result.returncode == 0, result.stderr
     return out, result
+
+
+def test_the_no_ros_process_cannot_import_ros(tmp_path):
+    script = tmp_path / 'uses_ros.py'
+    script.write_text('import sys\ntry:\n    import rclpy\nexcept ImportError:\n'
+                      '    sys.exit(3)\nsys.exit(0)\n')
+    result = no_ros(script)
+    assert result.returncode == 3, result.stderr
+    assert 'ROS imports attempted: rclpy' in result.stderr
+    assert 'ROS imports attempted' not in no_ros(SCRIPT, '--help').stderr
+
+
+def test_analyze_runs_without_ros(analysed):
+    out, result = analysed
+    assert result.returncode == 0 and result.stderr == ''
+    assert (out / 'metrics.json').is_file()
 
 
 def test_metrics_are_the_known_numbers(analysed):
@@ -83,6 +146,19 @@ def test_metrics_markdown_table(analysed):
     assert len(rows) >= 14
     assert all(line.count('|') - line.count('\\|') == 3 for line in rows), rows
     assert 'RMS e1' in result.stdout
+    m = json.loads((out / 'metrics.json').read_text())
+    shown = {cells[0]: cells[1] for cells in map(_cells, rows[2:])}
+    assert shown == {_escape(heading): format_value(m[key])
+                     for key, heading, _metric in metrics.metric_rows([m])}
+
+
+def _cells(row):
+    """The cells of a Markdown table row (escaped pipes stay in their cell)."""
+    return row[2:-2].split(' | ')
+
+
+def _escape(text):
+    return text.replace('|', '\\|')
 
 
 def _png_is_a_real_figure(path):
@@ -99,27 +175,135 @@ def _png_is_a_real_figure(path):
 
 def test_figures_exist_and_are_non_trivial(analysed):
     out, _ = analysed
-    for name in analysis.FIGURES:
+    for name in figures.FIGURES:
         _png_is_a_real_figure(out / name)
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        [*analysis.FIGURES, 'metrics.json', 'metrics.md'])
+        [*figures.FIGURES, 'metrics.json', 'metrics.md'])
 
 
 def test_overlay_of_two_controllers(tmp_path):
     pe = read_run(bagfactory.write_run(tmp_path / 'pe', 0.5, 200, kind='dsc_pe'))
     classic = read_run(bagfactory.write_run(tmp_path / 'classic', 0.5, 200,
                                             kind='dsc_classic'))
-    assert [analysis.run_label(r) for r in (pe, classic)] == ['DSC-PE', 'DSC-CLASSIC']
-    paths = analysis.write_figures([pe, classic], tmp_path,
-                                   prefix='ab_')
+    assert [figures.run_label(r) for r in (pe, classic)] == ['DSC-PE', 'DSC-CLASSIC']
+    paths = figures.write_figures([pe, classic], tmp_path, prefix='ab_')
     for path in paths:
         _png_is_a_real_figure(path)
-    table = analysis.metrics_markdown([analysis.compute_metrics(pe),
-                                       analysis.compute_metrics(classic)])
+    table = metrics.metrics_markdown([compute_metrics(pe), compute_metrics(classic)])
     assert table.splitlines()[0] == '| metric | DSC-PE | DSC-CLASSIC |'
     assert 'final ‖ŵ3‖' in table
     # DSC-CLASSIC diagnostics carry no nu/z/x_hat: the reader and metrics do not need them
     assert 'nu1' not in classic.diagnostics and 'nu1' in pe.diagnostics
+
+
+# ----------------------------------------------------------------------------- one table
+
+
+@pytest.fixture(scope='module')
+def two_metrics(tmp_path_factory):
+    root = tmp_path_factory.mktemp('two')
+    return tuple(compute_metrics(read_run(bagfactory.write_run(root / kind, 1.2, 100,
+                                                               kind=kind)))
+                 for kind in ('dsc_pe', 'dsc_classic'))
+
+
+def test_single_run_and_ab_tables_are_the_one_metric_table(two_metrics):
+    pe, classic = two_metrics
+    single = metrics.metrics_markdown([pe, classic]).splitlines()
+    ab = reports.ab_table(pe, classic).splitlines()
+    assert single[0] == '| metric | DSC-PE | DSC-CLASSIC |'
+    assert ab[0] == '| metric | DSC-PE | DSC-CLASSIC | PE / CLASSIC |'
+    expected = [(key, _escape(heading), metric) for metric in METRICS
+                for key, heading in metric.rows(3)]
+    assert len(single) == len(ab) == 2 + len(expected)
+    ratios = reports.metric_ratios(pe, classic)
+    assert set(ratios) == {key for key, _heading, metric in expected if metric.ratio}
+    for (key, heading, metric), row, ab_row in zip(expected, single[2:], ab[2:], strict=True):
+        assert _cells(row) == [heading, format_value(pe[key]), format_value(classic[key])]
+        assert _cells(ab_row) == _cells(row) + [format_value(ratios[key]) if metric.ratio
+                                                else '']
+    assert reports.format_value is metrics.format_value
+
+
+def test_reports_follow_the_metric_table(two_metrics, monkeypatch):
+    pe, classic = two_metrics
+    monkeypatch.setattr(metrics, 'METRICS', (Metric('iae_e1', 'area', unit='m s', ratio=False),
+                                             Metric('rms_f_err', 'f{i} error')))
+    single = metrics.metrics_markdown(pe).splitlines()[2:]
+    ab = reports.ab_table(pe, classic).splitlines()[2:]
+    headings = ['area [m s]', 'f1 error', 'f2 error', 'f3 error']
+    assert [_cells(row)[0] for row in single] == [_cells(row)[0] for row in ab] == headings
+    assert _cells(ab[0])[3] == ''
+    assert list(reports.metric_ratios(pe, classic)) == ['rms_f_err1', 'rms_f_err2', 'rms_f_err3']
+
+
+def test_one_formatter():
+    assert format_value(None) == '–' and format_value(3) == '3' and format_value(True) == 'True'
+    assert format_value(0.0) == '0' and format_value(0.0123456789) == '0.0123457'
+    assert format_value(12345.678) == '12345.7' and format_value(123456.7) == '1.23457e+05'
+    assert format_value(1.5e-7) == '1.50000e-07' and format_value(float('inf')) == 'inf'
+
+
+# ----------------------------------------------------------------------------- one definition
+
+
+def _run_of(loop, kind, period_ns):
+    """The Run a recorder would hold for an in-process loop: the same arrays, as streams."""
+    stamps = np.arange(len(loop.t), dtype=np.int64) * period_ns
+    none = np.zeros((len(loop.t), 0))
+    n = loop.x.shape[1]
+
+    def stream(topic, names, position=none, velocity=none, effort=none, frame_id=''):
+        return Stream(topic.name, topic.type, stamps, stamps, tuple(names), position, velocity,
+                      effort, (frame_id,), 'in-process')
+
+    diag = list(loop.diagnostics)
+    streams = [
+        Stream(topics.CLOCK.name, topics.CLOCK.type, stamps, stamps),
+        stream(topics.STATE, [f'x{i}' for i in range(1, n + 1)], loop.x),
+        stream(topics.TRUTH, [f'{p}{i}' for p in 'fg' for i in range(1, n + 1)],
+               np.hstack([loop.f, loop.g])),
+        stream(topics.REFERENCE, ['yr'], loop.y_r[:, None], loop.dy_r[:, None]),
+        stream(topics.CONTROL, ['u'], effort=loop.u[:, None]),
+        stream(topics.DIAGNOSTICS, diag, np.column_stack([loop.diagnostics[d] for d in diag]),
+               frame_id=kind),
+    ]
+    return Run(Path('in-process'), {s.topic: s for s in streams})
+
+
+def test_tracking_metrics_and_compute_metrics_agree_on_the_same_loop():
+    """The in-process loop's tracking_metrics and compute_metrics of the same arrays as a
+    run: bit for bit."""
+    period_ns = 1_000_000
+    plant = build_plant(1)
+    loop = simulate_sampled(plant, build_controller('dsc_pe', plant), Sine(), 1.2,
+                            period_ns * 1e-9)
+    run = _run_of(loop, 'dsc_pe', period_ns)
+    m = compute_metrics(run)
+    core = tracking_metrics(loop.t, loop.e1)
+    assert (m['rms_e1'], m['max_abs_e1_after_1s']) == (core['rms_e1'],
+                                                      core['max_abs_e1_after_1s'])
+    assert m['samples'] == 1201 and m['e1_diagnostic_max_deviation'] == 0.0
+    assert m['rms_e1'] > 1e-3 and m['max_abs_e1_after_1s'] < m['rms_e1']
+
+
+def test_compute_metrics_takes_them_from_tracking_metrics(two_metrics, tmp_path, monkeypatch):
+    run = read_run(bagfactory.write_run(tmp_path / 'run', 1.2, 100))
+    seen = []
+
+    def fake(t, e1):
+        seen.append((t, e1))
+        return {'rms_e1': 1.5, 'max_abs_e1_after_1s': 2.5}
+
+    monkeypatch.setattr(metrics, 'tracking_metrics', fake)
+    m = compute_metrics(run)
+    assert (m['rms_e1'], m['max_abs_e1_after_1s']) == (1.5, 2.5)
+    t, _y, _yr, e1 = metrics.tracking_error(run)
+    assert len(seen) == 1
+    np.testing.assert_array_equal(seen[0][0], t)
+    np.testing.assert_array_equal(seen[0][1], e1)
+    assert tracking_metrics(t[t < 1.0], e1[t < 1.0])['max_abs_e1_after_1s'] is None
+    assert two_metrics[0]['rms_e1'] == tracking_metrics(t, e1)['rms_e1']
 
 
 def test_existing_output_dir_is_updated_in_place(run_dir, tmp_path):

@@ -1,4 +1,4 @@
-"""The shared bag reader: values, timing, the fast and the slow decode path, bad input."""
+"""The shared bag reader: values, timing, one open, raw records, both decode paths, bad input."""
 
 import os
 from pathlib import Path
@@ -6,16 +6,16 @@ from pathlib import Path
 import bagfactory
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
-from cndsc_analysis.bag import BagError, read_run, read_streams
+from cndsc_analysis import bag as bag_module
+from cndsc_analysis import fastdecode
+from cndsc_analysis.bag import BagError, RawMessage, RunReader, read_run
 from cndsc_core import topics
-from cndsc_runtime.conversion import joint_state
+from cndsc_core.timebase import stamp_ns_from_cdr
 
 DURATION, RATE = 2.0, 1000
 STEPS = int(DURATION * RATE) + 1
+ARRAYS = ('stamp_ns', 'recv_ns', 'position', 'velocity', 'effort')
 
 
 @pytest.fixture(scope='module')
@@ -67,7 +67,7 @@ def test_values_by_name(run):
 
 
 def test_matches_an_independent_decoder(run, run_bag):
-    """mcap + mcap_ros2 (not rosbags, not our CDR code) decode the same numbers."""
+    """mcap + mcap_ros2 (neither rosbags nor our numpy code) decode the same numbers."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -88,43 +88,195 @@ def test_matches_an_independent_decoder(run, run_bag):
         assert run.reference_rate[k] == ref.velocity[0]
 
 
-def _write(bag, messages_by_topic):
-    store = get_typestore(Stores.ROS2_JAZZY)
-    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {name: writer.add_connection(name, topics.topic_by_name(name).type,
-                                             typestore=store) for name in messages_by_topic}
-        for name, messages in messages_by_topic.items():
-            for k, msg in enumerate(messages):
-                writer.write(conns[name], bagfactory.WALL_START_NS + k * 1000,
-                             serialize_message(msg))
+# ----------------------------------------------------------------------------- one reader
 
 
-def test_slow_path_for_messages_with_another_layout(tmp_path):
-    """A frame_id that changes length mid-stream goes through the per-message parser."""
-    msgs = [joint_state(k * 10, ['x1', 'x2'], [k, -k], frame_id='a' if k < 5 else 'longer_id')
-            for k in range(10)]
-    _write(tmp_path / 'bag', {topics.STATE.name: msgs})
-    _, streams, _types = read_streams(tmp_path / 'bag')
-    state = streams[topics.STATE.name]
-    assert state.frame_ids == ('a', 'longer_id')
+def _count_calls(monkeypatch, owner, name, when=lambda *args: True):
+    calls = []
+    original = getattr(owner, name)
+
+    def counting(*args, **kwargs):
+        if when(*args):
+            calls.append(args)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, counting)
+    return calls
+
+
+def test_one_reader_resolves_and_opens_the_bag_once(run_bag, monkeypatch):
+    resolved = _count_calls(monkeypatch, bag_module, '_resolve')
+    opened = _count_calls(monkeypatch, Path, 'open', lambda path, *_: path.suffix == '.mcap')
+    with RunReader(run_bag.parent) as reader:
+        run = reader.run()
+        records = list(reader.raw([topics.CONTROL.name]))
+        streams = reader.streams([topics.CLOCK.name])
+    assert (len(resolved), len(opened)) == (1, 1)
+    assert reader.path == run_bag and reader.mcap == run_bag / 'bag.mcap'
+    assert len(records) == STEPS and list(streams) == [topics.CLOCK.name]
+    np.testing.assert_array_equal(streams[topics.CLOCK.name].stamp_ns, run.clock.stamp_ns)
+    read_run(run_bag)
+    assert (len(resolved), len(opened)) == (2, 2)
+
+
+def test_types_and_counts_of_the_open_reader(run_bag):
+    with RunReader(run_bag) as reader:
+        assert reader.types == {tp.name: tp.type for tp in topics.RECORDED_TOPICS}
+        assert reader.counts == {tp.name: STEPS for tp in topics.RECORDED_TOPICS}
+
+
+def test_raw_records_in_bag_time_order(run_bag):
+    with RunReader(run_bag) as reader:
+        records = list(reader.raw())
+        control = list(reader.raw([topics.CONTROL.name, '/not/in/the/bag']))
+        assert list(reader.raw(())) == []
+    assert len(records) == 6 * STEPS
+    assert all(isinstance(r, RawMessage) for r in records)
+    recv = [r.recv_ns for r in records]
+    assert recv == sorted(recv)
+    first = records[:6]
+    assert [r.topic for r in first] == [tp.name for tp in topics.RECORDED_TOPICS]
+    assert [r.msgtype for r in first] == [tp.type for tp in topics.RECORDED_TOPICS]
+    assert {r.topic for r in control} == {topics.CONTROL.name}
+    assert [stamp_ns_from_cdr(r.data) for r in control] == [k * 1_000_000 for k in range(STEPS)]
+    k = 7
+    expected = bagfactory.joint_state(k * 1_000_000, ['u'],
+                                      effort=[bagfactory.U_AMPLITUDE * np.cos(2 * k * 1e-3)])
+    assert control[k].data == bagfactory.serialize(expected)
+    assert control[k].recv_ns == bagfactory.WALL_START_NS + k * 1_000_000 + 4 * 10_000
+
+
+def test_a_closed_reader_reads_nothing(run_bag):
+    reader = RunReader(run_bag)
+    with pytest.raises(BagError, match='not open'):
+        list(reader.raw())
+    with reader:
+        assert next(reader.raw()).topic == topics.CLOCK.name
+    with pytest.raises(BagError, match='not open'):
+        reader.run()
+
+
+# ----------------------------------------------------------------------------- decode paths
+
+
+def _streams(bag, fast):
+    with RunReader(bag) as reader:
+        return reader.streams(fast=fast)
+
+
+def assert_same_streams(a, b):
+    assert list(a) == list(b)
+    for topic, stream in a.items():
+        other = b[topic]
+        assert (stream.names, stream.frame_ids) == (other.names, other.frame_ids), topic
+        for name in ARRAYS:
+            x, y = getattr(stream, name), getattr(other, name)
+            assert x.dtype == y.dtype and x.shape == y.shape, (topic, name)
+            assert x.tobytes() == y.tobytes(), (topic, name)  # bit for bit, NaN and -0 too
+
+
+def _joint_state_payloads(bag):
+    with RunReader(bag) as reader:
+        payloads = {}
+        for record in reader.raw():
+            payloads.setdefault(record.topic, []).append(record.data)
+        first = {topic: reader.deserialize(datas[0], reader.types[topic])
+                 for topic, datas in payloads.items()}
+    return payloads, first
+
+
+@pytest.mark.parametrize('kind', ['dsc_pe', 'dsc_classic'])
+@pytest.mark.parametrize('little_endian', [True, False])
+def test_fast_path_takes_every_regular_message_and_equals_rosbags(tmp_path, kind,
+                                                                  little_endian):
+    bag = bagfactory.write_bag(tmp_path / 'bag', 0.3, 100, kind=kind,
+                               little_endian=little_endian)
+    payloads, first = _joint_state_payloads(bag)
+    for topic, datas in payloads.items():
+        if topic == topics.CLOCK.name:
+            rows, _stamps = fastdecode.clock_stamps(datas)
+        else:
+            rows, _stamps, _values = fastdecode.joint_states(datas, first[topic])
+        np.testing.assert_array_equal(rows, np.arange(len(datas)), err_msg=topic)
+    fast, slow = _streams(bag, True), _streams(bag, False)
+    assert_same_streams(fast, slow)
+    assert fast[topics.DIAGNOSTICS.name].frame_ids == (kind,)
+    t = np.arange(31) * 10_000_000 * 1e-9  # the factory's times
+    np.testing.assert_array_equal(fast[topics.STATE.name]['x1'], bagfactory.signals(t)['x1'])
+
+
+def _payload_padding(message, byteorder='<'):
+    """Offsets (from the payload start) of the alignment padding of a JointState."""
+    layout = fastdecode.joint_state_layout(message, byteorder)
+    used = np.zeros(4 + layout.end, dtype=bool)
+    used[:12] = True  # encapsulation, stamp
+    for offset, expected in layout.checks:
+        used[4 + offset:4 + offset + len(expected)] = True
+    for offset, count in layout.fields.values():
+        used[4 + offset:4 + offset + 8 * count] = True
+    return np.flatnonzero(~used)
+
+
+def test_padding_bytes_are_not_part_of_the_layout(tmp_path):
+    """DDS leaves alignment padding undefined; rosbags ignores it and so does the fast path."""
+    messages = [bagfactory.joint_state(k, ['x1', 'x2'], [k, -k], frame_id='ab')
+                for k in range(10)]
+    padding = _payload_padding(messages[0])
+    assert len(padding) > 0
+    payloads = []
+    for message in messages:
+        data = np.frombuffer(bagfactory.serialize(message), np.uint8).copy()
+        data[padding] = 0xAB
+        payloads.append(data.tobytes())
+    bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
+    first = _joint_state_payloads(bag)[1][topics.STATE.name]
+    rows, _stamps, _values = fastdecode.joint_states(payloads, first)
+    assert len(rows) == 10
+    fast = _streams(bag, True)
+    assert_same_streams(fast, _streams(bag, False))
+    np.testing.assert_array_equal(fast[topics.STATE.name]['x2'], -np.arange(10.0))
+
+
+def test_messages_with_another_layout_go_to_rosbags(tmp_path):
+    """A frame_id that changes (same length, then longer) mid-stream: the fast path keeps
+    only the messages laid out like the first; rosbags decodes the others."""
+    frames = ['aa'] * 4 + ['bb'] * 3 + ['longer_id'] * 3
+    msgs = [bagfactory.joint_state(k * 10, ['x1', 'x2'], [k, -k], frame_id=frame)
+            for k, frame in enumerate(frames)]
+    payloads = [bagfactory.serialize(m) for m in msgs]
+    bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
+    rows, _stamps, _values = fastdecode.joint_states(payloads, msgs[0])
+    np.testing.assert_array_equal(rows, np.arange(4))
+    fast, slow = _streams(bag, True), _streams(bag, False)
+    assert_same_streams(fast, slow)
+    state = fast[topics.STATE.name]
+    assert state.frame_ids == ('aa', 'bb', 'longer_id')
     np.testing.assert_array_equal(state['x1'], np.arange(10.0))
     np.testing.assert_array_equal(state['x2'], -np.arange(10.0))
     np.testing.assert_array_equal(state.stamp_ns, np.arange(10) * 10)
 
 
-def test_names_that_change_are_an_error(tmp_path):
-    msgs = [joint_state(k, ['x1'] if k < 3 else ['y1'], [k]) for k in range(5)]
-    _write(tmp_path / 'bag', {topics.STATE.name: msgs})
+@pytest.mark.parametrize('fast', [True, False])
+def test_names_that_change_are_an_error(tmp_path, fast):
+    payloads = [bagfactory.serialize(bagfactory.joint_state(k, ['x1'] if k < 3 else ['y1'], [k]))
+                for k in range(5)]
+    bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
     with pytest.raises(BagError, match=r'names change at message 3'):
-        read_streams(tmp_path / 'bag')
+        _streams(bag, fast)
 
 
-def test_rosbags_serialized_messages_decode_too(tmp_path):
-    """Payloads without rclpy's trailing bytes (rosbags' serializer) read the same way."""
-    run = read_run(bagfactory.write_rosbags_run(tmp_path / 'run', duration=0.05, rate=1000))
-    t = np.arange(51) / 1000
-    np.testing.assert_allclose(run.reference['yr'], np.sin(t), atol=1e-15)
-    np.testing.assert_allclose(run.diagnostics['e1'], 0.01 * np.sin(t), atol=1e-15)
+@pytest.mark.parametrize('fast', [True, False])
+@pytest.mark.parametrize('from_message', [0, 3])
+def test_trailing_bytes_are_rejected_on_both_paths(tmp_path, fast, from_message):
+    """rclpy's serialize_message leaves 8 bytes after the message; rosbags rejects such a
+    payload, and the fast path, which takes only payloads laid out like a valid first one,
+    does too."""
+    payloads = [bagfactory.serialize(bagfactory.joint_state(k, ['x1'], [k])) for k in range(6)]
+    payloads = [p + bytes(8) if k >= from_message else p for k, p in enumerate(payloads)]
+    bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
+    with pytest.raises(BagError, match=rf'message {from_message} is not a valid '
+                                       r'sensor_msgs/msg/JointState .*size mismatch'):
+        _streams(bag, fast)
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -178,6 +330,14 @@ def test_corrupt_mcap(small_bag, tmp_path):
     mcap = next(bag.glob('*.mcap'))
     mcap.write_bytes(os.urandom(mcap.stat().st_size))
     _bad(bag, mcap, 'cannot read')
+
+
+def test_malformed_message(tmp_path):
+    payloads = [bagfactory.serialize(bagfactory.joint_state(k, ['x1'], [k])) for k in range(4)]
+    payloads[2] = payloads[2][:20]
+    bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
+    with pytest.raises(BagError, match=r'bag.mcap: /plant/state: message 2 is not a valid'):
+        _streams(bag, True)
 
 
 def test_foreign_bag(tmp_path):

@@ -1,46 +1,67 @@
 """The one bag reader every script shares: a recorded run as numpy arrays.
 
-A run's bag (``shared/design/interface.md``, "Bags") is a rosbag2 directory with one
-``.mcap`` file holding the topics of :data:`cndsc_core.topics.RECORDED_TOPICS`. The
-container is read with rosbags' ``AnyReader`` (``Stores.ROS2_JAZZY`` typestore); the CDR
-payloads are decoded here, vectorised with numpy, because
-
-- rosbags' ``deserialize_cdr`` rejects what ``rclpy.serialization.serialize_message``
-  produces for ``sensor_msgs/JointState`` ("CDR message size mismatch": rclpy's buffer has
-  trailing bytes), and
-- one topic's messages all share one layout (same names, same frame_id), so a whole topic
-  decodes as a few strided numpy views: ~0.5 s for 6 × 20001 messages instead of ~1.5 s.
-
-Messages whose layout differs from the topic's first message are decoded one by one by a
-plain CDR parser (same result, slower). No rclpy import here.
+A run's bag is a rosbag2 directory with one ``.mcap`` file holding the topics of
+:data:`cndsc_core.topics.RECORDED_TOPICS`, as CDR bytes the way the recorder received them.
+:class:`RunReader` opens it once with rosbags' ``AnyReader`` (the bag's own message
+definitions, else the ``Stores.ROS2_JAZZY`` typestore) and gives its raw messages
+(:meth:`RunReader.raw`), its decoded streams (:meth:`RunReader.streams`) and the checked run
+(:meth:`RunReader.run`). Messages are deserialized by rosbags; the regular bulk of each
+topic goes through :mod:`cndsc_analysis.fastdecode` instead (same arrays, faster). No rclpy
+import here.
 
 Example
 -------
->>> run = read_run('runs/demo/dsc_pe/bag')            # doctest: +SKIP
->>> run.state.t, run.state['x1'], run.reference_rate   # doctest: +SKIP
->>> run.diagnostics.frame_id, run.counts['/control']   # doctest: +SKIP
+>>> with RunReader('runs/demo/ex1_dsc_pe') as reader:           # doctest: +SKIP
+...     run = reader.run()
+...     sent = [record.recv_ns for record in reader.raw(['/control'])]
+>>> run = read_run('runs/demo/ex1_dsc_pe/bag')                    # doctest: +SKIP
+>>> run.state.t, run.state['x1'], run.reference_rate              # doctest: +SKIP
+>>> run.diagnostics.frame_id, run.counts['/control']              # doctest: +SKIP
 """
 
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
+from cndsc_analysis import fastdecode
+from cndsc_analysis.fastdecode import FIELDS
 from cndsc_core import topics
+from cndsc_core.timebase import NS_PER_S, stamp_ns_from_cdr
 
-__all__ = ['BagError', 'Stream', 'Run', 'read_run', 'read_streams', 'read_raw', 'open_bag_dir',
-           'header_stamp_ns', 'REQUIRED_TOPICS']
+__all__ = ['BagError', 'RawMessage', 'Stream', 'Run', 'RunReader', 'read_run',
+           'REQUIRED_TOPICS', 'read_streams', 'read_raw', 'open_bag_dir', 'header_stamp_ns']
 
-#: Topics a run's bag must hold (with at least one message each) for :func:`read_run`.
+#: Topics a run's bag must hold (with at least one message each) for :meth:`RunReader.run`.
 REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS)
-
-_NS = 1_000_000_000
-_FIELDS = ('position', 'velocity', 'effort')
+#: Topic types :meth:`RunReader.streams` decodes into a :class:`Stream`.
+STREAM_TYPES = (topics.JOINT_STATE, topics.CLOCK.type)
 
 
 class BagError(Exception):
     """A bag that cannot be read as a run; the message names the file and what is wrong."""
+
+
+class RawMessage(NamedTuple):
+    """One message as the bag stores it.
+
+    Attributes
+    ----------
+    topic : str
+        Topic name.
+    msgtype : str
+        ROS type name.
+    recv_ns : int
+        Bag time (the recorder's receive time) in ns.
+    data : bytes
+        The serialized (CDR) message.
+    """
+
+    topic: str
+    msgtype: str
+    recv_ns: int
+    data: bytes
 
 
 # --------------------------------------------------------------------------- streams
@@ -215,185 +236,11 @@ class Run:
         return {name: len(stream) for name, stream in self.streams.items()}
 
 
-# --------------------------------------------------------------------------- CDR
-
-
-def _endian(raw, source, topic):
-    if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
-        raise BagError(f'{source}: {topic}: message is not CDR (XCDR1) encapsulated')
-    return '<' if raw[1] == 1 else '>'
-
-
-class _Layout:
-    """Where one JointState message keeps its parts (offsets into the payload after the
-    4-byte encapsulation header)."""
-
-    __slots__ = ('checks', 'end', 'fields', 'frame_id', 'names')
-
-    def __init__(self, frame_id, names, fields, checks, end):
-        self.frame_id = frame_id
-        self.names = names
-        self.fields = fields          # {'position': (offset, count), ...}
-        self.checks = checks          # [(offset, bytes)] that identify the layout
-        self.end = end
-
-
-def _joint_state_layout(payload, e):
-    """Parse the layout of one JointState payload; ValueError if truncated/malformed."""
-    size = len(payload)
-    u32 = struct.Struct(e + 'I')
-    checks = []
-    pos = 8  # stamp: int32 sec, uint32 nanosec
-
-    def need(n):
-        if pos + n > size:
-            raise ValueError(f'truncated at byte {pos + 4} (needs {n} more)')
-
-    def read_string():
-        nonlocal pos
-        pos = (pos + 3) & ~3
-        need(4)
-        length = u32.unpack_from(payload, pos)[0]
-        start = pos
-        pos += 4
-        need(length)
-        if length == 0:
-            raise ValueError(f'string without terminator at byte {start + 4}')
-        text = bytes(payload[pos:pos + length - 1])
-        checks.append((start, bytes(payload[start:pos + length])))
-        pos += length
-        return text.decode('utf-8')
-
-    frame_id = read_string()
-    pos = (pos + 3) & ~3
-    need(4)
-    count = u32.unpack_from(payload, pos)[0]
-    checks.append((pos, bytes(payload[pos:pos + 4])))
-    pos += 4
-    if count > size:
-        raise ValueError(f'implausible name count {count}')
-    names = tuple(read_string() for _ in range(count))
-    fields = {}
-    for name in _FIELDS:
-        pos = (pos + 3) & ~3
-        need(4)
-        count = u32.unpack_from(payload, pos)[0]
-        checks.append((pos, bytes(payload[pos:pos + 4])))
-        pos += 4
-        if count:
-            pos = (pos + 7) & ~7
-        need(8 * count)
-        fields[name] = (pos, count)
-        pos += 8 * count
-    return _Layout(frame_id, names, fields, checks, pos)
-
-
-def _stamps(block, e):
-    sec = block[:, 4:8].copy().view(e + 'i4')[:, 0].astype(np.int64)
-    nsec = block[:, 8:12].copy().view(e + 'u4')[:, 0].astype(np.int64)
-    return sec * _NS + nsec
-
-
-def _decode_clock(raws, source, topic):
-    stamps = np.empty(len(raws), dtype=np.int64)
-    if not raws:
-        return stamps
-    e = _endian(raws[0], source, topic)
-    lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=len(raws))
-    if lengths.min() < 12:
-        k = int(np.argmin(lengths))
-        raise BagError(f'{source}: {topic}: message {k} is truncated ({lengths[k]} bytes)')
-    for length in np.unique(lengths):
-        idx = np.flatnonzero(lengths == length)
-        block = np.frombuffer(b''.join(raws[i] for i in idx), np.uint8).reshape(len(idx), -1)
-        if np.any(block[:, 1] != block[0, 1]) or block[0, 1] != raws[0][1]:
-            raise BagError(f'{source}: {topic}: mixed CDR byte orders')
-        stamps[idx] = _stamps(block, e)
-    return stamps
-
-
-def _decode_joint_states(raws, source, topic):
-    """Stamps, names, value arrays and frame_ids of a list of JointState CDR payloads."""
-    count = len(raws)
-    stamps = np.empty(count, dtype=np.int64)
-    if count == 0:
-        return stamps, (), {f: np.zeros((0, 0)) for f in _FIELDS}, ()
-    e = _endian(raws[0], source, topic)
-
-    def layout_of(k):
-        raw = raws[k]
-        if _endian(raw, source, topic) != e:
-            raise BagError(f'{source}: {topic}: mixed CDR byte orders (message {k})')
-        try:
-            return _joint_state_layout(memoryview(raw)[4:], e)
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise BagError(f'{source}: {topic}: message {k} is not a valid JointState '
-                           f'({exc})') from None
-
-    first = layout_of(0)
-    names = first.names
-    widths = {f: (first.fields[f][1] if first.fields[f][1] == len(names) else 0)
-              for f in _FIELDS}
-    for f in _FIELDS:
-        if first.fields[f][1] not in (0, len(names)):
-            raise BagError(f'{source}: {topic}: {f} has {first.fields[f][1]} values for '
-                           f'{len(names)} names')
-    values = {f: np.empty((count, widths[f])) for f in _FIELDS}
-    frame_ids = [first.frame_id]
-
-    lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=count)
-    same = np.flatnonzero(lengths == lengths[0])
-    fast = np.zeros(count, dtype=bool)
-    if len(same):
-        block = np.frombuffer(b''.join(raws[i] for i in same), np.uint8).reshape(len(same), -1)
-        ok = np.ones(len(same), dtype=bool)
-        for offset, expected in first.checks:
-            ref = np.frombuffer(expected, np.uint8)
-            ok &= np.all(block[:, 4 + offset:4 + offset + len(ref)] == ref, axis=1)
-        ok &= block[:, 1] == block[0, 1]
-        rows = same[ok]
-        block = block[ok]
-        stamps[rows] = _stamps(block, e)
-        for f in _FIELDS:
-            offset, n = first.fields[f]
-            if widths[f]:
-                start = 4 + offset
-                values[f][rows] = block[:, start:start + 8 * n].copy().view(e + 'f8')
-        fast[rows] = True
-    f8 = np.dtype(e + 'f8')
-    for k in np.flatnonzero(~fast):
-        lay = layout_of(k)
-        if lay.names != names:
-            raise BagError(f'{source}: {topic}: the names change at message {k} '
-                           f'({", ".join(names)} → {", ".join(lay.names)})')
-        payload = memoryview(raws[k])[4:]
-        sec, nsec = struct.unpack_from(e + 'iI', payload, 0)
-        stamps[k] = sec * _NS + nsec
-        for f in _FIELDS:
-            offset, n = lay.fields[f]
-            if n != widths[f]:
-                raise BagError(f'{source}: {topic}: message {k} has {n} {f} values, '
-                               f'message 0 has {widths[f]}')
-            if n:
-                values[f][k] = np.frombuffer(payload, f8, count=n, offset=offset)
-        if lay.frame_id not in frame_ids:
-            frame_ids.append(lay.frame_id)
-    return stamps, names, values, tuple(frame_ids)
-
-
 # --------------------------------------------------------------------------- reading
 
 
-def open_bag_dir(path):
-    """Resolve and check a bag directory; returns ``(bag_dir, mcap_file)``.
-
-    ``path`` may be the rosbag2 directory itself or a run directory holding ``bag/``.
-
-    Raises
-    ------
-    BagError
-        Missing or empty directory, no ``metadata.yaml``, not exactly one ``.mcap``.
-    """
+def _resolve(path):
+    """``(bag_dir, mcap_file)`` of a rosbag2 directory or a run directory holding ``bag/``."""
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such bag directory')
@@ -412,133 +259,290 @@ def open_bag_dir(path):
     return path, mcaps[0]
 
 
-def read_raw(path, topic_names=None):
-    """The serialized messages of a bag, in bag-time order.
+def _stamp_ns(time):
+    """Nanoseconds of a decoded builtin_interfaces/Time."""
+    return time.sec * NS_PER_S + time.nanosec
+
+
+class RunReader:
+    """A run's bag, opened once: its raw messages, decoded streams and the checked run.
+
+    Use it as a context manager (or call :meth:`open` and :meth:`close`); the directory is
+    resolved once, by the constructor, and the ``.mcap`` file is opened once, by
+    :meth:`open`.
 
     Parameters
     ----------
     path : path-like
-        Bag directory (or a run directory holding ``bag/``).
-    topic_names : iterable of str, optional
-        Only these topics (default: all).
+        The rosbag2 directory, or a run directory holding ``bag/``.
 
-    Returns
-    -------
-    bag_dir : pathlib.Path
+    Attributes
+    ----------
+    path : pathlib.Path
+        The bag directory.
     mcap : pathlib.Path
-        The bag's ``.mcap`` file.
+        Its ``.mcap`` file.
     types : dict
-        Topic → ROS type name, for every topic in the bag.
-    messages : dict
-        Topic → ``(recv_ns list, payload list)`` for the selected topics (lists may be
-        empty).
+        Topic → ROS type name, for every topic in the bag (filled by :meth:`open`).
+    counts : dict
+        Topic → number of messages ``metadata.yaml`` lists (filled by :meth:`open`).
 
     Raises
     ------
     BagError
-        On any unreadable, truncated or corrupt input.
+        Missing or empty directory, no ``metadata.yaml``, not exactly one ``.mcap``.
     """
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
 
-    bag_dir, mcap = open_bag_dir(path)
-    wanted = None if topic_names is None else set(topic_names)
-    raw = {}
-    try:
-        with AnyReader([bag_dir], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-            meta = {name: info.msgcount for name, info in reader.topics.items()}
-            types = {c.topic: c.msgtype for c in reader.connections}
-            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-            for c in conns:
-                raw.setdefault(c.topic, ([], []))
-            if conns:
-                for connection, timestamp, data in reader.messages(connections=conns):
-                    entry = raw[connection.topic]
-                    entry[0].append(timestamp)
-                    entry[1].append(data)
-    except BagError:
-        raise
-    except Exception as exc:  # rosbags raises several kinds; all mean "cannot read"
-        text = str(exc) or type(exc).__name__
-        raise BagError(f'{mcap}: cannot read the bag ({text})') from None
-    for topic, (_recv, datas) in raw.items():
-        if meta.get(topic, len(datas)) != len(datas):
-            raise BagError(f'{mcap}: truncated: metadata.yaml lists {meta[topic]} messages on '
-                           f'{topic}, the file holds {len(datas)}')
-    return bag_dir, mcap, types, raw
+    def __init__(self, path):
+        self.path, self.mcap = _resolve(path)
+        self.types, self.counts = {}, {}
+        self._reader = None
 
+    def _unreadable(self, exc):
+        return BagError(f'{self.mcap}: cannot read the bag ({str(exc) or type(exc).__name__})')
 
-def header_stamp_ns(data):
-    """``header.stamp`` (or Clock's ``clock``) in ns of a CDR payload whose message starts
-    with a builtin_interfaces/Time (JointState, Clock, anything with a Header)."""
-    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
-        raise ValueError('not an XCDR1 payload holding a stamp')
-    sec, nsec = struct.unpack_from('<iI' if data[1] else '>iI', data, 4)
-    return sec * _NS + nsec
+    def open(self):
+        """Open the bag; returns ``self``.
 
-
-def read_streams(path, topic_names=None):
-    """Every JointState / Clock stream (or those in ``topic_names``) of a bag, decoded.
-
-    Parameters
-    ----------
-    path : path-like
-        Bag directory (or a run directory holding ``bag/``).
-    topic_names : iterable of str, optional
-        Only these topics (default: all topics whose type is JointState or Clock).
-
-    Returns
-    -------
-    bag_dir : pathlib.Path
-    streams : dict
-        Topic → :class:`Stream`, for topics that have messages.
-    types : dict
-        Topic → ROS type name, for every topic in the bag.
-
-    Raises
-    ------
-    BagError
-        On any unreadable, truncated or corrupt input.
-    """
-    bag_dir, mcap = open_bag_dir(path)
-    try:
+        Raises
+        ------
+        BagError
+            If rosbags cannot open it (corrupt or truncated file, bad metadata).
+        """
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
 
-        with AnyReader([bag_dir], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-            types = {c.topic: c.msgtype for c in reader.connections}
-    except Exception as exc:
-        raise BagError(f'{mcap}: cannot read the bag ({str(exc) or type(exc).__name__})') \
-            from None
-    known = {topics.JOINT_STATE, topics.CLOCK.type}
-    selected = [name for name, typ in types.items() if typ in known
-                and (topic_names is None or name in set(topic_names))]
-    bag_dir, mcap, types, raw = read_raw(bag_dir, selected)
-    streams = {}
-    for topic, (stamps_recv, datas) in raw.items():
-        if not datas:
-            continue
-        recv = np.asarray(stamps_recv, dtype=np.int64)
-        if types[topic] == topics.CLOCK.type:
-            streams[topic] = Stream(topic, types[topic], _decode_clock(datas, mcap, topic), recv,
-                                    source=str(mcap))
-        else:
-            stamps, names, values, frame_ids = _decode_joint_states(datas, mcap, topic)
-            streams[topic] = Stream(topic, types[topic], stamps, recv, names, values['position'],
-                                    values['velocity'], values['effort'], frame_ids, str(mcap))
-    return bag_dir, streams, types
+        if self._reader is not None:
+            raise BagError(f'{self.mcap}: the reader is already open')
+        try:
+            reader = AnyReader([self.path],
+                               default_typestore=get_typestore(Stores.ROS2_JAZZY))
+            reader.open()
+        except Exception as exc:  # rosbags raises several kinds; all mean "cannot read"
+            raise self._unreadable(exc) from None
+        self._reader = reader
+        self.types = {c.topic: c.msgtype for c in reader.connections}
+        self.counts = {name: info.msgcount for name, info in reader.topics.items()}
+        return self
+
+    def close(self):
+        """Close the bag (a no-op if it is not open)."""
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.close()
+
+    def __enter__(self):
+        return self.open()
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+    def _open_reader(self):
+        if self._reader is None:
+            raise BagError(f'{self.mcap}: the reader is not open (use it in a with block)')
+        return self._reader
+
+    def raw(self, topic_names=None):
+        """The bag's messages as stored, in bag-time order.
+
+        Parameters
+        ----------
+        topic_names : iterable of str, optional
+            Only these topics (default: all); names not in the bag are ignored.
+
+        Yields
+        ------
+        RawMessage
+
+        Raises
+        ------
+        BagError
+            Unreadable or corrupt data, or (once all messages were read) fewer messages on
+            a topic than ``metadata.yaml`` lists.
+        """
+        reader = self._open_reader()
+        wanted = None if topic_names is None else set(topic_names)
+        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        if not connections:
+            return  # an empty selection would mean "all" to rosbags
+        seen = dict.fromkeys((c.topic for c in connections), 0)
+        try:
+            for connection, recv_ns, data in reader.messages(connections=connections):
+                seen[connection.topic] += 1
+                yield RawMessage(connection.topic, connection.msgtype, recv_ns, data)
+        except Exception as exc:  # as in open(): rosbags' errors all mean "cannot read"
+            raise self._unreadable(exc) from None
+        for topic, count in seen.items():
+            if self.counts.get(topic, count) != count:
+                raise BagError(f'{self.mcap}: truncated: metadata.yaml lists '
+                               f'{self.counts[topic]} messages on {topic}, the file holds '
+                               f'{count}')
+
+    def deserialize(self, data, msgtype):
+        """One message decoded by rosbags (its typestore for this bag).
+
+        Raises
+        ------
+        BagError
+            If ``data`` is not a valid ``msgtype``.
+        """
+        reader = self._open_reader()
+        try:
+            return reader.deserialize(data, msgtype)
+        except Exception as exc:
+            raise BagError(f'{self.mcap}: not a valid {msgtype} ({exc})') from None
+
+    def _decode(self, topic, msgtype, payloads, k):
+        reader = self._open_reader()
+        try:
+            return reader.deserialize(payloads[k], msgtype)
+        except Exception as exc:
+            raise BagError(f'{self.mcap}: {topic}: message {k} is not a valid {msgtype} '
+                           f'({exc})') from None
+
+    def streams(self, topic_names=None, fast=True):
+        """Every JointState and Clock topic of the bag (or those in ``topic_names``), decoded.
+
+        Parameters
+        ----------
+        topic_names : iterable of str, optional
+            Only these topics (default: every topic of a type in :data:`STREAM_TYPES`).
+        fast : bool
+            Decode the regular bulk of each topic with :mod:`cndsc_analysis.fastdecode`
+            (default); False: every message with rosbags. The arrays are the same.
+
+        Returns
+        -------
+        dict
+            Topic → :class:`Stream`, for the selected topics that have messages.
+
+        Raises
+        ------
+        BagError
+            On unreadable, truncated or corrupt input, or a topic whose messages do not
+            form one stream (names or field lengths that change).
+        """
+        wanted = None if topic_names is None else set(topic_names)
+        selected = [name for name, msgtype in self.types.items() if msgtype in STREAM_TYPES
+                    and (wanted is None or name in wanted)]
+        received = {name: ([], []) for name in selected}
+        for record in self.raw(selected):
+            entry = received[record.topic]
+            entry[0].append(record.recv_ns)
+            entry[1].append(record.data)
+        streams = {}
+        for topic, (recv, payloads) in received.items():
+            if not payloads:
+                continue
+            msgtype = self.types[topic]
+            recv = np.asarray(recv, dtype=np.int64)
+            if msgtype == topics.CLOCK.type:
+                stamps = self._clock_stamps(topic, msgtype, payloads, fast)
+                streams[topic] = Stream(topic, msgtype, stamps, recv, source=str(self.mcap))
+            else:
+                stamps, names, values, frame_ids = self._joint_states(topic, msgtype,
+                                                                      payloads, fast)
+                streams[topic] = Stream(topic, msgtype, stamps, recv, names,
+                                        values['position'], values['velocity'],
+                                        values['effort'], frame_ids, str(self.mcap))
+        return streams
+
+    def _clock_stamps(self, topic, msgtype, payloads, fast):
+        stamps = np.empty(len(payloads), dtype=np.int64)
+        left = np.ones(len(payloads), dtype=bool)
+        stamps[0] = _stamp_ns(self._decode(topic, msgtype, payloads, 0).clock)
+        left[0] = False
+        if fast:
+            rows, fast_stamps = fastdecode.clock_stamps(payloads)
+            stamps[rows], left[rows] = fast_stamps, False
+        for k in np.flatnonzero(left):
+            stamps[k] = _stamp_ns(self._decode(topic, msgtype, payloads, k).clock)
+        return stamps
+
+    def _joint_states(self, topic, msgtype, payloads, fast):
+        """Stamps, names, values (field → array) and frame_ids of one JointState topic."""
+        where = f'{self.mcap}: {topic}'
+        first = self._decode(topic, msgtype, payloads, 0)
+        names = tuple(first.name)
+        widths = {name: len(getattr(first, name)) for name in FIELDS}
+        for name, width in widths.items():
+            if width not in (0, len(names)):
+                raise BagError(f'{where}: {name} has {width} values for {len(names)} names')
+        count = len(payloads)
+        stamps = np.empty(count, dtype=np.int64)
+        values = {name: np.empty((count, widths[name])) for name in FIELDS}
+        frame_ids = [first.header.frame_id]
+        left = np.ones(count, dtype=bool)
+        if fast:
+            rows, fast_stamps, fast_values = fastdecode.joint_states(payloads, first)
+            stamps[rows], left[rows] = fast_stamps, False
+            for name in FIELDS:
+                values[name][rows] = fast_values[name]
+        for k in np.flatnonzero(left):
+            message = first if k == 0 else self._decode(topic, msgtype, payloads, k)
+            if tuple(message.name) != names:
+                raise BagError(f'{where}: the names change at message {k} '
+                               f'({", ".join(names)} → {", ".join(message.name)})')
+            stamps[k] = _stamp_ns(message.header.stamp)
+            for name in FIELDS:
+                array = getattr(message, name)
+                if len(array) != widths[name]:
+                    raise BagError(f'{where}: message {k} has {len(array)} {name} values, '
+                                   f'message 0 has {widths[name]}')
+                values[name][k] = array
+            if message.header.frame_id not in frame_ids:
+                frame_ids.append(message.header.frame_id)
+        return stamps, names, values, tuple(frame_ids)
+
+    def run(self, required=REQUIRED_TOPICS, fast=True):
+        """The bag as a checked :class:`Run`.
+
+        Parameters
+        ----------
+        required : iterable of str
+            Topics that must be present with the type of the topic table and at least one
+            message (default: every recorded topic).
+        fast : bool
+            As for :meth:`streams`.
+
+        Returns
+        -------
+        Run
+
+        Raises
+        ------
+        BagError
+            Truncated or corrupt ``.mcap``, a foreign bag, a required topic missing, empty
+            or of the wrong type, a malformed message. The message names the file and what
+            is wrong.
+        """
+        streams = self.streams(fast=fast)
+        required = tuple(required)
+        types = self.types
+        wrong = [f'{name} is {types[name]}, expected {topics.topic_by_name(name).type}'
+                 for name in required
+                 if name in types and types[name] != topics.topic_by_name(name).type]
+        if wrong:
+            raise BagError(f'{self.mcap}: wrong topic types: {"; ".join(wrong)}')
+        missing = [name for name in required if name not in streams]
+        if missing:
+            if not any(name in types for name in REQUIRED_TOPICS):
+                found = ', '.join(sorted(types)) or 'no topics'
+                raise BagError(f'{self.mcap}: not a cndsc run bag (missing '
+                               f'{", ".join(missing)}; it holds {found})')
+            raise BagError(f'{self.mcap}: missing required topics: {", ".join(missing)}')
+        return Run(self.path, streams)
 
 
-def read_run(bag_dir, required=REQUIRED_TOPICS):
-    """Read a run's bag into a :class:`Run`.
+def read_run(path, required=REQUIRED_TOPICS):
+    """Read a run's bag into a :class:`Run` (``RunReader(path)``, opened once).
 
     Parameters
     ----------
-    bag_dir : path-like
+    path : path-like
         The rosbag2 directory (or a run directory holding ``bag/``).
     required : iterable of str
-        Topics that must be present with the type of the topic table and at least one
-        message (default: every recorded topic).
+        As for :meth:`RunReader.run`.
 
     Returns
     -------
@@ -547,23 +551,36 @@ def read_run(bag_dir, required=REQUIRED_TOPICS):
     Raises
     ------
     BagError
-        Missing/empty directory, no ``metadata.yaml``, truncated or corrupt ``.mcap``, a
-        foreign bag, a required topic missing, empty or of the wrong type, a malformed
-        message. The message names the file and what is wrong.
+        Missing/empty directory, no ``metadata.yaml``, and everything
+        :meth:`RunReader.run` raises.
     """
-    path, streams, types = read_streams(bag_dir)
-    required = tuple(required)
-    mcap = open_bag_dir(path)[1]
-    wrong = [f'{name} is {types[name]}, expected {topics.topic_by_name(name).type}'
-             for name in required if name in types and types[name] != topics.topic_by_name(
-                 name).type]
-    if wrong:
-        raise BagError(f'{mcap}: wrong topic types: {"; ".join(wrong)}')
-    missing = [name for name in required if name not in streams]
-    if missing:
-        if not any(name in types for name in REQUIRED_TOPICS):
-            found = ', '.join(sorted(types)) or 'no topics'
-            raise BagError(f'{mcap}: not a cndsc run bag (missing {", ".join(missing)}; '
-                           f'it holds {found})')
-        raise BagError(f'{mcap}: missing required topics: {", ".join(missing)}')
-    return Run(path, streams)
+    with RunReader(path) as reader:
+        return reader.run(required)
+
+
+# --------------------------------------------------------------------------- old names
+
+
+def open_bag_dir(path):
+    """Deprecated: ``RunReader(path).path, .mcap``."""
+    return _resolve(path)
+
+
+def read_raw(path, topic_names=None):
+    """Deprecated: :meth:`RunReader.raw` as ``(bag_dir, mcap, types, {topic: (recv, data)})``."""
+    with RunReader(path) as reader:
+        wanted = set(reader.types) if topic_names is None else set(topic_names)
+        raw = {name: ([], []) for name in reader.types if name in wanted}
+        for record in reader.raw(list(raw)):
+            raw[record.topic][0].append(record.recv_ns)
+            raw[record.topic][1].append(record.data)
+        return reader.path, reader.mcap, reader.types, raw
+
+
+def read_streams(path, topic_names=None):
+    """Deprecated: :meth:`RunReader.streams` as ``(bag_dir, streams, types)``."""
+    with RunReader(path) as reader:
+        return reader.path, reader.streams(topic_names), reader.types
+
+
+header_stamp_ns = stamp_ns_from_cdr

@@ -1,8 +1,10 @@
 """Reports that compare runs: the DSC-PE vs DSC-CLASSIC A/B report and the open-loop
-re-evaluation comparison. Plain data in, Markdown / JSON-ready dicts / PNGs out.
+re-evaluation comparison. Plain data in, Markdown and JSON-ready dicts out.
 
-Used by ``scripts/ab_compare.py`` and ``scripts/reevaluate.py``. No rclpy import here
-(metrics come from :mod:`cndsc_analysis.analysis`, bags from :mod:`cndsc_analysis.bag`).
+Used by ``scripts/ab_compare.py`` and ``scripts/reevaluate.py``. Rows, titles, ratios and
+number formats come from the one metric table, :data:`cndsc_analysis.metrics.METRICS`, and
+:func:`cndsc_analysis.metrics.format_value`; the re-evaluation figure is
+:func:`cndsc_analysis.figures.plot_reevaluation`. No rclpy import here.
 """
 
 import json
@@ -12,31 +14,23 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_analysis.analysis import KIND_LABELS, match_stamps
+from cndsc_analysis.metrics import (
+    KIND_LABELS,
+    format_value,
+    kind_label,
+    match_stamps,
+    max_abs,
+    metric_rows,
+    metrics_markdown,
+    rms,
+)
 
-__all__ = ['AB_KINDS', 'METRIC_ROWS', 'RATIO_EXCLUDED', 'ratio', 'metric_ratios',
-           'metric_keys', 'format_value', 'ab_table', 'input_checks', 'ab_report_markdown',
-           'write_json', 'reevaluation_comparison', 'reevaluation_markdown',
-           'plot_reevaluation']
+__all__ = ['AB_KINDS', 'ratio', 'metric_ratios', 'format_value', 'ab_table', 'input_checks',
+           'ab_report_markdown', 'write_json', 'reevaluation_comparison',
+           'reevaluation_markdown']
 
 #: The two controllers of an A/B comparison, in column order.
 AB_KINDS = ('dsc_pe', 'dsc_classic')
-
-#: Rows of the metric tables: (metrics key or key prefix, title; ``{i}`` = network index).
-METRIC_ROWS = (
-    ('rms_e1', 'RMS e1'),
-    ('rms_e1_second_half', 'RMS e1, second half'),
-    ('max_abs_e1_after_1s', 'max |e1|, t ≥ 1 s'),
-    ('iae_e1', 'IAE ∫|e1| dt'),
-    ('rms_f_err', 'RMS(f̂{i} − f{i})'),
-    ('final_w_norm', 'final ‖ŵ{i}‖'),
-    ('max_abs_u', 'max |u|'),
-    ('e1_diagnostic_max_deviation', 'max |e1 diag − e1 plant|'),
-    ('samples', 'samples'),
-    ('t_end_s', 'end time [s]'),
-)
-#: Metrics without a PE / CLASSIC ratio: consistency checks (≈ 0) and counts.
-RATIO_EXCLUDED = ('e1_diagnostic_max_deviation', 'samples', 't_end_s')
 
 
 def ratio(numerator, denominator):
@@ -51,54 +45,29 @@ def ratio(numerator, denominator):
     return float(numerator) / float(denominator)
 
 
-def metric_keys(metrics):
-    """The table's ``(key, title)`` rows present in any of ``metrics`` (dicts), in order."""
-    order = max((m.get('order') or 0 for m in metrics), default=0)
-    rows = []
-    for key, title in METRIC_ROWS:
-        expanded = ([(f'{key}{i}', title.format(i=i)) for i in range(1, order + 1)]
-                    if '{i}' in title else [(key, title)])
-        rows += [(k, text) for k, text in expanded if any(k in m for m in metrics)]
-    return rows
-
-
 def metric_ratios(numerator, denominator):
-    """Per metric of the table, ``numerator[key] / denominator[key]`` (None if undefined).
+    """Per row of the metric table, ``numerator[key] / denominator[key]`` (None if undefined).
 
     Parameters
     ----------
     numerator, denominator : dict
-        Metrics dicts from :func:`cndsc_analysis.analysis.compute_metrics` (PE, CLASSIC).
+        Metrics dicts from :func:`cndsc_analysis.metrics.compute_metrics` (PE, CLASSIC).
 
     Returns
     -------
     dict
-        key → ratio, for every key of :func:`metric_keys` not in :data:`RATIO_EXCLUDED`.
+        key → ratio, for every row present whose :class:`~cndsc_analysis.metrics.Metric`
+        has ``ratio`` set.
     """
     return {key: ratio(numerator.get(key), denominator.get(key))
-            for key, _title in metric_keys([numerator, denominator])
-            if key not in RATIO_EXCLUDED}
-
-
-def format_value(value):
-    """A metric for a Markdown table: 6 significant digits, '–' for missing."""
-    if value is None:
-        return '–'
-    if isinstance(value, bool) or not isinstance(value, float):
-        return str(value)
-    if not math.isfinite(value):
-        return str(value)
-    if value == 0 or 1e-3 <= abs(value) < 1e5:
-        return f'{value:.6g}'
-    return f'{value:.5e}'
-
-
-def _escape(text):
-    return text.replace('|', '\\|')
+            for key, _heading, metric in metric_rows([numerator, denominator])
+            if metric.ratio}
 
 
 def ab_table(pe, classic, ratios=None):
     """Markdown table: metric | DSC-PE | DSC-CLASSIC | PE / CLASSIC.
+
+    :func:`cndsc_analysis.metrics.metrics_markdown` of the two runs with the ratio column.
 
     Parameters
     ----------
@@ -108,13 +77,9 @@ def ab_table(pe, classic, ratios=None):
         From :func:`metric_ratios` (computed if not given).
     """
     ratios = metric_ratios(pe, classic) if ratios is None else ratios
-    lines = [f'| metric | {KIND_LABELS["dsc_pe"]} | {KIND_LABELS["dsc_classic"]} '
-             '| PE / CLASSIC |', '|---|---:|---:|---:|']
-    for key, title in metric_keys([pe, classic]):
-        shown = format_value(ratios[key]) if key in ratios else ''
-        lines.append(f'| {_escape(title)} | {format_value(pe.get(key))} | '
-                     f'{format_value(classic.get(key))} | {shown} |')
-    return '\n'.join(lines) + '\n'
+    return metrics_markdown([pe, classic], [kind_label(kind) for kind in AB_KINDS],
+                            extra=('PE / CLASSIC',
+                                   {key: format_value(value) for key, value in ratios.items()}))
 
 
 def input_checks(run_a, run_b):
@@ -242,14 +207,6 @@ def write_json(path, data):
 # --------------------------------------------------------------------------- re-evaluation
 
 
-def _rms(x):
-    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
-
-
-def _max_abs(x):
-    return float(np.max(np.abs(x))) if len(x) else None
-
-
 def reevaluation_comparison(original, reevaluated, truth=None):
     """Compare a re-evaluated controller's outputs with the original run's.
 
@@ -280,10 +237,10 @@ def reevaluation_comparison(original, reevaluated, truth=None):
         'steps_original': len(uo),
         'steps_reevaluated': len(un),
         'steps_compared': int(len(io)),
-        'u': {'rms_diff': _rms(du), 'max_abs_diff': _max_abs(du),
-              'rms_original': _rms(uo['u'][io]), 'rms_reevaluated': _rms(un['u'][inew]),
-              'max_abs_original': _max_abs(uo['u'][io]),
-              'max_abs_reevaluated': _max_abs(un['u'][inew])},
+        'u': {'rms_diff': rms(du), 'max_abs_diff': max_abs(du),
+              'rms_original': rms(uo['u'][io]), 'rms_reevaluated': rms(un['u'][inew]),
+              'max_abs_original': max_abs(uo['u'][io]),
+              'max_abs_reevaluated': max_abs(un['u'][inew])},
         'f_hat': {},
         'final_w_norm': {},
     }
@@ -293,12 +250,12 @@ def reevaluation_comparison(original, reevaluated, truth=None):
         name = f'f_hat{i}'
         if name not in do or name not in dn:
             continue
-        entry = {'rms_diff': _rms(dn[name][jn] - do[name][jo]),
-                 'max_abs_diff': _max_abs(dn[name][jn] - do[name][jo])}
+        entry = {'rms_diff': rms(dn[name][jn] - do[name][jo]),
+                 'max_abs_diff': max_abs(dn[name][jn] - do[name][jo])}
         if truth is not None and f'f{i}' in truth:
             for label, diag in (('original', do), ('reevaluated', dn)):
                 ta, tb = match_stamps(truth.stamp_ns, diag.stamp_ns)
-                entry[f'rms_err_{label}'] = _rms(diag[name][tb] - truth[f'f{i}'][ta])
+                entry[f'rms_err_{label}'] = rms(diag[name][tb] - truth[f'f{i}'][ta])
             entry['ratio'] = ratio(entry['rms_err_reevaluated'], entry['rms_err_original'])
         result['f_hat'][str(i)] = entry
     for name in dn.columns('w_norm'):
@@ -319,10 +276,8 @@ def reevaluation_markdown(comparison, info):
         ``command``, ``cwd``, ``created``, ``source_bag``, ``bag``, ``example``,
         ``rate_hz``, ``steps``, ``wall_time_s``, ``figure`` (relative path or None).
     """
-    orig = KIND_LABELS.get(comparison['original_controller'],
-                           comparison['original_controller'] or '?')
-    new = KIND_LABELS.get(comparison['reevaluated_controller'],
-                          comparison['reevaluated_controller'] or '?')
+    orig = kind_label(comparison['original_controller'])
+    new = kind_label(comparison['reevaluated_controller'])
     u = comparison['u']
     lines = [
         f'# Open-loop re-evaluation: {new} on the trajectory of {orig}',
@@ -390,43 +345,5 @@ def reevaluation_markdown(comparison, info):
     return '\n'.join(lines) + '\n'
 
 
-def plot_reevaluation(original, reevaluated, path, truth=None):
-    """u (top) and f̂_i (one panel per i, with f_i if ``truth``), original vs re-evaluated.
 
-    Returns
-    -------
-    pathlib.Path
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    orig = KIND_LABELS.get(original.controller, original.controller or '?')
-    new = KIND_LABELS.get(reevaluated.controller, reevaluated.controller or '?')
-    order = len(reevaluated.diagnostics.columns('f_hat'))
-    fig = Figure(figsize=(9, 1.2 + 2.4 * (order + 1)), dpi=100, layout='constrained')
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(order + 1, 1, sharex=True, squeeze=False)[:, 0]
-    ax = axes[0]
-    ax.plot(original.control.t, original.control['u'], color='tab:blue', lw=1.0,
-            label=f'u original ({orig})')
-    ax.plot(reevaluated.control.t, reevaluated.control['u'], color='tab:red', lw=1.0, ls='--',
-            label=f'u re-evaluated ({new})')
-    ax.set_ylabel('u')
-    ax.set_title('Control on the recorded trajectory')
-    for i, ax in enumerate(axes[1:], start=1):
-        name = f'f_hat{i}'
-        if truth is not None and f'f{i}' in truth:
-            ax.plot(truth.t, truth[f'f{i}'], color='black', lw=2.2, alpha=0.4,
-                    label=f'$f_{i}$ (plant truth)')
-        if name in original.diagnostics:
-            ax.plot(original.diagnostics.t, original.diagnostics[name], color='tab:blue', lw=1.0,
-                    label=f'$\\hat f_{i}$ original ({orig})')
-        ax.plot(reevaluated.diagnostics.t, reevaluated.diagnostics[name], color='tab:red',
-                lw=1.0, ls='--', label=f'$\\hat f_{i}$ re-evaluated ({new})')
-        ax.set_ylabel(f'$f_{i}$, $\\hat f_{i}$')
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc='upper right', fontsize='small')
-    axes[-1].set_xlabel('time t [s]')
-    fig.savefig(Path(path), format='png')
-    return Path(path)
+from cndsc_analysis.figures import plot_reevaluation  # noqa: E402, F401  (old name)

@@ -1,0 +1,212 @@
+"""The paper's figures from recorded runs (:class:`cndsc_analysis.bag.Run`).
+
+Every plotting function takes one run or several, so an A/B script overlays DSC-PE and
+DSC-CLASSIC on the same axes (labelled by controller kind). Figures are drawn with
+matplotlib's Agg canvas on private ``Figure`` objects (no pyplot, no global state); the
+curves come from :mod:`cndsc_analysis.metrics`. No rclpy import here.
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from cndsc_analysis.bag import BagError, Run
+from cndsc_analysis.metrics import estimate_errors, kind_label, tracking_error
+
+__all__ = ['FIGURES', 'run_label', 'plot_tracking', 'plot_weight_norms',
+           'plot_function_estimates', 'write_figures', 'plot_reevaluation']
+
+#: File names of the figures :func:`write_figures` draws.
+FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png')
+
+_COLORS = ('tab:blue', 'tab:red', 'tab:green', 'tab:purple', 'tab:orange', 'tab:brown')
+
+
+def _runs(runs):
+    if isinstance(runs, Run):
+        return [runs]
+    runs = list(runs)
+    if not runs:
+        raise ValueError('no runs given')
+    return runs
+
+
+def run_label(run):
+    """Display label of a run: its controller kind ('DSC-PE', 'DSC-CLASSIC', ...)."""
+    return kind_label(run.controller, 'unknown controller')
+
+
+def _labels(runs, labels=None):
+    if labels is not None:
+        labels = list(labels)
+        if len(labels) != len(runs):
+            raise ValueError(f'{len(labels)} labels for {len(runs)} runs')
+        return labels
+    out, seen = [], {}
+    for run in runs:
+        label = run_label(run)
+        seen[label] = seen.get(label, 0) + 1
+        out.append(label if seen[label] == 1 else f'{label} ({seen[label]})')
+    return out
+
+
+def _figure(rows, height=2.6):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 1.2 + height * rows), dpi=100, layout='constrained')
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel('time t [s]')
+    return fig, axes
+
+
+def _save(fig, path):
+    path = Path(path)
+    fig.savefig(path, format='png')
+    return path
+
+
+def plot_tracking(runs, path, labels=None):
+    """Tracking figure: y vs y_r (top) and the tracking error e1 (bottom).
+
+    The error panel's y range is fitted to t ≥ 1 s when the start-up transient is much larger
+    than the steady error (the clipping is said in the panel's title).
+
+    Parameters
+    ----------
+    runs : Run or list of Run
+    path : path-like
+        PNG file to write.
+    labels : list of str, optional
+        One per run (default: controller kinds).
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    runs = _runs(runs)
+    labels = _labels(runs, labels)
+    fig, (ax_y, ax_e) = _figure(2, 3.0)
+    steady, peak = 0.0, 0.0
+    for k, (run, label) in enumerate(zip(runs, labels, strict=True)):
+        t, y, yr, e1 = tracking_error(run)
+        color = _COLORS[k % len(_COLORS)]
+        if k == 0:
+            ax_y.plot(t, yr, color='black', lw=2.2, alpha=0.45, label='reference $y_r$')
+        ax_y.plot(t, y, color=color, lw=1.0, ls='--' if k else '-', label=f'output $y$ ({label})')
+        ax_e.plot(t, e1, color=color, lw=1.0, label=f'$e_1 = y - y_r$ ({label})')
+        peak = max(peak, float(np.max(np.abs(e1))))
+        after = t >= min(1.0, 0.5 * float(t[-1]))
+        if after.any():
+            steady = max(steady, float(np.max(np.abs(e1[after]))))
+    ax_y.set_ylabel('y, $y_r$')
+    ax_y.set_title('Tracking: output y and reference $y_r$')
+    ax_y.legend(loc='upper right', fontsize='small')
+    ax_e.set_ylabel('tracking error $e_1$')
+    title = 'Tracking error $e_1$'
+    if 0 < steady < 0.3 * peak:
+        ax_e.set_ylim(-1.25 * steady, 1.25 * steady)
+        title += f' (y axis zoomed to the steady part; peak |$e_1$| = {peak:.3g})'
+    ax_e.set_title(title)
+    ax_e.axhline(0.0, color='black', lw=0.6)
+    ax_e.legend(loc='upper right', fontsize='small')
+    return _save(fig, path)
+
+
+def plot_weight_norms(runs, path, labels=None):
+    """NN weight norms ‖ŵ_i‖ over time, one subplot per network i (runs overlaid)."""
+    runs = _runs(runs)
+    labels = _labels(runs, labels)
+    order = max(len(run.diagnostics.columns('w_norm')) for run in runs)
+    if order == 0:
+        raise BagError(f'{runs[0].diagnostics.source}: /controller/diagnostics has no w_norm1')
+    fig, axes = _figure(order, 2.2)
+    for i, ax in enumerate(axes, start=1):
+        for k, (run, label) in enumerate(zip(runs, labels, strict=True)):
+            diag = run.diagnostics
+            if f'w_norm{i}' in diag:
+                ax.plot(diag.t, diag[f'w_norm{i}'], color=_COLORS[k % len(_COLORS)], lw=1.2,
+                        label=label)
+        ax.set_ylabel(f'$\\|\\hat w_{i}\\|$')
+        ax.set_title(f'Weight norm of network {i}')
+        ax.legend(loc='lower right', fontsize='small')
+    fig.suptitle('NN weight norms')
+    return _save(fig, path)
+
+
+def plot_function_estimates(runs, path, labels=None):
+    """f_i (plant truth) vs f̂_i (network estimate) over time, one subplot per i."""
+    runs = _runs(runs)
+    labels = _labels(runs, labels)
+    estimates = [estimate_errors(run) for run in runs]
+    order = max((max(e) if e else 0) for e in estimates)
+    if order == 0:
+        raise BagError(f'{runs[0].truth.source}: no f_i / f_hat_i pairs to plot')
+    fig, axes = _figure(order, 2.4)
+    for i, ax in enumerate(axes, start=1):
+        for k, (est, label) in enumerate(zip(estimates, labels, strict=True)):
+            if i not in est:
+                continue
+            t, f, f_hat = est[i]
+            color = _COLORS[k % len(_COLORS)]
+            ax.plot(t, f, color=color, lw=2.2, alpha=0.35, label=f'$f_{i}$ ({label})')
+            ax.plot(t, f_hat, color=color, lw=1.0, ls='--', label=f'$\\hat f_{i}$ ({label})')
+        ax.set_ylabel(f'$f_{i}$, $\\hat f_{i}$')
+        ax.set_title(f'Unknown function $f_{i}$ and its estimate $\\hat f_{i}$')
+        ax.legend(loc='upper right', fontsize='small', ncol=2)
+    fig.suptitle('Function approximation')
+    return _save(fig, path)
+
+
+def write_figures(runs, out_dir, labels=None, prefix=''):
+    """Draw all three figures into ``out_dir``; returns the list of paths."""
+    out_dir = Path(out_dir)
+    return [plot(runs, out_dir / f'{prefix}{name}', labels)
+            for plot, name in zip((plot_tracking, plot_weight_norms, plot_function_estimates),
+                                  FIGURES, strict=True)]
+
+
+def plot_reevaluation(original, reevaluated, path, truth=None):
+    """u (top) and f̂_i (one panel per i, with f_i if ``truth``), original vs re-evaluated.
+
+    Parameters
+    ----------
+    original, reevaluated : Run
+        The recorded run and the re-evaluation's bag.
+    path : path-like
+        PNG file to write.
+    truth : cndsc_analysis.bag.Stream, optional
+        /plant/truth of the original run.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    orig = kind_label(original.controller)
+    new = kind_label(reevaluated.controller)
+    order = len(reevaluated.diagnostics.columns('f_hat'))
+    fig, axes = _figure(order + 1, 2.4)
+    ax = axes[0]
+    ax.plot(original.control.t, original.control['u'], color='tab:blue', lw=1.0,
+            label=f'u original ({orig})')
+    ax.plot(reevaluated.control.t, reevaluated.control['u'], color='tab:red', lw=1.0, ls='--',
+            label=f'u re-evaluated ({new})')
+    ax.set_ylabel('u')
+    ax.set_title('Control on the recorded trajectory')
+    for i, ax in enumerate(axes[1:], start=1):
+        name = f'f_hat{i}'
+        if truth is not None and f'f{i}' in truth:
+            ax.plot(truth.t, truth[f'f{i}'], color='black', lw=2.2, alpha=0.4,
+                    label=f'$f_{i}$ (plant truth)')
+        if name in original.diagnostics:
+            ax.plot(original.diagnostics.t, original.diagnostics[name], color='tab:blue', lw=1.0,
+                    label=f'$\\hat f_{i}$ original ({orig})')
+        ax.plot(reevaluated.diagnostics.t, reevaluated.diagnostics[name], color='tab:red',
+                lw=1.0, ls='--', label=f'$\\hat f_{i}$ re-evaluated ({new})')
+        ax.set_ylabel(f'$f_{i}$, $\\hat f_{i}$')
+    for ax in axes:
+        ax.legend(loc='upper right', fontsize='small')
+    return _save(fig, path)

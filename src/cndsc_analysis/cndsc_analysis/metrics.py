@@ -1,0 +1,253 @@
+"""Metrics of recorded runs (:class:`cndsc_analysis.bag.Run`) and the one metric table.
+
+The tracking error is taken from the plant's side, e1 = x1(t_k) − y_r(t_k) with
+/plant/state and /reference matched by stamp; the controller's own ``e1`` diagnostic is
+compared with it (``e1_diagnostic_max_deviation``). RMS e1 and max |e1| after 1 s are
+:func:`cndsc_core.simulate.tracking_metrics` of that e1, the same numbers the in-process
+loop reports.
+
+:data:`METRICS` is the table every report shows (single run, A/B, and anything else that
+lists metrics) and :func:`format_value` the one way a value is printed in it. Plain numpy
+and Python: no matplotlib, no rclpy.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cndsc_analysis.bag import BagError
+from cndsc_core.simulate import tracking_metrics
+
+__all__ = ['KIND_LABELS', 'Metric', 'METRICS', 'kind_label', 'metric_rows', 'format_value',
+           'metrics_markdown', 'rms', 'max_abs', 'match_stamps', 'tracking_error',
+           'estimate_errors', 'compute_metrics']
+
+#: Display names of the controller kinds (diagnostics frame_id).
+KIND_LABELS = {'dsc_pe': 'DSC-PE', 'dsc_classic': 'DSC-CLASSIC'}
+
+
+def kind_label(kind, unknown='?'):
+    """Display name of a controller kind ('DSC-PE', ...); the kind itself if not known."""
+    return KIND_LABELS.get(kind, kind or unknown)
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One row (or, per network, n rows) of the metric tables.
+
+    Attributes
+    ----------
+    key : str
+        Key in a metrics dict from :func:`compute_metrics`; for a per-network metric the
+        prefix of ``key1 .. keyn``.
+    title : str
+        Row title; ``{i}`` marks a per-network metric and stands for the network index.
+    unit : str
+        Unit shown after the title (``''``: a count, or the unit of the signal itself).
+    ratio : bool
+        Whether a DSC-PE / DSC-CLASSIC ratio means something (not for counts and for
+        consistency checks that should be ≈ 0).
+    """
+
+    key: str
+    title: str
+    unit: str = ''
+    ratio: bool = True
+
+    @property
+    def per_network(self):
+        """True if the metric has one value per network i = 1..n."""
+        return '{i}' in self.title
+
+    def rows(self, order):
+        """``(key, heading)`` of each row for a plant of order ``order``."""
+        unit = f' [{self.unit}]' if self.unit else ''
+        if self.per_network:
+            return [(f'{self.key}{i}', self.title.format(i=i) + unit)
+                    for i in range(1, order + 1)]
+        return [(self.key, self.title + unit)]
+
+
+#: The metric table, in display order.
+METRICS = (
+    Metric('rms_e1', 'RMS e1'),
+    Metric('rms_e1_second_half', 'RMS e1, second half'),
+    Metric('max_abs_e1_after_1s', 'max |e1|, t ≥ 1 s'),
+    Metric('iae_e1', 'IAE ∫|e1| dt'),
+    Metric('rms_f_err', 'RMS(f̂{i} − f{i})'),
+    Metric('final_w_norm', 'final ‖ŵ{i}‖'),
+    Metric('max_abs_u', 'max |u|'),
+    Metric('e1_diagnostic_max_deviation', 'max |e1 diag − e1 plant|', ratio=False),
+    Metric('samples', 'samples', ratio=False),
+    Metric('t_end_s', 'end time', unit='s', ratio=False),
+)
+
+
+def metric_rows(metrics):
+    """The table's rows present in any of ``metrics``, in order.
+
+    Parameters
+    ----------
+    metrics : list of dict
+        Metrics dicts (``order`` gives the number of per-network rows).
+
+    Returns
+    -------
+    list of (str, str, Metric)
+        ``(key, heading, metric)``.
+    """
+    order = max((m.get('order') or 0 for m in metrics), default=0)
+    return [(key, heading, metric) for metric in METRICS
+            for key, heading in metric.rows(order) if any(key in m for m in metrics)]
+
+
+def format_value(value):
+    """A metric for a table: 6 significant digits, '–' for missing."""
+    if value is None:
+        return '–'
+    if isinstance(value, bool) or not isinstance(value, float):
+        return str(value)
+    if not math.isfinite(value):
+        return str(value)
+    if value == 0 or 1e-3 <= abs(value) < 1e5:
+        return f'{value:.6g}'
+    return f'{value:.5e}'
+
+
+def _escape(text):
+    return text.replace('|', '\\|')
+
+
+def metrics_markdown(metrics, labels=None, extra=None):
+    """The metric table as Markdown: one row per metric, one column per run.
+
+    Parameters
+    ----------
+    metrics : dict or list of dict
+        From :func:`compute_metrics`.
+    labels : list of str, optional
+        Column headings (default: the controller kinds).
+    extra : (str, dict), optional
+        One more column: its heading and key → cell text (empty where a key is absent).
+    """
+    metrics = [metrics] if isinstance(metrics, dict) else list(metrics)
+    if labels is None:
+        labels = [kind_label(m.get('controller')) for m in metrics]
+    headings = list(labels) + ([extra[0]] if extra else [])
+    lines = ['| metric | ' + ' | '.join(headings) + ' |',
+             '|---|' + '---:|' * len(headings)]
+    for key, heading, _metric in metric_rows(metrics):
+        cells = [format_value(m.get(key)) for m in metrics]
+        if extra:
+            cells.append(extra[1].get(key, ''))
+        lines.append(f'| {_escape(heading)} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def rms(x):
+    """Root mean square of ``x``; None if it is empty."""
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
+
+
+def max_abs(x):
+    """max |x|; None if it is empty."""
+    return float(np.max(np.abs(x))) if len(x) else None
+
+
+def match_stamps(a_ns, b_ns):
+    """Indices ``(ia, ib)`` of the stamps common to two streams, in time order.
+
+    Parameters
+    ----------
+    a_ns, b_ns : numpy.ndarray of int64
+        Stamps in ns (duplicates: the first occurrence counts).
+
+    Returns
+    -------
+    ia, ib : numpy.ndarray of int
+        ``a_ns[ia] == b_ns[ib]``, increasing.
+    """
+    _common, ia, ib = np.intersect1d(a_ns, b_ns, assume_unique=False, return_indices=True)
+    return ia, ib
+
+
+def tracking_error(run):
+    """Plant-side tracking error: ``(t, y, y_r, e1)`` at the stamps state and reference share.
+
+    Raises
+    ------
+    BagError
+        If /plant/state and /reference share no stamp.
+    """
+    state, reference = run.state, run.reference
+    ia, ib = match_stamps(state.stamp_ns, reference.stamp_ns)
+    if len(ia) == 0:
+        raise BagError(f'{state.source}: /plant/state and /reference share no stamp')
+    y = state['x1'][ia]
+    yr = reference['yr'][ib]
+    return state.t[ia], y, yr, y - yr
+
+
+def _e1_stamps(run):
+    return run.state.stamp_ns[match_stamps(run.state.stamp_ns, run.reference.stamp_ns)[0]]
+
+
+def estimate_errors(run):
+    """Per i: ``(t, f_i, f̂_i)`` with /plant/truth and diagnostics matched by stamp.
+
+    Returns
+    -------
+    dict
+        ``i → (t, f, f_hat)`` for every i that has both ``f{i}`` and ``f_hat{i}``.
+    """
+    truth, diag = run.truth, run.diagnostics
+    ia, ib = match_stamps(truth.stamp_ns, diag.stamp_ns)
+    out = {}
+    for i in range(1, len(truth.columns('f')) + 1):
+        if f'f_hat{i}' in diag and len(ia):
+            out[i] = (truth.t[ia], truth[f'f{i}'][ia], diag[f'f_hat{i}'][ib])
+    return out
+
+
+def _trapezoid(y, t):
+    if len(t) < 2:
+        return 0.0
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def compute_metrics(run):
+    """The run's metrics as a flat JSON-ready dict.
+
+    Keys: ``controller``, ``order``, ``samples``, ``t_start_s``, ``t_end_s``, ``rms_e1`` and
+    ``max_abs_e1_after_1s`` (:func:`cndsc_core.simulate.tracking_metrics`; the latter None
+    if the run is shorter), ``rms_e1_second_half`` (t ≥ t_start + (t_end − t_start)/2),
+    ``iae_e1`` (∫|e1| dt, trapezoid), ``rms_f_err{i}`` (RMS of f̂_i − f_i),
+    ``final_w_norm{i}``, ``max_abs_u``, ``e1_diagnostic_max_deviation``, ``message_counts``.
+    """
+    t, _y, _yr, e1 = tracking_error(run)
+    t0, t1 = float(t[0]), float(t[-1])
+    half = t >= t0 + 0.5 * (t1 - t0)
+    tracking = tracking_metrics(t, e1)
+    m = {
+        'controller': run.controller,
+        'order': run.order,
+        'samples': len(t),
+        't_start_s': t0,
+        't_end_s': t1,
+        'rms_e1': tracking['rms_e1'],
+        'rms_e1_second_half': rms(e1[half]),
+        'max_abs_e1_after_1s': tracking['max_abs_e1_after_1s'],
+        'iae_e1': _trapezoid(np.abs(e1), t),
+    }
+    for i, (_t, f, f_hat) in estimate_errors(run).items():
+        m[f'rms_f_err{i}'] = rms(f_hat - f)
+    diag = run.diagnostics
+    for name in diag.columns('w_norm'):
+        m[f'final_{name}'] = float(diag[name][-1])
+    m['max_abs_u'] = max_abs(run.control['u'])
+    if 'e1' in diag:
+        ia, ib = match_stamps(_e1_stamps(run), diag.stamp_ns)
+        m['e1_diagnostic_max_deviation'] = max_abs(e1[ia] - diag['e1'][ib])
+    m['message_counts'] = run.counts
+    return m

@@ -1,0 +1,91 @@
+"""One run directory in, its metrics and figures out (what ``scripts/analyze.py`` does).
+
+A run directory holds ``bag/`` and maybe ``summary.json``. No rclpy import here.
+"""
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.figures import run_label, write_figures
+from cndsc_analysis.metrics import compute_metrics, metrics_markdown
+
+__all__ = ['load_summary', 'analyze_run_dir']
+
+
+def load_summary(run_dir):
+    """``run_dir/summary.json`` as a dict, None if absent; BagError if unreadable."""
+    path = Path(run_dir) / 'summary.json'
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise BagError(f'{path}: not valid JSON ({exc})') from None
+    if not isinstance(data, dict):
+        raise BagError(f'{path}: not a JSON object')
+    return data
+
+
+def _install(tmp, out_dir):
+    """Move the finished files of ``tmp`` into ``out_dir`` (created if needed)."""
+    out_dir = Path(out_dir)
+    if not out_dir.exists():
+        os.replace(tmp, out_dir)
+        return
+    for item in Path(tmp).iterdir():
+        os.replace(item, out_dir / item.name)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def analyze_run_dir(run_dir, out_dir):
+    """Metrics (``metrics.json``, ``metrics.md``) and figures of one run directory.
+
+    Everything is computed and drawn in a temporary directory next to ``out_dir`` and moved
+    into place only when all of it succeeded, so bad input writes nothing.
+
+    Parameters
+    ----------
+    run_dir : path-like
+        Holds ``bag/`` and maybe ``summary.json`` (a bare bag directory also works).
+    out_dir : path-like
+        Output directory (created).
+
+    Returns
+    -------
+    dict
+        The metrics (with ``summary`` if the run has one).
+
+    Raises
+    ------
+    BagError
+        Bad input (the message names the file).
+    """
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    if not run_dir.is_dir():
+        raise BagError(f'{run_dir}: no such run directory')
+    summary = load_summary(run_dir)
+    run = read_run(run_dir)
+    metrics = compute_metrics(run)
+    metrics['bag'] = str(run.path)
+    if summary is not None:
+        metrics['summary'] = summary
+    parent = out_dir.resolve().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f'.{out_dir.name}.tmp-', dir=parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)
+    try:
+        write_figures(run, tmp)
+        (tmp / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+        (tmp / 'metrics.md').write_text(
+            f'# Metrics: {run_label(run)} ({run.path})\n\n' + metrics_markdown(metrics))
+        _install(tmp, out_dir)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return metrics
