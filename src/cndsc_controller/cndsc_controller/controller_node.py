@@ -9,12 +9,11 @@ lockstep grid, or a diverging law stop the run (exit 1).
 """
 
 import math
-from contextlib import contextmanager
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from cndsc_controller.pairing import PairingFault, StepPairing
+from cndsc_controller.pairing import StepPairing
 from cndsc_core import topics
 from cndsc_core.builders import DEFAULT_CONTROLLER_PARAMETERS, build_controller
 from cndsc_core.checks import ParameterError
@@ -51,13 +50,6 @@ LAW_PARAMETERS = {
 COMPOSITE_ONLY = ('beta', 'gamma_z')
 
 
-@contextmanager
-def graph_faults():
-    """Raise the pairing's faults as GraphFault (same message): the run stops, exit 1."""
-    try:
-        yield
-    except PairingFault as error:
-        raise GraphFault(str(error)) from None
 
 
 class ControllerNode(Node):
@@ -118,15 +110,13 @@ class ControllerNode(Node):
         self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
 
     def on_state(self, message):
-        with graph_faults():
-            pair = self.pairing.add_state(conversion.stamp_ns(message.header.stamp),
-                                          message.position, now())
+        pair = self.pairing.add_state(conversion.stamp_ns(message.header.stamp),
+                                      message.position, now())
         self.answer(pair)
 
     def on_reference(self, message):
-        with graph_faults():
-            pair = self.pairing.add_reference(conversion.stamp_ns(message.header.stamp),
-                                              message.position, message.velocity, now())
+        pair = self.pairing.add_reference(conversion.stamp_ns(message.header.stamp),
+                                          message.position, message.velocity, now())
         self.answer(pair)
 
     def answer(self, pair):
@@ -157,8 +147,7 @@ class ControllerNode(Node):
 
     def on_watchdog(self):
         """A half older than step_timeout means its partner was lost: stop."""
-        with graph_faults():
-            self.pairing.check_timeout(now())
+        self.pairing.check_timeout(now())
 
     def close(self):
         """Report the published counts."""

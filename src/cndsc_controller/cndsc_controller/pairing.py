@@ -16,14 +16,15 @@ A half that waits longer than ``step_timeout`` for its partner stops the run.
 from typing import NamedTuple
 
 from cndsc_core import topics
+from cndsc_core.checks import GraphFault
 from cndsc_core.timebase import seconds
 
 __all__ = ['PairingFault', 'Sample', 'Pair', 'StepPairing']
 
 
-class PairingFault(RuntimeError):
+class PairingFault(GraphFault):
     """The run must stop: a message of the wrong shape, a stamp off the lockstep grid, or a
-    half whose partner did not come in time (the node raises it as a GraphFault)."""
+    half whose partner did not come in time."""
 
 
 class Sample(NamedTuple):

@@ -4,7 +4,8 @@ import math
 
 import numpy as np
 
-__all__ = ['ParameterError', 'positive_vector', 'nonnegative_vector', 'finite_vector',
+__all__ = ['ParameterError', 'GraphFault', 'positive_vector', 'nonnegative_vector',
+           'finite_vector',
            'positive_scalar', 'finite_scalar']
 
 
@@ -13,6 +14,10 @@ class ParameterError(ValueError):
 
     The message always reads ``<name>: <what is wrong> (got <value>)``.
     """
+
+
+class GraphFault(RuntimeError):
+    """A lockstep violation or a missing message: the run must stop (a node exits with 1)."""
 
 
 def _as_vector(name, value, length):

@@ -22,8 +22,6 @@ announced on /cndsc/ready that its publishers are matched and its own publishers
 their subscriptions.
 """
 
-from contextlib import contextmanager
-
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -33,7 +31,7 @@ from cndsc_core import topics
 from cndsc_core.builders import build_plant
 from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.simulate import sample_count
-from cndsc_plant.stepping import STEPPERS, PlantFault
+from cndsc_plant.stepping import STEPPERS
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -50,15 +48,6 @@ from cndsc_runtime.node_support import (
     wall_timer,
 )
 from cndsc_runtime.node_support import monotonic as now
-
-
-@contextmanager
-def graph_faults():
-    """Raise the stepper's faults as GraphFault (same message): the run stops, exit 1."""
-    try:
-        yield
-    except PlantFault as error:
-        raise GraphFault(str(error)) from None
 
 
 class PlantNode(Node):
@@ -143,8 +132,7 @@ class PlantNode(Node):
             return
         if not stepper.awaiting_control:  # a running real-time clock reports from poll()
             return
-        with graph_faults():
-            stepper.check_timeout(t)
+        stepper.check_timeout(t)
         self.report_progress(t)
 
     def report_progress(self, t):
@@ -165,11 +153,10 @@ class PlantNode(Node):
         ns, x = self.stepper.ns, self.stepper.x
         self.state_pub.publish(conversion.joint_state(ns, self.state_names, x))
         # The state first: it is the critical path of the step.
-        with graph_faults():
-            if self.stepper.state_sent(now()):
-                self.clock_pub.publish(conversion.clock(ns))
-                self.published[topics.CLOCK.name] += 1
-            values = self.stepper.truth()
+        if self.stepper.state_sent(now()):
+            self.clock_pub.publish(conversion.clock(ns))
+            self.published[topics.CLOCK.name] += 1
+        values = self.stepper.truth()
         self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
         self.published[topics.STATE.name] += 1
         self.published[topics.TRUTH.name] += 1
@@ -188,8 +175,7 @@ class PlantNode(Node):
         if not stepper.ticking:
             return SPIN_SLICE_S
         t = now()
-        with graph_faults():
-            advanced = stepper.advance(t)
+        advanced = stepper.advance(t)
         if advanced:
             self.publish_step()
             if self.finish():
@@ -201,9 +187,8 @@ class PlantNode(Node):
 
     def on_control(self, message):
         """Hand u to the stepper; publish the step it makes (or finish)."""
-        with graph_faults():
-            publish = self.stepper.control(conversion.stamp_ns(message.header.stamp),
-                                           list(message.effort), now())
+        publish = self.stepper.control(conversion.stamp_ns(message.header.stamp),
+                                       list(message.effort), now())
         if publish:
             self.publish_step()
         self.finish()

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from cndsc_core.checks import GraphFault
 from cndsc_core.simulate import rk4_step
 from cndsc_core.timebase import seconds
 from cndsc_plant.timing import RealtimeStats
@@ -26,9 +27,8 @@ __all__ = ['PlantFault', 'ClockSchedule', 'Stepper', 'LockstepStepper', 'Realtim
            'STEPPERS']
 
 
-class PlantFault(RuntimeError):
-    """The run must stop: a wrong /control, a missing one, or a diverged state (the node
-    raises it as a GraphFault)."""
+class PlantFault(GraphFault):
+    """The run must stop: a wrong /control, a missing one, or a diverged state."""
 
 
 class ClockSchedule:

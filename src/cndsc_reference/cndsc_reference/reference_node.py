@@ -19,11 +19,10 @@ from cndsc_core.builders import build_reference
 from cndsc_core.checks import ParameterError
 from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.simulate import sample_count
-from cndsc_reference.schedule import ReferenceSchedule, ScheduleFault
+from cndsc_reference.schedule import ReferenceSchedule
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
     DATA_QOS,
-    GraphFault,
     ReadyAnnouncer,
     declare,
     declare_roles,
@@ -87,10 +86,7 @@ class ReferenceNode(Node):
 
     def on_clock(self, data):
         """On the /clock of step c: publish the references through step c + 2P."""
-        try:
-            burst = self.schedule.on_clock(conversion.stamp_ns_from_cdr(data))
-        except ScheduleFault as error:
-            raise GraphFault(str(error)) from None
+        burst = self.schedule.on_clock(conversion.stamp_ns_from_cdr(data))
         for ns, y_r, dy_r in burst:
             self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
             self.published += 1

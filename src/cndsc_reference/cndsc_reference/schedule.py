@@ -6,14 +6,15 @@ c + 2P (at most through step N): y_r on the fixed step grid is known ahead of ti
 controller holds y_r(t_k) before x(t_k) arrives. Each step's reference is published once.
 """
 
+from cndsc_core.checks import GraphFault
 from cndsc_core.timebase import seconds
 
 __all__ = ['ScheduleFault', 'ReferenceSchedule']
 
 
-class ScheduleFault(RuntimeError):
+class ScheduleFault(GraphFault):
     """The run must stop: a /clock off the step grid, or (lockstep) a /clock gap larger than
-    P (the node raises it as a GraphFault)."""
+    P."""
 
 
 class ReferenceSchedule:

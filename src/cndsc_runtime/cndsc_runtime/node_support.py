@@ -24,7 +24,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from cndsc_core import topics
-from cndsc_core.checks import ParameterError
+from cndsc_core.checks import GraphFault, ParameterError
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'finish_parameters', 'limit_time_left',
@@ -70,10 +70,6 @@ IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
 
 #: Roles of the standard graph (parameter ``graph_roles``).
 DEFAULT_ROLES = ['plant', 'reference', 'controller', 'recorder']
-
-
-class GraphFault(RuntimeError):
-    """A lockstep violation or a missing message: the run must stop (exit code 1)."""
 
 
 def declare(node, name, default, description, low=None, high=None, choices=None):
