@@ -9,6 +9,11 @@
 
   <exec_depend>cndsc_core</exec_depend>
   <exec_depend>cndsc_analysis</exec_depend>
+  <!-- started as processes by name: -->
+  <exec_depend>cndsc_runtime</exec_depend>
+  <exec_depend>cndsc_plant</exec_depend>
+  <exec_depend>cndsc_reference</exec_depend>
+  <exec_depend>cndsc_controller</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
