@@ -23,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_analysis.analysis import analyze_run_dir, compute_metrics, write_figures
 from cndsc_analysis.bag import read_run
+from cndsc_analysis.figures import write_figures
+from cndsc_analysis.metrics import compute_metrics
+from cndsc_analysis.run_dir import analyze_run_dir
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled

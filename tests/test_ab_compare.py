@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from cndsc_analysis.analysis import compute_metrics
 from cndsc_analysis.bag import read_run
+from cndsc_analysis.metrics import compute_metrics
 
 pytestmark = pytest.mark.graph
 

@@ -26,7 +26,7 @@ import yaml
 from mcap.reader import make_reader
 from numpy.testing import assert_array_equal
 
-from cndsc_analysis.bag import BagError, read_raw, read_run
+from cndsc_analysis.bag import BagError, RunReader, read_run
 from cndsc_analysis.recovery import RecoveryError, recover_bag, scan_mcap
 from cndsc_core import topics
 from cndsc_tools import supervision
@@ -463,7 +463,8 @@ def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory
         assert {s.encoding for s in summary.schemas.values()} == {'ros2msg'}
         assert {c.message_encoding for c in summary.channels.values()} == {'cdr'}
     # Every complete message kept, bit for bit, with its bag time.
-    _, _, _, raw = read_raw(bag)
+    with RunReader(bag) as reader:
+        records = list(reader.raw())
     channels = original['channels']
     expected = {}
     for channel_id, log_time, data in original['messages']:
@@ -471,7 +472,8 @@ def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory
         entry[0].append(log_time)
         entry[1].append(bytes(data))
     for topic, (times, datas) in expected.items():
-        assert raw[topic][0] == times and [bytes(d) for d in raw[topic][1]] == datas, topic
+        assert [(r.recv_ns, r.data) for r in records if r.topic == topic] == list(
+            zip(times, datas)), topic
     run = read_run(bag)
     assert_contiguous(run)
     assert run.counts == report['topics']

@@ -28,10 +28,10 @@ import numpy as np
 from cndsc_analysis import fastdecode
 from cndsc_analysis.fastdecode import FIELDS
 from cndsc_core import topics
-from cndsc_core.timebase import NS_PER_S, stamp_ns_from_cdr
+from cndsc_core.timebase import NS_PER_S
 
 __all__ = ['BagError', 'RawMessage', 'Stream', 'Run', 'RunReader', 'read_run',
-           'REQUIRED_TOPICS', 'read_streams', 'read_raw', 'open_bag_dir', 'header_stamp_ns']
+           'REQUIRED_TOPICS', 'STREAM_TYPES']
 
 #: Topics a run's bag must hold (with at least one message each) for :meth:`RunReader.run`.
 REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS)
@@ -557,30 +557,3 @@ def read_run(path, required=REQUIRED_TOPICS):
     with RunReader(path) as reader:
         return reader.run(required)
 
-
-# --------------------------------------------------------------------------- old names
-
-
-def open_bag_dir(path):
-    """Deprecated: ``RunReader(path).path, .mcap``."""
-    return _resolve(path)
-
-
-def read_raw(path, topic_names=None):
-    """Deprecated: :meth:`RunReader.raw` as ``(bag_dir, mcap, types, {topic: (recv, data)})``."""
-    with RunReader(path) as reader:
-        wanted = set(reader.types) if topic_names is None else set(topic_names)
-        raw = {name: ([], []) for name in reader.types if name in wanted}
-        for record in reader.raw(list(raw)):
-            raw[record.topic][0].append(record.recv_ns)
-            raw[record.topic][1].append(record.data)
-        return reader.path, reader.mcap, reader.types, raw
-
-
-def read_streams(path, topic_names=None):
-    """Deprecated: :meth:`RunReader.streams` as ``(bag_dir, streams, types)``."""
-    with RunReader(path) as reader:
-        return reader.path, reader.streams(topic_names), reader.types
-
-
-header_stamp_ns = stamp_ns_from_cdr

@@ -6,7 +6,7 @@ serialized /reference and /plant/state of that stamp, on one evenly spaced grid.
 
 from dataclasses import dataclass
 
-from cndsc_analysis.bag import BagError, read_raw
+from cndsc_analysis.bag import BagError, RunReader
 from cndsc_core import topics
 from cndsc_core.timebase import NS_PER_S, period_ns, stamp_ns_from_cdr
 
@@ -50,11 +50,13 @@ def load_feed(path):
         Naming the bag file and what is wrong: no stamp, a stamp twice, state and
         reference of different steps, fewer than two steps, an uneven or off-grid step.
     """
-    bag_dir, mcap, _types, raw = read_raw(path, [topics.STATE.name, topics.REFERENCE.name])
+    with RunReader(path) as reader:
+        bag_dir, mcap = reader.path, reader.mcap
+        records = list(reader.raw([topics.STATE.name, topics.REFERENCE.name]))
     payloads = {}
     for name in (topics.STATE.name, topics.REFERENCE.name):
         by_stamp = {}
-        for data in raw.get(name, ([], []))[1]:
+        for data in (record.data for record in records if record.topic == name):
             data = bytes(data)
             try:
                 ns = stamp_ns_from_cdr(data)

@@ -343,7 +343,3 @@ def reevaluation_markdown(comparison, info):
         lines += ['', '## Figure', '', f'![u and f̂_i, original vs re-evaluated]'
                   f'({info["figure"]})']
     return '\n'.join(lines) + '\n'
-
-
-
-from cndsc_analysis.figures import plot_reevaluation  # noqa: E402, F401  (old name)

@@ -15,8 +15,9 @@ import shutil
 import sys
 import time
 
-from cndsc_analysis.analysis import compute_metrics, write_figures
 from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.figures import write_figures
+from cndsc_analysis.metrics import compute_metrics
 from cndsc_analysis.reports import (
     AB_KINDS,
     ab_report_markdown,

@@ -19,8 +19,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from cndsc_analysis.analysis import compute_metrics
 from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import topics
 from cndsc_core.dsc import CONTROLLER_KINDS
 from cndsc_core.timebase import NS_PER_S, period_ns

@@ -18,15 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_analysis.analysis import load_summary
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.feed import load_feed
+from cndsc_analysis.figures import plot_reevaluation
 from cndsc_analysis.reports import (
-    plot_reevaluation,
     reevaluation_comparison,
     reevaluation_markdown,
     write_json,
 )
+from cndsc_analysis.run_dir import load_summary
 from cndsc_core import topics
 from cndsc_tools.orchestration import NODE_MODULES
 from cndsc_tools.output_dir import OutputDirError, check_output_dir
