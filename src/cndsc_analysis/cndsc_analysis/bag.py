@@ -28,7 +28,7 @@ import numpy as np
 from cndsc_analysis import fastdecode
 from cndsc_analysis.fastdecode import FIELDS
 from cndsc_core import topics
-from cndsc_core.timebase import NS_PER_S
+from cndsc_core.timebase import NS_PER_S, seconds
 
 __all__ = ['BagError', 'RawMessage', 'Stream', 'Run', 'RunReader', 'read_run',
            'REQUIRED_TOPICS', 'STREAM_TYPES']
@@ -108,14 +108,14 @@ class Stream:
     @property
     def t(self):
         """Simulation time of each message in s (float64)."""
-        return self.stamp_ns * 1e-9
+        return seconds(self.stamp_ns)
 
     @property
     def recv_t(self):
         """Bag (receive) time of each message in s since the stream's first message."""
         if len(self) == 0:
             return np.zeros(0)
-        return (self.recv_ns - self.recv_ns[0]) * 1e-9
+        return seconds(self.recv_ns - self.recv_ns[0])
 
     @property
     def frame_id(self):
