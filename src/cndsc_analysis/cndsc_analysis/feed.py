@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from cndsc_analysis.bag import BagError, RunReader
 from cndsc_core import topics
-from cndsc_core.timebase import NS_PER_S, period_ns, stamp_ns_from_cdr
+from cndsc_core.timebase import NS_PER_S, period_ns, seconds, stamp_ns_from_cdr
 
 __all__ = ['Feed', 'load_feed']
 
@@ -63,14 +63,14 @@ def load_feed(path):
             except ValueError:
                 raise BagError(f'{mcap}: {name}: a message has no readable stamp') from None
             if ns in by_stamp:
-                raise BagError(f'{mcap}: {name}: two messages stamped {ns * 1e-9:.9f} s')
+                raise BagError(f'{mcap}: {name}: two messages stamped {seconds(ns):.9f} s')
             by_stamp[ns] = data
         payloads[name] = by_stamp
     state, reference = payloads[topics.STATE.name], payloads[topics.REFERENCE.name]
     if set(state) != set(reference):
         only = sorted(set(state) ^ set(reference))
         raise BagError(f'{mcap}: /plant/state and /reference differ in stamps (first: '
-                       f'{only[0] * 1e-9:.9f} s); every step needs both')
+                       f'{seconds(only[0]):.9f} s); every step needs both')
     stamps = sorted(state)
     if len(stamps) < 2:
         raise BagError(f'{mcap}: needs at least two steps (has {len(stamps)})')

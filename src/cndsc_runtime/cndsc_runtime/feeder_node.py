@@ -15,7 +15,7 @@ from cndsc_analysis.bag import BagError
 from cndsc_analysis.feed import load_feed
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
-from cndsc_core.timebase import stamp_ns_from_cdr
+from cndsc_core.timebase import seconds, stamp_ns_from_cdr
 from cndsc_runtime.node_support import (
     DATA_QOS,
     READY_QOS,
@@ -92,7 +92,7 @@ class FeederNode(Node):
             return
         if t - self.sent_at > self.step_timeout:
             ns = self.feed.stamps[self.k]
-            raise GraphFault(f'no /control for t = {ns * 1e-9:.6f} s (step {self.k}) within '
+            raise GraphFault(f'no /control for t = {seconds(ns):.6f} s (step {self.k}) within '
                              f'step_timeout = {self.step_timeout} s')
         if t - self.progress_at >= 0.5:
             self.progress_at = t
@@ -111,7 +111,7 @@ class FeederNode(Node):
         ns = stamp_ns_from_cdr(bytes(data))
         expected = self.feed.stamps[self.k] if 0 <= self.k <= self.steps else None
         if ns != expected:
-            raise GraphFault(f'/control stamped {ns * 1e-9:.9f} s while waiting for step '
+            raise GraphFault(f'/control stamped {seconds(ns):.9f} s while waiting for step '
                              f'{self.k}')
         self.k += 1
         if self.k > self.steps:
