@@ -6,10 +6,12 @@ the analysis scripts all take names and types from here (``docs/graph.md``).
 
 from dataclasses import dataclass
 
-__all__ = ['Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS', 'READY',
+__all__ = ['ROLES', 'Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS', 'READY',
            'RECORDED_TOPICS', 'JOINT_STATE', 'TIMING', 'topic_by_name']
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
+#: The roles of the standard graph; a node's ``graph_roles`` names those present.
+ROLES = ('plant', 'reference', 'controller', 'recorder')
 
 
 @dataclass(frozen=True)
@@ -37,8 +39,8 @@ class Topic:
     content: str
 
 
-#: The reference has two /clock subscriptions: its own (it publishes on /clock) and its
-#: use_sim_time TimeSource's; the controller has the latter only.
+#: The reference has two /clock subscriptions: its own (on each /clock it publishes the
+#: references ahead) and its use_sim_time TimeSource's; the controller has the latter only.
 CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'plant',
               ('reference', 'reference', 'controller', 'recorder'),
               'simulation time t_k')

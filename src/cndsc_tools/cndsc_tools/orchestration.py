@@ -45,7 +45,7 @@ NODE_MODULES = {
     'dsc_classic': 'cndsc_controller.dsc_classic_node',
     'recorder': 'cndsc_runtime.recorder_node',
 }
-ROLES = ['plant', 'reference', 'controller', 'recorder']
+ROLES = list(topics.ROLES)
 #: Metrics of the bag that go into summary.json.
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 MODES = ('lockstep', 'realtime')

@@ -46,7 +46,7 @@ __all__ = ['CONTROLLERS', 'MARKER', 'ReevaluationSpec', 'check_reevaluation',
 MARKER = '.reevaluate'
 CONTROLLERS = ('dsc_pe', 'dsc_classic')
 #: The nodes' ``graph_roles``: the feeder plays plant and reference.
-GRAPH_ROLES = ['plant', 'reference', 'controller', 'recorder']
+GRAPH_ROLES = list(topics.ROLES)
 #: What the recorder writes: the fed inputs and the controller's outputs.
 RECORDED = [topics.STATE.name, topics.REFERENCE.name, topics.CONTROL.name,
             topics.DIAGNOSTICS.name]
