@@ -6,8 +6,8 @@ the analysis scripts all take names and types from here (``docs/graph.md``).
 
 from dataclasses import dataclass
 
-__all__ = ['ROLES', 'Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS', 'READY',
-           'RECORDED_TOPICS', 'JOINT_STATE', 'TIMING', 'topic_by_name']
+__all__ = ['ROLES', 'Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS',
+           'READY', 'RECORDED_TOPICS', 'JOINT_STATE', 'TIMING', 'topic_by_name']
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: The roles of the standard graph; a node's ``graph_roles`` names those present.
