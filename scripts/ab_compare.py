@@ -12,30 +12,21 @@ Exit codes: 0 done; 2 bad arguments (one line on stderr, nothing written); 1 a r
 130 / 143 interrupted.
 """
 
-import argparse
 import shutil
 import sys
 from pathlib import Path
 
 from cndsc_analysis.reports import AB_KINDS
+from cndsc_tools.cli import ArgumentParser, UsageError
 from cndsc_tools.comparison import REFERENCES, check_comparison, run_comparison
 from cndsc_tools.supervision import ExperimentError
 
 PROG = 'ab_compare.py'
 
 
-class UsageError(Exception):
-    """A bad argument: one line, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
-
 def parse_arguments(argv=None):
     """Command-line arguments; UsageError on bad ones."""
-    parser = _Parser(prog=PROG, description=__doc__.split('\n\n')[0],
+    parser = ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0],
                      epilog='Example: ab_compare.py --example 1 --out runs/demo --overwrite')
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument('--example', type=int, choices=[1, 2, 3],

@@ -16,11 +16,11 @@ Exit codes: 0 done; 2 bad input (one line on stderr, nothing written); 1 a node 
 a step timed out (DIR stays, with the node logs); 130 / 143 interrupted.
 """
 
-import argparse
 import math
 import sys
 from pathlib import Path
 
+from cndsc_tools.cli import ArgumentParser, UsageError
 from cndsc_tools.reevaluation import (
     CONTROLLERS,
     ReevaluationSpec,
@@ -32,18 +32,9 @@ from cndsc_tools.supervision import ExperimentError
 PROG = 'reevaluate.py'
 
 
-class UsageError(Exception):
-    """Bad input: one line, exit 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise UsageError(message)
-
-
 def parse_arguments(argv=None):
     """Command-line arguments as a ReevaluationSpec; UsageError on bad ones."""
-    parser = _Parser(prog=PROG, description=__doc__.split('\n\n')[0],
+    parser = ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0],
                      epilog='Example: reevaluate.py runs/demo/ex1_dsc_pe --controller '
                             'dsc_classic --out runs/reeval_classic')
     parser.add_argument('bag', type=Path, metavar='BAG',

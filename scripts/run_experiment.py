@@ -11,7 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from cndsc_tools.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.supervision import ExperimentError
 
 
 def parse_arguments(argv=None):

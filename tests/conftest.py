@@ -2,6 +2,8 @@
 that starts node processes must be marked ``graph`` (``make test-fast`` leaves those out)."""
 
 import os
+import re
+import subprocess
 
 import pytest
 
@@ -24,9 +26,14 @@ def _no_inherited_domain(monkeypatch):
         monkeypatch.delenv('ROS_DOMAIN_ID')
 
 
+#: Modules that are ROS node processes when started with ``python -m``.
+NODE_MODULE = re.compile(r'^cndsc_\w+\.(\w+_node|pingpong|replay)$')
+
+
 @pytest.fixture(autouse=True)
 def _graph_tests_are_marked(request, monkeypatch):
-    """A test outside the graph tier that starts a supervised node process fails at once."""
+    """A test outside the graph tier that starts a node process (supervised, or directly with
+    ``python -m <node module>``) fails at once."""
     if request.node.get_closest_marker('graph'):
         return
 
@@ -34,3 +41,11 @@ def _graph_tests_are_marked(request, monkeypatch):
         raise AssertionError(f'{request.node.nodeid} starts node processes: mark it '
                              'pytest.mark.graph')
     monkeypatch.setattr(supervision.Child, '__init__', refuse)
+    popen = subprocess.Popen.__init__
+
+    def checked_popen(self, args, *rest, **kwargs):
+        if not isinstance(args, (str, bytes)) and any(
+                NODE_MODULE.match(str(arg)) for arg in args):
+            refuse()
+        popen(self, args, *rest, **kwargs)
+    monkeypatch.setattr(subprocess.Popen, '__init__', checked_popen)

@@ -75,3 +75,12 @@ def test_no_build_copies_in_the_tree():
     copies = [str(p.relative_to(ROOT)) for p in (ROOT / 'src').glob('*/build')]
     copies += [str(p.relative_to(ROOT)) for p in (ROOT / 'src').glob('*/*.egg-info')]
     assert not copies, f'stale build output in the tree: {", ".join(copies)}'
+
+
+def test_a_fast_test_cannot_start_a_node():
+    """conftest refuses node processes outside the graph tier (this test is not marked)."""
+    with pytest.raises(AssertionError, match='mark it pytest.mark.graph'):
+        subprocess.Popen([sys.executable, '-m', 'cndsc_plant.plant_node'])
+    finished = subprocess.run([sys.executable, '-c', 'print(1)'], capture_output=True,
+                              text=True, timeout=30)
+    assert finished.stdout == '1\n'

@@ -15,19 +15,20 @@ from cndsc_core.reference import make_reference
 __all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'flatten_counts', 'split_counts', 'build_plant',
            'build_controller', 'build_reference']
 
+
+def flatten_counts(counts):
+    """((21,), (7, 7), (7, 7, 3)) -> [21, 7, 7, 7, 7, 3] (network 1 first)."""
+    return [int(c) for network in counts for c in network]
+
+
 #: The paper's controller parameters (Section VI), by node parameter name.
 DEFAULT_CONTROLLER_PARAMETERS = {
     'k': [20.0] * 3, 'gamma': [10.0] * 3, 'delta': [0.001] * 3, 'alpha': [0.005] * 2,
     'beta': [5.0] * 3, 'gamma_z': [1.0] * 3,
     'grid_lower': list(PAPER_GRID['lower']), 'grid_upper': list(PAPER_GRID['upper']),
-    'grid_counts': [c for counts in PAPER_GRID['counts'] for c in counts],
+    'grid_counts': flatten_counts(PAPER_GRID['counts']),
     'sigma_scale': 1.0,
 }
-
-
-def flatten_counts(counts):
-    """((21,), (7, 7), (7, 7, 3)) -> [21, 7, 7, 7, 7, 3] (network 1 first)."""
-    return [int(c) for network in counts for c in network]
 
 
 def split_counts(flat, order):

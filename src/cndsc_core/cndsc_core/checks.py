@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-__all__ = ['ParameterError', 'GraphFault', 'positive_vector', 'nonnegative_vector',
+__all__ = ['ParameterError', 'GraphFault', 'positive_vector',
            'finite_vector',
            'positive_scalar', 'finite_scalar']
 
@@ -49,15 +49,6 @@ def positive_vector(name, value, length=None):
     bad = np.flatnonzero(array <= 0)
     if bad.size:
         raise ParameterError(f'{name}[{bad[0]}]: must be > 0 (got {array[bad[0]]})')
-    return array
-
-
-def nonnegative_vector(name, value, length=None):
-    """Return ``value`` as a float array of ``length`` finite numbers >= 0."""
-    array = _as_vector(name, value, length)
-    bad = np.flatnonzero(array < 0)
-    if bad.size:
-        raise ParameterError(f'{name}[{bad[0]}]: must be >= 0 (got {array[bad[0]]})')
     return array
 
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from cndsc_core.checks import ParameterError, positive_scalar, positive_vector
 
-__all__ = ['DscGains', 'PAPER_GAINS', 'DivergenceError', 'ControllerState', 'DscController',
+__all__ = ['DscGains', 'DivergenceError', 'ControllerState', 'DscController',
            'DscPe', 'DscClassic', 'CONTROLLER_KINDS', 'max_sample_period']
 
 #: dt must not exceed this fraction of the smallest filter constant α (Euler on (10)).
@@ -80,10 +80,6 @@ class DscGains:
         for name in ('k', 'gamma', 'delta', 'beta', 'gamma_z'):
             object.__setattr__(self, name, positive_vector(name, getattr(self, name), n))
         object.__setattr__(self, 'alpha', positive_vector('alpha', self.alpha, n - 1))
-
-
-#: The paper's gains (Section VI) for n = 3.
-PAPER_GAINS = DscGains(order=3)
 
 
 def max_sample_period(gains):

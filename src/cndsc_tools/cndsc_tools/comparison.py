@@ -8,10 +8,7 @@ overlaid). No rclpy here.
 """
 
 import datetime
-import math
 import os
-import shlex
-import shutil
 import sys
 import time
 
@@ -25,14 +22,16 @@ from cndsc_analysis.reports import (
     metric_ratios,
     write_json,
 )
+from cndsc_tools.cli import command_line
 from cndsc_tools.orchestration import (
-    ExperimentError,
     ExperimentSpec,
+    check_step_timeout,
     check_time_grid,
     run_experiment,
 )
-from cndsc_tools.output_dir import OutputDirError, check_output_dir
+from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
 from cndsc_tools.presets import PresetError, check_params_file, example_presets
+from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['MARKER', 'REFERENCES', 'check_comparison', 'spec_for', 'run_comparison']
 
@@ -51,9 +50,7 @@ def check_comparison(args):
         Exit code 2, one line naming the argument.
     """
     check_time_grid(args.duration, args.rate)
-    if not (math.isfinite(args.step_timeout) and 0.01 <= args.step_timeout <= 3600):
-        raise ExperimentError(f'--step-timeout: must be 0.01..3600 s (got {args.step_timeout})',
-                              2)
+    check_step_timeout(args.step_timeout)
     for path in args.params:
         try:
             check_params_file(path)
@@ -78,11 +75,6 @@ def spec_for(args, example, kind):
                           reference=args.reference, step_timeout=args.step_timeout)
 
 
-def command_line(argv):
-    """The exact command, shell-quoted."""
-    return shlex.join([os.path.relpath(sys.executable), sys.argv[0], *argv])
-
-
 def run_comparison(args, argv, progress=sys.stderr):
     """Run both controllers per example, then write report.md, metrics.json and figures.
 
@@ -95,11 +87,7 @@ def run_comparison(args, argv, progress=sys.stderr):
         The ``metrics.json`` data.
     """
     started = time.monotonic()
-    out = args.out
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    (out / MARKER).write_text(f'written by {PROG}\n')
+    out = fresh_output_dir(args.out, MARKER, f'written by {PROG}\n')
     data = {
         'tool': PROG,
         'command': command_line(argv),

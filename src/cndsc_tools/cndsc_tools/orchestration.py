@@ -22,9 +22,11 @@ from pathlib import Path
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import topics
+from cndsc_core.checks import ParameterError
 from cndsc_core.dsc import CONTROLLER_KINDS
-from cndsc_core.timebase import NS_PER_S, period_ns
-from cndsc_tools.output_dir import OutputDirError, check_output_dir
+from cndsc_core.simulate import sample_count
+from cndsc_core.timebase import period_ns, seconds
+from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
 from cndsc_tools.presets import PresetError, check_params_file, example_presets, write_params_file
 from cndsc_tools.supervision import (
     DomainLease,
@@ -34,7 +36,7 @@ from cndsc_tools.supervision import (
     supervise,
 )
 
-__all__ = ['check_time_grid', 'ExperimentSpec', 'ExperimentError', 'NODE_MODULES', 'DomainLease',
+__all__ = ['check_time_grid', 'check_step_timeout', 'ExperimentSpec', 'NODE_MODULES',
            'run_experiment', 'expected_counts']
 
 #: Python module of each node, by node name.
@@ -60,29 +62,42 @@ RUN_OPTIONS = {
                     'on the wall clock)',
 }
 #: /clock every this many steps in real time unless --clock-period-steps says otherwise:
-#: each /clock costs three deliveries; at 1 kHz, 10 took the fresh ratio from ~97 % to ~99 %.
+#: each /clock costs three deliveries (docs/performance.md).
 REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
+#: The nodes' ranges of ``rate`` [Hz] and ``step_timeout`` [s] (their parameter declarations).
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1e6
+MIN_STEP_TIMEOUT_S, MAX_STEP_TIMEOUT_S = 0.01, 3600.0
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
 
 
 def check_time_grid(duration, rate):
-    """``--duration`` [s] and ``--rate`` [Hz] give a whole number of whole-ns steps; raises
-    ExperimentError (exit 2) naming the option otherwise."""
+    """``--duration`` [s] and ``--rate`` [Hz] give N = duration / dt whole steps of a whole
+    number of ns, by the nodes' own rule (:func:`cndsc_core.simulate.sample_count`);
+    returns N, raises ExperimentError (exit 2) naming the option otherwise."""
     if not (math.isfinite(duration) and duration > 0):
         raise ExperimentError(f'--duration: must be a finite number > 0 s (got {duration})', 2)
-    if not math.isfinite(rate):
-        raise ExperimentError(f'--rate: must be finite (got {rate})', 2)
+    if not (math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
+        raise ExperimentError(f'--rate: must be {MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} Hz (got {rate})',
+                              2)
     try:
-        period = period_ns(rate, '--rate')
-    except ValueError as error:
-        raise ExperimentError(str(error), 2) from None
-    steps = duration * NS_PER_S / period
-    if abs(steps - round(steps)) > 1e-6:
-        raise ExperimentError(f'--duration: {duration} s is not a whole number of steps at '
-                              f'{rate} Hz', 2)
+        return sample_count(duration, seconds(period_ns(rate, '--rate')))
+    except ParameterError as error:
+        message = str(error)
+        if message.startswith('duration:'):
+            message = (f'--duration: {duration} s is not a whole number of steps at {rate} Hz '
+                       f'(dt = {seconds(period_ns(rate))} s)')
+        raise ExperimentError(message, 2) from None
+
+
+def check_step_timeout(step_timeout):
+    """``--step-timeout`` [s] in the nodes' range; raises ExperimentError (exit 2)."""
+    if not (math.isfinite(step_timeout) and MIN_STEP_TIMEOUT_S <= step_timeout
+            <= MAX_STEP_TIMEOUT_S):
+        raise ExperimentError(f'--step-timeout: must be {MIN_STEP_TIMEOUT_S:g}..'
+                              f'{MAX_STEP_TIMEOUT_S:g} s (got {step_timeout})', 2)
 
 
 @dataclass
@@ -140,6 +155,7 @@ class ExperimentSpec:
             raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
                                   f'(got {self.mode})', 2)
         check_time_grid(self.duration, self.rate)
+        check_step_timeout(self.step_timeout)
         run = run_sections(self, Path(self.out) / 'bag', 0)
         for path in self.params:
             try:
@@ -179,7 +195,7 @@ class ExperimentSpec:
     @property
     def steps(self):
         """N: the run has states k = 0..N."""
-        return round(self.duration * NS_PER_S / period_ns(self.rate))
+        return sample_count(self.duration, seconds(period_ns(self.rate)))
 
     @property
     def clock_period(self):
@@ -276,11 +292,8 @@ def run_experiment(spec, progress=sys.stderr):
         (exit 1), or SIGINT / SIGTERM (exit 130 / 143).
     """
     spec.check()
-    out = Path(spec.out)
-    created = not out.exists()
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
+    created = not Path(spec.out).exists()
+    out = fresh_output_dir(spec.out)  # its marker is run_params.yaml, written below
     (out / 'logs').mkdir()
     bag_dir = out / 'bag'
     run_params = out / RUN_MARKER

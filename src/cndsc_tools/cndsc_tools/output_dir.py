@@ -1,8 +1,9 @@
 """The one rule for output directories: never clobber what a tool did not write."""
 
+import shutil
 from pathlib import Path
 
-__all__ = ['OutputDirError', 'check_output_dir']
+__all__ = ['OutputDirError', 'check_output_dir', 'fresh_output_dir']
 
 
 class OutputDirError(ValueError):
@@ -35,3 +36,15 @@ def check_output_dir(out, overwrite, marker):
         existing = next(p for p in out.absolute().parents if p.exists())
         if not existing.is_dir():
             raise OutputDirError(f'--out: {existing} is not a directory')
+
+
+def fresh_output_dir(out, marker=None, text=''):
+    """Create ``out`` empty (replacing what :func:`check_output_dir` allowed), with its
+    ``marker`` file holding ``text`` if a marker is given; returns ``out`` as a Path."""
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    if marker:
+        (out / marker).write_text(text)
+    return out

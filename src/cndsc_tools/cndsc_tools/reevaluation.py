@@ -10,8 +10,6 @@ feeds the recorded steps in lockstep. Writes into ``out``: ``bag/`` (the fed inp
 
 import datetime
 import os
-import shlex
-import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +26,9 @@ from cndsc_analysis.reports import (
 )
 from cndsc_analysis.run_dir import load_summary
 from cndsc_core import topics
+from cndsc_tools.cli import command_line
 from cndsc_tools.orchestration import NODE_MODULES
-from cndsc_tools.output_dir import OutputDirError, check_output_dir
+from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
 from cndsc_tools.presets import PresetError, check_params_file, preset_path, write_params_file
 from cndsc_tools.supervision import (
     DomainLease,
@@ -134,11 +133,7 @@ def run_reevaluation(spec, argv, progress=sys.stderr, checked=None):
         the logs), SIGINT / SIGTERM (130 / 143).
     """
     feed, original, example = checked or check_reevaluation(spec)
-    out = Path(spec.out)
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    (out / MARKER).write_text('written by reevaluate.py\n')
+    out = fresh_output_dir(spec.out, MARKER, 'written by reevaluate.py\n')
     (out / 'logs').mkdir()
     bag = out / 'bag'
     run_params = out / 'run_params.yaml'
@@ -180,7 +175,7 @@ def run_reevaluation(spec, argv, progress=sys.stderr, checked=None):
     figure = plot_reevaluation(original, new, out / 'comparison.png', truth)
     wall = result['wall_time_s']
     info = {
-        'command': shlex.join([os.path.relpath(sys.executable), sys.argv[0], *argv]),
+        'command': command_line(argv),
         'cwd': os.getcwd(),
         'created': datetime.datetime.now().astimezone().isoformat(timespec='seconds'),
         'source_bag': str(feed.bag_dir),

@@ -410,7 +410,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
                        for name in expected}}
 
 
-def run_graph(commands, env, log_dir, bag_dir, run, interrupted_exit=True):
+def run_graph(commands, env, log_dir, bag_dir, run):
     """Start ``commands`` as children, call ``run(children, events)`` and return its result;
     on any way out every child is stopped (in order, hurried after a death).
 
@@ -431,7 +431,7 @@ def run_graph(commands, env, log_dir, bag_dir, run, interrupted_exit=True):
     ------
     ExperimentError
         From ``run`` (with what was salvaged of the bag), or for SIGINT / SIGTERM (exit code
-        128 + signal number).
+        128 + signal number). Any other exception passes through, the children stopped.
     """
     children = []
     events = queue.Queue()
@@ -452,3 +452,6 @@ def run_graph(commands, env, log_dir, bag_dir, run, interrupted_exit=True):
             raise
         raise ExperimentError(str(error) + salvage_bag(children, bag_dir),
                               error.exit_code) from None
+    except BaseException:
+        stop_all(children, events, hurry=True)
+        raise
