@@ -6,7 +6,7 @@ PACKAGES := cndsc_core cndsc_analysis cndsc_runtime cndsc_plant cndsc_reference 
 PACKAGE_SOURCES := $(shell find src -name build -prune -o -name '*.egg-info' -prune -o -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) -print 2>/dev/null)
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test test-fast demo bench lint colcon clean
+.PHONY: setup test test-fast demo bench lint clean
 
 $(VENV)/.requirements: requirements.txt
 	$(PYTHON) -m venv $(VENV)

@@ -2,10 +2,8 @@
 
 Speed is its only reason. Every message of a recorded topic has the same layout (same
 names, same frame_id, same field lengths), so a whole topic decodes as a few strided numpy
-views instead of one rosbags deserialization per message. Measured on a 20 s, 1 kHz run
-(``tests/bagfactory.py``'s ``write_run(dir, 20.0, 1000)``, 6 × 20001 messages, best of 5):
-``RunReader(dir).run()`` takes 0.38 s, ``run(fast=False)`` 1.37 s; reading the file is
-0.30 s of each, so decoding takes 0.08 s here against 1.07 s with rosbags.
+views instead of one rosbags deserialization per message: about 13 times faster on a 20 s,
+1 kHz run (``make bench`` prints both; docs/performance.md).
 
 Only payloads laid out byte for byte like the topic's first message are decoded here: the
 same length and encapsulation, the same length prefixes, strings and terminators. The
