@@ -30,6 +30,7 @@ SUBSCRIBER = textwrap.dedent('''
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
+    from cndsc_core.timebase import NS_PER_S
 
     names, expected, timeout = sys.argv[1].split(','), int(sys.argv[2]), float(sys.argv[3])
     rclpy.init()
@@ -39,7 +40,7 @@ SUBSCRIBER = textwrap.dedent('''
     def callback(name):
         def on_message(msg):
             stamp = msg.clock if name == '/clock' else msg.header.stamp
-            got[name].append([time.monotonic(), stamp.sec * 10**9 + stamp.nanosec])
+            got[name].append([time.monotonic(), stamp.sec * NS_PER_S + stamp.nanosec])
         return on_message
     for name in names:
         node.create_subscription(Clock if name == '/clock' else JointState, name,
@@ -52,7 +53,7 @@ SUBSCRIBER = textwrap.dedent('''
     while time.monotonic() < min(quiet_until, end):
         rclpy.spin_once(node, timeout_sec=0.05)
     print(json.dumps(got), flush=True)
-    signal.setitimer(signal.ITIMER_REAL, 3.0)  # SIGALRM ends a DDS teardown hang (seen once)
+    signal.setitimer(signal.ITIMER_REAL, 3.0)  # the output is out: SIGALRM bounds the teardown
     node.destroy_node()
     rclpy.try_shutdown()
 ''')
@@ -103,8 +104,8 @@ def _finish(listener, replay):
     out, err = replay.communicate(timeout=25)
     assert replay.returncode == 0, err
     got, lerr = listener.communicate(timeout=25)
-    # The listener is the test's instrument: what it heard is printed before its teardown,
-    # which once hung past 25 s; its SIGALRM (3 s) ends such a hang.
+    # The listener prints what it heard before its rclpy teardown, which its SIGALRM bounds
+    # to 3 s: an exit by SIGALRM still leaves complete output.
     assert listener.returncode in (0, -signal.SIGALRM), lerr
     return json.loads(got.strip().splitlines()[-1]), out, err
 
