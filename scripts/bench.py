@@ -30,8 +30,10 @@ from cndsc_analysis.run_dir import analyze_run_dir
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
-from cndsc_tools.orchestration import ExperimentError, ExperimentSpec, run_experiment
+from cndsc_core.timebase import seconds
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.pingpong import run_pingpong
+from cndsc_tools.supervision import ExperimentError
 
 
 def machine():
@@ -77,7 +79,7 @@ def bag_steps_per_s(bag_dir):
     """Lockstep rate seen by the recorder: steps / (last /control − first state) receive."""
     run = read_run(bag_dir)
     span_ns = run.control.recv_ns[-1] - run.state.recv_ns[0]
-    return (len(run.control) - 1) / (span_ns * 1e-9)
+    return (len(run.control) - 1) / seconds(span_ns)
 
 
 def bench_analysis(run_dir, scratch):
@@ -147,9 +149,10 @@ REALTIME_VARIANTS = (
 )
 
 
-def realtime_table(scratch, duration):
+def realtime_table(scratch, duration, progress):
     """Markdown table mode × rate (× the real-time choices) → steps/s, fresh ratio, latency,
-    jitter, overruns, RMS e1 and its ratio to the lockstep run at the same rate."""
+    jitter, overruns, RMS e1 and its ratio to the lockstep run at the same rate
+    (the runs' progress goes to ``progress``)."""
     lines = ['| mode | rate | /clock every | priority | steps/s | fresh control | '
              'latency p50 / p99 | jitter p99 | overruns | RMS e1 | RMS e1 / lockstep |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
@@ -161,7 +164,7 @@ def realtime_table(scratch, duration):
                                               duration=duration, rate=rate, mode=mode,
                                               out=out, clock_period_steps=clock,
                                               realtime_priority=priority),
-                               progress=open('/dev/null', 'w'))
+                               progress=progress)
         except ExperimentError as error:
             lines.append(f'| {mode} | {rate:.0f} Hz | {clock or "default"} | '
                          f'{"default" if priority is None else priority} | failed: '
@@ -200,7 +203,7 @@ def main(argv=None):
               f'{bench_loop(kind):,.0f} steps/s | >= 20 000 steps/s |')
 
     print('\n## Graph, lockstep with recording vs raw rclpy ping-pong (same run)\n')
-    with tempfile.TemporaryDirectory() as scratch:
+    with tempfile.TemporaryDirectory() as scratch, open(os.devnull, 'w') as quiet:
         rows = []
         for variant in ('single', 'events'):
             result = run_pingpong(variant, args.round_trips)
@@ -220,7 +223,7 @@ def main(argv=None):
                 summary = run_experiment(ExperimentSpec(
                     example=1, controller='dsc_pe', duration=args.duration, out=out,
                     params=[params], clock_period_steps=clock, realtime_priority=priority),
-                    progress=open('/dev/null', 'w'))
+                    progress=quiet)
             except ExperimentError as error:
                 print(f'lockstep graph, {label}: failed: {str(error).splitlines()[0]}')
                 continue
@@ -241,7 +244,7 @@ def main(argv=None):
                   '(target >= 80 %)')
 
         print('\n## Lockstep and real time, 4 nodes + recording (example 1, DSC-PE)\n')
-        print(realtime_table(Path(scratch), args.duration))
+        print(realtime_table(Path(scratch), args.duration, quiet))
         print('\nThe platform\'s floor: lateness of a lone thread waking for 1 ms deadlines '
               '(5 000 wake-ups, no graph running)\n')
         print('| scheduling | lateness | late by > 300 µs / > 500 µs |\n|---|---|---|')
@@ -251,7 +254,7 @@ def main(argv=None):
         print('\n## Analysis of a 20 s, 1 kHz bag\n')
         out = Path(scratch) / 'analysis_run'
         run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=20.0, out=out),
-                       progress=open('/dev/null', 'w'))
+                       progress=quiet)
         print(bench_analysis(out, Path(scratch)))
     return 0
 
