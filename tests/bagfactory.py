@@ -24,7 +24,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from cndsc_core import topics
-from cndsc_core.timebase import NS_PER_S, period_ns
+from cndsc_core.timebase import NS_PER_S, period_ns, seconds
 
 __all__ = ['E1_AMPLITUDE', 'FHAT_OFFSET', 'U_AMPLITUDE', 'WALL_START_NS', 'TYPESTORE',
            'signals', 'joint_state', 'clock', 'serialize', 'write_messages', 'write_run',
@@ -169,7 +169,7 @@ def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
     diag = _diag_names(order, kind)
     xs = [f'x{i}' for i in range(1, order + 1)]
     fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
-    t_all = np.arange(steps + 1) * dt_ns * 1e-9
+    t_all = seconds(np.arange(steps + 1) * dt_ns)
     sig = signals(t_all, order)
     zero = np.zeros_like(t_all)
 

@@ -21,6 +21,7 @@ from cndsc_core import topics
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled, tracking_metrics
+from cndsc_core.timebase import seconds
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'analyze.py'
@@ -277,7 +278,7 @@ def test_tracking_metrics_and_compute_metrics_agree_on_the_same_loop():
     period_ns = 1_000_000
     plant = build_plant(1)
     loop = simulate_sampled(plant, build_controller('dsc_pe', plant), Sine(), 1.2,
-                            period_ns * 1e-9)
+                            seconds(period_ns))
     run = _run_of(loop, 'dsc_pe', period_ns)
     m = compute_metrics(run)
     core = tracking_metrics(loop.t, loop.e1)

@@ -29,6 +29,7 @@ from numpy.testing import assert_array_equal
 from cndsc_analysis.bag import BagError, RunReader, read_run
 from cndsc_analysis.recovery import RecoveryError, recover_bag, scan_mcap
 from cndsc_core import topics
+from cndsc_core.timebase import NS_PER_S
 from cndsc_tools import supervision
 
 pytestmark = pytest.mark.graph
@@ -271,7 +272,7 @@ def test_divergence_stops_at_the_step_and_keeps_the_bag(label, ros_env, tmp_path
     else:
         match = re.search(r't = ([0-9.]+) s', line)
         assert match, f'the message gives neither the step nor the time: {line!r}'
-        step = round(float(match.group(1)) * 1e9 / PERIOD_NS)
+        step = round(float(match.group(1)) * NS_PER_S / PERIOD_NS)
     assert re.search(r'\b(x\d?|u|e\d|f_hat\d|w_norm\d|z\d|nu\d|x_hat\d)\b', line), \
         f'the message does not name the signal: {line!r}'
     assert 1 <= step < 2000, line

@@ -19,6 +19,7 @@ from cndsc_core import topics
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
+from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
 pytestmark = pytest.mark.graph
@@ -64,7 +65,7 @@ def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     run = read_run(out / 'bag')
     plant = build_plant(3)
     loop = simulate_sampled(plant, build_controller(controller, plant), Sine(), DURATION,
-                            1e-9 * round(1e9 / RATE))
+                            seconds(period_ns(RATE)))
     assert_array_equal(run.state.stamp_ns, np.arange(summary['steps'] + 1) * 1_000_000)
     x = np.column_stack([run.state[f'x{i}'] for i in (1, 2, 3)])
     # Same core, same arithmetic, same t_k = k·dt: equal to the last bit (the issue asks

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from cndsc_controller.pairing import PairingFault, Sample, StepPairing
+from cndsc_core.timebase import seconds
 
 PERIOD_NS = 1_000_000  # 1 kHz
 
@@ -119,7 +120,7 @@ def test_realtime_skipped_counts_add_up_and_are_zero_for_consecutive_steps():
     skipped = [answer(pairing, k).skipped for k in (0, 1, 2, 6, 7, 10)]
     assert skipped == [0, 0, 0, 3, 0, 2]
     assert pairing.skipped_steps == 5
-    assert pairing.last_sample.t == step_ns(10) * 1e-9
+    assert pairing.last_sample.t == seconds(step_ns(10))
 
 
 def test_realtime_does_not_check_the_grid():

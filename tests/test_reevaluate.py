@@ -13,6 +13,7 @@ from cndsc_analysis.bag import read_run
 from cndsc_core import topics
 from cndsc_core.builders import build_controller
 from cndsc_core.plants import EXAMPLES, KnownGains
+from cndsc_core.timebase import seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
 pytestmark = pytest.mark.graph
@@ -85,7 +86,7 @@ def test_other_controller_differs_and_matches_the_law(source, reevaluated):
     law = build_controller('dsc_classic', KnownGains(EXAMPLES[1]['g']))
     x = np.column_stack([original.state[f'x{i}'] for i in (1, 2, 3)])
     yr, dyr = original.reference['yr'], original.reference_rate
-    u = [law.step_values(t, xk, a, b, 1_000_000 * 1e-9)[0]
+    u = [law.step_values(t, xk, a, b, seconds(1_000_000))[0]
          for t, xk, a, b in zip(original.state.t, x, yr, dyr, strict=True)]
     assert np.max(np.abs(np.asarray(u) - new.control['u'])) <= 1e-9
     comparison = json.loads((reevaluated['dsc_classic'] / 'comparison.json').read_text())

@@ -9,10 +9,11 @@ import pytest
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
+from cndsc_core.timebase import seconds
 from cndsc_reference.schedule import ReferenceSchedule, ScheduleFault
 
 PERIOD_NS = 1_000_000  # 1 kHz
-DT = PERIOD_NS * 1e-9
+DT = seconds(PERIOD_NS)
 
 
 def schedule(period, steps=100, lockstep=True, signal=None):
@@ -82,7 +83,7 @@ def test_t_k_is_k_times_dt_not_the_stamp_in_seconds():
         samples += reference_schedule.on_clock(c * PERIOD_NS)
     times = [t for _, t, _ in samples]
     assert times == [k * DT for k in range(31)]
-    assert times != [ns * 1e-9 for ns, _, _ in samples]  # they differ at k = 11, 15, ...
+    assert times != [seconds(ns) for ns, _, _ in samples]  # they differ at k = 11, 15, ...
 
 
 def test_a_clock_off_the_grid_is_a_fault():

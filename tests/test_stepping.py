@@ -9,10 +9,11 @@ import pytest
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import rk4_step, simulate_sampled
+from cndsc_core.timebase import seconds
 from cndsc_plant.stepping import ClockSchedule, LockstepStepper, PlantFault, RealtimeStepper
 
 PERIOD_NS = 1_000_000  # 1 kHz
-DT = PERIOD_NS * 1e-9
+DT = seconds(PERIOD_NS)
 X0 = (0.5, -0.25, 0.125)
 
 

@@ -11,7 +11,7 @@ from cndsc_analysis import bag as bag_module
 from cndsc_analysis import fastdecode
 from cndsc_analysis.bag import BagError, RawMessage, RunReader, read_run
 from cndsc_core import topics
-from cndsc_core.timebase import stamp_ns_from_cdr
+from cndsc_core.timebase import seconds, stamp_ns_from_cdr
 
 DURATION, RATE = 2.0, 1000
 STEPS = int(DURATION * RATE) + 1
@@ -42,7 +42,7 @@ def test_counts_stamps_and_receive_times(run):
 
 
 def test_values_by_name(run):
-    t = np.arange(STEPS) * 1_000_000 * 1e-9  # exactly the factory's times: bit-exact values
+    t = seconds(np.arange(STEPS) * 1_000_000)  # exactly the factory's times: bit-exact values
     sig = bagfactory.signals(t)
     assert run.order == 3
     assert run.controller == 'dsc_pe'
@@ -201,7 +201,7 @@ def test_fast_path_takes_every_regular_message_and_equals_rosbags(tmp_path, kind
     fast, slow = _streams(bag, True), _streams(bag, False)
     assert_same_streams(fast, slow)
     assert fast[topics.DIAGNOSTICS.name].frame_ids == (kind,)
-    t = np.arange(31) * 10_000_000 * 1e-9  # the factory's times
+    t = seconds(np.arange(31) * 10_000_000)  # the factory's times
     np.testing.assert_array_equal(fast[topics.STATE.name]['x1'], bagfactory.signals(t)['x1'])
 
 
