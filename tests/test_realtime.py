@@ -108,8 +108,8 @@ def test_realtime_run_measures_an_injected_delay(tmp_path):
         # Every step the plant skipped is integrated by the controller with its sample held.
         assert summary['controller_held_steps'] >= summary['overruns']
     # The controller busy-waits 800 µs before each /control: no latency can be shorter, and
-    # the median grows (measured: +355 µs on a loaded machine, +800 to +900 µs on a quiet
-    # one; the busy-wait overlaps the queueing a loaded machine adds to the plain run).
+    # the median grows, by less than 800 µs where load already queues the plain run's
+    # messages (the busy-wait overlaps that queueing), so only the direction is asserted.
     assert delayed['latency_p50_us'] >= 800.0
     assert delayed['latency_p50_us'] > plain['latency_p50_us']
     for summary in (plain, delayed):

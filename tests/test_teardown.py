@@ -2,8 +2,8 @@
 
 Each case runs a real rclpy process: a minimal node that faults at its first poll (exit
 code 1), once with a normal teardown and once with a ``destroy_node`` that never returns,
-standing for the rare DDS teardown hang seen in CI (a bad-parameter node still running
-10 s after printing its error).
+standing for a DDS teardown that hangs: the node must still exit, with its code, within the
+watchdog's limit.
 """
 
 import signal
@@ -65,7 +65,7 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
 def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
     """After the teardown the node exits through the interpreter's and Fast DDS's exit-time
     clean-up, bounded by EXIT_LIMIT_S: an atexit handler that never returns stands for a
-    hang there (a reference once hung until its SIGKILL)."""
+    hang there, which SIGALRM must end."""
     hung_at_exit = 'import atexit, time\natexit.register(time.sleep, 60)\n'
     started = time.monotonic()
     result = subprocess.run([sys.executable, '-c', hung_at_exit + NODE.format(stuck=False)],
