@@ -7,7 +7,6 @@ import pytest
 from numpy.testing import assert_allclose
 
 from cndsc_core.builders import build_controller, build_plant
-from cndsc_core.plants import example_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import rk4_step, simulate_continuous, simulate_sampled, tracking_metrics
 
@@ -68,7 +67,7 @@ def test_composite_estimator_learns_f():
 def test_rk4_step_against_solve_ivp():
     from scipy.integrate import solve_ivp
 
-    plant = example_plant(3)
+    plant = build_plant(3)
     x0 = np.array([0.3, -0.2, 0.4])
     exact = solve_ivp(lambda t, x: plant.dynamics(t, x, 0.7), (0, 0.01), x0, rtol=1e-12,
                       atol=1e-14).y[:, -1]

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from cndsc_core.builders import build_plant
 from cndsc_core.checks import ParameterError
-from cndsc_core.plants import StrictFeedbackPlant, example_plant
+from cndsc_core.plants import StrictFeedbackPlant
 from cndsc_core.reference import FilteredStep, Sine, SumOfSines, make_reference
 
 
@@ -17,15 +18,15 @@ def test_examples_match_the_papers_table():
     x1, x2, x3 = x
     f2 = [2 * x1 ** 2 * math.sin(x1), x1 ** 2 + x1 * x2 + x2 * math.cos(x1),
           x1 * x3 + x2 ** 2 + x3 * math.sin(x2)]
-    assert_allclose(example_plant(1).f(x), [x1 ** 3, x1 ** 2 + x2 ** 2, 0.0])
-    assert_allclose(example_plant(1).g(x), [1, 1, 1])
-    assert_allclose(example_plant(2).f(x), f2)
-    assert_allclose(example_plant(3).f(x), f2)
-    assert_allclose(example_plant(3).g(x), [1 + x1 ** 2, 2, 1 + x1 ** 2 + x2 ** 2])
+    assert_allclose(build_plant(1).f(x), [x1 ** 3, x1 ** 2 + x2 ** 2, 0.0])
+    assert_allclose(build_plant(1).g(x), [1, 1, 1])
+    assert_allclose(build_plant(2).f(x), f2)
+    assert_allclose(build_plant(3).f(x), f2)
+    assert_allclose(build_plant(3).g(x), [1 + x1 ** 2, 2, 1 + x1 ** 2 + x2 ** 2])
 
 
 def test_dynamics_is_strict_feedback():
-    plant = example_plant(3)
+    plant = build_plant(3)
     x, u = np.array([0.3, -0.7, 1.1]), 0.25
     f, g = plant.f(x), plant.g(x)
     assert_allclose(plant.dynamics(0.0, x, u),
@@ -57,8 +58,9 @@ def test_bad_plant_definitions_are_rejected(f, g, message):
 
 
 def test_unknown_example():
-    with pytest.raises(ParameterError, match=re.escape('example: must be one of 1, 2, 3 (got 4)')):
-        example_plant(4)
+    message = 'example: must be 1, 2, 3, or 0 for f/g given (got 4)'
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        build_plant(4)
 
 
 @pytest.mark.parametrize('signal', [
