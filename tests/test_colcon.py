@@ -14,7 +14,7 @@ PACKAGES = ['cndsc_analysis', 'cndsc_controller', 'cndsc_core', 'cndsc_plant', '
             'cndsc_runtime', 'cndsc_tools']
 ENTRY_POINTS = {'cndsc_plant': ['plant_node'], 'cndsc_reference': ['reference_node'],
                 'cndsc_controller': ['dsc_pe_node', 'dsc_classic_node'],
-                'cndsc_runtime': ['recorder_node', 'feeder_node']}
+                'cndsc_runtime': ['recorder_node', 'feeder_node', 'replay']}
 
 
 @pytest.fixture(scope='module')

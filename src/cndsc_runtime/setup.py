@@ -21,6 +21,7 @@ setup(
         'console_scripts': [
             'recorder_node = cndsc_runtime.recorder_node:main',
             'feeder_node = cndsc_runtime.feeder_node:main',
+            'replay = cndsc_runtime.replay:main',
         ],
     },
 )

@@ -25,8 +25,7 @@ import numpy as np
 
 from cndsc_core.checks import ParameterError
 
-__all__ = ['EXPRESSION_FUNCTIONS', 'EXAMPLES', 'KnownGains', 'StrictFeedbackPlant',
-           'example_plant']
+__all__ = ['EXPRESSION_FUNCTIONS', 'EXAMPLES', 'KnownGains', 'StrictFeedbackPlant']
 
 #: Functions an expression may call (scalar, from :mod:`math`).
 EXPRESSION_FUNCTIONS = {
@@ -214,17 +213,3 @@ class StrictFeedbackPlant(KnownGains):
         drives = xs[1:] + [u]
         return [fi(*xs[:i + 1]) + gi(*xs[:i + 1]) * drives[i]
                 for i, (fi, gi) in enumerate(zip(self._f, self._g))]
-
-
-def example_plant(example):
-    """Return the plant of the paper's example 1, 2 or 3 (Section VI).
-
-    Parameters
-    ----------
-    example : int
-        1, 2 or 3.
-    """
-    if example not in EXAMPLES:
-        raise ParameterError(f'example: must be one of 1, 2, 3 (got {example!r})')
-    spec = EXAMPLES[example]
-    return StrictFeedbackPlant(spec['f'], spec['g'], name=f'example{example}')
