@@ -9,7 +9,8 @@
 3. Lockstep and real time: mode × rate (and the real-time choices, each taken back once)
    → steps/s, fresh control ratio, latency p50 / p99, jitter p99, overruns, RMS e1 and its
    ratio to lockstep (targets at 1 kHz: fresh >= 99.5 %, p99 < 1 ms, RMS within 10 %).
-4. Analysis of a 20 s, 1 kHz bag: metrics and all figures (target < 5 s).
+4. Analysis of a 20 s, 1 kHz bag: reading (numpy fast path and rosbags decoding alone), metrics
+   and all figures (target < 5 s).
 """
 
 import argparse
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_analysis.bag import read_run
+from cndsc_analysis.bag import RunReader, read_run
 from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_analysis.run_dir import analyze_run_dir
@@ -94,9 +95,13 @@ def bench_analysis(run_dir, scratch):
     figures = time.perf_counter()
     analyze_run_dir(run_dir, scratch / 'analysis')
     total = time.perf_counter() - figures
-    return (f'read {read - start:.2f} s, metrics {metrics - read:.3f} s, figures '
-            f'{figures - metrics:.2f} s; analyze_run_dir (all of it) {total:.2f} s '
-            f'(target < 5 s)')
+    with RunReader(run_dir) as reader:
+        rosbags_start = time.perf_counter()
+        reader.run(fast=False)
+        rosbags_only = time.perf_counter() - rosbags_start
+    return (f'read {read - start:.2f} s (rosbags decoding only: {rosbags_only:.2f} s), '
+            f'metrics {metrics - read:.3f} s, figures {figures - metrics:.2f} s; '
+            f'analyze_run_dir (all of it) {total:.2f} s (target < 5 s)')
 
 
 def wakeup_floor(priority, wakeups=5000, period_s=0.001):
