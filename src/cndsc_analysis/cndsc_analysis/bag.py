@@ -28,7 +28,7 @@ import numpy as np
 from cndsc_analysis import fastdecode
 from cndsc_analysis.fastdecode import FIELDS
 from cndsc_core import topics
-from cndsc_core.timebase import NS_PER_S, seconds
+from cndsc_core.timebase import seconds, stamp_ns
 
 __all__ = ['BagError', 'RawMessage', 'Stream', 'Run', 'RunReader', 'read_run',
            'REQUIRED_TOPICS', 'STREAM_TYPES']
@@ -259,11 +259,6 @@ def _resolve(path):
     return path, mcaps[0]
 
 
-def _stamp_ns(time):
-    """Nanoseconds of a decoded builtin_interfaces/Time."""
-    return time.sec * NS_PER_S + time.nanosec
-
-
 class RunReader:
     """A run's bag, opened once: its raw messages, decoded streams and the checked run.
 
@@ -450,13 +445,13 @@ class RunReader:
     def _clock_stamps(self, topic, msgtype, payloads, fast):
         stamps = np.empty(len(payloads), dtype=np.int64)
         left = np.ones(len(payloads), dtype=bool)
-        stamps[0] = _stamp_ns(self._decode(topic, msgtype, payloads, 0).clock)
+        stamps[0] = stamp_ns(self._decode(topic, msgtype, payloads, 0).clock)
         left[0] = False
         if fast:
             rows, fast_stamps = fastdecode.clock_stamps(payloads)
             stamps[rows], left[rows] = fast_stamps, False
         for k in np.flatnonzero(left):
-            stamps[k] = _stamp_ns(self._decode(topic, msgtype, payloads, k).clock)
+            stamps[k] = stamp_ns(self._decode(topic, msgtype, payloads, k).clock)
         return stamps
 
     def _joint_states(self, topic, msgtype, payloads, fast):
@@ -483,7 +478,7 @@ class RunReader:
             if tuple(message.name) != names:
                 raise BagError(f'{where}: the names change at message {k} '
                                f'({", ".join(names)} → {", ".join(message.name)})')
-            stamps[k] = _stamp_ns(message.header.stamp)
+            stamps[k] = stamp_ns(message.header.stamp)
             for name in FIELDS:
                 array = getattr(message, name)
                 if len(array) != widths[name]:

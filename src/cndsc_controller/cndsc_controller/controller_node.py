@@ -19,6 +19,7 @@ from cndsc_core.builders import DEFAULT_CONTROLLER_PARAMETERS, build_controller
 from cndsc_core.checks import ParameterError
 from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
 from cndsc_core.plants import EXAMPLES, KnownGains
+from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
     DATA_QOS,
@@ -33,23 +34,24 @@ from cndsc_runtime.node_support import (
 )
 from cndsc_runtime.node_support import monotonic as now
 
-#: Descriptions (with symbols and units) of the law's parameters, by name.
+#: Bounds of a parameter whose every value must be > 0.
+POSITIVE = {'above': 0, 'high': 1e12}
+#: The law's parameters by name: description (with symbols and units), bounds for declare().
 LAW_PARAMETERS = {
-    'k': ('tracking gains k_i > 0, one per state', 1e-12, 1e12),
-    'gamma': ('adaptation rates γ_i > 0, one per state', 1e-12, 1e12),
-    'delta': ('δ-modification constants δ_i > 0, one per state', 1e-12, 1e12),
-    'alpha': ('command-filter time constants α_2..α_n [s] > 0', 1e-12, 1e12),
-    'beta': ('estimator gains β_i > 0 (DSC-PE)', 1e-12, 1e12),
-    'gamma_z': ('prediction-error weights γ_zi > 0 (DSC-PE)', 1e-12, 1e12),
-    'grid_lower': ('lower corner of the RBF center box, per state', None, None),
-    'grid_upper': ('upper corner of the RBF center box, per state', None, None),
-    'grid_counts': ('centers per axis, network 1 first (network i gives i counts)', 1, 100000),
-    'sigma_scale': ('σ_i = sigma_scale × smallest center spacing of network i', 1e-12, 1e12),
+    'k': ('tracking gains k_i > 0, one per state', POSITIVE),
+    'gamma': ('adaptation rates γ_i > 0, one per state', POSITIVE),
+    'delta': ('δ-modification constants δ_i > 0, one per state', POSITIVE),
+    'alpha': ('command-filter time constants α_2..α_n [s] > 0', POSITIVE),
+    'beta': ('estimator gains β_i > 0 (DSC-PE)', POSITIVE),
+    'gamma_z': ('prediction-error weights γ_zi > 0 (DSC-PE)', POSITIVE),
+    'grid_lower': ('lower corner of the RBF center box, per state', {}),
+    'grid_upper': ('upper corner of the RBF center box, per state', {}),
+    'grid_counts': ('centers per axis, network 1 first (network i gives i counts)',
+                    {'low': 1, 'high': 100000}),
+    'sigma_scale': ('σ_i = sigma_scale × smallest center spacing of network i', POSITIVE),
 }
 #: Parameters DSC-CLASSIC does not have.
 COMPOSITE_ONLY = ('beta', 'gamma_z')
-
-
 
 
 class ControllerNode(Node):
@@ -63,11 +65,11 @@ class ControllerNode(Node):
                           '0 = use g', 0, 3)
         g = declare(self, 'g', [''], 'known gains g_1..g_n as expressions (example 0 only)')
         law = {}
-        for name, (description, low, high) in LAW_PARAMETERS.items():
+        for name, (description, bounds) in LAW_PARAMETERS.items():
             if self.kind != 'dsc_pe' and name in COMPOSITE_ONLY:
                 continue
             law[name] = declare(self, name, DEFAULT_CONTROLLER_PARAMETERS[name], description,
-                                low, high)
+                                **bounds)
         rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
         self.step_timeout = declare(self, 'step_timeout', 5.0,
                                     'wall time [s] a state or reference may wait for its '
@@ -86,8 +88,8 @@ class ControllerNode(Node):
         gains = KnownGains(EXAMPLES[example]['g'] if example else g,
                            name=f'example{example}' if example else 'plant')
         self.controller = build_controller(self.kind, gains, **law)
-        self.period_ns = conversion.period_ns(rate)
-        self.dt = conversion.seconds(self.period_ns)
+        self.period_ns = period_ns(rate)
+        self.dt = seconds(self.period_ns)
         if self.dt > self.controller.max_dt:
             raise ParameterError(
                 f'rate: {rate} Hz gives dt = {self.dt} s, but the command filters need '
@@ -110,12 +112,12 @@ class ControllerNode(Node):
         self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
 
     def on_state(self, message):
-        pair = self.pairing.add_state(conversion.stamp_ns(message.header.stamp),
+        pair = self.pairing.add_state(stamp_ns(message.header.stamp),
                                       message.position, now())
         self.answer(pair)
 
     def on_reference(self, message):
-        pair = self.pairing.add_reference(conversion.stamp_ns(message.header.stamp),
+        pair = self.pairing.add_reference(stamp_ns(message.header.stamp),
                                           message.position, message.velocity, now())
         self.answer(pair)
 

@@ -8,7 +8,7 @@ import struct
 
 from cndsc_core.checks import ParameterError
 
-__all__ = ['NS_PER_S', 'period_ns', 'seconds', 'stamp_ns_from_cdr']
+__all__ = ['NS_PER_S', 'period_ns', 'seconds', 'stamp_ns', 'stamp_ns_from_cdr']
 
 NS_PER_S = 1_000_000_000
 _STAMP = struct.Struct('<iI')
@@ -29,6 +29,12 @@ def period_ns(rate_hz, parameter='rate'):
 def seconds(ns):
     """Float seconds of integer nanoseconds (the core's time)."""
     return ns * 1e-9
+
+
+def stamp_ns(time):
+    """Integer nanoseconds of a builtin_interfaces/Time: anything with ``sec`` and
+    ``nanosec`` (an rclpy message or a decoded bag message)."""
+    return time.sec * NS_PER_S + time.nanosec
 
 
 def stamp_ns_from_cdr(data):

@@ -31,6 +31,7 @@ from cndsc_core import topics
 from cndsc_core.builders import build_plant
 from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.simulate import sample_count
+from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_plant.stepping import STEPPERS
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
@@ -38,7 +39,6 @@ from cndsc_runtime.node_support import (
     DATA_QOS,
     READY_QOS,
     SPIN_SLICE_S,
-    GraphFault,
     declare,
     declare_roles,
     expected_subscribers,
@@ -48,6 +48,7 @@ from cndsc_runtime.node_support import (
     wall_timer,
 )
 from cndsc_runtime.node_support import monotonic as now
+from cndsc_runtime.start_gate import Progress, StartGate
 
 
 class PlantNode(Node):
@@ -71,8 +72,8 @@ class PlantNode(Node):
                                      'wall time [s] to wait for the graph to be matched',
                                      0.1, 3600.0)
         clock_every = declare(self, 'clock_period_steps', 1,
-                              'publish /clock every this many steps (P; the reference '
-                              'node publishes on /clock)', 1, 1000000)
+                              'publish /clock every this many steps (P; on each /clock '
+                              'the reference publishes the references ahead)', 1, 1000000)
         mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
                        'realtime (steps on the wall clock)', choices=list(STEPPERS))
         roles = declare_roles(self)
@@ -85,9 +86,9 @@ class PlantNode(Node):
         plant = build_plant(example, f, g)
         n = plant.order
         x = finite_vector('x0', x0[0] if len(x0) == 1 else x0, n)
-        period_ns = conversion.period_ns(rate)
+        period = period_ns(rate)
         self.stepper = STEPPERS[mode](
-            plant, x, period_ns, sample_count(duration, conversion.seconds(period_ns)),
+            plant, x, period, sample_count(duration, seconds(period)),
             substeps, clock_every, step_timeout, log=self.get_logger().error)
         self.state_names = conversion.state_names(n)
         self.truth_names = conversion.truth_names(n)
@@ -99,36 +100,30 @@ class PlantNode(Node):
             JointState, topics.TIMING.name, DATA_QOS)
         self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
-        self.expected = [(pub, expected_subscribers(topic, roles)) for pub, topic in (
-            (self.clock_pub, topics.CLOCK), (self.state_pub, topics.STATE),
-            (self.truth_pub, topics.TRUTH))]
-        self.waiting_for = {role for role in roles if role != 'plant'}
+        watched = ((self.clock_pub, topics.CLOCK), (self.state_pub, topics.STATE),
+                   (self.truth_pub, topics.TRUTH))
+        self.watched = [pub for pub, _ in watched]
+        self.gate = StartGate(
+            {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched},
+            [role for role in roles if role != 'plant'], self.start_timeout, now())
+        self.progress = Progress()
         self.published = {t.name: 0 for t in (topics.CLOCK, topics.STATE, topics.TRUTH)}
         self.finished = False
-        self.created_at = now()
-        self.progress_at = 0.0
         self.timer = wall_timer(self, 0.02, self.on_tick)
 
     def on_ready(self, message):
-        self.waiting_for.discard(message.data)
+        self.gate.announced(message.data)
 
     def on_tick(self):
         """Start when matched; watch the step timeout; report progress."""
         t = now()
         stepper = self.stepper
         if not stepper.started:
-            matched = all(pub.get_subscription_count() >= c for pub, c in self.expected)
-            if matched and not self.waiting_for:
+            matched = {pub.topic_name: pub.get_subscription_count() for pub in self.watched}
+            if self.gate.is_open(t, matched):
                 stepper.start(t)
                 status('started', steps=stepper.steps, rate_hz=1.0 / stepper.dt)
                 self.publish_step()
-            elif t - self.created_at > self.start_timeout:
-                missing = sorted(self.waiting_for) or [
-                    f'{pub.topic_name} ({pub.get_subscription_count()}/{c} subscriptions)'
-                    for pub, c in self.expected if pub.get_subscription_count() < c]
-                raise GraphFault(f'graph not matched within start_timeout = '
-                                 f'{self.start_timeout} s; still waiting for: '
-                                 f'{", ".join(missing)}')
             return
         if not stepper.awaiting_control:  # a running real-time clock reports from poll()
             return
@@ -137,9 +132,8 @@ class PlantNode(Node):
 
     def report_progress(self, t):
         """Every 0.5 s: progress to the orchestrator and, in real time, /plant/timing."""
-        if t - self.progress_at < 0.5:
+        if not self.progress.due(t):
             return
-        self.progress_at = t
         stepper = self.stepper
         summary = stepper.live_timing()
         if summary is not None:
@@ -187,7 +181,7 @@ class PlantNode(Node):
 
     def on_control(self, message):
         """Hand u to the stepper; publish the step it makes (or finish)."""
-        publish = self.stepper.control(conversion.stamp_ns(message.header.stamp),
+        publish = self.stepper.control(stamp_ns(message.header.stamp),
                                        list(message.effort), now())
         if publish:
             self.publish_step()

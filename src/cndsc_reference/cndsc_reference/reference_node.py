@@ -19,6 +19,7 @@ from cndsc_core.builders import build_reference
 from cndsc_core.checks import ParameterError
 from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.simulate import sample_count
+from cndsc_core.timebase import period_ns, seconds, stamp_ns_from_cdr
 from cndsc_reference.schedule import ReferenceSchedule
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -49,17 +50,18 @@ class ReferenceNode(Node):
         values = {
             'amplitude': declare(self, 'amplitude', 1.0, 'amplitude A / step height'),
             'frequency': declare(self, 'frequency', 1.0, 'angular frequency ω [rad/s] (sine)',
-                                 1e-9, 1e9),
+                                 above=0, high=1e9),
             'phase': declare(self, 'phase', 0.0, 'phase [rad] (sine)'),
             'offset': declare(self, 'offset', 0.0, 'constant offset'),
             'amplitudes': declare(self, 'amplitudes', [1.0, 0.5], 'A_j (sum_of_sines)'),
             'frequencies': declare(self, 'frequencies', [1.0, 2.0],
-                                   'ω_j [rad/s] (sum_of_sines)', 1e-9, 1e9),
+                                   'ω_j [rad/s] (sum_of_sines)', above=0, high=1e9),
             'phases': declare(self, 'phases', [0.0, 0.0], 'φ_j [rad] (sum_of_sines)'),
             'step_time': declare(self, 'step_time', 1.0, 'step time t0 [s] (filtered_step)',
                                  0.0, 1e9),
             'bandwidth': declare(self, 'bandwidth', 2.0,
-                                 'filter corner ω [rad/s] (filtered_step)', 1e-9, 1e9),
+                                 'filter corner ω [rad/s] (filtered_step)', above=0,
+                                 high=1e9),
         }
         rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
         duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
@@ -75,9 +77,9 @@ class ReferenceNode(Node):
                 raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} '
                                      f'(it takes {", ".join(KIND_PARAMETERS[kind])})')
         signal = build_reference(kind, **{p: values[p] for p in KIND_PARAMETERS[kind]})
-        period_ns = conversion.period_ns(rate)
-        steps = sample_count(duration, conversion.seconds(period_ns))
-        self.schedule = ReferenceSchedule(signal, period_ns, steps, clock_period, lockstep)
+        period = period_ns(rate)
+        steps = sample_count(duration, seconds(period))
+        self.schedule = ReferenceSchedule(signal, period, steps, clock_period, lockstep)
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
         self.published = 0
@@ -86,7 +88,7 @@ class ReferenceNode(Node):
 
     def on_clock(self, data):
         """On the /clock of step c: publish the references through step c + 2P."""
-        burst = self.schedule.on_clock(conversion.stamp_ns_from_cdr(data))
+        burst = self.schedule.on_clock(stamp_ns_from_cdr(data))
         for ns, y_r, dy_r in burst:
             self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
             self.published += 1

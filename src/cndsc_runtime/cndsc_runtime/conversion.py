@@ -1,27 +1,21 @@
 """Conversion between the graph's messages and plain numbers (the only message code).
 
-Times travel as integer nanoseconds (:mod:`cndsc_core.timebase`); this module turns them
-into builtin_interfaces/Time and back.
+Times travel as integer nanoseconds (:mod:`cndsc_core.timebase`, which also reads them back
+out of a message: ``stamp_ns``, ``stamp_ns_from_cdr``); this module builds the messages.
 """
 
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from cndsc_core.timebase import NS_PER_S, period_ns, seconds, stamp_ns_from_cdr
+from cndsc_core.timebase import NS_PER_S
 
-__all__ = ['NS_PER_S', 'period_ns', 'stamp', 'stamp_ns', 'seconds', 'joint_state', 'clock',
-           'state_names', 'truth_names', 'stamp_ns_from_cdr']
+__all__ = ['stamp', 'joint_state', 'clock', 'state_names', 'truth_names']
 
 
 def stamp(ns):
     """builtin_interfaces/Time of ``ns`` nanoseconds."""
     return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
-
-
-def stamp_ns(time_msg):
-    """Integer nanoseconds of a builtin_interfaces/Time."""
-    return time_msg.sec * NS_PER_S + time_msg.nanosec
 
 
 def joint_state(ns, names, position=(), velocity=(), effort=(), frame_id=''):

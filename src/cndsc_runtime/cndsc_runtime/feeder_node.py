@@ -29,6 +29,7 @@ from cndsc_runtime.node_support import (
     status,
     wall_timer,
 )
+from cndsc_runtime.start_gate import Progress, StartGate
 
 
 class FeederNode(Node):
@@ -52,17 +53,19 @@ class FeederNode(Node):
             raise ParameterError(f'source: {error}') from None
         self.reference_pub = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.state_pub = self.create_publisher(JointState, topics.STATE.name, DATA_QOS)
-        self.expected = [(self.reference_pub, expected_subscribers(topics.REFERENCE, roles)),
-                         (self.state_pub, expected_subscribers(topics.STATE, roles))]
+        watched = ((self.reference_pub, topics.REFERENCE), (self.state_pub, topics.STATE))
+        self.watched = [pub for pub, _ in watched]
+        self.gate = StartGate(
+            {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched},
+            [role for role in roles if role in ('controller', 'recorder')],
+            self.start_timeout, monotonic())
         self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS,
                                  raw=True)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
-        self.waiting_for = {role for role in roles if role in ('controller', 'recorder')}
         self.k = -1
         self.fed = 0
-        self.created_at = monotonic()
         self.started_at = self.sent_at = None
-        self.progress_at = 0.0
+        self.progress = Progress()
         self.timer = wall_timer(self, 0.02, self.on_tick)
 
     @property
@@ -71,22 +74,18 @@ class FeederNode(Node):
         return len(self.feed.stamps) - 1
 
     def on_ready(self, message):
-        self.waiting_for.discard(message.data)
+        self.gate.announced(message.data)
 
     def on_tick(self):
         """Start when matched; watch the step timeout; report progress every 0.5 s."""
         t = monotonic()
         if self.k < 0:
-            matched = all(pub.get_subscription_count() >= c for pub, c in self.expected)
-            if matched and not self.waiting_for:
+            matched = {pub.topic_name: pub.get_subscription_count() for pub in self.watched}
+            if self.gate.is_open(t, matched):
                 self.k = 0
                 self.started_at = t
                 status('started', steps=self.steps, rate_hz=self.feed.rate)
                 self.publish_step()
-            elif t - self.created_at > self.start_timeout:
-                raise GraphFault(f'graph not matched within start_timeout = '
-                                 f'{self.start_timeout} s; still waiting for: '
-                                 f'{", ".join(sorted(self.waiting_for)) or "subscriptions"}')
             return
         if self.k > self.steps:
             return
@@ -94,8 +93,7 @@ class FeederNode(Node):
             ns = self.feed.stamps[self.k]
             raise GraphFault(f'no /control for t = {seconds(ns):.6f} s (step {self.k}) within '
                              f'step_timeout = {self.step_timeout} s')
-        if t - self.progress_at >= 0.5:
-            self.progress_at = t
+        if self.progress.due(t):
             status('progress', step=self.k, sim_time=self.k / self.feed.rate,
                    wall_time=t - self.started_at)
 

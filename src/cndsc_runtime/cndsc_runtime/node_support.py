@@ -68,27 +68,31 @@ PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
 
-#: Roles of the standard graph (parameter ``graph_roles``).
-DEFAULT_ROLES = ['plant', 'reference', 'controller', 'recorder']
 
-
-def declare(node, name, default, description, low=None, high=None, choices=None):
+def declare(node, name, default, description, low=None, high=None, choices=None,
+            above=None):
     """Declare a parameter with a descriptor (description, range) and return its value.
 
-    Ranges are given to rclpy (``ros2 param describe`` shows them) and checked here too,
-    for every element of an array, so that a bad value names the parameter.
+    ``low`` and ``high`` are inclusive bounds; ``above`` (instead of ``low``) is an exclusive
+    one: every value must be > above. Ranges are given to rclpy (``ros2 param describe``
+    shows them) and checked here too, for every element of an array, so that a bad value
+    names the parameter. rclpy's ranges are inclusive: ``above`` is their from_value, and
+    only the check here excludes it.
     """
+    if low is not None and above is not None:
+        raise ValueError(f'{name}: give low or above, not both')
     descriptor = ParameterDescriptor(description=description)
     if choices:
         descriptor.additional_constraints = f'one of: {", ".join(map(str, choices))}'
     scalar = default[0] if isinstance(default, list) and default else default
-    if low is not None and high is not None and isinstance(scalar, (int, float)) \
+    lower = above if low is None else low
+    if lower is not None and high is not None and isinstance(scalar, (int, float)) \
             and not isinstance(scalar, bool):
-        if isinstance(scalar, int) and isinstance(low, int) and isinstance(high, int):
-            descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+        if isinstance(scalar, int) and isinstance(lower, int) and isinstance(high, int):
+            descriptor.integer_range = [IntegerRange(from_value=lower, to_value=high, step=1)]
         else:
             descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(low), to_value=float(high), step=0.0)]
+                from_value=float(lower), to_value=float(high), step=0.0)]
     try:
         value = node.declare_parameter(name, default, descriptor).value
     except Exception as error:  # rclpy's type and range errors carry long texts
@@ -99,6 +103,8 @@ def declare(node, name, default, description, low=None, high=None, choices=None)
             raise ParameterError(f'{label}: must be finite (got {item})')
         if low is not None and isinstance(item, (int, float)) and item < low:
             raise ParameterError(f'{label}: must be >= {low} (got {item})')
+        if above is not None and isinstance(item, (int, float)) and not item > above:
+            raise ParameterError(f'{label}: must be > {above} (got {item})')
         if high is not None and isinstance(item, (int, float)) and item > high:
             raise ParameterError(f'{label}: must be <= {high} (got {item})')
         if choices and item not in choices:
@@ -109,9 +115,9 @@ def declare(node, name, default, description, low=None, high=None, choices=None)
 
 def declare_roles(node):
     """The ``graph_roles`` parameter: which roles the run has (sets the matches to wait for)."""
-    return declare(node, 'graph_roles', list(DEFAULT_ROLES),
+    return declare(node, 'graph_roles', list(topics.ROLES),
                    'roles present in the graph (sets the subscriptions to wait for)',
-                   choices=DEFAULT_ROLES)
+                   choices=list(topics.ROLES))
 
 
 def _short(error):

@@ -16,12 +16,12 @@ import sys
 import threading
 import time
 
+from cndsc_core.timebase import NS_PER_S
 from cndsc_runtime.node_support import status
 
-VARIANTS = ("single", "events", "multi", "events_spin")
 #: "events_spin" is EventsExecutor driven by plain spin() (no timeout), which runs no
 #: callbacks in rclpy 7.1: it exercises the hang detection.
-DEFAULT_VARIANTS = ("single", "events", "multi")
+VARIANTS = ("single", "events", "multi", "events_spin")
 QOS_CHOICES = ("reliable:10", "reliable:1", "best_effort:10")
 PING_TOPIC = "/bench/ping"
 PONG_TOPIC = "/bench/pong"
@@ -76,13 +76,8 @@ def _percentile(sorted_values: list[float], q: float) -> float:
 
 
 def _spin(executor, variant: str) -> None:
-    """Spin until shutdown.
-
-    EventsExecutor in rclpy 7.1.x runs no callbacks at all (and busy-loops a core, and
-    does not react to SIGINT) when waiting without a timeout: ``spin()``,
-    ``spin_once()`` and ``spin_until_future_complete(f)`` all fail that way. Any
-    finite timeout works, so spin it in bounded slices.
-    """
+    """Spin until shutdown. EventsExecutor (rclpy 7.1) runs no callbacks while it waits
+    without a timeout, so it is spun in bounded slices."""
     if variant != "events":
         executor.spin()
         return
@@ -204,7 +199,7 @@ def _ping_main(
     def on_timer() -> None:
         if done.done() or state["sent_ns"] == 0:
             return
-        if time.perf_counter_ns() - state["sent_ns"] > RESEND_AFTER_S * 1e9:
+        if time.perf_counter_ns() - state["sent_ns"] > RESEND_AFTER_S * NS_PER_S:
             if state["received"] >= warmup:
                 state["lost"] += 1
             send()

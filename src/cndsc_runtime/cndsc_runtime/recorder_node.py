@@ -30,7 +30,8 @@ from cndsc_runtime.node_support import (
     wall_timer,
 )
 
-MESSAGE_CLASSES = {'sensor_msgs/msg/JointState': JointState, 'rosgraph_msgs/msg/Clock': Clock}
+#: The message class of each type in the topic table.
+MESSAGE_CLASSES = {topics.JOINT_STATE: JointState, topics.CLOCK.type: Clock}
 
 
 class RecorderNode(Node):
