@@ -13,6 +13,9 @@ ROS_FREE = ('cndsc_core', 'cndsc_analysis', 'cndsc_tools')
 #: Packages whose modules run inside nodes: they must import with matplotlib absent.
 NODE_SIDE = ('cndsc_core', 'cndsc_runtime', 'cndsc_plant', 'cndsc_reference',
              'cndsc_controller')
+#: The ROS-free modules of the rclpy packages: node logic and the start-up gate.
+ROS_FREE_MODULES = ('cndsc_controller.pairing', 'cndsc_plant.stepping', 'cndsc_plant.timing',
+                    'cndsc_reference.schedule', 'cndsc_runtime.start_gate')
 ROS_MODULES = ('rclpy', 'rcl_interfaces', 'sensor_msgs', 'std_msgs', 'rosgraph_msgs',
                'builtin_interfaces')
 
@@ -31,6 +34,9 @@ def import_all_without(packages, blocked):
         sys.meta_path.insert(0, Block())
         for package in {packages!r}:
             root = importlib.import_module(package)
+            if not hasattr(root, '__path__'):  # a module, not a package
+                print(package)
+                continue
             for info in pkgutil.walk_packages(root.__path__, package + '.'):
                 importlib.import_module(info.name)
                 print(info.name)
@@ -46,6 +52,12 @@ def test_bag_analysis_and_tools_import_without_rclpy():
     for module in ('cndsc_analysis.bag', 'cndsc_analysis.recovery', 'cndsc_tools.supervision',
                    'cndsc_tools.orchestration', 'cndsc_core.dsc'):
         assert module in imported
+
+
+def test_node_logic_imports_without_rclpy():
+    result = import_all_without(ROS_FREE_MODULES, ROS_MODULES)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == list(ROS_FREE_MODULES)
 
 
 def test_nothing_on_the_node_side_needs_matplotlib():

@@ -1,7 +1,5 @@
 """The controller's pairing of states and references (cndsc_controller.pairing), no ROS."""
 
-import importlib
-import sys
 
 import pytest
 
@@ -21,14 +19,6 @@ def realtime(order=2, step_timeout=5.0):
 
 def step_ns(k):
     return k * PERIOD_NS
-
-
-def test_imports_without_ros(monkeypatch):
-    for name in ('rclpy', 'sensor_msgs', 'rosgraph_msgs', 'std_msgs', 'builtin_interfaces'):
-        monkeypatch.setitem(sys.modules, name, None)  # any import of them now fails
-    for name in [m for m in sys.modules if m.startswith('cndsc_')]:
-        monkeypatch.delitem(sys.modules, name)
-    assert importlib.import_module('cndsc_controller.pairing').StepPairing
 
 
 @pytest.mark.parametrize('state_first', [True, False])

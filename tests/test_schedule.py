@@ -1,7 +1,5 @@
 """The reference node's burst-ahead schedule (cndsc_reference.schedule), no ROS."""
 
-import importlib
-import sys
 
 import numpy as np
 import pytest
@@ -24,14 +22,6 @@ def burst_steps(reference_schedule, clock_k):
     """Steps published on the /clock of step ``clock_k``."""
     burst = reference_schedule.on_clock(clock_k * PERIOD_NS)
     return [ns // PERIOD_NS for ns, _, _ in burst]
-
-
-def test_imports_without_ros(monkeypatch):
-    for name in ('rclpy', 'sensor_msgs', 'rosgraph_msgs', 'std_msgs', 'builtin_interfaces'):
-        monkeypatch.setitem(sys.modules, name, None)  # any import of them now fails
-    for name in [m for m in sys.modules if m.startswith('cndsc_')]:
-        monkeypatch.delitem(sys.modules, name)
-    assert importlib.import_module('cndsc_reference.schedule').ReferenceSchedule
 
 
 @pytest.mark.parametrize('period, clocks, bursts', [

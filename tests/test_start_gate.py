@@ -1,6 +1,5 @@
 """The driver's start-up gate and progress pacing (cndsc_runtime.start_gate), ROS-free."""
 
-import ast
 from pathlib import Path
 
 import pytest
@@ -82,11 +81,3 @@ def test_progress_is_due_at_once_then_once_per_period():
 
 def test_progress_due_at_time_zero():
     assert Progress(period=2.0).due(0.0)
-
-
-def test_start_gate_imports_nothing_of_ros():
-    tree = ast.parse((ROOT / 'src/cndsc_runtime/cndsc_runtime/start_gate.py').read_text())
-    imported = {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
-                for alias in node.names}
-    imported |= {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
-    assert imported == {'cndsc_core.checks'}

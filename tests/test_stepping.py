@@ -1,7 +1,5 @@
 """The plant's steppers (cndsc_plant.stepping) on synthetic wall times, no ROS."""
 
-import importlib
-import sys
 
 import numpy as np
 import pytest
@@ -24,14 +22,6 @@ def stepper(kind, example=3, steps=20, x0=X0, **options):
 
 #: f_1 = x1^5 from x1(0) = 3 escapes in finite time (step 5 at 1 kHz).
 ESCAPING = (['x1**5', '0', '0'], ['1', '1', '1'])
-
-
-def test_imports_without_ros(monkeypatch):
-    for name in ('rclpy', 'sensor_msgs', 'rosgraph_msgs', 'std_msgs', 'builtin_interfaces'):
-        monkeypatch.setitem(sys.modules, name, None)  # any import of them now fails
-    for name in [m for m in sys.modules if m.startswith('cndsc_')]:
-        monkeypatch.delitem(sys.modules, name)
-    assert importlib.import_module('cndsc_plant.stepping').RealtimeStepper
 
 
 # --------------------------------------------------------------------------- /clock schedule
