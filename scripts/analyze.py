@@ -4,6 +4,9 @@
 Reads ``RUN_DIR/bag`` (a rosbag2 MCAP directory) and, if present, ``RUN_DIR/summary.json``;
 writes into ``--out``: ``metrics.json``, ``metrics.md`` (Markdown table), ``tracking.png``
 (y vs y_r and e1), ``weight_norms.png`` (‖ŵ_i‖) and ``function_estimates.png`` (f_i vs f̂_i).
+Any controller: a metric or figure its diagnostics do not allow (no ``w_norm{i}``,
+``f_hat{i}``, ``e1``, or no /controller/diagnostics at all) is left out with a note, in
+``metrics.md`` and one ``note:`` line each on stdout, and the exit code stays 0.
 Outputs are moved into place only when all of them were made: on bad input nothing is
 written, one line goes to stderr and the exit code is 2.
 """
@@ -46,6 +49,8 @@ def main(argv=None):
           f'max |e1| after 1 s {format_value(metrics["max_abs_e1_after_1s"])}, '
           f'{metrics["samples"]} samples; wrote {args.out} '
           f'in {time.perf_counter() - start:.2f} s')
+    for note in metrics['notes']:
+        print(f'note: {note}')
     return 0
 
 

@@ -12,7 +12,12 @@ The signals are analytic so that tests can assert metrics exactly:
 - ``e1 = E1_AMPLITUDE · sin t`` (``x1 = y_r + e1``), ``e2 = e3 = 0``;
 - ``f_i = i · cos t``, ``f̂_i = f_i + FHAT_OFFSET[i]`` (so RMS(f̂_i − f_i) = |offset|);
 - ``w_norm_i = i · (1 − exp(−t))``;
-- ``u = U_AMPLITUDE · cos(2t)``.
+- ``u = U_AMPLITUDE · cos(2t)``;
+- any other diagnostic name (a custom controller's, e.g. ``u_p``) is 0.
+
+Controllers other than the built-in ones: ``kind`` is any frame_id (``'pd_law'``) and
+``diagnostics`` the names it publishes (``()``: the topic is recorded with 0 messages;
+``omit=[topics.DIAGNOSTICS.name]``: no such topic in the bag).
 """
 
 import json
@@ -113,7 +118,8 @@ def _diag_names(order, kind):
 
 
 def write_run(run_dir, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
-              wall_period_ns=None, wall_start_ns=WALL_START_NS, summary=None):
+              wall_period_ns=None, wall_start_ns=WALL_START_NS, summary=None,
+              diagnostics=None):
     """Write ``run_dir/bag`` (and ``summary.json`` if ``summary`` is a dict).
 
     Parameters
@@ -127,7 +133,7 @@ def write_run(run_dir, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
     order : int
         Plant order n.
     kind : str
-        Controller kind written to the diagnostics ``frame_id``.
+        Controller name written to the diagnostics ``frame_id`` (any string).
     omit : iterable of str
         Topic names to leave out of the bag entirely.
     wall_period_ns : int, optional
@@ -136,6 +142,10 @@ def write_run(run_dir, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
         Bag time of step 0.
     summary : dict, optional
         Written as ``summary.json``.
+    diagnostics : sequence of str, optional
+        The diagnostic names the controller publishes (default: those of a DSC controller,
+        with DSC-PE's extra ones for ``kind='dsc_pe'``); empty: the diagnostics topic is in
+        the bag with no messages.
 
     Returns
     -------
@@ -145,7 +155,8 @@ def write_run(run_dir, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     bag = run_dir / 'bag'
-    write_bag(bag, duration, rate, order, kind, omit, wall_period_ns, wall_start_ns)
+    write_bag(bag, duration, rate, order, kind, omit, wall_period_ns, wall_start_ns,
+              diagnostics=diagnostics)
     if summary is not None:
         (run_dir / 'summary.json').write_text(json.dumps(summary))
     return bag
@@ -153,20 +164,21 @@ def write_run(run_dir, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
 
 def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
               wall_period_ns=None, wall_start_ns=WALL_START_NS, topic_names=None,
-              little_endian=True):
+              little_endian=True, diagnostics=None):
     """Write one rosbag2 MCAP directory ``bag`` with the recorder's message layout.
 
     Per step the messages go in the lockstep order (clock, state, truth, reference,
     control, diagnostics), each 10 µs of bag time after the previous one.
     ``topic_names`` (optional) restricts the topics written; ``little_endian=False`` writes
-    big-endian CDR (valid, though no DDS on this machine produces it).
+    big-endian CDR (valid, though no DDS on this machine produces it); ``diagnostics`` as
+    for :func:`write_run`.
     """
     dt_ns = period_ns(rate)
     wall_dt = dt_ns if wall_period_ns is None else int(wall_period_ns)
     steps = int(round(duration * rate))
     wanted = [tp for tp in topics.RECORDED_TOPICS
               if tp.name not in set(omit) and (topic_names is None or tp.name in topic_names)]
-    diag = _diag_names(order, kind)
+    diag = _diag_names(order, kind) if diagnostics is None else list(diagnostics)
     xs = [f'x{i}' for i in range(1, order + 1)]
     fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
     t_all = seconds(np.arange(steps + 1) * dt_ns)
@@ -176,7 +188,8 @@ def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
     def rows(names):
         return np.column_stack([sig.get(n, zero) for n in names])
 
-    x_rows, fg_rows, diag_rows = rows(xs), rows(fg), rows(diag)
+    x_rows, fg_rows = rows(xs), rows(fg)
+    diag_rows = rows(diag) if diag else None
     yr, yr_dot, u = sig['yr'], sig['yr_dot'], sig['u']
     builders = {
         topics.CLOCK.name: lambda k, ns: clock(ns),
@@ -195,6 +208,8 @@ def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
             ns = k * dt_ns
             wall = wall_start_ns + k * wall_dt
             for j, tp in enumerate(wanted):
+                if tp.name == topics.DIAGNOSTICS.name and not diag:
+                    continue  # a controller that publishes no diagnostics: 0 messages
                 writer.write(conns[tp.name], wall + j * 10_000,
                              serialize(builders[tp.name](k, ns), little_endian))
     return Path(bag)

@@ -162,14 +162,14 @@ def _escape(text):
     return text.replace('|', '\\|')
 
 
-def _png_is_a_real_figure(path):
+def _png_is_a_real_figure(path, min_height=400):
     import matplotlib.image
 
     data = path.read_bytes()
     assert data[:8] == b'\x89PNG\r\n\x1a\n'
     assert len(data) > 20_000
     image = matplotlib.image.imread(path)
-    assert image.shape[0] > 400 and image.shape[1] > 600
+    assert image.shape[0] > min_height and image.shape[1] > 600
     assert float(np.std(image[..., :3])) > 0.02                      # not a blank page
     assert len(np.unique(image[..., :3].reshape(-1, 3), axis=0)) > 50  # lines, text, colours
 
@@ -398,8 +398,213 @@ def test_foreign_bag(tmp_path):
 
 
 def test_missing_topic(tmp_path):
-    bagfactory.write_run(tmp_path / 'run', 0.1, 100, omit=['/controller/diagnostics'])
+    bagfactory.write_run(tmp_path / 'run', 0.1, 100, omit=['/control'])
     result = analyze(tmp_path / 'run', '--out', tmp_path / 'out')
     assert result.returncode == 2
-    assert '/controller/diagnostics' in result.stderr and 'bag.mcap' in result.stderr
+    assert '/control' in result.stderr and 'bag.mcap' in result.stderr
     assert not (tmp_path / 'out').exists()
+
+
+# ----------------------------------------------------------------------------- any controller
+# A controller may publish any diagnostics or none: what needs a missing one is left out with
+# a note (metrics.json, metrics.md, stdout), never an error; labels fall back to its name.
+
+DIAG_KEYS = [f'{key}{i}' for key in ('rms_f_err', 'final_w_norm') for i in (1, 2, 3)]
+NO_DIAGNOSTICS = 'the bag has no /controller/diagnostics messages'
+
+#: name → (write_run keywords, label, omitted keys, a note fragment, figures drawn)
+CONTROLLERS = {
+    # (a) the topic is recorded but holds no messages; the label comes from summary.json
+    'silent': (dict(kind='pd_law', diagnostics=(), summary={'controller': 'pd_law'}),
+               'pd_law', [*DIAG_KEYS, 'e1_diagnostic_max_deviation'], NO_DIAGNOSTICS,
+               ['tracking.png']),
+    # ... or no such topic in the bag at all (an external controller), nor a summary
+    'external': (dict(omit=[topics.DIAGNOSTICS.name]), 'unknown controller',
+                 [*DIAG_KEYS, 'e1_diagnostic_max_deviation'], NO_DIAGNOSTICS,
+                 ['tracking.png']),
+    # (b) only an e1 (and a custom u_p) diagnostic, (c) under its own frame_id
+    'pd_law': (dict(kind='pd_law', diagnostics=('e1', 'u_p')), 'pd_law', DIAG_KEYS,
+               '/controller/diagnostics has no f_hat1, f_hat2, f_hat3', ['tracking.png']),
+    # some networks only: DSC with f̂2 alone
+    'partial': (dict(kind='dsc_f2', diagnostics=('e1', 'f_hat2', 'w_norm2')), 'dsc_f2',
+                ['rms_f_err1', 'rms_f_err3', 'final_w_norm1', 'final_w_norm3'],
+                '/controller/diagnostics has no w_norm1, w_norm3', list(figures.FIGURES)),
+}
+
+
+@pytest.fixture(scope='module')
+def custom_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp('custom')
+    for name, (kwargs, *_rest) in CONTROLLERS.items():
+        bagfactory.write_run(root / name, 1.2, 100, **kwargs)
+    return root
+
+
+@pytest.fixture(scope='module')
+def full_keys(two_metrics):
+    return set(two_metrics[0])
+
+
+@pytest.mark.parametrize('name', CONTROLLERS)
+def test_analyze_any_controller(custom_runs, tmp_path, name):
+    _kwargs, label, omitted, fragment, drawn = CONTROLLERS[name]
+    out = tmp_path / 'out'
+    result = analyze(custom_runs / name, '--out', out)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ''
+    m = json.loads((out / 'metrics.json').read_text())
+    assert sorted(m['omitted']) == sorted(omitted)
+    assert m['figures'] == drawn
+    assert sorted(p.name for p in out.iterdir()) == sorted([*drawn, 'metrics.json',
+                                                            'metrics.md'])
+    for figure in drawn:
+        _png_is_a_real_figure(out / figure, 300)  # one panel: 340 px high
+    skipped = [f for f in figures.FIGURES if f not in drawn]
+    assert len(m['notes']) == len({m['omitted'][k].split(' has no ')[0] + k.rstrip('123')
+                                   for k in omitted}) + len(skipped)
+    assert any(fragment in note for note in m['notes']), m['notes']
+    for figure in skipped:
+        assert any(note.startswith(f'{figure}: not drawn') for note in m['notes'])
+    stdout_notes = [line.removeprefix('note: ') for line in result.stdout.splitlines()
+                    if line.startswith('note: ')]
+    assert stdout_notes == m['notes']
+    text = (out / 'metrics.md').read_text()
+    assert text.startswith(f'# Metrics: {label} (')
+    assert f'| metric | {label} |' in text
+    assert text.endswith('Notes:\n\n' + ''.join(f'- {note}\n' for note in m['notes']))
+    for key in ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1',
+                'max_abs_u'):
+        assert isinstance(m[key], float) and math.isfinite(m[key])
+
+
+def test_compute_metrics_omits_exactly_what_needs_a_missing_diagnostic(custom_runs,
+                                                                        full_keys):
+    expected = {name: set(spec[2]) for name, spec in CONTROLLERS.items()}
+    for name, omitted in expected.items():
+        m = compute_metrics(read_run(custom_runs / name))
+        assert full_keys - set(m) == omitted, name
+        assert set(m['omitted']) == omitted, name
+        assert not any(isinstance(v, float) and math.isnan(v) for v in m.values())
+    m = compute_metrics(read_run(custom_runs / 'partial'))
+    assert m['omitted'] == {'rms_f_err1': '/controller/diagnostics has no f_hat1',
+                            'rms_f_err3': '/controller/diagnostics has no f_hat3',
+                            'final_w_norm1': '/controller/diagnostics has no w_norm1',
+                            'final_w_norm3': '/controller/diagnostics has no w_norm3'}
+    assert m['notes'] == [
+        'RMS(f̂1 − f1), RMS(f̂3 − f3): left out (/controller/diagnostics has no f_hat1, '
+        'f_hat3)',
+        'final ‖ŵ1‖, final ‖ŵ3‖: left out (/controller/diagnostics has no w_norm1, w_norm3)']
+    assert m['rms_f_err2'] == pytest.approx(0.2, rel=1e-9)
+    assert m['final_w_norm2'] == pytest.approx(2 * (1 - math.exp(-1.2)), rel=1e-12)
+    pd = compute_metrics(read_run(custom_runs / 'pd_law'))
+    assert pd['controller'] == 'pd_law' and pd['e1_diagnostic_max_deviation'] < 1e-12
+    assert compute_metrics(read_run(custom_runs / 'silent'))['controller'] == ''
+
+
+def test_function_estimate_panels_only_for_published_f_hat(custom_runs, tmp_path,
+                                                           monkeypatch):
+    panels = []
+    real = figures._figure
+
+    def spy(rows, height=2.6):
+        fig, axes = real(rows, height)
+        panels.append(axes)
+        return fig, axes
+
+    monkeypatch.setattr(figures, '_figure', spy)
+    run = read_run(custom_runs / 'partial')
+    notes = []
+    paths = figures.write_figures(run, tmp_path, notes=notes)
+    assert [p.name for p in paths] == list(figures.FIGURES) and notes == []
+    assert [len(axes) for axes in panels] == [2, 1, 1]
+    assert panels[1][0].get_title() == 'Weight norm of network 2'
+    assert panels[2][0].get_ylabel() == '$f_2$, $\\hat f_2$'
+    pd = read_run(custom_runs / 'pd_law')
+    paths = figures.write_figures([run, pd], tmp_path, prefix='ab_', notes=notes)
+    assert [p.name for p in paths] == [f'ab_{f}' for f in figures.FIGURES] and notes == []
+    paths = figures.write_figures(pd, tmp_path, prefix='pd_', notes=notes)
+    assert [p.name for p in paths] == ['pd_tracking.png']
+    assert notes == ['pd_weight_norms.png: not drawn (the run publishes no w_norm diagnostic)',
+                     'pd_function_estimates.png: not drawn (the run publishes no f_hat '
+                     'diagnostic)']
+
+
+def test_labels_fall_back_to_the_controller_name(custom_runs, two_metrics):
+    pd = read_run(custom_runs / 'pd_law')
+    assert figures.run_label(pd) == 'pd_law'
+    assert figures.run_label(read_run(custom_runs / 'silent')) == 'unknown controller'
+    assert metrics.kind_label('dsc_pe') == 'DSC-PE' and metrics.kind_label('pd_law') == 'pd_law'
+    assert metrics.controller_label({'controller': '', 'summary': {'controller': 'mine'}}) == \
+        'mine'
+    table = metrics.metrics_markdown([two_metrics[0], compute_metrics(pd)])
+    assert table.splitlines()[0] == '| metric | DSC-PE | pd_law |'
+
+
+@pytest.fixture(scope='module')
+def pe_and_pd(custom_runs, tmp_path_factory):
+    pe = read_run(bagfactory.write_run(tmp_path_factory.mktemp('pe') / 'pe', 1.2, 100))
+    pd = read_run(custom_runs / 'pd_law')
+    return pe, pd
+
+
+def _ab_data(pe_metrics, pd_metrics, figure_notes=()):
+    summary = {'steps': 120, 'wall_time_s': 1.0, 'steps_per_s': 120.0}
+    checks = {'reference_stamps_identical': True, 'reference_max_abs_diff': 0.0,
+              'initial_state_identical': True}
+    example = {'presets': ['/x/cndsc_plant/config/example1.yaml'],
+               'runs': {'dsc_pe': {'dir': 'ex1_dsc_pe', 'summary': summary,
+                                   'metrics': pe_metrics},
+                        'pd_law': {'dir': 'ex1_pd_law', 'summary': summary,
+                                   'metrics': pd_metrics}},
+               'ratios': reports.metric_ratios(pe_metrics, pd_metrics), 'checks': checks,
+               'figures': ['ex1_tracking.png'], 'figure_notes': list(figure_notes)}
+    return {'command': 'ab_compare.py', 'cwd': '/w', 'created': 'now', 'duration_s': 1.2,
+            'rate_hz': 100.0, 'mode': 'lockstep', 'reference': 'sine', 'params': [],
+            'wall_time_s': 2.0, 'examples': {'1': example}}
+
+
+def test_ab_report_of_dsc_pe_against_a_pd_law(pe_and_pd, tmp_path):
+    pe, pd = (compute_metrics(run) for run in pe_and_pd)
+    table = reports.ab_table(pe, pd)
+    lines = table.splitlines()
+    assert lines[0] == '| metric | DSC-PE | pd_law | PE / pd_law |'
+    rows = {_cells(line)[0]: _cells(line)[1:] for line in lines[2:] if line.startswith('| ')}
+    for i in (1, 2, 3):
+        assert rows[f'RMS(f̂{i} − f{i})'] == [format_value(pe[f'rms_f_err{i}']), '–', '–']
+        assert rows[f'final ‖ŵ{i}‖'] == [format_value(pe[f'final_w_norm{i}']), '–', '–']
+    assert rows['RMS e1'] == [format_value(pe['rms_e1']), format_value(pd['rms_e1']),
+                              format_value(pe['rms_e1'] / pd['rms_e1'])]
+    assert rows['max \\|u\\|'][:2] == ['4', '4']
+    assert f'- pd_law: {pd["notes"][0]}' in lines and f'- pd_law: {pd["notes"][1]}' in lines
+    assert not any(line.startswith('- DSC-PE') for line in lines)
+    report = reports.ab_report_markdown(_ab_data(pe, pd, ['ex1_weight_norms.png: not drawn']),
+                                        tmp_path)
+    assert report.startswith('# A/B comparison: DSC-PE vs pd_law\n')
+    assert '| 1 | pd_law | [`ex1_pd_law`](ex1_pd_law) | 120 |' in report
+    assert '| 1 | DSC-PE | [`ex1_dsc_pe`](ex1_dsc_pe) | 120 |' in report
+    assert table in report and '(DSC-PE blue, pd_law red)' in report
+    assert '- ex1_weight_norms.png: not drawn' in report
+    # no run has a metric: its row is left out, no '–' row
+    stripped = {k: v for k, v in pe.items() if not k.startswith('final_w_norm')}
+    headings = [_cells(line)[0] for line in reports.ab_table(stripped, pd).splitlines()
+                if line.startswith('| ')]
+    assert 'RMS(f̂1 − f1)' in headings and 'final ‖ŵ1‖' not in headings
+
+
+def test_reevaluation_report_without_diagnostics(pe_and_pd, custom_runs, tmp_path):
+    pe, pd = pe_and_pd
+    silent = read_run(custom_runs / 'silent')
+    for original, new in ((pe, pd), (pd, pe), (silent, pe), (pe, silent)):
+        comparison = reports.reevaluation_comparison(original, new, original.truth)
+        text = reports.reevaluation_markdown(comparison, {
+            'command': 'reevaluate.py', 'cwd': '/w', 'created': 'now', 'source_bag': 'b',
+            'bag': 'bag/', 'example': 1, 'rate_hz': 100.0, 'steps': 120, 'wall_time_s': 1.0,
+            'figure': 'comparison.png'})
+        assert comparison['f_hat'] == {}
+        assert sorted(comparison['final_w_norm']) == ['1', '2', '3']
+        lacking = 'original' if original is not pe else 're-evaluated'
+        name = figures.run_label(pd if pd in (original, new) else silent, '?')
+        assert f'f̂1 left out: the {lacking} controller ({name}) publishes no f_hat1' in text
+        assert f'final ‖ŵ2‖: – for the {lacking} controller ({name})' in text
+        figures.plot_reevaluation(original, new, tmp_path / 'comparison.png', original.truth)
+        _png_is_a_real_figure(tmp_path / 'comparison.png')

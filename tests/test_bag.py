@@ -355,3 +355,37 @@ def test_run_dir_resolves_to_its_bag(small_bag):
     run = read_run(small_bag.parent)
     assert run.path == small_bag
     assert len(run.state) == 21
+
+
+# ----------------------------------------------------------------------------- optional topic
+
+
+@pytest.mark.parametrize('how', ['absent', 'no messages'])
+def test_a_run_without_diagnostics_reads(tmp_path, how):
+    """/controller/diagnostics is optional (an external controller may publish none): absent
+    or empty, it reads as an empty stream; asked for explicitly it is still required."""
+    kwargs = ({'omit': [topics.DIAGNOSTICS.name]} if how == 'absent'
+              else {'diagnostics': ()})
+    bag = bagfactory.write_run(tmp_path / 'pd', duration=0.1, rate=100, **kwargs)
+    with RunReader(bag) as reader:
+        assert (topics.DIAGNOSTICS.name in reader.types) == (how == 'no messages')
+    run = read_run(bag)
+    assert topics.DIAGNOSTICS.name not in run.counts and len(run.state) == 11
+    diag = run.diagnostics
+    assert len(diag) == 0 and diag.names == () and 'e1' not in diag
+    assert diag.columns('w_norm') == [] and diag.indices('f_hat') == []
+    assert run.controller == ''
+    assert topics.DIAGNOSTICS.name not in bag_module.REQUIRED_TOPICS
+    _bad_required = pytest.raises(BagError, match='missing required topics: /controller/diag')
+    with _bad_required:
+        read_run(bag, required=[*bag_module.REQUIRED_TOPICS, topics.DIAGNOSTICS.name])
+
+
+def test_custom_diagnostics_and_frame_id(tmp_path):
+    bag = bagfactory.write_run(tmp_path / 'pd', duration=0.1, rate=100, kind='pd_law',
+                               diagnostics=('e1', 'u_p', 'f_hat2', 'f_hat10', 'f_hat02'))
+    run = read_run(bag)
+    assert run.controller == 'pd_law' and run.diagnostics.names[:2] == ('e1', 'u_p')
+    assert run.diagnostics.indices('f_hat') == [2, 10]
+    assert run.diagnostics.columns('f_hat') == []
+    np.testing.assert_array_equal(run.diagnostics['u_p'], np.zeros(11))

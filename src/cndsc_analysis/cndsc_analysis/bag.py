@@ -31,10 +31,15 @@ from cndsc_core import topics
 from cndsc_core.timebase import seconds, stamp_ns
 
 __all__ = ['BagError', 'RawMessage', 'Stream', 'Run', 'RunReader', 'read_run',
-           'REQUIRED_TOPICS', 'STREAM_TYPES']
+           'REQUIRED_TOPICS', 'OPTIONAL_TOPICS', 'STREAM_TYPES']
 
-#: Topics a run's bag must hold (with at least one message each) for :meth:`RunReader.run`.
-REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS)
+#: Recorded topics a run may lack (absent, or with 0 messages): a controller need not publish
+#: diagnostics; :attr:`Run.diagnostics` is then an empty :class:`Stream`.
+OPTIONAL_TOPICS = (topics.DIAGNOSTICS.name,)
+#: Topics a run's bag must hold (with at least one message each) for :meth:`RunReader.run`
+#: by default: every recorded topic but :data:`OPTIONAL_TOPICS`.
+REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS
+                        if tp.name not in OPTIONAL_TOPICS)
 #: Topic types :meth:`RunReader.streams` decodes into a :class:`Stream`.
 STREAM_TYPES = (topics.JOINT_STATE, topics.CLOCK.type)
 
@@ -163,6 +168,12 @@ class Stream:
             i += 1
         return out
 
+    def indices(self, prefix):
+        """The i of every name ``prefix{i}`` on this stream (any i ≥ 1, gaps allowed), sorted."""
+        return sorted(int(rest) for rest in (name.removeprefix(prefix) for name in self.names
+                                             if name.startswith(prefix))
+                      if rest.isdigit() and not rest.startswith('0'))
+
 
 @dataclass
 class Run:
@@ -217,12 +228,22 @@ class Run:
 
     @property
     def diagnostics(self):
-        """/controller/diagnostics stream (frame_id = controller kind)."""
-        return self._get(topics.DIAGNOSTICS)
+        """/controller/diagnostics stream (frame_id = controller name).
+
+        Optional (:data:`OPTIONAL_TOPICS`): a run without diagnostics messages gives an empty
+        stream (no messages, no names), so ``'w_norm1' in run.diagnostics`` is simply False.
+        """
+        stream = self.streams.get(topics.DIAGNOSTICS.name)
+        if stream is None:
+            empty = np.zeros(0, dtype=np.int64)
+            stream = Stream(topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.type, empty, empty,
+                            source=str(self.path))
+        return stream
 
     @property
     def controller(self):
-        """Controller kind from the diagnostics frame_id ('dsc_pe' / 'dsc_classic')."""
+        """Controller name from the diagnostics frame_id ('dsc_pe', 'pd_law', ...; '' if
+        the run has no diagnostics)."""
         return self.diagnostics.frame_id
 
     @property
@@ -496,7 +517,8 @@ class RunReader:
         ----------
         required : iterable of str
             Topics that must be present with the type of the topic table and at least one
-            message (default: every recorded topic).
+            message (default: :data:`REQUIRED_TOPICS`, every recorded topic but the
+            optional diagnostics). Any recorded topic present must have its table type.
         fast : bool
             As for :meth:`streams`.
 
@@ -514,8 +536,9 @@ class RunReader:
         streams = self.streams(fast=fast)
         required = tuple(required)
         types = self.types
+        checked = dict.fromkeys((*required, *OPTIONAL_TOPICS))
         wrong = [f'{name} is {types[name]}, expected {topics.topic_by_name(name).type}'
-                 for name in required
+                 for name in checked
                  if name in types and types[name] != topics.topic_by_name(name).type]
         if wrong:
             raise BagError(f'{self.mcap}: wrong topic types: {"; ".join(wrong)}')

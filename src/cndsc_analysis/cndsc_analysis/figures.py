@@ -4,6 +4,10 @@ Every plotting function takes one run or several, so an A/B script overlays DSC-
 DSC-CLASSIC on the same axes (labelled by controller kind). Figures are drawn with
 matplotlib's Agg canvas on private ``Figure`` objects (no pyplot, no global state); the
 curves come from :mod:`cndsc_analysis.metrics`. No rclpy import here.
+
+Any controller: the tracking figure is always drawn; the weight-norm and function-estimate
+figures have a panel per ``w_norm{i}`` / ``f_hat{i}`` some run publishes, and
+:func:`write_figures` skips a figure no run has data for, with a note.
 """
 
 from pathlib import Path
@@ -13,8 +17,8 @@ import numpy as np
 from cndsc_analysis.bag import BagError, Run
 from cndsc_analysis.metrics import estimate_errors, kind_label, tracking_error
 
-__all__ = ['FIGURES', 'run_label', 'plot_tracking', 'plot_weight_norms',
-           'plot_function_estimates', 'write_figures', 'plot_reevaluation']
+__all__ = ['FIGURES', 'run_label', 'weight_norm_indices', 'estimate_indices', 'plot_tracking',
+           'plot_weight_norms', 'plot_function_estimates', 'write_figures', 'plot_reevaluation']
 
 #: File names of the figures :func:`write_figures` draws.
 FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png')
@@ -31,9 +35,20 @@ def _runs(runs):
     return runs
 
 
-def run_label(run):
-    """Display label of a run: its controller kind ('DSC-PE', 'DSC-CLASSIC', ...)."""
-    return kind_label(run.controller, 'unknown controller')
+def run_label(run, unknown='unknown controller'):
+    """Display label of a run: 'DSC-PE' / 'DSC-CLASSIC' for a built-in kind, else the
+    controller's own name (diagnostics frame_id); ``unknown`` if it has none."""
+    return kind_label(run.controller, unknown)
+
+
+def weight_norm_indices(runs):
+    """The i (sorted) for which some run publishes the ``w_norm{i}`` diagnostic."""
+    return sorted({i for run in _runs(runs) for i in run.diagnostics.indices('w_norm')})
+
+
+def estimate_indices(runs):
+    """The i (sorted) for which some run has ``f_hat{i}`` and the plant's ``f{i}``."""
+    return sorted({i for run in _runs(runs) for i in estimate_errors(run)})
 
 
 def _labels(runs, labels=None):
@@ -117,14 +132,21 @@ def plot_tracking(runs, path, labels=None):
 
 
 def plot_weight_norms(runs, path, labels=None):
-    """NN weight norms ‖ŵ_i‖ over time, one subplot per network i (runs overlaid)."""
+    """NN weight norms ‖ŵ_i‖ over time, one subplot per i some run publishes (runs overlaid).
+
+    Raises
+    ------
+    BagError
+        If no run publishes a ``w_norm{i}`` diagnostic (:func:`write_figures` skips the
+        figure instead).
+    """
     runs = _runs(runs)
     labels = _labels(runs, labels)
-    order = max(len(run.diagnostics.columns('w_norm')) for run in runs)
-    if order == 0:
-        raise BagError(f'{runs[0].diagnostics.source}: /controller/diagnostics has no w_norm1')
-    fig, axes = _figure(order, 2.2)
-    for i, ax in enumerate(axes, start=1):
+    indices = weight_norm_indices(runs)
+    if not indices:
+        raise BagError(f'{runs[0].diagnostics.source}: no run has a w_norm diagnostic')
+    fig, axes = _figure(len(indices), 2.2)
+    for i, ax in zip(indices, axes, strict=True):
         for k, (run, label) in enumerate(zip(runs, labels, strict=True)):
             diag = run.diagnostics
             if f'w_norm{i}' in diag:
@@ -138,15 +160,22 @@ def plot_weight_norms(runs, path, labels=None):
 
 
 def plot_function_estimates(runs, path, labels=None):
-    """f_i (plant truth) vs f̂_i (network estimate) over time, one subplot per i."""
+    """f_i (plant truth) vs f̂_i (estimate) over time, one subplot per i some run publishes.
+
+    Raises
+    ------
+    BagError
+        If no run has an ``f_hat{i}`` diagnostic matching /plant/truth (:func:`write_figures`
+        skips the figure instead).
+    """
     runs = _runs(runs)
     labels = _labels(runs, labels)
     estimates = [estimate_errors(run) for run in runs]
-    order = max((max(e) if e else 0) for e in estimates)
-    if order == 0:
+    indices = sorted({i for est in estimates for i in est})
+    if not indices:
         raise BagError(f'{runs[0].truth.source}: no f_i / f_hat_i pairs to plot')
-    fig, axes = _figure(order, 2.4)
-    for i, ax in enumerate(axes, start=1):
+    fig, axes = _figure(len(indices), 2.4)
+    for i, ax in zip(indices, axes, strict=True):
         for k, (est, label) in enumerate(zip(estimates, labels, strict=True)):
             if i not in est:
                 continue
@@ -161,12 +190,44 @@ def plot_function_estimates(runs, path, labels=None):
     return _save(fig, path)
 
 
-def write_figures(runs, out_dir, labels=None, prefix=''):
-    """Draw all three figures into ``out_dir``; returns the list of paths."""
-    out_dir = Path(out_dir)
-    return [plot(runs, out_dir / f'{prefix}{name}', labels)
-            for plot, name in zip((plot_tracking, plot_weight_norms, plot_function_estimates),
-                                  FIGURES, strict=True)]
+def write_figures(runs, out_dir, labels=None, prefix='', notes=None):
+    """Draw the figures of :data:`FIGURES` the runs have data for into ``out_dir``.
+
+    The tracking figure is always drawn; the weight-norm figure only if some run publishes
+    ``w_norm{i}``, the function-estimate figure only if some run has ``f_hat{i}``.
+
+    Parameters
+    ----------
+    runs : Run or list of Run
+    out_dir : path-like
+        Existing directory.
+    labels : list of str, optional
+        One per run (default: controller names).
+    prefix : str
+        Prepended to each file name.
+    notes : list, optional
+        A line saying why is appended for each figure skipped.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The figures written, in :data:`FIGURES` order.
+    """
+    runs, out_dir = _runs(runs), Path(out_dir)
+    skipped = {
+        FIGURES[1]: None if weight_norm_indices(runs) else 'w_norm',
+        FIGURES[2]: None if estimate_indices(runs) else 'f_hat',
+    }
+    written = []
+    for plot, name in zip((plot_tracking, plot_weight_norms, plot_function_estimates),
+                          FIGURES, strict=True):
+        if skipped.get(name):
+            if notes is not None:
+                who = 'no run publishes a' if len(runs) > 1 else 'the run publishes no'
+                notes.append(f'{prefix}{name}: not drawn ({who} {skipped[name]} diagnostic)')
+            continue
+        written.append(plot(runs, out_dir / f'{prefix}{name}', labels))
+    return written
 
 
 def plot_reevaluation(original, reevaluated, path, truth=None):
@@ -175,7 +236,8 @@ def plot_reevaluation(original, reevaluated, path, truth=None):
     Parameters
     ----------
     original, reevaluated : Run
-        The recorded run and the re-evaluation's bag.
+        The recorded run and the re-evaluation's bag (either may lack diagnostics: one
+        panel per f̂_i either publishes).
     path : path-like
         PNG file to write.
     truth : cndsc_analysis.bag.Stream, optional
@@ -187,8 +249,9 @@ def plot_reevaluation(original, reevaluated, path, truth=None):
     """
     orig = kind_label(original.controller)
     new = kind_label(reevaluated.controller)
-    order = len(reevaluated.diagnostics.columns('f_hat'))
-    fig, axes = _figure(order + 1, 2.4)
+    indices = sorted({i for run in (original, reevaluated)
+                      for i in run.diagnostics.indices('f_hat')})
+    fig, axes = _figure(len(indices) + 1, 2.4)
     ax = axes[0]
     ax.plot(original.control.t, original.control['u'], color='tab:blue', lw=1.0,
             label=f'u original ({orig})')
@@ -196,7 +259,7 @@ def plot_reevaluation(original, reevaluated, path, truth=None):
             label=f'u re-evaluated ({new})')
     ax.set_ylabel('u')
     ax.set_title('Control on the recorded trajectory')
-    for i, ax in enumerate(axes[1:], start=1):
+    for i, ax in zip(indices, axes[1:], strict=True):
         name = f'f_hat{i}'
         if truth is not None and f'f{i}' in truth:
             ax.plot(truth.t, truth[f'f{i}'], color='black', lw=2.2, alpha=0.4,
@@ -204,8 +267,9 @@ def plot_reevaluation(original, reevaluated, path, truth=None):
         if name in original.diagnostics:
             ax.plot(original.diagnostics.t, original.diagnostics[name], color='tab:blue', lw=1.0,
                     label=f'$\\hat f_{i}$ original ({orig})')
-        ax.plot(reevaluated.diagnostics.t, reevaluated.diagnostics[name], color='tab:red',
-                lw=1.0, ls='--', label=f'$\\hat f_{i}$ re-evaluated ({new})')
+        if name in reevaluated.diagnostics:
+            ax.plot(reevaluated.diagnostics.t, reevaluated.diagnostics[name], color='tab:red',
+                    lw=1.0, ls='--', label=f'$\\hat f_{i}$ re-evaluated ({new})')
         ax.set_ylabel(f'$f_{i}$, $\\hat f_{i}$')
     for ax in axes:
         ax.legend(loc='upper right', fontsize='small')

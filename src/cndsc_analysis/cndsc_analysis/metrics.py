@@ -9,6 +9,11 @@ loop reports.
 :data:`METRICS` is the table every report shows (single run, A/B, and anything else that
 lists metrics) and :func:`format_value` the one way a value is printed in it. Plain numpy
 and Python: no matplotlib, no rclpy.
+
+Any controller: a metric that needs a diagnostic the controller does not publish (``f_hat{i}``,
+``w_norm{i}``, ``e1``) is left out of the dict, never NaN and never an error; the dict's
+``omitted`` (key → reason) and ``notes`` (one line per metric) say which and why. Tables show
+'–' for a run that lacks a row and list the notes under the table.
 """
 
 import math
@@ -19,17 +24,56 @@ import numpy as np
 from cndsc_analysis.bag import BagError
 from cndsc_core.simulate import tracking_metrics
 
-__all__ = ['KIND_LABELS', 'Metric', 'METRICS', 'kind_label', 'metric_rows', 'format_value',
-           'metrics_markdown', 'rms', 'max_abs', 'match_stamps', 'tracking_error',
-           'estimate_errors', 'compute_metrics']
+__all__ = ['KIND_LABELS', 'Metric', 'METRICS', 'kind_label', 'controller_label',
+           'short_label', 'metric_rows', 'format_value', 'metrics_markdown', 'notes_markdown',
+           'rms', 'max_abs', 'match_stamps', 'tracking_error', 'estimate_errors',
+           'compute_metrics']
 
-#: Display names of the controller kinds (diagnostics frame_id).
+#: Display names of the built-in controller kinds (diagnostics frame_id); any other
+#: controller is shown by its own name.
 KIND_LABELS = {'dsc_pe': 'DSC-PE', 'dsc_classic': 'DSC-CLASSIC'}
 
 
 def kind_label(kind, unknown='?'):
-    """Display name of a controller kind ('DSC-PE', ...); the kind itself if not known."""
+    """Display name of a controller: 'DSC-PE' for a built-in kind, else the name itself.
+
+    Parameters
+    ----------
+    kind : str or None
+        The controller's name (diagnostics frame_id or summary.json ``controller``).
+    unknown : str
+        Shown when ``kind`` is empty or None.
+    """
     return KIND_LABELS.get(kind, kind or unknown)
+
+
+def controller_label(metrics, summary=None, unknown='?'):
+    """Display name of the controller of a metrics dict.
+
+    The name is ``metrics['controller']`` (the diagnostics frame_id), else the
+    ``controller`` of ``summary`` (default: ``metrics['summary']``, the run's summary.json).
+
+    Parameters
+    ----------
+    metrics : dict
+        From :func:`compute_metrics`.
+    summary : dict, optional
+        The run's summary.json data.
+    unknown : str
+        Shown when neither names the controller.
+
+    Returns
+    -------
+    str
+    """
+    summary = metrics.get('summary') if summary is None else summary
+    kind = metrics.get('controller') or (summary or {}).get('controller')
+    return kind_label(kind, unknown)
+
+
+def short_label(label):
+    """A label for ratio headings: 'DSC-PE' → 'PE', any other label unchanged."""
+    return label.removeprefix('DSC-')
 
 
 @dataclass(frozen=True)
@@ -119,21 +163,54 @@ def _escape(text):
     return text.replace('|', '\\|')
 
 
-def metrics_markdown(metrics, labels=None, extra=None):
+def notes_markdown(metrics, labels=None):
+    """The metrics' notes (what was left out and why) as a Markdown list, '' if none.
+
+    Parameters
+    ----------
+    metrics : dict or list of dict
+        From :func:`compute_metrics` (their ``notes``).
+    labels : list of str, optional
+        One per dict; with several dicts each note is prefixed by its run's label (default:
+        :func:`controller_label`).
+
+    Returns
+    -------
+    str
+        ``'Notes:\\n\\n- ...\\n'`` or ``''``.
+    """
+    metrics = [metrics] if isinstance(metrics, dict) else list(metrics)
+    if labels is None:
+        labels = [controller_label(m) for m in metrics]
+    lines = [f'- {label}: {note}' if len(metrics) > 1 else f'- {note}'
+             for m, label in zip(metrics, labels, strict=True) for note in m.get('notes', ())]
+    return 'Notes:\n\n' + '\n'.join(lines) + '\n' if lines else ''
+
+
+def metrics_markdown(metrics, labels=None, extra=None, notes=True):
     """The metric table as Markdown: one row per metric, one column per run.
+
+    A row is shown if any run has the metric; a run without it shows '–'. With ``notes``
+    the runs' notes (:func:`notes_markdown`) follow the table after a blank line.
 
     Parameters
     ----------
     metrics : dict or list of dict
         From :func:`compute_metrics`.
     labels : list of str, optional
-        Column headings (default: the controller kinds).
+        Column headings (default: :func:`controller_label` of each).
     extra : (str, dict), optional
         One more column: its heading and key → cell text (empty where a key is absent).
+    notes : bool
+        Append the notes (default True).
+
+    Returns
+    -------
+    str
     """
     metrics = [metrics] if isinstance(metrics, dict) else list(metrics)
     if labels is None:
-        labels = [kind_label(m.get('controller')) for m in metrics]
+        labels = [controller_label(m) for m in metrics]
     headings = list(labels) + ([extra[0]] if extra else [])
     lines = ['| metric | ' + ' | '.join(headings) + ' |',
              '|---|' + '---:|' * len(headings)]
@@ -142,7 +219,9 @@ def metrics_markdown(metrics, labels=None, extra=None):
         if extra:
             cells.append(extra[1].get(key, ''))
         lines.append(f'| {_escape(heading)} | ' + ' | '.join(cells) + ' |')
-    return '\n'.join(lines) + '\n'
+    text = '\n'.join(lines) + '\n'
+    listed = notes_markdown(metrics, labels) if notes else ''
+    return text + '\n' + listed if listed else text
 
 
 def rms(x):
@@ -204,8 +283,8 @@ def estimate_errors(run):
     truth, diag = run.truth, run.diagnostics
     ia, ib = match_stamps(truth.stamp_ns, diag.stamp_ns)
     out = {}
-    for i in range(1, len(truth.columns('f')) + 1):
-        if f'f_hat{i}' in diag and len(ia):
+    for i in diag.indices('f_hat'):
+        if f'f{i}' in truth and len(ia):
             out[i] = (truth.t[ia], truth[f'f{i}'][ia], diag[f'f_hat{i}'][ib])
     return out
 
@@ -216,14 +295,32 @@ def _trapezoid(y, t):
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
+def _omit(m, metric, reasons, note):
+    """Leave keys of ``metric`` out of ``m``: ``reasons`` (key → reason) go to ``omitted``,
+    one line (the keys' headings and ``note``) to ``notes``."""
+    if not reasons:
+        return
+    headings = dict(metric.rows(m['order']))
+    m['omitted'].update(reasons)
+    m['notes'].append(f'{", ".join(headings.get(k, k) for k in reasons)}: left out ({note})')
+
+
 def compute_metrics(run):
     """The run's metrics as a flat JSON-ready dict.
 
-    Keys: ``controller``, ``order``, ``samples``, ``t_start_s``, ``t_end_s``, ``rms_e1`` and
-    ``max_abs_e1_after_1s`` (:func:`cndsc_core.simulate.tracking_metrics`; the latter None
-    if the run is shorter), ``rms_e1_second_half`` (t ≥ t_start + (t_end − t_start)/2),
-    ``iae_e1`` (∫|e1| dt, trapezoid), ``rms_f_err{i}`` (RMS of f̂_i − f_i),
-    ``final_w_norm{i}``, ``max_abs_u``, ``e1_diagnostic_max_deviation``, ``message_counts``.
+    Keys: ``controller`` (diagnostics frame_id, '' if none), ``order``, ``samples``,
+    ``t_start_s``, ``t_end_s``, ``rms_e1`` and ``max_abs_e1_after_1s``
+    (:func:`cndsc_core.simulate.tracking_metrics`; the latter None if the run is shorter),
+    ``rms_e1_second_half`` (t ≥ t_start + (t_end − t_start)/2), ``iae_e1`` (∫|e1| dt,
+    trapezoid), ``rms_f_err{i}`` (RMS of f̂_i − f_i), ``final_w_norm{i}``, ``max_abs_u``,
+    ``e1_diagnostic_max_deviation``, ``message_counts``, ``omitted``, ``notes``.
+
+    The tracking metrics and max |u| come from the plant, reference and control topics and
+    are always there. ``rms_f_err{i}``, ``final_w_norm{i}`` (i = 1..n) and
+    ``e1_diagnostic_max_deviation`` need the controller's ``f_hat{i}``, ``w_norm{i}`` and
+    ``e1`` diagnostics: a key whose diagnostic is missing is absent from the dict and listed
+    in ``omitted`` (key → reason, e.g. ``'/controller/diagnostics has no f_hat2'``), and
+    ``notes`` holds one line per metric left out (its row headings and the reason).
     """
     t, _y, _yr, e1 = tracking_error(run)
     t0, t1 = float(t[0]), float(t[-1])
@@ -240,14 +337,33 @@ def compute_metrics(run):
         'max_abs_e1_after_1s': tracking['max_abs_e1_after_1s'],
         'iae_e1': _trapezoid(np.abs(e1), t),
     }
-    for i, (_t, f, f_hat) in estimate_errors(run).items():
+    m['omitted'], m['notes'] = {}, []
+    by_key = {metric.key: metric for metric in METRICS}
+    diag, network = run.diagnostics, range(1, m['order'] + 1)
+    # One reason for everything the diagnostics would give when there are none at all.
+    none = 'the bag has no /controller/diagnostics messages' if len(diag) == 0 else None
+    estimates = estimate_errors(run)
+    for i, (_t, f, f_hat) in estimates.items():
         m[f'rms_f_err{i}'] = rms(f_hat - f)
-    diag = run.diagnostics
-    for name in diag.columns('w_norm'):
-        m[f'final_{name}'] = float(diag[name][-1])
+    for prefix, key in (('f_hat', 'rms_f_err'), ('w_norm', 'final_w_norm')):
+        lacking = [f'{prefix}{i}' for i in network if f'{prefix}{i}' not in diag]
+        _omit(m, by_key[key], {key + name.removeprefix(prefix):
+                               none or f'/controller/diagnostics has no {name}'
+                               for name in lacking},
+              none or f'/controller/diagnostics has no {", ".join(lacking)}')
+    unmatched = 'no f_i on /plant/truth at the stamps of the diagnostics'
+    _omit(m, by_key['rms_f_err'], {f'rms_f_err{i}': unmatched for i in network
+                                   if f'f_hat{i}' in diag and i not in estimates}, unmatched)
+    for i in diag.indices('w_norm'):
+        m[f'final_w_norm{i}'] = float(diag[f'w_norm{i}'][-1])
     m['max_abs_u'] = max_abs(run.control['u'])
     if 'e1' in diag:
         ia, ib = match_stamps(_e1_stamps(run), diag.stamp_ns)
         m['e1_diagnostic_max_deviation'] = max_abs(e1[ia] - diag['e1'][ib])
+    else:
+        reason = none or '/controller/diagnostics has no e1'
+        _omit(m, by_key['e1_diagnostic_max_deviation'],
+              {'e1_diagnostic_max_deviation': reason}, reason)
     m['message_counts'] = run.counts
+    m['omitted'], m['notes'] = m.pop('omitted'), m.pop('notes')  # last in metrics.json
     return m

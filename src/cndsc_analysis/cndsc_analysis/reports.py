@@ -1,5 +1,10 @@
-"""Reports that compare runs: the DSC-PE vs DSC-CLASSIC A/B report and the open-loop
-re-evaluation comparison. Plain data in, Markdown and JSON-ready dicts out.
+"""Reports that compare runs: the A/B report (DSC-PE vs DSC-CLASSIC, or any two
+controllers) and the open-loop re-evaluation comparison. Plain data in, Markdown and
+JSON-ready dicts out.
+
+Any controller: a metric a run lacks shows '–' (its row is left out when no run has it) and
+the notes under the table say why; a controller that is not a built-in kind is labelled by
+its own name (:func:`cndsc_analysis.metrics.controller_label`).
 
 Used by ``scripts/ab_compare.py`` and ``scripts/reevaluate.py``. Rows, titles, ratios and
 number formats come from the one metric table, :data:`cndsc_analysis.metrics.METRICS`, and
@@ -15,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from cndsc_analysis.metrics import (
-    KIND_LABELS,
+    controller_label,
     format_value,
     kind_label,
     match_stamps,
@@ -23,6 +28,7 @@ from cndsc_analysis.metrics import (
     metric_rows,
     metrics_markdown,
     rms,
+    short_label,
 )
 
 __all__ = ['AB_KINDS', 'ratio', 'metric_ratios', 'format_value', 'ab_table', 'input_checks',
@@ -64,22 +70,34 @@ def metric_ratios(numerator, denominator):
             if metric.ratio}
 
 
-def ab_table(pe, classic, ratios=None):
-    """Markdown table: metric | DSC-PE | DSC-CLASSIC | PE / CLASSIC.
+def ab_table(pe, classic, ratios=None, labels=None):
+    """Markdown table: metric | DSC-PE | DSC-CLASSIC | PE / CLASSIC, then the runs' notes.
 
-    :func:`cndsc_analysis.metrics.metrics_markdown` of the two runs with the ratio column.
+    :func:`cndsc_analysis.metrics.metrics_markdown` of the two runs with the ratio column;
+    a metric one run lacks shows '–' (ratio '–' too).
 
     Parameters
     ----------
     pe, classic : dict
-        Metrics of the two runs.
+        Metrics of the two runs (any two controllers: first column, second column).
     ratios : dict, optional
         From :func:`metric_ratios` (computed if not given).
+    labels : list of str, optional
+        The two column headings (default: :func:`controller_label` of each, e.g. 'DSC-PE'
+        or 'pd_law'); the ratio column is headed by their short forms, 'PE / CLASSIC'.
     """
     ratios = metric_ratios(pe, classic) if ratios is None else ratios
-    return metrics_markdown([pe, classic], [kind_label(kind) for kind in AB_KINDS],
-                            extra=('PE / CLASSIC',
+    labels = [controller_label(m) for m in (pe, classic)] if labels is None else list(labels)
+    heading = ' / '.join(short_label(label) for label in labels)
+    return metrics_markdown([pe, classic], labels,
+                            extra=(heading,
                                    {key: format_value(value) for key, value in ratios.items()}))
+
+
+def _run_labels(runs):
+    """Label of each run entry (``metrics``, ``summary``) of an A/B example, by key."""
+    return {key: controller_label(run.get('metrics') or {}, run.get('summary'), key)
+            for key, run in runs.items()}
 
 
 def input_checks(run_a, run_b):
@@ -122,7 +140,8 @@ def ab_report_markdown(data, out_dir):
     data : dict
         ``command``, ``cwd``, ``created``, ``duration_s``, ``rate_hz``, ``mode``,
         ``reference``, ``params``, ``wall_time_s`` and ``examples``: example number (str) →
-        ``presets``, ``runs`` (kind → ``dir``, ``summary``, ``metrics``), ``ratios``,
+        ``presets``, ``runs`` (two entries, in column order: kind → ``dir``, ``summary``,
+        ``metrics``; labelled by :func:`controller_label`), ``ratios``,
         ``checks`` (:func:`input_checks`), ``figures`` (paths relative to ``out_dir``, or
         absolute).
     out_dir : path-like
@@ -133,8 +152,9 @@ def ab_report_markdown(data, out_dir):
     str
     """
     examples = data['examples']
+    first = _run_labels(next(iter(examples.values()))['runs']) if examples else {}
     lines = [
-        '# A/B comparison: DSC-PE vs DSC-CLASSIC',
+        '# A/B comparison: ' + ' vs '.join(first.values() or ('DSC-PE', 'DSC-CLASSIC')),
         '',
         f'Example{"s" if len(examples) > 1 else ""} {", ".join(examples)}: '
         f'{data["duration_s"]:g} s of simulated time at '
@@ -168,30 +188,34 @@ def ab_report_markdown(data, out_dir):
                     and checks['reference_max_abs_diff'] == 0 else
                     f'no (max diff {format_value(checks["reference_max_abs_diff"])})')
         same_x0 = 'yes' if checks['initial_state_identical'] else 'no'
-        for kind in AB_KINDS:
+        for kind, label in _run_labels(ex['runs']).items():
             run = ex['runs'][kind]
             summary = run['summary']
-            lines.append(f'| {number} | {KIND_LABELS[kind]} | [`{run["dir"]}`]({run["dir"]}) | '
+            lines.append(f'| {number} | {label} | [`{run["dir"]}`]({run["dir"]}) | '
                          f'{summary["steps"]} | {summary["wall_time_s"]:.2f} | '
                          f'{summary["steps_per_s"]:.0f} | {same_ref} | {same_x0} |')
     lines += ['', f'Total wall time of the comparison: {data["wall_time_s"]:.1f} s.', '']
     for number, ex in examples.items():
-        pe, classic = ex['runs']['dsc_pe']['metrics'], ex['runs']['dsc_classic']['metrics']
+        names = list(_run_labels(ex['runs']).values())
+        pe, classic = (run['metrics'] for run in ex['runs'].values())
         lines += [f'## Example {number}', '',
                   'Presets: ' + ', '.join(f'`{Path(p).parent.parent.name}/config/'
                                           f'{Path(p).name}`' for p in ex['presets']) + '.', '',
                   '### Metrics', '',
                   'e1 = x1 − y_r from the plant\'s /plant/state and /reference; f̂_i from the '
                   'controller\'s diagnostics against the plant\'s /plant/truth. A ratio below 1 '
-                  'means DSC-PE has the smaller value.', '',
-                  ab_table(pe, classic, ex['ratios']),
+                  f'means {names[0]} has the smaller value; – marks a metric a controller does '
+                  'not publish the diagnostics for.', '',
+                  ab_table(pe, classic, ex['ratios'], names),
                   '### Figures', '',
-                  'Both controllers overlaid (DSC-PE blue, DSC-CLASSIC red).', '']
+                  f'Both controllers overlaid ({names[0]} blue, {names[1]} red).', '']
         for path in ex['figures']:
             name = Path(path).name
             title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')
             link = path if not Path(path).is_absolute() else _relative(path, out_dir)
             lines += [f'![Example {number}: {title}]({link})', '']
+        lines += [f'- {note}' for note in ex.get('figure_notes', ())]
+        lines += [''] if ex.get('figure_notes') else []
     return '\n'.join(lines)
 
 
@@ -213,9 +237,9 @@ def reevaluation_comparison(original, reevaluated, truth=None):
     Parameters
     ----------
     original : cndsc_analysis.bag.Run
-        The recorded run (needs /control and /controller/diagnostics).
+        The recorded run (needs /control; its diagnostics may be missing or partial).
     reevaluated : cndsc_analysis.bag.Run
-        The re-evaluation's bag (/control and /controller/diagnostics).
+        The re-evaluation's bag (/control; diagnostics as for ``original``).
     truth : cndsc_analysis.bag.Stream, optional
         /plant/truth of the original run, for RMS(f̂_i − f_i) of both controllers.
 
@@ -226,7 +250,10 @@ def reevaluation_comparison(original, reevaluated, truth=None):
         ``u``: ``rms_diff``, ``max_abs_diff``, ``rms_original``, ``rms_reevaluated``;
         ``f_hat``: i → ``rms_diff`` (f̂ new − f̂ original), ``max_abs_diff`` and, with
         ``truth``, ``rms_err_original``, ``rms_err_reevaluated`` (RMS(f̂_i − f_i)) and
-        ``ratio`` (re-evaluated / original); ``final_w_norm``: i → both.
+        ``ratio`` (re-evaluated / original), for each i both controllers publish
+        ``f_hat{i}``; ``final_w_norm``: i → both (None for a controller without
+        ``w_norm{i}``), for each i either publishes; ``notes``: one line per f̂_i / ŵ_i
+        left out or half-empty, naming the controller that lacks it.
     """
     uo, un = original.control, reevaluated.control
     io, inew = match_stamps(uo.stamp_ns, un.stamp_ns)
@@ -245,10 +272,17 @@ def reevaluation_comparison(original, reevaluated, truth=None):
         'final_w_norm': {},
     }
     do, dn = original.diagnostics, reevaluated.diagnostics
+    names = {'original': kind_label(original.controller),
+             'reevaluated': kind_label(reevaluated.controller)}
     jo, jn = match_stamps(do.stamp_ns, dn.stamp_ns)
-    for i in range(1, max(len(do.columns('f_hat')), len(dn.columns('f_hat'))) + 1):
+    notes = result['notes'] = []
+    for i in sorted(set(do.indices('f_hat')) | set(dn.indices('f_hat'))):
         name = f'f_hat{i}'
         if name not in do or name not in dn:
+            # Compared only when both publish it; say which one does not.
+            lacking = 'original' if name not in do else 'reevaluated'
+            notes.append(f'f̂{i} left out: the {lacking.replace("ree", "re-e")} controller '
+                         f'({names[lacking]}) publishes no {name}')
             continue
         entry = {'rms_diff': rms(dn[name][jn] - do[name][jo]),
                  'max_abs_diff': max_abs(dn[name][jn] - do[name][jo])}
@@ -258,10 +292,19 @@ def reevaluation_comparison(original, reevaluated, truth=None):
                 entry[f'rms_err_{label}'] = rms(diag[name][tb] - truth[f'f{i}'][ta])
             entry['ratio'] = ratio(entry['rms_err_reevaluated'], entry['rms_err_original'])
         result['f_hat'][str(i)] = entry
-    for name in dn.columns('w_norm'):
-        result['final_w_norm'][name.removeprefix('w_norm')] = {
-            'original': float(do[name][-1]) if name in do else None,
-            'reevaluated': float(dn[name][-1])}
+    if not do.indices('f_hat') and not dn.indices('f_hat'):
+        notes.append('f̂_i: neither controller publishes f_hat diagnostics')
+    for i in sorted(set(do.indices('w_norm')) | set(dn.indices('w_norm'))):
+        name = f'w_norm{i}'
+        result['final_w_norm'][str(i)] = {
+            label: float(diag[name][-1]) if name in diag else None
+            for label, diag in (('original', do), ('reevaluated', dn))}
+        for label, diag in (('original', do), ('reevaluated', dn)):
+            if name not in diag:
+                notes.append(f'final ‖ŵ{i}‖: – for the {label.replace("ree", "re-e")} '
+                             f'controller ({names[label]}), it publishes no {name}')
+    if not result['final_w_norm']:
+        notes.append('final ‖ŵ_i‖: neither controller publishes w_norm diagnostics')
     return result
 
 
@@ -339,6 +382,8 @@ def reevaluation_markdown(comparison, info):
     for i, entry in comparison['final_w_norm'].items():
         lines.append(f'| {i} | {format_value(entry["original"])} | '
                      f'{format_value(entry["reevaluated"])} |')
+    if comparison.get('notes'):
+        lines += ['', 'Notes:', ''] + [f'- {note}' for note in comparison['notes']]
     if info.get('figure'):
         lines += ['', '## Figure', '', f'![u and f̂_i, original vs re-evaluated]'
                   f'({info["figure"]})']

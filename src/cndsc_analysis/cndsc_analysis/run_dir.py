@@ -1,6 +1,8 @@
 """One run directory in, its metrics and figures out (what ``scripts/analyze.py`` does).
 
-A run directory holds ``bag/`` and maybe ``summary.json``. No rclpy import here.
+A run directory holds ``bag/`` and maybe ``summary.json``. Any controller: what its
+diagnostics do not allow (metrics, figures) is left out with a note in ``metrics.json``
+(``notes``), ``metrics.md`` and the caller's output, never an error. No rclpy import here.
 """
 
 import json
@@ -10,8 +12,8 @@ import tempfile
 from pathlib import Path
 
 from cndsc_analysis.bag import BagError, read_run
-from cndsc_analysis.figures import run_label, write_figures
-from cndsc_analysis.metrics import compute_metrics, metrics_markdown
+from cndsc_analysis.figures import write_figures
+from cndsc_analysis.metrics import compute_metrics, controller_label, metrics_markdown
 
 __all__ = ['load_summary', 'analyze_run_dir']
 
@@ -57,7 +59,10 @@ def analyze_run_dir(run_dir, out_dir):
     Returns
     -------
     dict
-        The metrics (with ``summary`` if the run has one).
+        The metrics (with ``summary`` if the run has one; ``controller`` is the diagnostics
+        frame_id, else the summary's ``controller``), ``figures`` (the file names drawn) and
+        ``notes``: the metric notes of :func:`~cndsc_analysis.metrics.compute_metrics`, then
+        one per figure skipped.
 
     Raises
     ------
@@ -73,6 +78,8 @@ def analyze_run_dir(run_dir, out_dir):
     metrics['bag'] = str(run.path)
     if summary is not None:
         metrics['summary'] = summary
+        metrics['controller'] = metrics['controller'] or summary.get('controller') or ''
+    label = controller_label(metrics, unknown='unknown controller')
     parent = out_dir.resolve().parent
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{out_dir.name}.tmp-', dir=parent))
@@ -80,10 +87,11 @@ def analyze_run_dir(run_dir, out_dir):
     os.umask(umask)
     tmp.chmod(0o777 & ~umask)
     try:
-        write_figures(run, tmp)
+        drawn = write_figures(run, tmp, [label], notes=metrics['notes'])
+        metrics['figures'] = [path.name for path in drawn]
         (tmp / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
         (tmp / 'metrics.md').write_text(
-            f'# Metrics: {run_label(run)} ({run.path})\n\n' + metrics_markdown(metrics))
+            f'# Metrics: {label} ({run.path})\n\n' + metrics_markdown(metrics, [label]))
         _install(tmp, out_dir)
     finally:
         if tmp.exists():

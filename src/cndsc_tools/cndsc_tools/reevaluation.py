@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.bag import OPTIONAL_TOPICS, BagError, read_run
 from cndsc_analysis.feed import load_feed
 from cndsc_analysis.figures import plot_reevaluation
 from cndsc_analysis.reports import (
@@ -85,7 +85,7 @@ def check_reevaluation(spec):
             raise ExperimentError(f'--params: {error}', 2) from None
     try:
         feed = load_feed(spec.bag)
-        run = read_run(feed.bag_dir, required=tuple(RECORDED))
+        run = read_run(feed.bag_dir, required=[n for n in RECORDED if n not in OPTIONAL_TOPICS])
     except BagError as error:
         raise ExperimentError(str(error), 2) from None
     example = spec.example
