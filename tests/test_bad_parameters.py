@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from cndsc_core import registry
+
 pytestmark = pytest.mark.graph
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -128,7 +130,7 @@ def controller_cases(node):
         case(node, p('alpha:=[0.0, 0.005]'), 'alpha[0]', '0.0', 'must be > 0'),
         case(node, p('alpha:=[0.005, -0.005]'), 'alpha[1]', '-0.005', 'must be > 0'),
         case(node, p('alpha:=[nan, 0.005]'), 'alpha[0]', 'nan'),
-        case(node, p('alpha:=[0.005]'), 'alpha', '1', 'needs 2'),
+        case(node, p('alpha:=[0.005, 0.005, 0.005]'), 'alpha', '3', 'needs 2'),
         case(node, p('grid_counts:=[21, 7, 7]'), 'grid_counts', '3', 'needs 6'),
         case(node, p('grid_counts:=[0, 7, 7, 7, 7, 3]'), 'grid_counts[0]', '0'),
         case(node, p('grid_lower:=[-1.0, -3.0]'), 'grid_lower', '-3.0', 'needs 3'),
@@ -272,7 +274,8 @@ def test_every_declared_parameter_has_a_bad_case():
     for node, relative in sources.items():
         text = (ROOT / 'src' / relative).read_text()
         names = set(re.findall(r"declare\(self, '(\w+)'", text))
-        names |= set(re.findall(r"'(\w+)': \('", text)) if node == 'dsc_pe' else set()
+        if node == 'dsc_pe':  # the law's own parameters, as the registry declares them
+            names |= {parameter.name for parameter in registry.resolve('dsc_pe').parameters}
         declared[node] = names | {'executor'}
     covered = {'plant': PLANT, 'reference': REFERENCE, 'dsc_pe': controller_cases('dsc_pe')}
     uncovered = []

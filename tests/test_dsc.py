@@ -195,7 +195,7 @@ BAD_PARAMETERS = [
     ({'grid_counts': [21, 7, 0, 7, 7, 3]}, 'network2.counts[1]: must be an integer >= 1 (got 0)'),
     ({'grid_lower': [-1.0, -3.0]}, 'grid_lower: needs 3 values'),
     ({'grid_upper': [1.0, -5.0, 5.0]}, 'grid_upper[1]: must be > grid_lower[1] = -3.0 (got -5.0)'),
-    ({'kappa': 1.0}, 'kappa: unknown controller parameter'),
+    ({'kappa': 1.0}, 'kappa: unknown parameter of dsc_pe'),
 ]
 
 
@@ -231,7 +231,6 @@ def test_divergence_is_reported():
     plant = build_plant(f=['0', '0'], g=['1', '1'])
     controller = build_controller(
         'dsc_classic', plant, k=[20.0] * 2, gamma=[10.0] * 2, delta=[0.001] * 2,
-        alpha=[0.005], beta=[5.0] * 2, gamma_z=[1.0] * 2, grid_lower=[-1, -1], grid_upper=[1, 1],
-        grid_counts=[3, 3, 3])
+        alpha=[0.005], grid_lower=[-1, -1], grid_upper=[1, 1], grid_counts=[3, 3, 3])
     with pytest.raises(DivergenceError, match='u is nan'):
         controller.step(0.0, [float('nan'), 0.0], 0.0, 1.0, 0.001)

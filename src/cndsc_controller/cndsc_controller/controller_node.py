@@ -1,7 +1,7 @@
 """The controller node shell shared by DSC-PE and DSC-CLASSIC (the core does the maths).
 
 For every step it pairs /plant/state and /reference of the same stamp t_k (ROS-free, in
-:mod:`cndsc_controller.pairing`), calls ``controller.step_values`` of :mod:`cndsc_core.dsc`,
+:mod:`cndsc_controller.pairing`), calls the controller's ``step`` (:mod:`cndsc_core.controllers`),
 and publishes /control (stamp t_k, effort [u_k]) and /controller/diagnostics (stamp t_k,
 names per signal, frame_id = kind).
 A state or reference left without its partner for ``step_timeout``, stamps off the
@@ -14,11 +14,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from cndsc_controller.pairing import StepPairing
-from cndsc_core import topics
-from cndsc_core.builders import DEFAULT_CONTROLLER_PARAMETERS, build_controller
+from cndsc_core import registry, topics
+from cndsc_core.builders import known_gains
 from cndsc_core.checks import ParameterError
 from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
-from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -34,25 +33,6 @@ from cndsc_runtime.node_support import (
 )
 from cndsc_runtime.node_support import monotonic as now
 
-#: Bounds of a parameter whose every value must be > 0.
-POSITIVE = {'above': 0, 'high': 1e12}
-#: The law's parameters by name: description (with symbols and units), bounds for declare().
-LAW_PARAMETERS = {
-    'k': ('tracking gains k_i > 0, one per state', POSITIVE),
-    'gamma': ('adaptation rates γ_i > 0, one per state', POSITIVE),
-    'delta': ('δ-modification constants δ_i > 0, one per state', POSITIVE),
-    'alpha': ('command-filter time constants α_2..α_n [s] > 0', POSITIVE),
-    'beta': ('estimator gains β_i > 0 (DSC-PE)', POSITIVE),
-    'gamma_z': ('prediction-error weights γ_zi > 0 (DSC-PE)', POSITIVE),
-    'grid_lower': ('lower corner of the RBF center box, per state', {}),
-    'grid_upper': ('upper corner of the RBF center box, per state', {}),
-    'grid_counts': ('centers per axis, network 1 first (network i gives i counts)',
-                    {'low': 1, 'high': 100000}),
-    'sigma_scale': ('σ_i = sigma_scale × smallest center spacing of network i', POSITIVE),
-}
-#: Parameters DSC-CLASSIC does not have.
-COMPOSITE_ONLY = ('beta', 'gamma_z')
-
 
 class ControllerNode(Node):
     """A DSC controller in the graph (role 'controller'); subclasses set ``kind``."""
@@ -61,15 +41,11 @@ class ControllerNode(Node):
 
     def __init__(self):
         super().__init__(self.kind)
-        example = declare(self, 'example', 1, 'paper example 1-3 whose known g_i to use; '
-                          '0 = use g', 0, 3)
-        g = declare(self, 'g', [''], 'known gains g_1..g_n as expressions (example 0 only)')
-        law = {}
-        for name, (description, bounds) in LAW_PARAMETERS.items():
-            if self.kind != 'dsc_pe' and name in COMPOSITE_ONLY:
-                continue
-            law[name] = declare(self, name, DEFAULT_CONTROLLER_PARAMETERS[name], description,
-                                **bounds)
+        spec = registry.resolve(self.kind)
+        values = {parameter.name: declare(self, parameter.name, parameter.default,
+                                          parameter.description, low=parameter.low,
+                                          high=parameter.high, above=parameter.above)
+                  for parameter in spec.parameters}
         rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
         self.step_timeout = declare(self, 'step_timeout', 5.0,
                                     'wall time [s] a state or reference may wait for its '
@@ -81,13 +57,8 @@ class ControllerNode(Node):
                                     'long [s] before publishing each /control', 0.0, 10.0)
         roles = declare_roles(self)
         finish_parameters(self)
-        if example == 0 and g == ['']:
-            raise ParameterError('g: example 0 needs the known gains g of the plant')
-        if example != 0 and g != ['']:
-            raise ParameterError(f'g: the gains are given by example {example}; set example: 0')
-        gains = KnownGains(EXAMPLES[example]['g'] if example else g,
-                           name=f'example{example}' if example else 'plant')
-        self.controller = build_controller(self.kind, gains, **law)
+        order = known_gains(None, values['example'], values['g']).order
+        self.controller = registry.create(spec, order, **values)
         self.period_ns = period_ns(rate)
         self.dt = seconds(self.period_ns)
         if self.dt > self.controller.max_dt:
@@ -95,7 +66,7 @@ class ControllerNode(Node):
                 f'rate: {rate} Hz gives dt = {self.dt} s, but the command filters need '
                 f'dt <= {MAX_DT_OVER_ALPHA} × min(alpha) = {self.controller.max_dt} s, i.e. '
                 f'rate >= {1.0 / self.controller.max_dt:g} Hz (or larger alpha)')
-        self.names = list(self.controller.diagnostic_names)
+        self.names = list(self.controller.diagnostic_names)  # built-in kinds know them
 
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
@@ -103,7 +74,7 @@ class ControllerNode(Node):
         self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS)
         self.create_subscription(JointState, topics.REFERENCE.name, self.on_reference,
                                  DATA_QOS)
-        self.pairing = StepPairing(self.period_ns, self.controller.order, self.step_timeout,
+        self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
                                    self.realtime)
         self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
         self.ready = ReadyAnnouncer(self, 'controller', [
@@ -131,7 +102,7 @@ class ControllerNode(Node):
                 # Steps with no state here (skipped by the plant or dropped as late):
                 # advance the law's states over them with the last sample held.
                 self.controller.hold(*pair.held, pair.skipped, self.dt)
-            u, values = self.controller.step_values(t, x, y_r, dy_r, self.dt)
+            u, values = self.controller.step(t, x, y_r, dy_r, self.dt)
         except DivergenceError as error:
             raise GraphFault(f'control diverged at t = {t:.6f} s: {error}') from None
         bad = [name for name, value in zip(self.names, values) if not math.isfinite(value)]

@@ -7,13 +7,14 @@ core objects, so that the node graph and the in-process loop build identical obj
 import numpy as np
 
 from cndsc_core.checks import ParameterError
+from cndsc_core.controllers import Parameter
 from cndsc_core.dsc import CONTROLLER_KINDS, DscGains
-from cndsc_core.plants import EXAMPLES, StrictFeedbackPlant
+from cndsc_core.plants import EXAMPLES, KnownGains, StrictFeedbackPlant
 from cndsc_core.rbf import PAPER_GRID, grid_bank
 from cndsc_core.reference import make_reference
 
-__all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'flatten_counts', 'split_counts', 'build_plant',
-           'build_controller', 'build_reference']
+__all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'flatten_counts',
+           'split_counts', 'build_plant', 'build_controller', 'build_reference']
 
 
 def flatten_counts(counts):
@@ -21,10 +22,11 @@ def flatten_counts(counts):
     return [int(c) for network in counts for c in network]
 
 
-#: The paper's controller parameters (Section VI), by node parameter name.
+#: The paper's controller parameters (Section VI), by node parameter name; a one-value list
+#: stands for every index.
 DEFAULT_CONTROLLER_PARAMETERS = {
-    'k': [20.0] * 3, 'gamma': [10.0] * 3, 'delta': [0.001] * 3, 'alpha': [0.005] * 2,
-    'beta': [5.0] * 3, 'gamma_z': [1.0] * 3,
+    'k': [20.0], 'gamma': [10.0], 'delta': [0.001], 'alpha': [0.005], 'beta': [5.0],
+    'gamma_z': [1.0],
     'grid_lower': list(PAPER_GRID['lower']), 'grid_upper': list(PAPER_GRID['upper']),
     'grid_counts': flatten_counts(PAPER_GRID['counts']),
     'sigma_scale': 1.0,
@@ -56,6 +58,64 @@ def build_plant(example=0, f=(), g=()):
     return StrictFeedbackPlant(f, g, name='plant')
 
 
+#: Parameters DSC-CLASSIC does not have.
+COMPOSITE_ONLY = ('beta', 'gamma_z')
+
+
+def _parameters(kind):
+    """The declared parameters of a DSC kind: the known gains, then the law's."""
+    positive = {'above': 0.0, 'high': 1e12}
+    law = {
+        'k': ('tracking gains k_i > 0, one per state (one value: every state)', positive),
+        'gamma': ('adaptation rates γ_i > 0, one per state', positive),
+        'delta': ('δ-modification constants δ_i > 0, one per state', positive),
+        'alpha': ('command-filter time constants α_2..α_n [s] > 0', positive),
+        'beta': ('estimator gains β_i > 0', positive),
+        'gamma_z': ('prediction-error weights γ_zi > 0', positive),
+        'grid_lower': ('lower corner of the RBF center box, per state', {}),
+        'grid_upper': ('upper corner of the RBF center box, per state', {}),
+        'grid_counts': ('centers per axis, network 1 first (network i gives i counts)',
+                        {'low': 1, 'high': 100000}),
+        'sigma_scale': ('σ_i = sigma_scale × smallest center spacing of network i', positive),
+    }
+    known = [Parameter('example', 1, 'paper example 1-3 whose known g_i to use; 0 = use g',
+                       low=0, high=3),
+             Parameter('g', [''], 'known gains g_1..g_n as expressions (example 0 only)')]
+    return tuple(known + [Parameter(name, DEFAULT_CONTROLLER_PARAMETERS[name], text, **bounds)
+                          for name, (text, bounds) in law.items()
+                          if kind == 'dsc_pe' or name not in COMPOSITE_ONLY])
+
+
+def _broadcast(value):
+    """A one-value list stands for every index (as a scalar does for DscGains)."""
+    return value[0] if isinstance(value, (list, tuple)) and len(value) == 1 else value
+
+
+def _dsc(kind, gains_source, parameters):
+    unknown = set(parameters) - set(DEFAULT_CONTROLLER_PARAMETERS)
+    if kind != 'dsc_pe':
+        unknown |= set(parameters) & set(COMPOSITE_ONLY)
+    if unknown:
+        known = [p.name for p in _parameters(kind) if p.name not in ('example', 'g')]
+        raise ParameterError(f'{sorted(unknown)[0]}: unknown parameter of {kind}; known: '
+                             f'{", ".join(known)}')
+    p = {**DEFAULT_CONTROLLER_PARAMETERS, **parameters}
+    n = gains_source.order
+    composite = {name: _broadcast(p[name]) for name in COMPOSITE_ONLY if kind == 'dsc_pe'}
+    gains = DscGains(order=n, k=_broadcast(p['k']), gamma=_broadcast(p['gamma']),
+                     delta=_broadcast(p['delta']), alpha=_broadcast(p['alpha']), **composite)
+    for name in ('grid_lower', 'grid_upper'):
+        if len(p[name]) != n:
+            raise ParameterError(f'{name}: needs {n} values, one per state (got {p[name]})')
+    for i, (low, high) in enumerate(zip(p['grid_lower'], p['grid_upper'])):
+        if not high > low:
+            raise ParameterError(f'grid_upper[{i}]: must be > grid_lower[{i}] = {low} '
+                                 f'(got {high})')
+    bank = grid_bank(np.asarray(p['grid_lower'], float), np.asarray(p['grid_upper'], float),
+                     split_counts(p['grid_counts'], n), p['sigma_scale'])
+    return CONTROLLER_KINDS[kind](gains_source.g_list, bank, gains)
+
+
 def build_controller(kind, plant, **parameters):
     """A fresh controller of ``kind`` knowing the gains g_i of ``plant``, from node parameters.
 
@@ -66,29 +126,43 @@ def build_controller(kind, plant, **parameters):
     plant : KnownGains or StrictFeedbackPlant
         Supplies the order n and the known gains g_i (Remark 9); f_i is never used.
     **parameters
-        Any of :data:`DEFAULT_CONTROLLER_PARAMETERS` (the rest take the paper's values).
+        The law's parameters of that kind (the rest take the paper's values); DSC-CLASSIC
+        has no ``beta`` or ``gamma_z``.
     """
     if kind not in CONTROLLER_KINDS:
         raise ParameterError(
             f'controller: must be one of {", ".join(CONTROLLER_KINDS)} (got {kind!r})')
-    unknown = set(parameters) - set(DEFAULT_CONTROLLER_PARAMETERS)
-    if unknown:
-        raise ParameterError(f'{sorted(unknown)[0]}: unknown controller parameter; known: '
-                             f'{", ".join(DEFAULT_CONTROLLER_PARAMETERS)}')
-    p = {**DEFAULT_CONTROLLER_PARAMETERS, **parameters}
-    n = plant.order
-    gains = DscGains(order=n, k=p['k'], gamma=p['gamma'], delta=p['delta'], alpha=p['alpha'],
-                     beta=p['beta'], gamma_z=p['gamma_z'])
-    for name in ('grid_lower', 'grid_upper'):
-        if len(p[name]) != n:
-            raise ParameterError(f'{name}: needs {n} values, one per state (got {p[name]})')
-    for i, (low, high) in enumerate(zip(p['grid_lower'], p['grid_upper'])):
-        if not high > low:
-            raise ParameterError(f'grid_upper[{i}]: must be > grid_lower[{i}] = {low} '
-                                 f'(got {high})')
-    bank = grid_bank(np.asarray(p['grid_lower'], float), np.asarray(p['grid_upper'], float),
-                     split_counts(p['grid_counts'], n), p['sigma_scale'])
-    return CONTROLLER_KINDS[kind](plant.g_list, bank, gains)
+    return _dsc(kind, plant, parameters)
+
+
+def known_gains(order, example, g):
+    """The known gains of the paper's ``example`` (1-3), or (example 0) of the expressions g;
+    ``order`` n, if given, must be theirs."""
+    if example == 0 and list(g) in ([], ['']):
+        raise ParameterError('g: example 0 needs the known gains g of the plant')
+    if example != 0 and list(g) not in ([], ['']):
+        raise ParameterError(f'g: the gains are given by example {example}; set example: 0')
+    if example and example not in EXAMPLES:
+        raise ParameterError(f'example: must be 1, 2, 3, or 0 for g given (got {example})')
+    gains = KnownGains(EXAMPLES[example]['g'] if example else g,
+                       name=f'example{example}' if example else 'plant')
+    if order is not None and gains.order != order:
+        raise ParameterError(f'example: its known gains are for n = {gains.order}, the plant '
+                             f'has n = {order}')
+    return gains
+
+
+def _factory(kind):
+    def factory(order, example=1, g=('',), **parameters):
+        return _dsc(kind, known_gains(order, example, g), parameters)
+    factory.name = kind
+    factory.PARAMETERS = _parameters(kind)
+    factory.__doc__ = f'{kind} for a plant of order n, from its declared parameters.'
+    return factory
+
+
+#: The built-in controller factories by kind: ``factory(order=n, **parameters)``.
+BUILTIN_CONTROLLERS = {kind: _factory(kind) for kind in CONTROLLER_KINDS}
 
 
 def build_reference(kind='sine', **parameters):

@@ -30,16 +30,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from cndsc_core.checks import ParameterError, positive_scalar, positive_vector
+from cndsc_core.controllers import DivergenceError
 
 __all__ = ['DscGains', 'DivergenceError', 'ControllerState', 'DscController',
            'DscPe', 'DscClassic', 'CONTROLLER_KINDS', 'max_sample_period']
 
 #: dt must not exceed this fraction of the smallest filter constant α (Euler on (10)).
 MAX_DT_OVER_ALPHA = 0.5
-
-
-class DivergenceError(ArithmeticError):
-    """A signal became NaN or infinite; the message names the signal and the time."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +132,7 @@ class DscController:
     """
 
     kind = None
+    name = None
     composite = False
 
     def __init__(self, gains_of_state, bank, gains):
@@ -289,7 +287,7 @@ class DscController:
 class DscPe(DscController):
     """DSC-PE: composite update from compensated tracking and prediction errors."""
 
-    kind = 'dsc_pe'
+    kind = name = 'dsc_pe'
     composite = True
 
     def _tracking_drive(self, state, xs, u, g, e, x_c, x_d, f_hat):
@@ -315,7 +313,7 @@ class DscPe(DscController):
 class DscClassic(DscController):
     """DSC-CLASSIC: the same law, weights driven by the raw tracking errors e_i."""
 
-    kind = 'dsc_classic'
+    kind = name = 'dsc_classic'
 
     def _tracking_drive(self, state, xs, u, g, e, x_c, x_d, f_hat):
         n = self.order

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
+from cndsc_core.controllers import SampledController
 from cndsc_core.dsc import ControllerState
 
 __all__ = ['LoopResult', 'rk4_step', 'sample_count', 'simulate_sampled',
@@ -93,8 +94,9 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
     Parameters
     ----------
     plant : cndsc_core.plants.StrictFeedbackPlant
-    controller : cndsc_core.dsc.DscController
-        A fresh controller (it initialises from x(0)).
+    controller : object
+        A fresh controller keeping :mod:`cndsc_core.controllers`' protocol (``step``; it
+        initialises from x(0)), or a :class:`~cndsc_core.controllers.SampledController`.
     reference : callable
         ``reference(t) -> (y_r, dy_r)``.
     duration, dt : float
@@ -117,11 +119,15 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
     refs = np.empty((steps + 1, 2))
     fs = np.empty((steps + 1, n))
     gs = np.empty((steps + 1, n))
-    diagnostics = np.empty((steps + 1, len(controller.diagnostic_names)))
+    if not isinstance(controller, SampledController):
+        controller = SampledController(controller)
+    diagnostics = None
     for k in range(steps + 1):
         t_k = t[k]
         y_r, dy_r = reference(t_k)
-        u, values = controller.step_values(t_k, x, y_r, dy_r, dt)
+        u, values = controller.step(t_k, x, y_r, dy_r, dt)
+        if diagnostics is None:  # the names are known after the first step
+            diagnostics = np.empty((steps + 1, len(values)))
         xs[k], us[k], refs[k], diagnostics[k] = x, u, (y_r, dy_r), values
         fs[k], gs[k] = plant.f(x), plant.g(x)
         if k < steps:
