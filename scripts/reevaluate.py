@@ -22,7 +22,6 @@ from pathlib import Path
 
 from cndsc_tools.cli import ArgumentParser, UsageError
 from cndsc_tools.reevaluation import (
-    CONTROLLERS,
     ReevaluationSpec,
     check_reevaluation,
     run_reevaluation,
@@ -39,8 +38,9 @@ def parse_arguments(argv=None):
                             'dsc_classic --out runs/reeval_classic')
     parser.add_argument('bag', type=Path, metavar='BAG',
                         help='recorded rosbag2 directory (or a run directory holding bag/)')
-    parser.add_argument('--controller', required=True, choices=CONTROLLERS,
-                        help='controller node to re-evaluate')
+    parser.add_argument('--controller', required=True, metavar='SPEC',
+                        help='controller to re-evaluate: dsc_pe, dsc_classic, an installed '
+                             "plugin's name, PATH.py:CLASS or module:CLASS")
     parser.add_argument('--out', type=Path, required=True, help='output directory to create')
     parser.add_argument('--example', type=int, choices=[1, 2, 3],
                         help="the paper's example whose controller preset and known g_i to use "

@@ -20,8 +20,9 @@ def parse_arguments(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--example', type=int, required=True, choices=[1, 2, 3],
                         help="the paper's example (plant and known g_i)")
-    parser.add_argument('--controller', required=True, choices=['dsc_pe', 'dsc_classic'],
-                        help='controller node to run')
+    parser.add_argument('--controller', required=True, metavar='SPEC',
+                        help='controller to run: dsc_pe, dsc_classic, an installed plugin\'s '
+                             'name, PATH.py:CLASS or module:CLASS')
     parser.add_argument('--duration', type=float, required=True, help='simulated time [s]')
     parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (1000)')
     parser.add_argument('--mode', default='lockstep', choices=['lockstep', 'realtime'],

@@ -28,10 +28,12 @@ LIMIT_S = 10.0
 MODULES = {
     'plant': 'cndsc_plant.plant_node',
     'reference': 'cndsc_reference.reference_node',
-    'dsc_pe': 'cndsc_controller.dsc_pe_node',
-    'dsc_classic': 'cndsc_controller.dsc_classic_node',
+    'dsc_pe': 'cndsc_controller.controller_node',
+    'dsc_classic': 'cndsc_controller.controller_node',
     'recorder': 'cndsc_runtime.recorder_node',
 }
+#: The controller node runs the controller it is named after.
+NODE_ARGS = {'dsc_pe': ['-r', '__node:=dsc_pe'], 'dsc_classic': ['-r', '__node:=dsc_classic']}
 #: Words by which a message says what is allowed.
 ALLOWED = re.compile(r'must|Min|Max|one of|known|allowed|expect|needs|choose|invalid choice'
                      r'|only|required|not a|exists|does not|is not|cannot|unknown')
@@ -156,6 +158,10 @@ def controller_cases(node):
         case(node, p('executor:=threads'), 'executor', 'threads', 'one of'),
         case(node, p('realtime_priority:=100'), 'realtime_priority', '100'),
         case(node, p('gain:=1.0'), 'gain', 'gain', 'known'),
+        case(node, p('controller:=no_such_law'), 'controller', 'no_such_law', 'not a'),
+        case(node, p('controller:=missing.py:Law'), 'controller', 'missing.py', 'no such'),
+        case(node, p('order:=2'), ('example', 'order'), 'n = 2', 'known gains'),
+        case(node, p('order:=-1'), 'order', '-1'),
     ]
     if node == 'dsc_classic':
         # Same node shell as DSC-PE (controller_node.py): a sample of the table, plus the
@@ -215,7 +221,8 @@ def message_problems(stderr, names, value, allowed, max_lines):
 
 
 def run_node_case(item, env):
-    command = [sys.executable, '-m', MODULES[item['node']], '--ros-args']
+    command = [sys.executable, '-m', MODULES[item['node']], '--ros-args',
+               *NODE_ARGS.get(item['node'], [])]
     for assignment in item['params']:
         command += ['-p', assignment]
     started = time.monotonic()

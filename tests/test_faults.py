@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 PERIOD_NS = 1_000_000
 NAMES = {'plant': 'cndsc_plant.plant_node', 'reference': 'cndsc_reference.reference_node',
-         'dsc_pe': 'cndsc_controller.dsc_pe_node', 'recorder': 'cndsc_runtime.recorder_node'}
+         'dsc_pe': 'cndsc_controller.controller_node', 'recorder': 'cndsc_runtime.recorder_node'}
 NOISE = re.compile(r'Traceback|^\s+File "')
 STREAMS = ('clock', 'state', 'truth', 'reference', 'control', 'diagnostics')
 

@@ -111,7 +111,7 @@ def test_bad_input_exit_2_and_write_nothing(source, tmp_path):
     shutil.copytree(source / 'bag', bare)  # no summary.json: the example is unknown
     for args, message in [
         ([tmp_path / 'missing', '--controller', 'dsc_pe'], 'no such bag directory'),
-        ([source, '--controller', 'dsc_x'], 'invalid choice'),
+        ([source, '--controller', 'dsc_x'], '--controller: dsc_x: not a registered controller'),
         ([source, '--controller', 'dsc_pe', '--example', '5'], 'invalid choice'),
         ([bare, '--controller', 'dsc_pe'], '--example: required'),
         ([source, '--controller', 'dsc_pe', '--step-timeout', '0'], '--step-timeout'),

@@ -21,8 +21,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'dsc_pe_node = cndsc_controller.dsc_pe_node:main',
-            'dsc_classic_node = cndsc_controller.dsc_classic_node:main',
+            'controller_node = cndsc_controller.controller_node:main',
         ],
     },
 )

@@ -1,4 +1,10 @@
-"""The controller node shell shared by DSC-PE and DSC-CLASSIC (the core does the maths).
+"""The controller node: hosts any controller of the registry (:mod:`cndsc_core.registry`).
+
+Like controller_manager loading a controller by type name: the parameter ``controller`` is a
+spec (a built-in kind such as ``dsc_pe``, an installed plugin's name, ``PATH.py:CLASS`` or
+``module:CLASS``; default: the node's name, so ``-r __node:=dsc_pe`` runs DSC-PE) and the
+node declares that controller's own parameters, with descriptors. The orchestrator names the
+node after the controller, so a ``--params`` file's section for it is ``<name>:``.
 
 For every step it pairs /plant/state and /reference of the same stamp t_k (ROS-free, in
 :mod:`cndsc_controller.pairing`), calls the controller's ``step`` (:mod:`cndsc_core.controllers`),
@@ -17,6 +23,7 @@ from cndsc_controller.pairing import StepPairing
 from cndsc_core import registry, topics
 from cndsc_core.builders import known_gains
 from cndsc_core.checks import ParameterError
+from cndsc_core.controllers import ControllerError
 from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
 from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_runtime import conversion
@@ -28,6 +35,7 @@ from cndsc_runtime.node_support import (
     declare_roles,
     expected_subscribers,
     finish_parameters,
+    run_node,
     status,
     wall_timer,
 )
@@ -35,13 +43,19 @@ from cndsc_runtime.node_support import monotonic as now
 
 
 class ControllerNode(Node):
-    """A DSC controller in the graph (role 'controller'); subclasses set ``kind``."""
-
-    kind = None
+    """The controller of the graph (role 'controller'); see the module docstring."""
 
     def __init__(self):
-        super().__init__(self.kind)
-        spec = registry.resolve(self.kind)
+        super().__init__('controller')
+        text = declare(self, 'controller', self.get_name(), 'controller spec: a registered '
+                       'name, PATH.py:CLASS or module:CLASS')
+        try:
+            spec = registry.resolve(text)
+        except ControllerError as error:
+            raise ParameterError(f'controller: {error}') from None
+        self.kind = spec.name
+        order_given = declare(self, 'order', 0, 'plant order n (0: from the known gains of a '
+                              'DSC kind)', 0, 1000)
         values = {parameter.name: declare(self, parameter.name, parameter.default,
                                           parameter.description, low=parameter.low,
                                           high=parameter.high, above=parameter.above)
@@ -57,16 +71,24 @@ class ControllerNode(Node):
                                     'long [s] before publishing each /control', 0.0, 10.0)
         roles = declare_roles(self)
         finish_parameters(self)
-        order = known_gains(None, values['example'], values['g']).order
-        self.controller = registry.create(spec, order, **values)
+        order = order_given
+        if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
+            order = known_gains(order_given or None, values['example'], values['g']).order
+        if order < 1:
+            raise ParameterError(f'order: {spec.name} needs the plant order n (got 0)')
+        try:
+            self.controller = registry.create(spec, order, **values)
+        except ControllerError as error:
+            raise ParameterError(f'controller: {error}') from None
         self.period_ns = period_ns(rate)
         self.dt = seconds(self.period_ns)
         if self.dt > self.controller.max_dt:
+            why = (f'the command filters need dt <= {MAX_DT_OVER_ALPHA} × min(alpha) = '
+                   if 'alpha' in values else f'{spec.name} accepts dt <= ')
             raise ParameterError(
-                f'rate: {rate} Hz gives dt = {self.dt} s, but the command filters need '
-                f'dt <= {MAX_DT_OVER_ALPHA} × min(alpha) = {self.controller.max_dt} s, i.e. '
-                f'rate >= {1.0 / self.controller.max_dt:g} Hz (or larger alpha)')
-        self.names = list(self.controller.diagnostic_names)  # built-in kinds know them
+                f'rate: {rate} Hz gives dt = {self.dt} s, but {why}{self.controller.max_dt} s, '
+                f'i.e. rate >= {1.0 / self.controller.max_dt:g} Hz'
+                + (' (or larger alpha)' if 'alpha' in values else ''))
 
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
@@ -105,7 +127,10 @@ class ControllerNode(Node):
             u, values = self.controller.step(t, x, y_r, dy_r, self.dt)
         except DivergenceError as error:
             raise GraphFault(f'control diverged at t = {t:.6f} s: {error}') from None
-        bad = [name for name, value in zip(self.names, values) if not math.isfinite(value)]
+        except ControllerError as error:
+            raise GraphFault(str(error)) from None
+        names = self.controller.diagnostic_names
+        bad = [name for name, value in zip(names, values) if not math.isfinite(value)]
         if bad:
             raise GraphFault(f'{bad[0]} is not finite at t = {t:.6f} s')
         if self.inject_delay:
@@ -114,7 +139,7 @@ class ControllerNode(Node):
                 pass
         self.control_pub.publish(conversion.joint_state(ns, ['u'], effort=[u]))
         self.diagnostics_pub.publish(
-            conversion.joint_state(ns, self.names, values, frame_id=self.kind))
+            conversion.joint_state(ns, names, values, frame_id=self.kind))
         self.published[topics.CONTROL.name] += 1
         self.published[topics.DIAGNOSTICS.name] += 1
 
@@ -126,3 +151,12 @@ class ControllerNode(Node):
         """Report the published counts."""
         status('counts', role='controller', published=self.published,
                held_steps=self.pairing.skipped_steps)
+
+
+def main(args=None):
+    """Entry point ``controller_node``."""
+    return run_node(ControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -23,7 +23,9 @@ from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
-from cndsc_core.dsc import CONTROLLER_KINDS
+from cndsc_core.controllers import ControllerError
+from cndsc_core.plants import EXAMPLES
+from cndsc_core.registry import controller_names, resolve
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
@@ -39,12 +41,11 @@ from cndsc_tools.supervision import (
 __all__ = ['check_time_grid', 'check_step_timeout', 'ExperimentSpec', 'NODE_MODULES',
            'run_experiment', 'expected_counts']
 
-#: Python module of each node, by node name.
+#: Python module of each role's node; the controller node is named after its controller.
 NODE_MODULES = {
     'plant': 'cndsc_plant.plant_node',
     'reference': 'cndsc_reference.reference_node',
-    'dsc_pe': 'cndsc_controller.dsc_pe_node',
-    'dsc_classic': 'cndsc_controller.dsc_classic_node',
+    'controller': 'cndsc_controller.controller_node',
     'recorder': 'cndsc_runtime.recorder_node',
 }
 ROLES = list(topics.ROLES)
@@ -57,6 +58,7 @@ RUN_OPTIONS = {
     'rate': '--rate', 'duration': '--duration', 'mode': '--mode',
     'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
     'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
+    'controller': '--controller', 'order': "nothing (the plant's order)",
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -148,18 +150,20 @@ class ExperimentSpec:
         """Raise ExperimentError (exit 2) naming the bad argument."""
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
-        if self.controller not in CONTROLLER_KINDS:
-            raise ExperimentError(f'--controller: must be one of '
-                                  f'{", ".join(CONTROLLER_KINDS)} (got {self.controller})', 2)
+        try:
+            self.resolved = resolve(self.controller)
+        except ControllerError as error:
+            raise ExperimentError(f'--controller: {error}', 2) from None
         if self.mode not in MODES:
             raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
                                   f'(got {self.mode})', 2)
         check_time_grid(self.duration, self.rate)
         check_step_timeout(self.step_timeout)
         run = run_sections(self, Path(self.out) / 'bag', 0)
+        nodes = ['plant', 'reference', 'recorder', *controller_names(), self.resolved.name]
         for path in self.params:
             try:
-                sections = check_params_file(path, list(NODE_MODULES))
+                sections = check_params_file(path, list(dict.fromkeys(nodes)))
             except PresetError as error:
                 raise ExperimentError(f'--params: {error}', 2) from None
             for node, section in sections.items():
@@ -191,6 +195,26 @@ class ExperimentSpec:
                                       '(ulimit -r), or pass 0', 2)
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
+
+    @property
+    def controller_name(self):
+        """The controller node's name: the resolved spec's (after :meth:`check`)."""
+        resolved = getattr(self, 'resolved', None) or resolve(self.controller)
+        self.resolved = resolved
+        return resolved.name
+
+    def plant_order(self):
+        """n of the run's plant: its example's, or (example 0 in a --params file) len(f)."""
+        example, f = self.example, None
+        for path in self.params:
+            try:
+                sections = check_params_file(path)
+            except PresetError:  # reported by check(), which reads every file
+                continue
+            section = sections.get('plant', {}).get('ros__parameters', {})
+            example = section.get('example', example)
+            f = section.get('f', f)
+        return len(EXAMPLES[example]['f']) if example else len(f or [])
 
     @property
     def steps(self):
@@ -247,7 +271,8 @@ def run_sections(spec, bag_dir, priority):
         'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
                   'step_timeout': float(spec.step_timeout)},
         'reference': {**run, **clock, 'duration': float(spec.duration)},
-        spec.controller: {**run, **critical, 'step_timeout': float(spec.step_timeout)},
+        spec.controller_name: {**run, **critical, 'step_timeout': float(spec.step_timeout),
+                               'controller': spec.controller, 'order': spec.plant_order()},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES},
     }
 
@@ -257,12 +282,15 @@ def _commands(spec, run_params):
     files += [str(p) for p in spec.params] + [str(run_params)]
     args = [a for f in files for a in ('--params-file', f)]
 
-    def command(node, sim_time):
+    def command(role, sim_time, name=None):
         extra = ['-p', 'use_sim_time:=true'] if sim_time else []
-        return [sys.executable, '-m', NODE_MODULES[node], '--ros-args', *args, *extra]
+        if name:
+            extra += ['-r', f'__node:={name}']
+        return [sys.executable, '-m', NODE_MODULES[role], '--ros-args', *args, *extra]
     # Start order: recorder first (it must hear step 0), the plant last (it drives).
+    name = spec.controller_name
     return [('recorder', 'recorder', command('recorder', False)),
-            (spec.controller, 'controller', command(spec.controller, True)),
+            (name, 'controller', command('controller', True, name)),
             ('reference', 'reference', command('reference', True)),
             ('plant', 'plant', command('plant', False))]
 
@@ -317,7 +345,8 @@ def run_experiment(spec, progress=sys.stderr):
             if error.exit_code == 2 and created:
                 shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
             raise
-    summary.update(example=spec.example, controller=spec.controller, mode=spec.mode,
+    summary.update(example=spec.example, controller=spec.controller_name,
+                   controller_spec=spec.controller, mode=spec.mode,
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,

@@ -26,6 +26,8 @@ from cndsc_analysis.reports import (
 )
 from cndsc_analysis.run_dir import load_summary
 from cndsc_core import topics
+from cndsc_core.controllers import ControllerError
+from cndsc_core.registry import resolve
 from cndsc_tools.cli import command_line
 from cndsc_tools.orchestration import NODE_MODULES
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
@@ -38,12 +40,11 @@ from cndsc_tools.supervision import (
     supervise,
 )
 
-__all__ = ['CONTROLLERS', 'MARKER', 'ReevaluationSpec', 'check_reevaluation',
+__all__ = ['MARKER', 'ReevaluationSpec', 'check_reevaluation',
            'run_reevaluation']
 
 #: Written into every output directory; --overwrite replaces only directories that hold it.
 MARKER = '.reevaluate'
-CONTROLLERS = ('dsc_pe', 'dsc_classic')
 #: The nodes' ``graph_roles``: the feeder plays plant and reference.
 GRAPH_ROLES = list(topics.ROLES)
 #: What the recorder writes: the fed inputs and the controller's outputs.
@@ -74,6 +75,10 @@ def check_reevaluation(spec):
     ExperimentError
         Exit code 2, one line naming the argument or file and what is wrong.
     """
+    try:
+        resolve(spec.controller)
+    except ControllerError as error:
+        raise ExperimentError(f'--controller: {error}', 2) from None
     try:
         check_output_dir(spec.out, spec.overwrite, MARKER)
     except OutputDirError as error:
@@ -114,10 +119,11 @@ def _commands(spec, feed, example, run_params):
              run_params]
     ros_args = [a for f in files for a in ('--params-file', str(f))]
 
-    def command(module):
-        return [sys.executable, '-m', module, '--ros-args', *ros_args]
+    def command(module, *extra):
+        return [sys.executable, '-m', module, '--ros-args', *ros_args, *extra]
+    name = resolve(spec.controller).name
     return [('recorder', 'recorder', command(NODE_MODULES['recorder'])),
-            (spec.controller, 'controller', command(NODE_MODULES[spec.controller])),
+            (name, 'controller', command(NODE_MODULES['controller'], '-r', f'__node:={name}')),
             ('feeder', 'plant', command('cndsc_runtime.feeder_node'))]
 
 
@@ -138,8 +144,10 @@ def run_reevaluation(spec, argv, progress=sys.stderr, checked=None):
     bag = out / 'bag'
     run_params = out / 'run_params.yaml'
     write_params_file(run_params, {
-        spec.controller: {'rate': float(feed.rate), 'graph_roles': GRAPH_ROLES,
-                          'mode': 'lockstep', 'step_timeout': float(spec.step_timeout)},
+        resolve(spec.controller).name: {
+            'rate': float(feed.rate), 'graph_roles': GRAPH_ROLES, 'mode': 'lockstep',
+            'step_timeout': float(spec.step_timeout), 'controller': spec.controller,
+            'order': original.order},
         'recorder': {'output': str(bag), 'graph_roles': GRAPH_ROLES, 'topics': RECORDED},
         'feeder': {'source': str(feed.bag_dir), 'graph_roles': GRAPH_ROLES,
                    'step_timeout': float(spec.step_timeout),

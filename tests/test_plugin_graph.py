@@ -1,0 +1,92 @@
+"""A controller written outside the project, run on the node graph as a plugin spec."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from cndsc_analysis.bag import read_run
+from cndsc_core import registry
+from cndsc_core.builders import build_plant
+from cndsc_core.reference import Sine
+from cndsc_core.simulate import simulate_sampled
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+
+pytestmark = pytest.mark.graph
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = f'{ROOT / "examples" / "surface_law.py"}:SurfaceLaw'
+SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
+
+
+def test_plugin_in_lockstep_equals_the_in_process_loop(tmp_path):
+    with open('/dev/null', 'w') as quiet:
+        summary = run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=1.0,
+                                                out=tmp_path / 'run'), progress=quiet)
+    assert summary['controller'] == 'surface_law' and summary['controller_spec'] == EXAMPLE
+    run = read_run(tmp_path / 'run' / 'bag')
+    loop = simulate_sampled(build_plant(1), registry.create(EXAMPLE, order=3), Sine(), 1.0,
+                            0.001)
+    assert_array_equal(np.column_stack([run.state[f'x{i}'] for i in (1, 2, 3)]), loop.x)
+    assert_array_equal(run.control['u'], loop.u)
+    assert run.diagnostics.names == ('e1', 'e2', 'e3')
+    assert run.diagnostics.frame_id == 'surface_law'
+    for name in loop.diagnostics:
+        assert_array_equal(run.diagnostics[name], loop.diagnostics[name])
+    assert all(c['published'] == c['recorded'] for c in summary['topics'].values())
+
+
+def test_plugin_parameters_come_from_its_own_section(tmp_path):
+    params = tmp_path / 'gains.yaml'
+    params.write_text('surface_law:\n  ros__parameters:\n    k: [5.0, 5.0, 5.0]\n')
+    with open('/dev/null', 'w') as quiet:
+        run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=0.5,
+                                      out=tmp_path / 'run', params=[params]), progress=quiet)
+    run = read_run(tmp_path / 'run' / 'bag')
+    loop = simulate_sampled(build_plant(1), registry.create(EXAMPLE, order=3, k=[5.0] * 3),
+                            Sine(), 0.5, 0.001)
+    assert_array_equal(run.control['u'], loop.u)
+
+
+def test_plugin_in_real_time(tmp_path):
+    with open('/dev/null', 'w') as quiet:
+        summary = run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=1.0,
+                                                out=tmp_path / 'run', mode='realtime'),
+                                 progress=quiet)
+    assert summary['steps'] == 1000
+    assert summary['fresh_control_ratio'] > 0.5
+    assert summary['rms_e1'] < 0.05
+
+
+@pytest.mark.parametrize('spec, message', [
+    ('no_such_law', '--controller: no_such_law: not a registered controller'),
+    ('missing.py:Law', '--controller: missing.py:Law: no such file missing.py'),
+    (f'{ROOT / "examples" / "surface_law.py"}:Nothing', 'no Nothing in'),
+])
+def test_bad_specs_exit_2_before_anything_starts(tmp_path, spec, message):
+    out = tmp_path / 'run'
+    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
+                             spec, '--duration', '1', '--out', str(out)], capture_output=True,
+                            text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
+    law = tmp_path / 'broken_law.py'
+    law.write_text('class Broken:\n    def __init__(self, order):\n        pass\n'
+                   '    def step(self, t, x, y_r, dy_r, dt):\n'
+                   '        return (1.0, 2.0)\n')
+    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
+                             f'{law}:Broken', '--duration', '1', '--out',
+                             str(tmp_path / 'run')], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 1, result.stderr
+    assert 'broken stopped before the run completed' in result.stderr
+    assert 'FAULT: broken: step must return u or (u, diagnostics mapping)' in result.stderr
+    assert (tmp_path / 'run' / 'bag' / 'metadata.yaml').exists()  # the bag is intact
+    assert read_run(tmp_path / 'run' / 'bag', required=('/plant/state',)).state.stamp_ns[0] == 0
