@@ -20,9 +20,13 @@ def parse_arguments(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--example', type=int, required=True, choices=[1, 2, 3],
                         help="the paper's example (plant and known g_i)")
-    parser.add_argument('--controller', required=True, metavar='SPEC',
-                        help='controller to run: dsc_pe, dsc_classic, an installed plugin\'s '
-                             'name, PATH.py:CLASS or module:CLASS')
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument('--controller', metavar='SPEC',
+                       help='controller to run: dsc_pe, dsc_classic, an installed plugin\'s '
+                            'name, PATH.py:CLASS or module:CLASS')
+    which.add_argument('--controller-command', metavar="'CMD ...'",
+                       help='run this command as the controller role instead (any node that '
+                            'speaks the topic contract, in the run\'s ROS domain)')
     parser.add_argument('--duration', type=float, required=True, help='simulated time [s]')
     parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (1000)')
     parser.add_argument('--mode', default='lockstep', choices=['lockstep', 'realtime'],
@@ -56,7 +60,8 @@ def main(argv=None):
                           domain_id=args.domain_id, reference=args.reference,
                           step_timeout=args.step_timeout,
                           clock_period_steps=args.clock_period_steps,
-                          realtime_priority=args.realtime_priority)
+                          realtime_priority=args.realtime_priority,
+                          controller_command=args.controller_command)
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

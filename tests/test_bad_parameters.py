@@ -55,6 +55,7 @@ def p(*assignments):
 
 PLANT = [
     case('plant', p('example:=4'), 'example', '4'),
+    case('plant', p('external_controller:=maybe'), 'external_controller', 'maybe'),
     case('plant', p('example:=-1'), 'example', '-1'),
     case('plant', p('example:=one'), 'example', 'one'),
     case('plant', p('example:=0'), ('f', 'g'), 'example 0', 'needs'),

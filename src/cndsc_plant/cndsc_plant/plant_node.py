@@ -50,6 +50,9 @@ from cndsc_runtime.node_support import (
 from cndsc_runtime.node_support import monotonic as now
 from cndsc_runtime.start_gate import Progress, StartGate
 
+#: The gate's entry for an external controller: its /control publisher, matched.
+EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher of the external controller'
+
 
 class PlantNode(Node):
     """The plant of the graph (role 'plant'); see the module docstring."""
@@ -76,6 +79,9 @@ class PlantNode(Node):
                               'the reference publishes the references ahead)', 1, 1000000)
         mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
                        'realtime (steps on the wall clock)', choices=list(STEPPERS))
+        external = declare(self, 'external_controller', False, 'the controller is not a cndsc '
+                           'node: start once its /control publisher is matched, without its '
+                           'ready announcement')
         roles = declare_roles(self)
         finish_parameters(self)
         if example == 0 and (f == [''] or g == ['']):
@@ -98,14 +104,21 @@ class PlantNode(Node):
         self.truth_pub = self.create_publisher(JointState, topics.TRUTH.name, DATA_QOS)
         self.timing_pub = None if self.stepper.stats is None else self.create_publisher(
             JointState, topics.TIMING.name, DATA_QOS)
-        self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS)
+        self.control_sub = self.create_subscription(JointState, topics.CONTROL.name,
+                                                    self.on_control, DATA_QOS)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
         watched = ((self.clock_pub, topics.CLOCK), (self.state_pub, topics.STATE),
                    (self.truth_pub, topics.TRUTH))
         self.watched = [pub for pub, _ in watched]
-        self.gate = StartGate(
-            {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched},
-            [role for role in roles if role != 'plant'], self.start_timeout, now())
+        needed = {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched}
+        announcing = [role for role in roles if role != 'plant']
+        self.external = external
+        if external:  # an external controller is seen on the ROS graph, not on /cndsc/ready
+            needed[EXTERNAL_CONTROL] = 1
+            needed[topics.CLOCK.name] = expected_subscribers(  # it need not be on sim time
+                topics.CLOCK, [role for role in roles if role != 'controller'])
+            announcing = [role for role in announcing if role != 'controller']
+        self.gate = StartGate(needed, announcing, self.start_timeout, now())
         self.progress = Progress()
         self.published = {t.name: 0 for t in (topics.CLOCK, topics.STATE, topics.TRUTH)}
         self.finished = False
@@ -120,6 +133,8 @@ class PlantNode(Node):
         stepper = self.stepper
         if not stepper.started:
             matched = {pub.topic_name: pub.get_subscription_count() for pub in self.watched}
+            if self.external:
+                matched[EXTERNAL_CONTROL] = self.control_sub.get_publisher_count()
             if self.gate.is_open(t, matched):
                 stepper.start(t)
                 status('started', steps=stepper.steps, rate_hz=1.0 / stepper.dt)

@@ -13,6 +13,7 @@ per topic.
 
 import json
 import math
+import shlex
 import shutil
 import subprocess
 import sys
@@ -59,6 +60,7 @@ RUN_OPTIONS = {
     'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
     'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
     'controller': '--controller', 'order': "nothing (the plant's order)",
+    'external_controller': '--controller-command',
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -71,8 +73,26 @@ REALTIME_PRIORITY = 80
 #: The nodes' ranges of ``rate`` [Hz] and ``step_timeout`` [s] (their parameter declarations).
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1e6
 MIN_STEP_TIMEOUT_S, MAX_STEP_TIMEOUT_S = 0.01, 3600.0
+#: The child's name (and log) of a controller given as a command.
+EXTERNAL_CONTROLLER = 'external_controller'
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
+
+
+def check_controller_command(command, controller):
+    """``--controller-command``: a command line whose program exists (and no --controller
+    beside it); raises ExperimentError (exit 2) otherwise."""
+    if controller is not None:
+        raise ExperimentError('--controller-command: give it or --controller, not both', 2)
+    try:
+        argv = shlex.split(command)
+    except ValueError as error:
+        raise ExperimentError(f'--controller-command: {command!r}: {error}', 2) from None
+    if not argv:
+        raise ExperimentError('--controller-command: empty command', 2)
+    if shutil.which(argv[0]) is None:
+        raise ExperimentError(f'--controller-command: {argv[0]}: command not found (or not '
+                              'executable)', 2)
 
 
 def check_time_grid(duration, rate):
@@ -145,22 +165,26 @@ class ExperimentSpec:
     step_timeout: float = 5.0
     clock_period_steps: int = None
     realtime_priority: int = None
+    controller_command: str = None
 
     def check(self):
         """Raise ExperimentError (exit 2) naming the bad argument."""
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
-        try:
-            self.resolved = resolve(self.controller)
-        except ControllerError as error:
-            raise ExperimentError(f'--controller: {error}', 2) from None
+        if self.controller_command is not None:
+            check_controller_command(self.controller_command, self.controller)
+        else:
+            try:
+                self.resolved = resolve(self.controller)
+            except ControllerError as error:
+                raise ExperimentError(f'--controller: {error}', 2) from None
         if self.mode not in MODES:
             raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
                                   f'(got {self.mode})', 2)
         check_time_grid(self.duration, self.rate)
         check_step_timeout(self.step_timeout)
         run = run_sections(self, Path(self.out) / 'bag', 0)
-        nodes = ['plant', 'reference', 'recorder', *controller_names(), self.resolved.name]
+        nodes = ['plant', 'reference', 'recorder', *controller_names(), self.controller_name]
         for path in self.params:
             try:
                 sections = check_params_file(path, list(dict.fromkeys(nodes)))
@@ -198,7 +222,10 @@ class ExperimentSpec:
 
     @property
     def controller_name(self):
-        """The controller node's name: the resolved spec's (after :meth:`check`)."""
+        """The controller node's name: the resolved spec's (after :meth:`check`), or
+        EXTERNAL_CONTROLLER for a command."""
+        if self.controller_command is not None:
+            return EXTERNAL_CONTROLLER
         resolved = getattr(self, 'resolved', None) or resolve(self.controller)
         self.resolved = resolved
         return resolved.name
@@ -267,14 +294,18 @@ def run_sections(spec, bag_dir, priority):
     run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
     clock = {'clock_period_steps': spec.clock_period}
     critical = {'realtime_priority': int(priority)}  # the critical path of a step
-    return {
+    sections = {
         'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
-                  'step_timeout': float(spec.step_timeout)},
+                  'step_timeout': float(spec.step_timeout),
+                  'external_controller': spec.controller_command is not None},
         'reference': {**run, **clock, 'duration': float(spec.duration)},
-        spec.controller_name: {**run, **critical, 'step_timeout': float(spec.step_timeout),
-                               'controller': spec.controller, 'order': spec.plant_order()},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES},
     }
+    if spec.controller_command is None:
+        sections[spec.controller_name] = {
+            **run, **critical, 'step_timeout': float(spec.step_timeout),
+            'controller': spec.controller, 'order': spec.plant_order()}
+    return sections
 
 
 def _commands(spec, run_params):
@@ -289,8 +320,10 @@ def _commands(spec, run_params):
         return [sys.executable, '-m', NODE_MODULES[role], '--ros-args', *args, *extra]
     # Start order: recorder first (it must hear step 0), the plant last (it drives).
     name = spec.controller_name
-    return [('recorder', 'recorder', command('recorder', False)),
-            (name, 'controller', command('controller', True, name)),
+    controller = (name, 'controller', command('controller', True, name))
+    if spec.controller_command is not None:  # its own process, the run's environment
+        controller = (name, 'controller', shlex.split(spec.controller_command), True)
+    return [('recorder', 'recorder', command('recorder', False)), controller,
             ('reference', 'reference', command('reference', True)),
             ('plant', 'plant', command('plant', False))]
 
@@ -333,9 +366,13 @@ def run_experiment(spec, progress=sys.stderr):
         shutil.rmtree(out)
         raise ExperimentError(str(error), 2) from None
 
+    expected = expected_counts(spec.steps, spec.clock_period)
+    if spec.controller_command is not None:  # its diagnostics are optional
+        del expected[topics.DIAGNOSTICS.name]
+
     def supervise_run(children, events):
-        return supervise(children, events, expected_counts(spec.steps, spec.clock_period),
-                         progress, spec.steps, spec.duration, spec.mode == 'realtime')
+        return supervise(children, events, expected, progress, spec.steps, spec.duration,
+                         spec.mode == 'realtime')
 
     with DomainLease(spec.domain_id) as lease:
         try:
@@ -346,7 +383,8 @@ def run_experiment(spec, progress=sys.stderr):
                 shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
             raise
     summary.update(example=spec.example, controller=spec.controller_name,
-                   controller_spec=spec.controller, mode=spec.mode,
+                   controller_spec=spec.controller, controller_command=spec.controller_command,
+                   mode=spec.mode,
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,
@@ -355,8 +393,11 @@ def run_experiment(spec, progress=sys.stderr):
     temporary = out / 'summary.json.tmp'
     temporary.write_text(json.dumps(summary, indent=2) + '\n')
     temporary.replace(out / 'summary.json')
+    # What an external controller published is known only where the plant vouches for it.
+    unknown = (spec.controller_command is not None and spec.mode == 'realtime')
     mismatched = [name for name, c in summary['topics'].items()
-                  if c['published'] != c['recorded']]
+                  if c['published'] != c['recorded']
+                  and not (unknown and name == topics.CONTROL.name)]
     if mismatched:
         raise ExperimentError(f'recorded counts differ from published counts on '
                               f'{", ".join(mismatched)} (see {out / "summary.json"})', 1)

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from cndsc_analysis.recovery import RecoveryError, recover_bag
+from cndsc_core import topics
 
 __all__ = ['STOP_GRACE_S', 'ExperimentError', 'DomainLease', 'ros_environment', 'Child',
            'stop_together', 'stop_all', 'await_recorded', 'published_counts', 'failure',
@@ -109,8 +110,10 @@ def _child_setup():
 class Child:
     """One node process, its status events and the tail of what it printed."""
 
-    def __init__(self, name, role, command, env, events, log_dir):
+    def __init__(self, name, role, command, env, events, log_dir, external=False):
         self.name, self.role = name, role
+        #: Not a cndsc node: it reports no status events, and SIGINT may end it by default.
+        self.external = external
         self.log_path = log_dir / f'{name}.log'
         self.tail = collections.deque(maxlen=12)
         self.counts = None
@@ -280,6 +283,8 @@ def stopped_cleanly(child, code, stream):
     if code == -signal.SIGALRM:
         stream.write(f'warning: {child.name}: its exit-time clean-up hung and was cut short '
                      f'(SIGALRM) after it had stopped\n')
+    if child.external:
+        return code in (0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGTERM)
     return code in (0, -signal.SIGALRM)
 
 
@@ -393,19 +398,22 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         if event['event'] == 'counts':
             child.counts = event
     for child in children:
-        if child.counts is None:
+        if child.counts is None and not child.external:
             raise ExperimentError(f'{child.name} stopped without reporting its counts', 1)
     published = published_counts(children)
+    controller = next((c for c in children if c.role == 'controller'), None)
+    if controller is not None and controller.external and not realtime:
+        # In lockstep the plant finished only after a /control for every step k = 0..N.
+        published.setdefault(topics.CONTROL.name, steps + 1)
     recorded = recorder.counts['recorded']
     wall = done['wall_time']
     realtime_stats = done.get('realtime', {})
-    controller = next((c for c in children if c.role == 'controller'), None)
-    if realtime_stats and controller is not None:
+    if realtime_stats and controller is not None and controller.counts:
         realtime_stats['controller_held_steps'] = controller.counts.get('held_steps', 0)
     return {**realtime_stats, 'steps': steps, 'wall_time_s': wall,
             'steps_per_s': steps / wall if wall else 0.0,
             'orchestrator_wall_s': time.monotonic() - (started_at or time.monotonic()),
-            'topics': {name: {'published': published.get(name, 0),
+            'topics': {name: {'published': published.get(name),
                               'recorded': recorded.get(name, 0)}
                        for name in expected}}
 
@@ -416,8 +424,8 @@ def run_graph(commands, env, log_dir, bag_dir, run):
 
     Parameters
     ----------
-    commands : list of (name, role, argv)
-        In start order (the driver last).
+    commands : list of (name, role, argv) or (name, role, argv, external)
+        In start order (the driver last); ``external``: not a cndsc node (see :class:`Child`).
     env : dict
         The children's environment (:func:`ros_environment`).
     log_dir : Path
@@ -437,8 +445,8 @@ def run_graph(commands, env, log_dir, bag_dir, run):
     events = queue.Queue()
     try:
         with interruptible():
-            for name, role, command in commands:
-                children.append(Child(name, role, command, env, events, log_dir))
+            for name, role, command, *external in commands:
+                children.append(Child(name, role, command, env, events, log_dir, *external))
             return run(children, events)
     except Interrupted as interrupted:
         stop_all(children, events)
