@@ -136,3 +136,51 @@ def test_bad_controller_commands(tmp_path, command, code, message):
     assert result.returncode == code, result.stderr
     assert message in result.stderr
     assert (tmp_path / 'run').exists() == (code == 1)
+
+
+USER_PLANT = """plant:
+  ros__parameters:
+    example: 0
+    f: ['0.5 * x1', '-x1 - x2 + x1 * x2']
+    g: ['1.0', '1.0']
+    x0: [0.0]
+{name}:
+  ros__parameters:
+    example: 0
+    g: ['1.0', '1.0']
+    k: [20.0]
+    gamma: [10.0]
+    delta: [0.001]
+    alpha: [0.005]
+    grid_lower: [-2.0, -2.0]
+    grid_upper: [2.0, 2.0]
+    grid_counts: [7, 7, 7]
+"""
+
+
+@pytest.mark.parametrize('controller', ['dsc_classic', EXAMPLE])
+def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
+    """n = 2 from a --params file: the controller learns n from the run; in lockstep the graph
+    equals the in-process loop."""
+    name = registry.resolve(controller).name
+    text = USER_PLANT.format(name=name)
+    if name == 'surface_law':  # it has only k and alpha
+        text = text[:text.index(f'{name}:')]
+    params = tmp_path / 'plant2.yaml'
+    params.write_text(text)
+    with open('/dev/null', 'w') as quiet:
+        run_experiment(ExperimentSpec(example=1, controller=controller, duration=1.0,
+                                      out=tmp_path / 'run', params=[params]), progress=quiet)
+    run = read_run(tmp_path / 'run' / 'bag')
+    plant = build_plant(0, ['0.5 * x1', '-x1 - x2 + x1 * x2'], ['1.0', '1.0'])
+    if name == 'surface_law':
+        law = registry.create(controller, order=2)
+    else:
+        law = registry.create(controller, order=2, example=0, g=['1.0', '1.0'], k=[20.0],
+                              gamma=[10.0], delta=[0.001], alpha=[0.005],
+                              grid_lower=[-2.0, -2.0], grid_upper=[2.0, 2.0],
+                              grid_counts=[7, 7, 7])
+    loop = simulate_sampled(plant, law, Sine(), 1.0, 0.001)
+    assert run.state.names == ('x1', 'x2')
+    assert_array_equal(run.control['u'], loop.u)
+    assert np.max(np.abs(loop.u)) > 0.5
