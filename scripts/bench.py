@@ -36,6 +36,11 @@ from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.pingpong import run_pingpong
 from cndsc_tools.supervision import ExperimentError
 
+#: The example controller, as a plugin and as a standalone node (examples/).
+EXAMPLES_DIR = Path(__file__).resolve().parents[1] / 'examples'
+PLUGIN = f'{EXAMPLES_DIR / "surface_law.py"}:SurfaceLaw'
+EXTERNAL_NODE = EXAMPLES_DIR / 'surface_law_node.py'
+
 
 def machine():
     """One line naming the machine the numbers come from."""
@@ -214,21 +219,27 @@ def main(argv=None):
             result = run_pingpong(variant, args.round_trips)
             rows.append((f'ping-pong, {variant} executor', result))
         graph = {}
-        #: (label, executor, /clock period, SCHED_FIFO priority of plant and controller)
-        variants = (('events', 'events', None, None), ('single', 'single', None, None),
-                    ('events, /clock every 10', 'events', 10, None),
-                    ('events, /clock every 10, SCHED_FIFO 80', 'events', 10, 80))
-        for index, (label, executor, clock, priority) in enumerate(variants):
+        #: (label, executor, /clock period, SCHED_FIFO priority of plant and controller,
+        #: controller spec, controller command)
+        variants = (('events', 'events', None, None, 'dsc_pe', None),
+                    ('single', 'single', None, None, 'dsc_pe', None),
+                    ('events, /clock every 10', 'events', 10, None, 'dsc_pe', None),
+                    ('events, /clock every 10, SCHED_FIFO 80', 'events', 10, 80, 'dsc_pe',
+                     None),
+                    ('events, plugin surface_law', 'events', None, None, PLUGIN, None),
+                    ('events, external rclpy node surface_law_node (single executor)',
+                     'events', None, None, None, f'{sys.executable} {EXTERNAL_NODE}'))
+        for index, (label, executor, clock, priority, spec, command) in enumerate(variants):
             params = Path(scratch) / f'{executor}.yaml'
             params.write_text(''.join(
                 f'{node}:\n  ros__parameters:\n    executor: {executor}\n'
-                for node in ('plant', 'reference', 'dsc_pe', 'recorder')))
+                for node in ('plant', 'reference', 'dsc_pe', 'surface_law', 'recorder')))
             out = Path(scratch) / f'graph_{index}'
             try:
                 summary = run_experiment(ExperimentSpec(
-                    example=1, controller='dsc_pe', duration=args.duration, out=out,
-                    params=[params], clock_period_steps=clock, realtime_priority=priority),
-                    progress=quiet)
+                    example=1, controller=spec, duration=args.duration, out=out,
+                    params=[params], clock_period_steps=clock, realtime_priority=priority,
+                    controller_command=command), progress=quiet)
             except ExperimentError as error:
                 print(f'lockstep graph, {label}: failed: {str(error).splitlines()[0]}')
                 continue
