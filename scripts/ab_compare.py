@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
-"""A/B comparison of DSC-PE and DSC-CLASSIC on identical plant and reference parameters.
+"""Compare controllers (default DSC-PE, DSC-CLASSIC) on identical plant and reference parameters.
 
-For each example both controllers run on the node graph (``run_experiment``: plant,
-reference, controller and recorder processes, lockstep); only the controller node differs.
-Writes into DIR: ``ex{N}_dsc_pe/`` and ``ex{N}_dsc_classic/`` (bag, summary.json, logs),
-``report.md`` (the command, metrics side by side with PE / CLASSIC ratios, the figures),
-``metrics.json`` and ``ex{N}_*.png`` (both controllers overlaid).
+For each example every controller of --controllers (two or more specs: a built-in kind, an
+installed plugin's name, PATH.py:CLASS or module:CLASS) runs on the node graph
+(``run_experiment``: plant, reference, controller and recorder processes, lockstep); only the
+controller node differs. Writes into DIR: ``ex{N}_{name}/`` per controller (its resolved
+name; bag, summary.json, logs), ``report.md`` (the command, metrics side by side with the
+ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
+``metrics.json`` and ``ex{N}_*.png`` (all controllers overlaid).
 
-Exit codes: 0 done; 2 bad arguments (one line on stderr, nothing written); 1 a run failed
+Exit codes: 0 done; 2 bad arguments, a bad controller spec or two specs of the same name
+(one line on stderr, nothing written); 1 a run failed
 (the orchestrator's message on stderr; the run directories stay for their logs);
 130 / 143 interrupted.
 """
@@ -16,6 +19,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from cndsc_analysis.metrics import kind_label, short_label
 from cndsc_analysis.reports import AB_KINDS
 from cndsc_tools.cli import ArgumentParser, UsageError
 from cndsc_tools.comparison import REFERENCES, check_comparison, run_comparison
@@ -32,21 +36,39 @@ def parse_arguments(argv=None):
     group.add_argument('--example', type=int, choices=[1, 2, 3],
                        help="the paper's example (plant and known g_i)")
     group.add_argument('--all', action='store_true', help='all three examples, one report')
+    parser.add_argument('--controllers', nargs='+', default=list(AB_KINDS), metavar='SPEC',
+                        help='two or more controller specs, the first the reference of the '
+                        'ratios (default: dsc_pe dsc_classic)')
     parser.add_argument('--duration', type=float, default=20.0,
                         help='simulated time per run [s] (default 20)')
     parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (default 1000)')
     parser.add_argument('--reference', default='sine', choices=REFERENCES,
                         help="reference preset (default sine: the paper's y_r = sin t)")
     parser.add_argument('--params', type=Path, nargs='+', default=[], metavar='FILE.yaml',
-                        help='extra ROS parameter files, applied to both runs after the presets')
+                        help='extra ROS parameter files, applied to every run after the presets')
     parser.add_argument('--step-timeout', type=float, default=5.0,
                         help='wall seconds a node waits for a message of the current step')
     parser.add_argument('--out', type=Path, required=True, help='output directory to create')
     parser.add_argument('--overwrite', action='store_true',
                         help='replace an existing --out (only one written by this tool)')
     args = parser.parse_args(argv)
+    if len(args.controllers) < 2:
+        raise UsageError(f'--controllers: give two or more controller specs '
+                         f'(got {len(args.controllers)})')
     args.examples = [1, 2, 3] if args.all else [args.example]
     return args
+
+
+def summary_line(ex):
+    """'RMS e1 DSC-PE 1.234e-03, DSC-CLASSIC ... (PE / CLASSIC = 0.5, ...)' of one example."""
+    labels = {name: kind_label(name) for name in ex['runs']}
+    first = short_label(next(iter(labels.values())))
+    values = ', '.join(f'{label} {ex["runs"][name]["metrics"]["rms_e1"]:.3e}'
+                       if ex['runs'][name]['metrics'].get('rms_e1') is not None else
+                       f'{label} –' for name, label in labels.items())
+    ratios = [f'{first} / {short_label(labels[name])} = {r["rms_e1"]:.3g}'
+              for name, r in ex['ratios'].items() if r.get('rms_e1') is not None]
+    return f'RMS e1 {values}' + (f' ({", ".join(ratios)})' if ratios else '')
 
 
 def main(argv=None):
@@ -69,12 +91,7 @@ def main(argv=None):
         print(f'{PROG}: interrupted', file=sys.stderr)
         return 130
     for number, ex in data['examples'].items():
-        pe, classic = (ex['runs'][k]['metrics'] for k in AB_KINDS)
-        r = ex['ratios']['rms_e1']
-        print(f'example {number}: RMS e1 DSC-PE {pe["rms_e1"]:.3e}, DSC-CLASSIC '
-              f'{classic["rms_e1"]:.3e} (PE / CLASSIC = {r:.3g})' if r is not None else
-              f'example {number}: RMS e1 DSC-PE {pe["rms_e1"]:.3e}, DSC-CLASSIC '
-              f'{classic["rms_e1"]:.3e}')
+        print(f'example {number}: {summary_line(ex)}')
     print(f'report: {args.out / "report.md"} ({data["wall_time_s"]:.1f} s)')
     return 0
 

@@ -1,4 +1,5 @@
-"""scripts/ab_compare.py end to end: real node processes, both controllers, one report."""
+"""scripts/ab_compare.py end to end: real node processes, two or more controllers, one
+report."""
 
 import json
 import re
@@ -85,7 +86,8 @@ def test_report_table_and_ratios(ab_dir):
     data = json.loads((ab_dir / 'metrics.json').read_text())
     ex = data['examples']['1']
     pe, classic = ex['runs']['dsc_pe']['metrics'], ex['runs']['dsc_classic']['metrics']
-    ratios = ex['ratios']
+    assert list(ex['ratios']) == ['dsc_classic']  # per controller, relative to the first
+    ratios = ex['ratios']['dsc_classic']
     for key in ('rms_e1', 'rms_e1_second_half', 'iae_e1', 'rms_f_err1', 'rms_f_err2',
                 'rms_f_err3', 'final_w_norm1', 'max_abs_u'):
         assert ratios[key] == pytest.approx(pe[key] / classic[key], rel=1e-12)
@@ -190,8 +192,96 @@ def test_all_examples_in_one_report(tmp_path):
             assert f'](ex{n}_{name}.png)' in report
             assert (out / f'ex{n}_{name}.png').stat().st_size > 20_000
     # a 0.1 s run has no sample after 1 s: shown as '–', no ratio
-    assert data['examples']['1']['ratios']['max_abs_e1_after_1s'] is None
+    assert data['examples']['1']['ratios']['dsc_classic']['max_abs_e1_after_1s'] is None
     assert '| max \\|e1\\|, t ≥ 1 s | – | – | – |' in report
+
+
+PLUGIN = 'examples/surface_law.py:SurfaceLaw'
+
+
+def test_three_way_comparison(tmp_path):
+    out = tmp_path / 'three'
+    result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
+                        'dsc_classic', PLUGIN, '--out', out, timeout=180)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((out / 'metrics.json').read_text())
+    names = ['dsc_pe', 'dsc_classic', 'surface_law']
+    assert data['controllers'] == names
+    assert data['controller_specs'] == ['dsc_pe', 'dsc_classic', PLUGIN]
+    ex = data['examples']['1']
+    assert list(ex['runs']) == names
+    for name in names:
+        assert ex['runs'][name]['dir'] == f'ex1_{name}'
+        assert ex['runs'][name]['summary']['controller'] == name
+        assert ex['runs'][name]['summary']['steps'] == 1000
+        assert (out / f'ex1_{name}' / 'bag' / 'metadata.yaml').exists()
+    assert ex['runs']['surface_law']['summary']['controller_spec'] == PLUGIN
+    metrics = {name: ex['runs'][name]['metrics'] for name in names}
+    assert list(ex['ratios']) == ['dsc_classic', 'surface_law']  # ratios to DSC-PE
+    for name in ('dsc_classic', 'surface_law'):
+        assert ex['ratios'][name]['rms_e1'] == pytest.approx(
+            metrics['dsc_pe']['rms_e1'] / metrics[name]['rms_e1'], rel=1e-12)
+    assert ex['ratios']['surface_law']['rms_f_err1'] is None  # no f̂: no ratio
+    checks = ex['checks']
+    assert checks['controllers'] == names
+    assert checks['reference_max_abs_diff'] == 0.0 and checks['initial_state_identical']
+    assert list(checks['against_first']) == ['dsc_classic', 'surface_law']
+    for pair in checks['against_first'].values():
+        assert pair['reference_stamps_identical'] and pair['reference_max_abs_diff'] == 0.0
+        assert pair['initial_state_identical'] and pair['initial_truth_identical']
+
+    report = (out / 'report.md').read_text()
+    assert report.startswith('# 3-way comparison: DSC-PE vs DSC-CLASSIC vs surface_law\n')
+    header = '| metric | DSC-PE | DSC-CLASSIC | surface_law | PE / CLASSIC | PE / surface_law |'
+    assert header in report.splitlines()
+    rows = {row[0]: row[1:] for row in table_rows(report, header)}
+    shown = [float(v) for v in rows['RMS e1']]
+    assert shown == pytest.approx(
+        [metrics[n]['rms_e1'] for n in names]
+        + [metrics['dsc_pe']['rms_e1'] / metrics[n]['rms_e1'] for n in names[1:]], rel=1e-5)
+    assert rows['RMS(f̂1 − f1)'][2] == '–' and rows['RMS(f̂1 − f1)'][4] == '–'
+    run_rows = table_rows(report, '| example | controller')
+    assert [r[1] for r in run_rows] == ['DSC-PE', 'DSC-CLASSIC', 'surface_law']
+    assert [r[2] for r in run_rows] == [f'[`ex1_{n}`](ex1_{n})' for n in names]
+    assert all(r[6:] == ['yes', 'yes'] for r in run_rows)  # same /reference, same x(0)
+    assert 'All 3 controllers overlaid (DSC-PE blue, DSC-CLASSIC red, surface_law green)' \
+        in report
+    from matplotlib.image import imread
+    image = imread(out / 'ex1_tracking.png')[..., :3]
+    for rgb in ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16), (0.17, 0.63, 0.17)):
+        assert np.any(np.all(np.abs(image - rgb) < 0.02, axis=-1)), rgb
+    line = next(x for x in result.stdout.splitlines() if x.startswith('example 1:'))
+    assert all(f'{label} {metrics[n]["rms_e1"]:.3e}' in line for n, label in
+               zip(names, ('DSC-PE', 'DSC-CLASSIC', 'surface_law'), strict=True))
+    assert 'PE / CLASSIC = ' in line and 'PE / surface_law = ' in line
+
+
+@pytest.mark.parametrize('specs, message', [
+    (['dsc_pe', 'no_such_controller'], '--controllers: no_such_controller: not a registered'),
+    (['dsc_pe', 'examples/surface_law.py:Nope'], 'examples/surface_law.py:Nope: no Nope'),
+    (['dsc_pe', 'examples/none.py:SurfaceLaw'], 'examples/none.py:SurfaceLaw: no such file'),
+    (['dsc_pe', 'dsc_classic', 'dsc_pe'], 'dsc_pe and dsc_pe both resolve to'),
+    (['surface_law_copy', 'dsc_pe'], 'surface_law_copy'),
+    (['dsc_pe'], 'two or more'),
+])
+def test_bad_controllers_exit_2_and_write_nothing(tmp_path, specs, message):
+    out = tmp_path / 'out'
+    result = ab_compare('--example', '1', '--duration', '1', '--controllers', *specs,
+                        '--out', out)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
+    assert not out.exists()
+
+
+def test_two_specs_of_one_name_exit_2(tmp_path):
+    out = tmp_path / 'out'
+    result = ab_compare('--example', '1', '--controllers', 'examples/surface_law.py:SurfaceLaw',
+                        'dsc_pe', str(ROOT / PLUGIN), '--out', out)
+    assert result.returncode == 2
+    assert 'both resolve to the controller name surface_law' in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists()
 
 
 def test_ratio_edge_cases():

@@ -1,6 +1,6 @@
-"""Reports that compare runs: the A/B report (DSC-PE vs DSC-CLASSIC, or any two
-controllers) and the open-loop re-evaluation comparison. Plain data in, Markdown and
-JSON-ready dicts out.
+"""Reports that compare runs: the A/B report (DSC-PE vs DSC-CLASSIC, or any two or more
+controllers, with ratios of the first to each other) and the open-loop re-evaluation
+comparison. Plain data in, Markdown and JSON-ready dicts out.
 
 Any controller: a metric a run lacks shows '–' (its row is left out when no run has it) and
 the notes under the table say why; a controller that is not a built-in kind is labelled by
@@ -27,16 +27,19 @@ from cndsc_analysis.metrics import (
     max_abs,
     metric_rows,
     metrics_markdown,
+    notes_markdown,
     rms,
     short_label,
 )
 
-__all__ = ['AB_KINDS', 'ratio', 'metric_ratios', 'format_value', 'ab_table', 'input_checks',
-           'ab_report_markdown', 'write_json', 'reevaluation_comparison',
+__all__ = ['AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios', 'format_value', 'ab_table',
+           'input_checks', 'ab_report_markdown', 'write_json', 'reevaluation_comparison',
            'reevaluation_markdown']
 
-#: The two controllers of an A/B comparison, in column order.
+#: The default controllers of an A/B comparison, in column order.
 AB_KINDS = ('dsc_pe', 'dsc_classic')
+#: Colour names of the overlaid runs, in order (those of :mod:`cndsc_analysis.figures`).
+RUN_COLOURS = ('blue', 'red', 'green', 'purple', 'orange', 'brown')
 
 
 def ratio(numerator, denominator):
@@ -70,28 +73,57 @@ def metric_ratios(numerator, denominator):
             if metric.ratio}
 
 
-def ab_table(pe, classic, ratios=None, labels=None):
-    """Markdown table: metric | DSC-PE | DSC-CLASSIC | PE / CLASSIC, then the runs' notes.
-
-    :func:`cndsc_analysis.metrics.metrics_markdown` of the two runs with the ratio column;
-    a metric one run lacks shows '–' (ratio '–' too).
+def comparison_ratios(metrics):
+    """Ratios of the first run's metrics to each other run's: name → :func:`metric_ratios`.
 
     Parameters
     ----------
-    pe, classic : dict
-        Metrics of the two runs (any two controllers: first column, second column).
-    ratios : dict, optional
-        From :func:`metric_ratios` (computed if not given).
-    labels : list of str, optional
-        The two column headings (default: :func:`controller_label` of each, e.g. 'DSC-PE'
-        or 'pd_law'); the ratio column is headed by their short forms, 'PE / CLASSIC'.
+    metrics : dict
+        Run name → metrics dict, in column order (the first is the numerator of every ratio).
+
+    Returns
+    -------
+    dict
+        Each name but the first → ``metric_ratios(first, metrics[name])``.
     """
-    ratios = metric_ratios(pe, classic) if ratios is None else ratios
-    labels = [controller_label(m) for m in (pe, classic)] if labels is None else list(labels)
-    heading = ' / '.join(short_label(label) for label in labels)
-    return metrics_markdown([pe, classic], labels,
-                            extra=(heading,
-                                   {key: format_value(value) for key, value in ratios.items()}))
+    (_first_name, first), *others = metrics.items()
+    return {name: metric_ratios(first, other) for name, other in others}
+
+
+def ab_table(first, *others, ratios=None, labels=None):
+    """Markdown table: metric | DSC-PE | DSC-CLASSIC | ... | PE / CLASSIC | ..., then the
+    runs' notes.
+
+    :func:`cndsc_analysis.metrics.metrics_markdown` of the runs with one ratio column per run
+    after the first (first / that run); a metric a run lacks shows '–' (its ratio '–' too).
+
+    Parameters
+    ----------
+    first, *others : dict
+        Metrics of the runs (any controllers, in column order; at least one other).
+    ratios : dict or list of dict, optional
+        One :func:`metric_ratios` dict per other run (one dict alone for a single other
+        run); computed if not given.
+    labels : list of str, optional
+        The run column headings (default: :func:`controller_label` of each, e.g. 'DSC-PE'
+        or 'pd_law'); the ratio columns are headed by their short forms, 'PE / CLASSIC'.
+    """
+    metrics = [first, *others]
+    if ratios is None:
+        ratios = [metric_ratios(first, other) for other in others]
+    elif isinstance(ratios, dict):
+        ratios = [ratios]
+    labels = [controller_label(m) for m in metrics] if labels is None else list(labels)
+    headings = [f'{short_label(labels[0])} / {short_label(label)}' for label in labels[1:]]
+    table = metrics_markdown(metrics, labels, notes=False).rstrip('\n').splitlines()
+    keys = [key for key, _heading, _metric in metric_rows(metrics)]
+    lines = [table[0] + ' ' + ' | '.join(headings) + ' |', table[1] + '---:|' * len(headings)]
+    for line, key in zip(table[2:], keys, strict=True):
+        cells = [format_value(r[key]) if key in r else '' for r in ratios]
+        lines.append(line + ' ' + ' | '.join(cells) + ' |')
+    text = '\n'.join(lines) + '\n'
+    listed = notes_markdown(metrics, labels)
+    return text + '\n' + listed if listed else text
 
 
 def _run_labels(runs):
@@ -100,17 +132,7 @@ def _run_labels(runs):
             for key, run in runs.items()}
 
 
-def input_checks(run_a, run_b):
-    """Evidence that two runs had the same plant and reference: compare their streams.
-
-    Returns
-    -------
-    dict
-        ``reference_max_abs_diff`` (y_r and dy_r/dt over common stamps),
-        ``reference_stamps_identical``, ``initial_state_identical`` (x(t_0)),
-        ``initial_truth_identical`` (f_i, g_i at t_0: same plant functions at the same
-        state), ``controllers`` (the two diagnostics frame_ids).
-    """
+def _pair_checks(run_a, run_b):
     ra, rb = run_a.reference, run_b.reference
     ia, ib = match_stamps(ra.stamp_ns, rb.stamp_ns)
     diff = 0.0
@@ -124,26 +146,88 @@ def input_checks(run_a, run_b):
             run_a.state.position[0], run_b.state.position[0])),
         'initial_truth_identical': bool(run_a.truth.names == run_b.truth.names and np.array_equal(
             run_a.truth.position[0], run_b.truth.position[0])),
-        'controllers': [run_a.controller, run_b.controller],
     }
+
+
+def input_checks(first, *others, names=None):
+    """Evidence that the runs had the same plant and reference: each run's streams against
+    the first's.
+
+    Parameters
+    ----------
+    first, *others : cndsc_analysis.bag.Run
+        At least one other run.
+    names : list of str, optional
+        A name per run (default: their diagnostics frame_ids, else their positions).
+
+    Returns
+    -------
+    dict
+        Over all runs: ``reference_max_abs_diff`` (y_r and dy_r/dt over common stamps, the
+        largest; None if a pair has no common stamp), ``reference_stamps_identical``,
+        ``initial_state_identical`` (x(t_0)), ``initial_truth_identical`` (f_i, g_i at t_0:
+        same plant functions at the same state), ``controllers`` (the diagnostics
+        frame_ids); ``against_first``: name of each other run → those four for that run.
+    """
+    runs = [first, *others]
+    names = list(names) if names is not None else [
+        run.controller or str(k) for k, run in enumerate(runs)]
+    pairs = {name: _pair_checks(first, run) for name, run in zip(names[1:], others, strict=True)}
+    diffs = [p['reference_max_abs_diff'] for p in pairs.values()]
+    flags = ('reference_stamps_identical', 'initial_state_identical', 'initial_truth_identical')
+    result = {flag: all(p[flag] for p in pairs.values()) for flag in flags}
+    result['reference_max_abs_diff'] = None if None in diffs else max(diffs)
+    result['controllers'] = [run.controller for run in runs]
+    result['against_first'] = pairs
+    return result
 
 
 def _relative(path, start):
     return os.path.relpath(Path(path), Path(start)).replace(os.sep, '/')
 
 
+def _example_ratios(ex):
+    """``ratios`` of an example, as one dict per run after the first, in column order.
+
+    Accepts the per-controller shape (name → :func:`metric_ratios`) and, for two runs, one
+    flat :func:`metric_ratios` dict.
+    """
+    ratios, others = ex.get('ratios'), list(ex['runs'])[1:]
+    if ratios is None:
+        return None
+    if len(others) == 1 and not all(isinstance(v, dict) or v is None for v in ratios.values()):
+        return [ratios]
+    return [ratios.get(name, {}) for name in others]
+
+
+def _same(checks):
+    """The report's 'same /reference' and 'same x(0)' cells for one set of checks."""
+    same_ref = ('yes' if checks['reference_stamps_identical']
+                and checks['reference_max_abs_diff'] == 0 else
+                f'no (max diff {format_value(checks["reference_max_abs_diff"])})')
+    return same_ref, 'yes' if checks['initial_state_identical'] else 'no'
+
+
+def _colours(names):
+    return ', '.join(f'{name} {RUN_COLOURS[k % len(RUN_COLOURS)]}'
+                     for k, name in enumerate(names))
+
+
 def ab_report_markdown(data, out_dir):
-    """The A/B report (``report.md``) from the ``metrics.json`` data of ``ab_compare.py``.
+    """The comparison report (``report.md``) from the ``metrics.json`` data of
+    ``ab_compare.py``.
 
     Parameters
     ----------
     data : dict
         ``command``, ``cwd``, ``created``, ``duration_s``, ``rate_hz``, ``mode``,
         ``reference``, ``params``, ``wall_time_s`` and ``examples``: example number (str) →
-        ``presets``, ``runs`` (two entries, in column order: kind → ``dir``, ``summary``,
-        ``metrics``; labelled by :func:`controller_label`), ``ratios``,
-        ``checks`` (:func:`input_checks`), ``figures`` (paths relative to ``out_dir``, or
-        absolute).
+        ``presets``, ``runs`` (two or more entries, in column order: name → ``dir``,
+        ``summary``, ``metrics``; labelled by :func:`controller_label`), ``ratios`` (name of
+        each run after the first → :func:`metric_ratios` of the first to it; for two runs
+        one flat dict also does), ``checks`` (:func:`input_checks`; a run's own
+        ``against_first`` entry, where there is one, fills its row), ``figures`` (paths
+        relative to ``out_dir``, or absolute), optional ``figure_notes``.
     out_dir : path-like
         Where the report goes; run directories and figures are linked relative to it.
 
@@ -153,8 +237,11 @@ def ab_report_markdown(data, out_dir):
     """
     examples = data['examples']
     first = _run_labels(next(iter(examples.values()))['runs']) if examples else {}
+    count = len(first) or 2
+    every = 'both controllers' if count == 2 else f'all {count} controllers'
     lines = [
-        '# A/B comparison: ' + ' vs '.join(first.values() or ('DSC-PE', 'DSC-CLASSIC')),
+        ('# A/B comparison: ' if count == 2 else f'# {count}-way comparison: ')
+        + ' vs '.join(first.values() or ('DSC-PE', 'DSC-CLASSIC')),
         '',
         f'Example{"s" if len(examples) > 1 else ""} {", ".join(examples)}: '
         f'{data["duration_s"]:g} s of simulated time at '
@@ -169,46 +256,48 @@ def ab_report_markdown(data, out_dir):
         '',
         '## What was run',
         '',
-        'For each example both controllers ran on the node graph (plant, reference, '
+        f'For each example {every} ran on the node graph (plant, reference, '
         'controller and recorder as separate processes, lockstep over DDS) with the same '
         'plant and reference parameter files; only the controller node was swapped. The '
-        'streams confirm it: the /reference streams of the two runs are identical and the '
-        'plant starts from the same state (table below). Each run directory holds the bag, '
-        '`summary.json`, `run_params.yaml` and the node logs.',
+        f'streams confirm it: the /reference streams of the {"two" if count == 2 else count} '
+        'runs are identical and the plant starts from the same state (table below'
+        + ('' if count == 2 else '; each run against the first') + '). Each run directory '
+        'holds the bag, `summary.json`, `run_params.yaml` and the node logs.',
         '',
     ]
     if data.get('params'):
-        lines += ['Extra parameter files (given to both runs): '
+        lines += [f'Extra parameter files (given to {"both" if count == 2 else "all"} runs): '
                   + ', '.join(f'`{p}`' for p in data['params']), '']
     lines += ['| example | controller | run directory | steps | wall time [s] | steps/s | '
               'same /reference | same x(0) |', '|---|---|---|---:|---:|---:|---|---|']
     for number, ex in examples.items():
         checks = ex['checks']
-        same_ref = ('yes' if checks['reference_stamps_identical']
-                    and checks['reference_max_abs_diff'] == 0 else
-                    f'no (max diff {format_value(checks["reference_max_abs_diff"])})')
-        same_x0 = 'yes' if checks['initial_state_identical'] else 'no'
+        own = checks.get('against_first') or {}
         for kind, label in _run_labels(ex['runs']).items():
             run = ex['runs'][kind]
             summary = run['summary']
+            same_ref, same_x0 = _same(own.get(kind, checks))
             lines.append(f'| {number} | {label} | [`{run["dir"]}`]({run["dir"]}) | '
                          f'{summary["steps"]} | {summary["wall_time_s"]:.2f} | '
                          f'{summary["steps_per_s"]:.0f} | {same_ref} | {same_x0} |')
     lines += ['', f'Total wall time of the comparison: {data["wall_time_s"]:.1f} s.', '']
     for number, ex in examples.items():
         names = list(_run_labels(ex['runs']).values())
-        pe, classic = (run['metrics'] for run in ex['runs'].values())
+        metrics = [run['metrics'] for run in ex['runs'].values()]
         lines += [f'## Example {number}', '',
                   'Presets: ' + ', '.join(f'`{Path(p).parent.parent.name}/config/'
                                           f'{Path(p).name}`' for p in ex['presets']) + '.', '',
                   '### Metrics', '',
                   'e1 = x1 − y_r from the plant\'s /plant/state and /reference; f̂_i from the '
-                  'controller\'s diagnostics against the plant\'s /plant/truth. A ratio below 1 '
-                  f'means {names[0]} has the smaller value; – marks a metric a controller does '
-                  'not publish the diagnostics for.', '',
-                  ab_table(pe, classic, ex['ratios'], names),
+                  'controller\'s diagnostics against the plant\'s /plant/truth. '
+                  + ('A ratio below 1 ' if len(names) == 2 else
+                     f'Each ratio is {names[0]} / that controller; below 1 ')
+                  + f'means {names[0]} has the smaller value; – marks a metric a controller '
+                  'does not publish the diagnostics for.', '',
+                  ab_table(*metrics, ratios=_example_ratios(ex), labels=names),
                   '### Figures', '',
-                  f'Both controllers overlaid ({names[0]} blue, {names[1]} red).', '']
+                  f'{"Both" if len(names) == 2 else f"All {len(names)}"} controllers overlaid '
+                  f'({_colours(names)}).', '']
         for path in ex['figures']:
             name = Path(path).name
             title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')

@@ -1,10 +1,11 @@
-"""A/B comparison of DSC-PE and DSC-CLASSIC on identical plant and reference parameters.
+"""Comparison of two or more controllers (default DSC-PE and DSC-CLASSIC) on identical plant
+and reference parameters.
 
-For each example both controllers run on the node graph (:func:`run_experiment`), only the
-controller node differs. Writes into ``out``: ``ex{N}_dsc_pe/`` and ``ex{N}_dsc_classic/``
-(bag, summary.json, logs), ``report.md`` (the command, metrics side by side with PE /
-CLASSIC ratios, the figures), ``metrics.json`` and ``ex{N}_*.png`` (both controllers
-overlaid). No rclpy here.
+For each example every controller runs on the node graph (:func:`run_experiment`), only the
+controller node differs. Writes into ``out``: ``ex{N}_{name}/`` per controller (its resolved
+name; bag, summary.json, logs), ``report.md`` (the command, metrics side by side with the
+ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
+``metrics.json`` and ``ex{N}_*.png`` (all controllers overlaid). No rclpy here.
 """
 
 import datetime
@@ -15,13 +16,9 @@ import time
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics
-from cndsc_analysis.reports import (
-    AB_KINDS,
-    ab_report_markdown,
-    input_checks,
-    metric_ratios,
-    write_json,
-)
+from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_checks, write_json
+from cndsc_core.controllers import ControllerError
+from cndsc_core.registry import resolve
 from cndsc_tools.cli import command_line
 from cndsc_tools.orchestration import (
     ExperimentSpec,
@@ -33,7 +30,8 @@ from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_outpu
 from cndsc_tools.presets import PresetError, check_params_file, example_presets
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['MARKER', 'REFERENCES', 'check_comparison', 'spec_for', 'run_comparison']
+__all__ = ['MARKER', 'REFERENCES', 'check_comparison', 'controller_names', 'spec_for',
+           'run_comparison']
 
 PROG = 'ab_compare.py'
 #: Marks a directory this tool wrote (``--overwrite`` replaces only such directories).
@@ -49,6 +47,7 @@ def check_comparison(args):
     ExperimentError
         Exit code 2, one line naming the argument.
     """
+    args.controller_names = controller_names(args.controllers)
     check_time_grid(args.duration, args.rate)
     check_step_timeout(args.step_timeout)
     for path in args.params:
@@ -67,18 +66,46 @@ def check_comparison(args):
         raise ExperimentError(str(error), 2) from None
 
 
-def spec_for(args, example, kind):
-    """The ExperimentSpec of one run: everything but the controller is shared."""
-    return ExperimentSpec(example=example, controller=kind, duration=args.duration,
-                          out=args.out / f'ex{example}_{kind}', rate=args.rate,
+def controller_names(specs):
+    """The resolved name of each controller spec, in order.
+
+    Raises
+    ------
+    ExperimentError
+        Exit code 2, one line naming the spec: one that does not resolve, or two that
+        resolve to the same name (their run directories would collide).
+    """
+    names = {}
+    for spec in specs:
+        try:
+            name = resolve(spec).name
+        except ControllerError as error:
+            raise ExperimentError(f'--controllers: {error}', 2) from None
+        if name in names:
+            raise ExperimentError(f'--controllers: {names[name]} and {spec} both resolve to '
+                                  f'the controller name {name}', 2)
+        names[name] = spec
+    return list(names)
+
+
+def spec_for(args, example, controller, name=None):
+    """The ExperimentSpec of one run: everything but the controller is shared.
+
+    ``controller`` is a controller spec, ``name`` its resolved name (resolved if not given),
+    which names the run directory ``ex{example}_{name}``.
+    """
+    name = resolve(controller).name if name is None else name
+    return ExperimentSpec(example=example, controller=controller, duration=args.duration,
+                          out=args.out / f'ex{example}_{name}', rate=args.rate,
                           mode='lockstep', params=list(args.params), overwrite=True,
                           reference=args.reference, step_timeout=args.step_timeout)
 
 
 def run_comparison(args, argv, progress=sys.stderr):
-    """Run both controllers per example, then write report.md, metrics.json and figures.
+    """Run every controller per example, then write report.md, metrics.json and figures.
 
-    ``args`` holds ``examples``, ``duration``, ``rate``, ``reference``, ``params``,
+    ``args`` holds ``controllers`` (specs), ``controller_names`` (their resolved names, from
+    :func:`check_comparison`), ``examples``, ``duration``, ``rate``, ``reference``, ``params``,
     ``step_timeout``, ``out`` and ``overwrite`` (the script's arguments).
 
     Returns
@@ -98,13 +125,15 @@ def run_comparison(args, argv, progress=sys.stderr):
         'mode': 'lockstep',
         'reference': args.reference,
         'params': [str(p) for p in args.params],
+        'controllers': list(args.controller_names),
+        'controller_specs': list(args.controllers),
         'examples': {},
     }
     for example in args.examples:
         runs, entry = {}, {'presets': [str(p) for p in example_presets(example, args.reference)],
                            'runs': {}}
-        for kind in AB_KINDS:
-            spec = spec_for(args, example, kind)
+        for controller, kind in zip(args.controllers, args.controller_names, strict=True):
+            spec = spec_for(args, example, controller, kind)
             print(f'{PROG}: example {example}, {kind}: {args.duration:g} s at {args.rate:g} Hz '
                   f'→ {spec.out}', file=progress, flush=True)
             summary = run_experiment(spec, progress=progress)
@@ -116,11 +145,13 @@ def run_comparison(args, argv, progress=sys.stderr):
                                       f'analysed: {error}', 1) from None
             runs[kind] = run
             entry['runs'][kind] = {'dir': spec.out.name, 'summary': summary, 'metrics': metrics}
-        entry['ratios'] = metric_ratios(entry['runs']['dsc_pe']['metrics'],
-                                        entry['runs']['dsc_classic']['metrics'])
-        entry['checks'] = input_checks(runs['dsc_pe'], runs['dsc_classic'])
-        figures = write_figures([runs[k] for k in AB_KINDS], out, prefix=f'ex{example}_')
+        entry['ratios'] = comparison_ratios({k: r['metrics'] for k, r in entry['runs'].items()})
+        entry['checks'] = input_checks(*runs.values(), names=list(runs))
+        notes = []
+        figures = write_figures(list(runs.values()), out, prefix=f'ex{example}_', notes=notes)
         entry['figures'] = [p.name for p in figures]
+        if notes:
+            entry['figure_notes'] = notes
         data['examples'][str(example)] = entry
     data['wall_time_s'] = time.monotonic() - started
     write_json(out / 'metrics.json', data)
