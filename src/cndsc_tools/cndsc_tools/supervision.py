@@ -375,12 +375,14 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     report_progress(progress, steps, steps, duration, done['wall_time'])
     if progress.isatty():
         progress.write('\n')
+    # A controller that is not a cndsc node reports nothing: its last messages (diagnostics
+    # after the last /control) count only once the recorder's counts have settled too.
+    settle = realtime or any(c.external for c in children)
     unchanged = 0
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
-        if not realtime and all(recorded.get(t, 0) >= n for t, n in expected.items()):
-            break
-        if realtime and unchanged >= 3:
+        complete = realtime or all(recorded.get(t, 0) >= n for t, n in expected.items())
+        if complete and (not settle or unchanged >= 3):
             break
         event = next_event(events, children)
         if event is not None and event['event'] == 'recorded':
