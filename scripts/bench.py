@@ -30,6 +30,7 @@ from cndsc_analysis.metrics import compute_metrics
 from cndsc_analysis.run_dir import analyze_run_dir
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
+from cndsc_core.registry import resolve
 from cndsc_core.simulate import simulate_sampled
 from cndsc_core.timebase import seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
@@ -230,10 +231,11 @@ def main(argv=None):
                     ('events, external rclpy node surface_law_node (single executor)',
                      'events', None, None, None, f'{sys.executable} {EXTERNAL_NODE}'))
         for index, (label, executor, clock, priority, spec, command) in enumerate(variants):
-            params = Path(scratch) / f'{executor}.yaml'
+            params = Path(scratch) / f'{executor}_{index}.yaml'
+            controller = [] if command else [resolve(spec).name]  # a command takes no params
             params.write_text(''.join(
                 f'{node}:\n  ros__parameters:\n    executor: {executor}\n'
-                for node in ('plant', 'reference', 'dsc_pe', 'surface_law', 'recorder')))
+                for node in ('plant', 'reference', *controller, 'recorder')))
             out = Path(scratch) / f'graph_{index}'
             try:
                 summary = run_experiment(ExperimentSpec(
