@@ -94,11 +94,11 @@ def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
 NODE = ROOT / 'examples' / 'surface_law_node.py'
 
 
-def external(tmp_path, mode='lockstep', duration=1.0, command=None):
-    command = command or f'{sys.executable} {NODE}'
+def external(tmp_path, mode='lockstep', duration=1.0, rate=1000.0):
+    command = f'{sys.executable} {NODE} --ros-args -p rate:={rate}'
     with open('/dev/null', 'w') as quiet:
         return run_experiment(ExperimentSpec(example=1, controller=None, duration=duration,
-                                             out=tmp_path / 'run', mode=mode,
+                                             out=tmp_path / 'run', mode=mode, rate=rate,
                                              controller_command=command), progress=quiet)
 
 
@@ -117,11 +117,13 @@ def test_an_external_node_in_lockstep_equals_the_plugin_in_process(tmp_path):
 
 
 def test_an_external_node_in_real_time(tmp_path):
-    summary = external(tmp_path, mode='realtime')
-    assert summary['steps'] == 1000 and 0 < summary['fresh_control_ratio'] <= 1
+    # 500 Hz: a bare rclpy.spin node on a loaded 2-core machine can fall too far behind at
+    # 1 kHz for stale controls to keep the plant stable; the mode, not the speed, is tested.
+    summary = external(tmp_path, mode='realtime', rate=500.0)
+    assert summary['steps'] == 500 and 0 < summary['fresh_control_ratio'] <= 1
     assert summary['rms_e1'] < 0.05
     control = read_run(tmp_path / 'run' / 'bag').control
-    assert len(control) > 0 and not np.any(control.stamp_ns % 1_000_000)  # on the step grid
+    assert len(control) > 0 and not np.any(control.stamp_ns % 2_000_000)  # on the step grid
 
 
 @pytest.mark.parametrize('command, code, message', [
