@@ -1,16 +1,17 @@
 #!/usr/bin/env python3
 """Compare controllers (default DSC-PE, DSC-CLASSIC) on identical plant and reference parameters.
 
-For each example every controller of --controllers (two or more specs: a built-in kind, an
-installed plugin's name, PATH.py:CLASS or module:CLASS) runs on the node graph
-(``run_experiment``: plant, reference, controller and recorder processes, lockstep); only the
-controller node differs. Writes into DIR: ``ex{N}_{name}/`` per controller (its resolved
+For each example every controller runs on the node graph (``run_experiment``: plant,
+reference, controller and recorder processes, lockstep); only the controller node differs.
+The controllers are the specs of --controllers (a built-in kind, an installed plugin's name,
+PATH.py:CLASS or module:CLASS), then the external nodes of --controller-command NAME='CMD'
+(two or more in all). Writes into DIR: ``ex{N}_{name}/`` per controller (its resolved
 name; bag, summary.json, logs), ``report.md`` (the command, metrics side by side with the
 ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
 ``metrics.json`` and ``ex{N}_*.png`` (all controllers overlaid).
 
-Exit codes: 0 done; 2 bad arguments, a bad controller spec or two specs of the same name
-(one line on stderr, nothing written); 1 a run failed
+Exit codes: 0 done; 2 bad arguments, a bad controller spec or command, or two controllers
+of the same name (one line on stderr, nothing written); 1 a run failed
 (the orchestrator's message on stderr; the run directories stay for their logs);
 130 / 143 interrupted.
 """
@@ -39,6 +40,11 @@ def parse_arguments(argv=None):
     parser.add_argument('--controllers', nargs='+', default=list(AB_KINDS), metavar='SPEC',
                         help='two or more controller specs, the first the reference of the '
                         'ratios (default: dsc_pe dsc_classic)')
+    parser.add_argument('--controller-command', action='append', default=[],
+                        metavar="NAME='CMD ...'",
+                        help='also run this command as the controller role (any node that '
+                        'speaks the topic contract, docs/controllers.md), named NAME in the '
+                        'report; repeat for more; they come after --controllers')
     parser.add_argument('--duration', type=float, default=20.0,
                         help='simulated time per run [s] (default 20)')
     parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (default 1000)')
@@ -52,9 +58,6 @@ def parse_arguments(argv=None):
     parser.add_argument('--overwrite', action='store_true',
                         help='replace an existing --out (only one written by this tool)')
     args = parser.parse_args(argv)
-    if len(args.controllers) < 2:
-        raise UsageError(f'--controllers: give two or more controller specs '
-                         f'(got {len(args.controllers)})')
     args.examples = [1, 2, 3] if args.all else [args.example]
     return args
 

@@ -260,7 +260,8 @@ def test_three_way_comparison(tmp_path):
     (['dsc_pe', 'no_such_controller'], '--controllers: no_such_controller: not a registered'),
     (['dsc_pe', 'examples/surface_law.py:Nope'], 'examples/surface_law.py:Nope: no Nope'),
     (['dsc_pe', 'examples/none.py:SurfaceLaw'], 'examples/none.py:SurfaceLaw: no such file'),
-    (['dsc_pe', 'dsc_classic', 'dsc_pe'], 'dsc_pe and dsc_pe both resolve to'),
+    (['dsc_pe', 'dsc_classic', 'dsc_pe'],
+     '--controllers: dsc_pe is the name of two controllers (dsc_pe and dsc_pe)'),
     (['surface_law_copy', 'dsc_pe'], 'surface_law_copy'),
     (['dsc_pe'], 'two or more'),
 ])
@@ -279,9 +280,132 @@ def test_two_specs_of_one_name_exit_2(tmp_path):
     result = ab_compare('--example', '1', '--controllers', 'examples/surface_law.py:SurfaceLaw',
                         'dsc_pe', str(ROOT / PLUGIN), '--out', out)
     assert result.returncode == 2
-    assert 'both resolve to the controller name surface_law' in result.stderr
+    assert (f'surface_law is the name of two controllers (examples/surface_law.py:SurfaceLaw '
+            f'and {ROOT / PLUGIN})') in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+NODE = 'examples/surface_law_node.py'
+
+
+def test_an_external_node_beside_its_plugin_and_dsc_pe(tmp_path):
+    """--controller-command NAME=CMD joins the comparison under NAME; the standalone node runs
+    the plugin's law, so in lockstep its /control equals the plugin's bit for bit."""
+    out = tmp_path / 'ext'
+    command = f'node={sys.executable} {NODE}'
+    result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
+                        PLUGIN, '--controller-command', command, '--out', out, timeout=180)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((out / 'metrics.json').read_text())
+    assert data['controllers'] == ['dsc_pe', 'surface_law', 'node']
+    assert data['controller_commands'] == {'node': f'{sys.executable} {NODE}'}
+    ex = data['examples']['1']
+    assert ex['runs']['node']['dir'] == 'ex1_node'
+    assert ex['runs']['node']['summary']['controller_command'] == f'{sys.executable} {NODE}'
+    plugin = read_run(out / 'ex1_surface_law' / 'bag')
+    node = read_run(out / 'ex1_node' / 'bag')
+    assert len(node.control) == 1001
+    np.testing.assert_array_equal(node.control['u'], plugin.control['u'])
+    assert ex['checks']['against_first']['node']['initial_state_identical']
+    report = (out / 'report.md').read_text()
+    assert '| metric | DSC-PE | surface_law | node | PE / surface_law | PE / node |' \
+        in report.splitlines()
+    assert [r[1] for r in table_rows(report, '| example | controller')] == [
+        'DSC-PE', 'surface_law', 'node']
+    assert 'RMS e1 DSC-PE' in result.stdout and 'PE / node = ' in result.stdout
+
+
+@pytest.mark.parametrize('entries, message', [
+    (['nameless'], "--controller-command: expected NAME='CMD ...'"),
+    (['9x=true'], "--controller-command: expected NAME='CMD ...'"),
+    (['mine=no_such_program --flag'], 'no_such_program: command not found'),
+    (['dsc_pe=true'], '--controller-command: dsc_pe is the name of two controllers'),
+    (['a=true', 'a=true'], '--controller-command: a is the name of two controllers'),
+])
+def test_bad_controller_commands_exit_2_and_write_nothing(tmp_path, entries, message):
+    out = tmp_path / 'out'
+    options = [a for entry in entries for a in ('--controller-command', entry)]
+    result = ab_compare('--example', '1', '--duration', '1', *options, '--out', out)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
+    assert not out.exists()
+
+
+def test_a_bad_section_of_a_later_run_is_refused_before_the_first_run(tmp_path):
+    """The DSC-CLASSIC run's parameters are checked before DSC-PE runs: nothing is written."""
+    params = tmp_path / 'set_by_run.yaml'
+    params.write_text('dsc_classic:\n  ros__parameters:\n    rate: 50.0\n')
+    out = tmp_path / 'out'
+    result = ab_compare('--example', '1', '--duration', '1', '--params', params, '--out', out)
+    assert result.returncode == 2, result.stderr
+    assert 'dsc_classic.rate is set by the run' in result.stderr
+    assert not out.exists()
+
+
+ORDER_4 = """plant:
+  ros__parameters:
+    example: 0
+    f: ['0.1 * x1', '0.1 * x1 * x2', '0.1 * sin(x3)', '0.1 * x4']
+    g: ['1.0', '1.0', '1.0', '1.0']
+    x0: [0.0]
+dsc_pe:
+  ros__parameters:
+    example: 0
+    g: ['1.0', '1.0', '1.0', '1.0']
+    k: [5.0]
+    gamma: [5.0]
+    delta: [0.01]
+    alpha: [0.01]
+    beta: [5.0]
+    gamma_z: [1.0]
+    grid_lower: [-2.0, -2.0, -4.0, -200.0]
+    grid_upper: [2.0, 2.0, 4.0, 200.0]
+    grid_counts: [5, 3, 3, 3, 3, 3, 2, 2, 2, 2]
+dsc_classic:
+  ros__parameters:
+    example: 0
+    g: ['1.0', '1.0', '1.0', '1.0']
+    k: [5.0]
+    gamma: [5.0]
+    delta: [0.01]
+    alpha: [0.01]
+    grid_lower: [-2.0, -2.0, -4.0, -200.0]
+    grid_upper: [2.0, 2.0, 4.0, 200.0]
+    grid_counts: [5, 3, 3, 3, 3, 3, 2, 2, 2, 2]
+surface_law:
+  ros__parameters:
+    k: [5.0]
+    alpha: [0.01]
+"""
+
+
+def test_three_controllers_on_a_user_plant_of_order_4(tmp_path):
+    """DSC-PE, DSC-CLASSIC and the example plugin A/B on an n = 4 plant from --params; each
+    run's /control equals the in-process loop of the same controller bit for bit."""
+    from cndsc_core import registry
+    from cndsc_core.builders import build_plant
+    from cndsc_core.reference import Sine
+    from cndsc_core.simulate import simulate_sampled
+
+    params = tmp_path / 'order4.yaml'
+    params.write_text(ORDER_4)
+    out = tmp_path / 'order4'
+    result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
+                        'dsc_classic', PLUGIN, '--params', params, '--out', out, timeout=180)
+    assert result.returncode == 0, result.stderr
+    sections = yaml.safe_load(params.read_text())
+    plant = build_plant(0, sections['plant']['ros__parameters']['f'],
+                        sections['plant']['ros__parameters']['g'])
+    for spec, name in (('dsc_pe', 'dsc_pe'), ('dsc_classic', 'dsc_classic'),
+                       (PLUGIN, 'surface_law')):
+        run = read_run(out / f'ex1_{name}' / 'bag')
+        assert run.state.names == ('x1', 'x2', 'x3', 'x4')
+        law = registry.create(spec, order=4, **sections[name]['ros__parameters'])
+        loop = simulate_sampled(plant, law, Sine(), DURATION, 0.001)
+        np.testing.assert_array_equal(run.control['u'], loop.u)
+        assert np.max(np.abs(loop.e1[800:])) < 0.08  # it tracks (0.04-0.055 measured)
 
 
 def test_ratio_edge_cases():

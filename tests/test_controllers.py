@@ -214,3 +214,29 @@ def test_a_file_that_does_not_load_is_named(tmp_path):
     broken.write_text('raise RuntimeError("boom")\n')
     with pytest.raises(ControllerError, match=r'broken.py does not load: RuntimeError: boom'):
         registry.resolve(f'{broken}:Law')
+
+
+def test_a_file_spec_runs_its_module_once_until_the_file_changes(tmp_path):
+    law = tmp_path / 'counted_law.py'
+    law.write_text(textwrap.dedent('''
+        import builtins
+        builtins.cndsc_test_loads = getattr(builtins, 'cndsc_test_loads', 0) + 1
+
+        class Law:
+            gain = 1.0
+
+            def __init__(self, order):
+                pass
+
+            def step(self, t, x, y_r, dy_r, dt):
+                return -self.gain * (x[0] - y_r)
+    '''))
+    import builtins
+    builtins.cndsc_test_loads = 0
+    first = registry.resolve(f'{law}:Law').factory
+    assert registry.resolve(f'{law}:Law').factory is first
+    assert builtins.cndsc_test_loads == 1
+    law.write_text(law.read_text().replace('gain = 1.0', 'gain = 2.0'))  # an edit: reloaded
+    assert registry.resolve(f'{law}:Law').factory.gain == 2.0
+    assert builtins.cndsc_test_loads == 2
+    del builtins.cndsc_test_loads

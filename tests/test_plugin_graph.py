@@ -160,7 +160,7 @@ USER_PLANT = """plant:
 """
 
 
-@pytest.mark.parametrize('controller', ['dsc_classic', EXAMPLE])
+@pytest.mark.parametrize('controller', ['dsc_pe', 'dsc_classic', EXAMPLE])
 def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
     """n = 2 from a --params file: the controller learns n from the run; in lockstep the graph
     equals the in-process loop."""
@@ -168,6 +168,8 @@ def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
     text = USER_PLANT.format(name=name)
     if name == 'surface_law':  # it has only k and alpha
         text = text[:text.index(f'{name}:')]
+    extra = {'beta': [5.0], 'gamma_z': [1.0]} if name == 'dsc_pe' else {}
+    text += ''.join(f'    {key}: {value}\n' for key, value in extra.items())
     params = tmp_path / 'plant2.yaml'
     params.write_text(text)
     with open('/dev/null', 'w') as quiet:
@@ -181,8 +183,25 @@ def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
         law = registry.create(controller, order=2, example=0, g=['1.0', '1.0'], k=[20.0],
                               gamma=[10.0], delta=[0.001], alpha=[0.005],
                               grid_lower=[-2.0, -2.0], grid_upper=[2.0, 2.0],
-                              grid_counts=[7, 7, 7])
+                              grid_counts=[7, 7, 7], **extra)
     loop = simulate_sampled(plant, law, Sine(), 1.0, 0.001)
     assert run.state.names == ('x1', 'x2')
     assert_array_equal(run.control['u'], loop.u)
     assert np.max(np.abs(loop.u)) > 0.5
+
+
+def test_an_external_node_whose_topics_never_match_stops_the_run(tmp_path):
+    """A command that never joins the graph: the plant's start_timeout ends the run with the
+    missing /control publisher named, exit 1, the (empty) bag and the logs kept."""
+    params = tmp_path / 'short_start.yaml'
+    params.write_text('plant:\n  ros__parameters:\n    start_timeout: 8.0\n')
+    silent = f'{sys.executable} -c "import time; time.sleep(120)"'
+    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--duration', '1',
+                             '--controller-command', silent, '--params', str(params),
+                             '--out', str(tmp_path / 'run')],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1, result.stderr
+    assert 'graph not matched within start_timeout = 8.0 s' in result.stderr
+    assert '/control publisher (the external controller) (0/1 matched)' in result.stderr
+    assert (tmp_path / 'run' / 'bag' / 'metadata.yaml').exists()
+    assert (tmp_path / 'run' / 'logs' / 'external_controller.log').exists()

@@ -49,7 +49,9 @@ def test_waits_until_the_timeout_then_names_the_missing_roles():
     with pytest.raises(GraphFault) as fault:
         gate.is_open(160.01, {})
     assert str(fault.value) == ('graph not matched within start_timeout = 60.0 s; still '
-                                'waiting for: controller, recorder')
+                                'waiting for: controller (not ready), recorder (not ready), '
+                                '/clock (0/4 matched), /plant/state (0/2 matched), '
+                                '/plant/truth (0/1 matched)')
 
 
 def test_with_every_role_in_the_fault_names_the_unmatched_publishers():
@@ -58,7 +60,7 @@ def test_with_every_role_in_the_fault_names_the_unmatched_publishers():
         gate.is_open(200.0, {'/clock': 3, '/plant/state': 2})
     assert str(fault.value) == (
         'graph not matched within start_timeout = 60.0 s; still waiting for: '
-        '/clock (3/4 subscriptions), /plant/truth (0/1 subscriptions)')
+        '/clock (3/4 matched), /plant/truth (0/1 matched)')
 
 
 def test_matched_in_time_opens_even_past_the_timeout():

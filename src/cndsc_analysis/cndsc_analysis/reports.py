@@ -127,9 +127,9 @@ def ab_table(first, *others, ratios=None, labels=None):
 
 
 def _run_labels(runs):
-    """Label of each run entry (``metrics``, ``summary``) of an A/B example, by key."""
-    return {key: controller_label(run.get('metrics') or {}, run.get('summary'), key)
-            for key, run in runs.items()}
+    """Label of each run entry of an A/B example, by key: the key is the controller's name in
+    the comparison (a resolved spec's name, or the name given to an external command)."""
+    return {key: kind_label(key) for key in runs}
 
 
 def _pair_checks(run_a, run_b):
@@ -223,8 +223,8 @@ def ab_report_markdown(data, out_dir):
         ``command``, ``cwd``, ``created``, ``duration_s``, ``rate_hz``, ``mode``,
         ``reference``, ``params``, ``wall_time_s`` and ``examples``: example number (str) →
         ``presets``, ``runs`` (two or more entries, in column order: name → ``dir``,
-        ``summary``, ``metrics``; labelled by :func:`controller_label`), ``ratios`` (name of
-        each run after the first → :func:`metric_ratios` of the first to it; for two runs
+        ``summary``, ``metrics``; labelled by :func:`kind_label` of the name), ``ratios``
+        (name of each run after the first → :func:`metric_ratios` of the first to it; for two runs
         one flat dict also does), ``checks`` (:func:`input_checks`; a run's own
         ``against_first`` entry, where there is one, fills its row), ``figures`` (paths
         relative to ``out_dir``, or absolute), optional ``figure_notes``.

@@ -15,6 +15,7 @@ bounds]])`` tuples) are what a host may pass; a factory without them declares th
 arguments of its signature that have defaults. No ROS import.
 """
 
+import hashlib
 import importlib
 import importlib.util
 import inspect
@@ -118,20 +119,29 @@ def _named(spec, factory):
     return getattr(factory, 'name', None) or _snake(getattr(factory, '__name__', 'controller'))
 
 
+#: Modules of PATH.py specs already run, by (resolved path, content digest): a spec resolved
+#: again (a comparison resolves each several times) reuses its module unless the file changed.
+_FILE_MODULES = {}
+
+
 def _load_file(spec, path, attribute):
     file = Path(path)
     if not file.is_file():
         raise ControllerError(f'{spec}: no such file {file}')
-    module_name = f'cndsc_controller_file_{abs(hash(str(file.resolve())))}'
-    loader_spec = importlib.util.spec_from_file_location(module_name, file)
-    module = importlib.util.module_from_spec(loader_spec)
-    sys.modules[module_name] = module
-    try:
-        loader_spec.loader.exec_module(module)
-    except Exception as error:  # the user's code: any error means it cannot be loaded
-        del sys.modules[module_name]
-        raise ControllerError(f'{spec}: {file} does not load: {type(error).__name__}: '
-                              f'{error}') from None
+    key = (str(file.resolve()), hashlib.sha256(file.read_bytes()).hexdigest())
+    module = _FILE_MODULES.get(key)
+    if module is None:
+        module_name = f'cndsc_controller_file_{abs(hash(key))}'
+        loader_spec = importlib.util.spec_from_file_location(module_name, file)
+        module = importlib.util.module_from_spec(loader_spec)
+        sys.modules[module_name] = module
+        try:
+            loader_spec.loader.exec_module(module)
+        except Exception as error:  # the user's code: any error means it cannot be loaded
+            del sys.modules[module_name]
+            raise ControllerError(f'{spec}: {file} does not load: {type(error).__name__}: '
+                                  f'{error}') from None
+        _FILE_MODULES[key] = module
     return _attribute(spec, module, attribute)
 
 

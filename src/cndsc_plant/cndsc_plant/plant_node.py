@@ -51,7 +51,7 @@ from cndsc_runtime.node_support import monotonic as now
 from cndsc_runtime.start_gate import Progress, StartGate
 
 #: The gate's entry for an external controller: its /control publisher, matched.
-EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher of the external controller'
+EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher (the external controller)'
 
 
 class PlantNode(Node):

@@ -12,7 +12,9 @@ PROGRESS_PERIOD_S = 0.5
 
 class StartGate:
     """Open once every publisher has its subscriptions and every other role has announced
-    on /cndsc/ready; a fault (naming what is missing) once ``timeout`` has passed without.
+    on /cndsc/ready; a fault naming what is missing (the roles not ready and the topics not
+    matched: a role waits for its own subscribers, so both lists point at the cause) once
+    ``timeout`` has passed without.
 
     Parameters
     ----------
@@ -39,12 +41,12 @@ class StartGate:
     def is_open(self, t, matched):
         """Whether step 0 may start at wall time ``t``, given ``matched`` (topic name →
         matched subscriptions now). Raises GraphFault once the timeout is over."""
-        short = [f'{name} ({matched.get(name, 0)}/{count} subscriptions)'
+        short = [f'{name} ({matched.get(name, 0)}/{count} matched)'
                  for name, count in self.needed.items() if matched.get(name, 0) < count]
         if not short and not self.waiting_for:
             return True
         if t - self.created_at > self.timeout:
-            missing = sorted(self.waiting_for) or short
+            missing = [f'{role} (not ready)' for role in sorted(self.waiting_for)] + short
             raise GraphFault(f'graph not matched within start_timeout = {self.timeout} s; '
                              f'still waiting for: {", ".join(missing)}')
         return False

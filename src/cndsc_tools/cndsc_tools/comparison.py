@@ -10,18 +10,20 @@ ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
 
 import datetime
 import os
+import re
 import sys
 import time
 
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.figures import write_figures
-from cndsc_analysis.metrics import compute_metrics
+from cndsc_analysis.metrics import compute_metrics, kind_label
 from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_checks, write_json
 from cndsc_core.controllers import ControllerError
 from cndsc_core.registry import resolve
 from cndsc_tools.cli import command_line
 from cndsc_tools.orchestration import (
     ExperimentSpec,
+    check_controller_command,
     check_step_timeout,
     check_time_grid,
     run_experiment,
@@ -37,6 +39,8 @@ PROG = 'ab_compare.py'
 #: Marks a directory this tool wrote (``--overwrite`` replaces only such directories).
 MARKER = '.ab_compare'
 REFERENCES = ('sine', 'sum_of_sines', 'filtered_step')
+#: The name given to an external controller command (it names its run directory).
+COMMAND_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 
 
 def check_comparison(args):
@@ -47,7 +51,7 @@ def check_comparison(args):
     ExperimentError
         Exit code 2, one line naming the argument.
     """
-    args.controller_names = controller_names(args.controllers)
+    args.controller_names = controller_names(args.controllers, args.controller_command)
     check_time_grid(args.duration, args.rate)
     check_step_timeout(args.step_timeout)
     for path in args.params:
@@ -64,48 +68,84 @@ def check_comparison(args):
         check_output_dir(args.out, args.overwrite, MARKER)
     except OutputDirError as error:
         raise ExperimentError(str(error), 2) from None
+    for example in args.examples:  # every run's own checks, before the first starts
+        for name in args.controller_names:
+            spec_for(args, example, name).check()
 
 
-def controller_names(specs):
-    """The resolved name of each controller spec, in order.
+def controller_names(specs, commands=()):
+    """The name of each controller, in order: the resolved name of each spec, then the name
+    given to each external command.
+
+    Parameters
+    ----------
+    specs : list of str
+        Controller specs (``--controllers``).
+    commands : list of str
+        ``NAME=CMD ...`` entries (``--controller-command``).
+
+    Returns
+    -------
+    dict
+        Name → (spec, None) or (None, command), in column order.
 
     Raises
     ------
     ExperimentError
-        Exit code 2, one line naming the spec: one that does not resolve, or two that
-        resolve to the same name (their run directories would collide).
+        Exit code 2, one line naming the spec or command: one that does not resolve, a
+        command not found, or two controllers of the same name (their run directories
+        would collide).
     """
     names = {}
+
+    def add(name, given, entry):
+        if name in names:
+            raise ExperimentError(f'{option}: {name} is the name of two controllers '
+                                  f'({names[name][0] or names[name][1]} and {given}); give '
+                                  'each its own', 2)
+        names[name] = entry
+
+    option = '--controllers'
     for spec in specs:
         try:
-            name = resolve(spec).name
+            add(resolve(spec).name, spec, (spec, None))
         except ControllerError as error:
             raise ExperimentError(f'--controllers: {error}', 2) from None
-        if name in names:
-            raise ExperimentError(f'--controllers: {names[name]} and {spec} both resolve to '
-                                  f'the controller name {name}', 2)
-        names[name] = spec
-    return list(names)
+    option = '--controller-command'
+    for given in commands:
+        name, equals, command = given.partition('=')
+        if not equals or not COMMAND_NAME.fullmatch(name):
+            raise ExperimentError(f"--controller-command: expected NAME='CMD ...' with NAME "
+                                  f"a letter, then letters, digits or _ (got {given!r})", 2)
+        check_controller_command(command, None)
+        add(name, given, (None, command))
+    if len(names) < 2:
+        raise ExperimentError(f'--controllers, --controller-command: give two or more '
+                              f'controllers (got {len(names)})', 2)
+    return names
 
 
-def spec_for(args, example, controller, name=None):
+def spec_for(args, example, name):
     """The ExperimentSpec of one run: everything but the controller is shared.
 
-    ``controller`` is a controller spec, ``name`` its resolved name (resolved if not given),
-    which names the run directory ``ex{example}_{name}``.
+    ``name`` is a key of ``args.controller_names`` (from :func:`check_comparison`); it names
+    the run directory ``ex{example}_{name}``.
     """
-    name = resolve(controller).name if name is None else name
-    return ExperimentSpec(example=example, controller=controller, duration=args.duration,
-                          out=args.out / f'ex{example}_{name}', rate=args.rate,
-                          mode='lockstep', params=list(args.params), overwrite=True,
-                          reference=args.reference, step_timeout=args.step_timeout)
+    controller, command = args.controller_names[name]
+    return ExperimentSpec(example=example, controller=controller, controller_command=command,
+                          duration=args.duration, out=args.out / f'ex{example}_{name}',
+                          rate=args.rate, mode='lockstep', params=list(args.params),
+                          overwrite=True, reference=args.reference,
+                          step_timeout=args.step_timeout,
+                          sibling_controllers=tuple(args.controller_names))
 
 
 def run_comparison(args, argv, progress=sys.stderr):
     """Run every controller per example, then write report.md, metrics.json and figures.
 
-    ``args`` holds ``controllers`` (specs), ``controller_names`` (their resolved names, from
-    :func:`check_comparison`), ``examples``, ``duration``, ``rate``, ``reference``, ``params``,
+    ``args`` holds ``controllers`` (specs), ``controller_command`` (``NAME=CMD`` entries),
+    ``controller_names`` (name → (spec, command), from :func:`check_comparison`),
+    ``examples``, ``duration``, ``rate``, ``reference``, ``params``,
     ``step_timeout``, ``out`` and ``overwrite`` (the script's arguments).
 
     Returns
@@ -127,13 +167,15 @@ def run_comparison(args, argv, progress=sys.stderr):
         'params': [str(p) for p in args.params],
         'controllers': list(args.controller_names),
         'controller_specs': list(args.controllers),
+        'controller_commands': {name: command for name, (_, command)
+                                in args.controller_names.items() if command is not None},
         'examples': {},
     }
     for example in args.examples:
         runs, entry = {}, {'presets': [str(p) for p in example_presets(example, args.reference)],
                            'runs': {}}
-        for controller, kind in zip(args.controllers, args.controller_names, strict=True):
-            spec = spec_for(args, example, controller, kind)
+        for kind in args.controller_names:
+            spec = spec_for(args, example, kind)
             print(f'{PROG}: example {example}, {kind}: {args.duration:g} s at {args.rate:g} Hz '
                   f'→ {spec.out}', file=progress, flush=True)
             summary = run_experiment(spec, progress=progress)
@@ -148,7 +190,8 @@ def run_comparison(args, argv, progress=sys.stderr):
         entry['ratios'] = comparison_ratios({k: r['metrics'] for k, r in entry['runs'].items()})
         entry['checks'] = input_checks(*runs.values(), names=list(runs))
         notes = []
-        figures = write_figures(list(runs.values()), out, prefix=f'ex{example}_', notes=notes)
+        figures = write_figures(list(runs.values()), out, labels=[kind_label(k) for k in runs],
+                                prefix=f'ex{example}_', notes=notes)
         entry['figures'] = [p.name for p in figures]
         if notes:
             entry['figure_notes'] = notes

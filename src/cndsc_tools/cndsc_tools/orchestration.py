@@ -130,8 +130,9 @@ class ExperimentSpec:
     ----------
     example : int
         Paper example 1-3 (plant preset and the known g_i of the controller).
-    controller : str
-        'dsc_pe' or 'dsc_classic'.
+    controller : str or None
+        Controller spec (a registered name, PATH.py:CLASS or module:CLASS); None with
+        ``controller_command``.
     duration : float
         Simulated time [s].
     out : Path
@@ -150,6 +151,13 @@ class ExperimentSpec:
         Reference preset name (sine, sum_of_sines, filtered_step).
     step_timeout : float
         Wall seconds a node waits for a message of the current step.
+    clock_period_steps, realtime_priority : int or None
+        ``--clock-period-steps``, ``--realtime-priority`` (None: the mode's default).
+    controller_command : str or None
+        Run this command as the controller role instead of ``controller``.
+    sibling_controllers : tuple of str
+        Node sections the --params files may hold for the other runs of a comparison
+        (accepted, not used by this run).
     """
 
     example: int
@@ -166,6 +174,7 @@ class ExperimentSpec:
     clock_period_steps: int = None
     realtime_priority: int = None
     controller_command: str = None
+    sibling_controllers: tuple = ()
 
     def check(self):
         """Raise ExperimentError (exit 2) naming the bad argument."""
@@ -175,7 +184,7 @@ class ExperimentSpec:
             check_controller_command(self.controller_command, self.controller)
         else:
             try:
-                self.resolved = resolve(self.controller)
+                resolve(self.controller)
             except ControllerError as error:
                 raise ExperimentError(f'--controller: {error}', 2) from None
         if self.mode not in MODES:
@@ -184,7 +193,8 @@ class ExperimentSpec:
         check_time_grid(self.duration, self.rate)
         check_step_timeout(self.step_timeout)
         run = run_sections(self, Path(self.out) / 'bag', 0)
-        nodes = ['plant', 'reference', 'recorder', *controller_names(), self.controller_name]
+        nodes = ['plant', 'reference', 'recorder', *controller_names(),
+                 *self.sibling_controllers, self.controller_name]
         for path in self.params:
             try:
                 sections = check_params_file(path, list(dict.fromkeys(nodes)))
@@ -222,13 +232,11 @@ class ExperimentSpec:
 
     @property
     def controller_name(self):
-        """The controller node's name: the resolved spec's (after :meth:`check`), or
-        EXTERNAL_CONTROLLER for a command."""
+        """The controller node's name: the resolved spec's, or EXTERNAL_CONTROLLER for a
+        command."""
         if self.controller_command is not None:
             return EXTERNAL_CONTROLLER
-        resolved = getattr(self, 'resolved', None) or resolve(self.controller)
-        self.resolved = resolved
-        return resolved.name
+        return resolve(self.controller).name
 
     def plant_order(self):
         """n of the run's plant: its example's, or (example 0 in a --params file) len(f)."""
