@@ -95,7 +95,7 @@ REFERENCE = [
     case('reference', p('amplitude:=nan'), 'amplitude', 'nan'),
     case('reference', p('amplitude:=inf'), 'amplitude', 'inf'),
     case('reference', p('frequency:=0.0'), 'frequency', '0.0', 'must be > 0'),
-    case('reference', p('frequency:=-1.0'), 'frequency', '-1.0'),
+    case('reference', p('frequency:=-1.0'), 'frequency', '-1.0', 'must be > 0'),
     case('reference', p('phase:=nan'), 'phase', 'nan'),
     case('reference', p('offset:=-inf'), 'offset', 'inf'),
     case('reference', p('kind:=sum_of_sines', 'amplitudes:=[1.0, nan]'), 'amplitudes[1]',

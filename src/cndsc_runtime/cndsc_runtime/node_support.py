@@ -75,9 +75,9 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
 
     ``low`` and ``high`` are inclusive bounds; ``above`` (instead of ``low``) is an exclusive
     one: every value must be > above. Ranges are given to rclpy (``ros2 param describe``
-    shows them) and checked here too, for every element of an array, so that a bad value
-    names the parameter. rclpy's ranges are inclusive: ``above`` is their from_value, and
-    only the check here excludes it.
+    shows them) after the checks here, which cover every element of an array, so that a bad
+    value gets this module's message naming the parameter, not rclpy's. rclpy's ranges are
+    inclusive: ``above`` is their from_value, and only the check here excludes it.
     """
     if low is not None and above is not None:
         raise ValueError(f'{name}: give low or above, not both')
@@ -94,8 +94,9 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
             descriptor.floating_point_range = [FloatingPointRange(
                 from_value=float(lower), to_value=float(high), step=0.0)]
     try:
-        value = node.declare_parameter(name, default, descriptor).value
-    except Exception as error:  # rclpy's type and range errors carry long texts
+        value = node.declare_parameter(name, default,
+                                       ParameterDescriptor(description=description)).value
+    except Exception as error:  # rclpy's type errors carry long texts
         raise ParameterError(f'{name}: {_short(error)}') from None
     for index, item in enumerate(value if isinstance(value, (list, tuple)) else [value]):
         label = f'{name}[{index}]' if isinstance(value, (list, tuple)) else name
@@ -110,6 +111,8 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
         if choices and item not in choices:
             raise ParameterError(
                 f'{label}: must be one of {", ".join(map(str, choices))} (got {item!r})')
+    descriptor.type = node.describe_parameter(name).type
+    node.set_descriptor(name, descriptor)  # the value is in range: this cannot refuse it
     return list(value) if isinstance(value, (list, tuple)) else value
 
 
