@@ -1,0 +1,334 @@
+"""One experiment in-process: the node graph's computation without the nodes.
+
+:func:`run_inprocess` takes the :class:`~cndsc_tools.orchestration.ExperimentSpec` of a graph
+run and runs the same closed loop in this process with :func:`cndsc_core.simulate.
+simulate_sampled`. It merges the parameter files the graph run gives its nodes (the presets,
+the ``--params`` files, the run's own sections) as rcl does (per node section, a later file
+wins per parameter), checks each value as the nodes' declarations do (rclpy's type rule, the
+ranges), and builds plant, reference and controller as the nodes build them. In lockstep the
+graph's /control then equals this loop's u bit for bit.
+
+:func:`loop_run` presents a :class:`~cndsc_core.simulate.LoopResult` as the
+:class:`~cndsc_analysis.bag.Run` its bag would be, so :func:`cndsc_analysis.metrics.
+compute_metrics` gives an in-process run the metrics of a recorded one, from the same
+definitions. No rclpy import.
+"""
+
+import dataclasses
+import math
+import tempfile
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cndsc_analysis.bag import Run, Stream
+from cndsc_analysis.metrics import compute_metrics
+from cndsc_core import registry, topics
+from cndsc_core.builders import build_plant, build_reference, known_gains
+from cndsc_core.checks import ParameterError, finite_vector
+from cndsc_core.controllers import ControllerError
+from cndsc_core.simulate import LoopResult, simulate_sampled
+from cndsc_core.timebase import period_ns, seconds
+from cndsc_tools.orchestration import run_sections
+from cndsc_tools.presets import PresetError, check_params_file, example_presets
+from cndsc_tools.supervision import ExperimentError
+
+__all__ = ['Declared', 'PLANT_PARAMETERS', 'REFERENCE_PARAMETERS', 'KIND_PARAMETERS',
+           'InprocessRun', 'node_parameters', 'declared_values', 'build_loop',
+           'run_inprocess', 'loop_run', 'loop_metrics']
+
+
+@dataclass(frozen=True)
+class Declared:
+    """A node parameter as its node declares it: default (which fixes the ROS type) and range.
+
+    Attributes
+    ----------
+    default : object
+    low, high : float, optional
+        Inclusive bounds of every element.
+    above : float, optional
+        Exclusive lower bound.
+    choices : tuple, optional
+        Allowed values of every element.
+    """
+
+    default: object
+    low: float = None
+    high: float = None
+    above: float = None
+    choices: tuple = None
+
+
+#: The plant node's declarations that shape the loop (plant_node.py).
+PLANT_PARAMETERS = {
+    'example': Declared(1, 0, 3), 'f': Declared(['']), 'g': Declared(['']),
+    'x0': Declared([0.0]), 'substeps': Declared(1, 1, 1000),
+}
+#: The reference node's declarations that shape the signal (reference_node.py).
+REFERENCE_PARAMETERS = {
+    'kind': Declared('sine', choices=('sine', 'sum_of_sines', 'filtered_step')),
+    'amplitude': Declared(1.0), 'frequency': Declared(1.0, above=0, high=1e9),
+    'phase': Declared(0.0), 'offset': Declared(0.0), 'amplitudes': Declared([1.0, 0.5]),
+    'frequencies': Declared([1.0, 2.0], above=0, high=1e9), 'phases': Declared([0.0, 0.0]),
+    'step_time': Declared(1.0, 0.0, 1e9), 'bandwidth': Declared(2.0, above=0, high=1e9),
+}
+#: Parameters of each reference kind (the node refuses the others, reference_node.py).
+KIND_PARAMETERS = {
+    'sine': ('amplitude', 'frequency', 'phase', 'offset'),
+    'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
+    'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
+}
+#: What every node declares besides its own parameters (node_support.py).
+COMMON = ('graph_roles', 'executor', 'realtime_priority', 'use_sim_time')
+#: Parameters of each node that do not change the loop's numbers in lockstep (timing,
+#: scheduling, the run's own settings): accepted by name, like the node accepts them.
+TIMING_PARAMETERS = {
+    'plant': ('rate', 'duration', 'step_timeout', 'start_timeout', 'clock_period_steps',
+              'mode', 'external_controller', *COMMON),
+    'reference': ('rate', 'duration', 'clock_period_steps', 'mode', *COMMON),
+    'controller': ('controller', 'order', 'rate', 'step_timeout', 'mode', 'inject_delay_s',
+                   *COMMON),
+}
+
+
+@dataclass
+class InprocessRun:
+    """The result of :func:`run_inprocess`.
+
+    Attributes
+    ----------
+    loop : LoopResult
+    metrics : dict
+        :func:`loop_metrics` of the loop (the keys of a recorded run's metrics).
+    parameters : dict
+        ``{node: {name: value}}`` as the nodes would have held them.
+    """
+
+    loop: LoopResult
+    metrics: dict
+    parameters: dict
+
+
+def node_parameters(spec):
+    """The parameters each node of the graph run of ``spec`` is given, ``{node: {name:
+    value}}``: presets, then ``spec.params``, then the run's own sections; per node section,
+    a later file wins per parameter (rcl's rule). Raises ExperimentError (exit 2) for a file
+    that is not ROS parameter YAML."""
+    merged = {}
+    try:
+        files = [*example_presets(spec.example, spec.reference), *spec.params]
+        for path in files:
+            for node, section in check_params_file(path).items():
+                merged.setdefault(node, {}).update(section['ros__parameters'])
+    except PresetError as error:
+        raise ExperimentError(f'--params: {error}', 2) from None
+    for node, section in run_sections(spec, Path(spec.out) / 'bag', 0).items():
+        merged.setdefault(node, {}).update(section)
+    return merged
+
+
+def _ros_type(value):
+    """rclpy's parameter type of a value (Parameter.Type.from_value), as a word."""
+    scalar = {bool: 'bool', int: 'integer', float: 'double', str: 'string'}
+    if isinstance(value, (list, tuple)):
+        kinds = {scalar.get(type(item)) for item in value}
+        return f'{kinds.pop()} array' if len(kinds) == 1 and None not in kinds else 'mixed array'
+    return scalar.get(type(value), type(value).__name__)
+
+
+def _checked(name, value, declared):
+    """``value`` checked as node_support.declare checks it (type, finiteness, range)."""
+    expected, got = _ros_type(declared.default), _ros_type(value)
+    if got != expected:
+        raise ParameterError(f'{name}: must be of type {expected} (got {got} {value!r})')
+    items = value if isinstance(value, (list, tuple)) else [value]
+    for index, item in enumerate(items):
+        label = f'{name}[{index}]' if isinstance(value, (list, tuple)) else name
+        number = isinstance(item, (int, float)) and not isinstance(item, bool)
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ParameterError(f'{label}: must be finite (got {item})')
+        if number and declared.low is not None and item < declared.low:
+            raise ParameterError(f'{label}: must be >= {declared.low} (got {item})')
+        if number and declared.above is not None and not item > declared.above:
+            raise ParameterError(f'{label}: must be > {declared.above} (got {item})')
+        if number and declared.high is not None and item > declared.high:
+            raise ParameterError(f'{label}: must be <= {declared.high} (got {item})')
+        if declared.choices and item not in declared.choices:
+            raise ParameterError(f'{label}: must be one of {", ".join(declared.choices)} '
+                                 f'(got {item!r})')
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
+def declared_values(node, section, declarations, role):
+    """The values a node of ``role`` holds: each declared parameter from ``section`` (else its
+    default), checked; a name the node does not declare is an error, as at its start-up.
+
+    Returns
+    -------
+    dict
+        name -> value of every declared parameter.
+    """
+    known = set(declarations) | set(TIMING_PARAMETERS[role])
+    unknown = sorted(set(section) - known)
+    if unknown:
+        raise ParameterError(f'{unknown[0]}: unknown parameter of node {node}; known: '
+                             f'{", ".join(sorted(known))}')
+    return {name: _checked(name, section.get(name, declared.default), declared)
+            for name, declared in declarations.items()}
+
+
+def _plant(section):
+    p = declared_values('plant', section, PLANT_PARAMETERS, 'plant')
+    if p['example'] == 0 and (p['f'] == [''] or p['g'] == ['']):
+        raise ParameterError('f: example 0 needs the expressions f and g of the plant')
+    if p['example'] != 0 and (p['f'] != [''] or p['g'] != ['']):
+        raise ParameterError(f'f: f and g are given by example {p["example"]}; set example: '
+                             '0 to define your own plant')
+    plant = build_plant(p['example'], p['f'], p['g'])
+    x0 = p['x0']
+    return plant, finite_vector('x0', x0[0] if len(x0) == 1 else x0, plant.order), p['substeps']
+
+
+def _reference(section):
+    p = declared_values('reference', section, REFERENCE_PARAMETERS, 'reference')
+    kind = p['kind']
+    for name in REFERENCE_PARAMETERS:
+        if name in section and name != 'kind' and name not in KIND_PARAMETERS[kind]:
+            raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} (it '
+                                 f'takes {", ".join(KIND_PARAMETERS[kind])})')
+    return build_reference(kind, **{name: p[name] for name in KIND_PARAMETERS[kind]})
+
+
+def _controller(node, section, dt):
+    try:
+        resolved = registry.resolve(section['controller'])
+    except ControllerError as error:
+        raise ParameterError(f'controller: {error}') from None
+    declarations = {p.name: Declared(p.default, p.low, p.high, p.above)
+                    for p in resolved.parameters}
+    values = declared_values(node, section, declarations, 'controller')
+    order = section.get('order', 0)
+    if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
+        order = known_gains(order or None, values['example'], values['g']).order
+    try:
+        controller = registry.create(resolved, order, **values)
+    except ControllerError as error:
+        raise ParameterError(f'controller: {error}') from None
+    if dt > controller.max_dt:
+        raise ParameterError(f'rate: dt = {dt} s, but {resolved.name} accepts dt <= '
+                             f'{controller.max_dt} s, i.e. rate >= {1.0 / controller.max_dt:g}'
+                             ' Hz')
+    return controller
+
+
+def build_loop(spec):
+    """Plant, x(0), sub-steps, reference, controller and dt of ``spec``'s graph run, built
+    from :func:`node_parameters` as the nodes build them.
+
+    Returns
+    -------
+    dict
+        ``plant``, ``x0``, ``substeps``, ``reference``, ``controller``, ``dt``,
+        ``parameters`` (the merged node parameters).
+
+    Raises
+    ------
+    ExperimentError
+        Exit 2, one line naming the node and the parameter, for what a node would refuse.
+    """
+    parameters = node_parameters(spec)
+    dt = seconds(period_ns(spec.rate))
+    node = spec.controller_name
+    built = {'dt': dt, 'parameters': parameters}
+    for name, build in (('plant', lambda s: dict(zip(('plant', 'x0', 'substeps'), _plant(s)))),
+                        ('reference', lambda s: {'reference': _reference(s)}),
+                        (node, lambda s: {'controller': _controller(node, s, dt)})):
+        try:
+            built.update(build(parameters.get(name, {})))
+        except ParameterError as error:
+            raise ExperimentError(f'{name}: {error}', 2) from None
+    return built
+
+
+def run_inprocess(spec):
+    """Run ``spec`` in this process instead of on the node graph (lockstep semantics).
+
+    ``spec`` is checked as :func:`~cndsc_tools.orchestration.run_experiment` checks it,
+    except for ``spec.out``, which is neither checked nor written.
+
+    Parameters
+    ----------
+    spec : ExperimentSpec
+        A lockstep run of a registry controller (not a ``controller_command``).
+
+    Returns
+    -------
+    InprocessRun
+
+    Raises
+    ------
+    ExperimentError
+        Exit 2 for what the graph run would refuse.
+    cndsc_core.controllers.DivergenceError, ControllerError
+        From the loop, when the control diverges or the controller breaks its protocol.
+    """
+    if spec.controller_command is not None or spec.mode != 'lockstep':
+        raise ExperimentError('in-process runs take a lockstep run of a registry controller '
+                              '(no --controller-command, no --mode realtime)', 2)
+    unused_out = Path(tempfile.gettempdir()) / f'cndsc-inprocess-{uuid.uuid4().hex}'
+    dataclasses.replace(spec, out=unused_out, overwrite=False).check()
+    built = build_loop(spec)
+    loop = simulate_sampled(built['plant'], built['controller'], built['reference'],
+                            spec.duration, built['dt'], built['x0'], built['substeps'])
+    return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), spec.controller_name),
+                        built['parameters'])
+
+
+def _stream(topic, stamps, names=(), frame_ids=(), **fields):
+    count = len(stamps)
+    arrays = {name: fields.get(name, np.zeros((count, 0)))
+              for name in ('position', 'velocity', 'effort')}
+    return Stream(topic.name, topic.type, stamps, stamps, tuple(names), frame_ids=frame_ids,
+                  source='<in-process loop>', **arrays)
+
+
+def loop_run(loop, step_ns, controller_name):
+    """A :class:`~cndsc_analysis.bag.Run` holding what a lockstep graph run of ``loop`` would
+    have recorded: every topic, stamped t_k = k·dt in integer ns.
+
+    Parameters
+    ----------
+    loop : LoopResult
+    step_ns : int
+        dt [ns].
+    controller_name : str
+        The diagnostics frame_id.
+    """
+    stamps = np.arange(len(loop.t), dtype=np.int64) * step_ns
+    n = loop.x.shape[1]
+    truth_names = [f'f{i}' for i in range(1, n + 1)] + [f'g{i}' for i in range(1, n + 1)]
+    names = list(loop.diagnostics)
+    values = (np.column_stack([loop.diagnostics[name] for name in names]) if names
+              else np.zeros((len(stamps), 0)))
+    streams = {
+        topics.CLOCK.name: _stream(topics.CLOCK, stamps),
+        topics.STATE.name: _stream(topics.STATE, stamps, [f'x{i}' for i in range(1, n + 1)],
+                                   position=loop.x),
+        topics.TRUTH.name: _stream(topics.TRUTH, stamps, truth_names,
+                                   position=np.hstack([loop.f, loop.g])),
+        topics.REFERENCE.name: _stream(topics.REFERENCE, stamps, ['yr'],
+                                       position=loop.y_r[:, None],
+                                       velocity=loop.dy_r[:, None]),
+        topics.CONTROL.name: _stream(topics.CONTROL, stamps, ['u'], effort=loop.u[:, None]),
+        topics.DIAGNOSTICS.name: _stream(topics.DIAGNOSTICS, stamps, names,
+                                         (controller_name,), position=values),
+    }
+    return Run(Path('<in-process loop>'), streams)
+
+
+def loop_metrics(loop, step_ns, controller_name):
+    """:func:`cndsc_analysis.metrics.compute_metrics` of a loop (see :func:`loop_run`)."""
+    return compute_metrics(loop_run(loop, step_ns, controller_name))
