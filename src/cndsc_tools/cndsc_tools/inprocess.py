@@ -15,6 +15,7 @@ definitions. No rclpy import.
 """
 
 import dataclasses
+import inspect
 import math
 import tempfile
 import uuid
@@ -81,16 +82,15 @@ KIND_PARAMETERS = {
     'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
     'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
 }
-#: What every node declares besides its own parameters (node_support.py).
-COMMON = ('graph_roles', 'executor', 'realtime_priority', 'use_sim_time')
-#: Parameters of each node that do not change the loop's numbers in lockstep (timing,
-#: scheduling, the run's own settings): accepted by name, like the node accepts them.
+if 'g_factor' in inspect.signature(build_plant).parameters:  # model mismatch (issue 12)
+    PLANT_PARAMETERS['g_factor'] = Declared([1.0])
+#: Parameters a user may give each node that do not change the loop's numbers in lockstep
+#: (timing and scheduling): accepted by name, like the node accepts them. The names of the
+#: run's own sections (:func:`~cndsc_tools.orchestration.run_sections`) are accepted too.
 TIMING_PARAMETERS = {
-    'plant': ('rate', 'duration', 'step_timeout', 'start_timeout', 'clock_period_steps',
-              'mode', 'external_controller', *COMMON),
-    'reference': ('rate', 'duration', 'clock_period_steps', 'mode', *COMMON),
-    'controller': ('controller', 'order', 'rate', 'step_timeout', 'mode', 'inject_delay_s',
-                   *COMMON),
+    'plant': ('start_timeout', 'executor', 'use_sim_time'),
+    'reference': ('executor', 'use_sim_time'),
+    'controller': ('inject_delay_s', 'executor', 'use_sim_time'),
 }
 
 
@@ -162,16 +162,16 @@ def _checked(name, value, declared):
     return list(value) if isinstance(value, (list, tuple)) else value
 
 
-def declared_values(node, section, declarations, role):
-    """The values a node of ``role`` holds: each declared parameter from ``section`` (else its
-    default), checked; a name the node does not declare is an error, as at its start-up.
+def declared_values(node, section, declarations, accepted):
+    """The values a node holds: each declared parameter from ``section`` (else its default),
+    checked; a name neither declared nor ``accepted`` is an error, as at the node's start-up.
 
     Returns
     -------
     dict
         name -> value of every declared parameter.
     """
-    known = set(declarations) | set(TIMING_PARAMETERS[role])
+    known = set(declarations) | set(accepted)
     unknown = sorted(set(section) - known)
     if unknown:
         raise ParameterError(f'{unknown[0]}: unknown parameter of node {node}; known: '
@@ -180,20 +180,21 @@ def declared_values(node, section, declarations, role):
             for name, declared in declarations.items()}
 
 
-def _plant(section):
-    p = declared_values('plant', section, PLANT_PARAMETERS, 'plant')
+def _plant(section, accepted):
+    p = declared_values('plant', section, PLANT_PARAMETERS, accepted)
     if p['example'] == 0 and (p['f'] == [''] or p['g'] == ['']):
         raise ParameterError('f: example 0 needs the expressions f and g of the plant')
     if p['example'] != 0 and (p['f'] != [''] or p['g'] != ['']):
         raise ParameterError(f'f: f and g are given by example {p["example"]}; set example: '
                              '0 to define your own plant')
-    plant = build_plant(p['example'], p['f'], p['g'])
+    mismatch = {'g_factor': p['g_factor']} if 'g_factor' in p else {}
+    plant = build_plant(p['example'], p['f'], p['g'], **mismatch)
     x0 = p['x0']
     return plant, finite_vector('x0', x0[0] if len(x0) == 1 else x0, plant.order), p['substeps']
 
 
-def _reference(section):
-    p = declared_values('reference', section, REFERENCE_PARAMETERS, 'reference')
+def _reference(section, accepted):
+    p = declared_values('reference', section, REFERENCE_PARAMETERS, accepted)
     kind = p['kind']
     for name in REFERENCE_PARAMETERS:
         if name in section and name != 'kind' and name not in KIND_PARAMETERS[kind]:
@@ -202,14 +203,14 @@ def _reference(section):
     return build_reference(kind, **{name: p[name] for name in KIND_PARAMETERS[kind]})
 
 
-def _controller(node, section, dt):
+def _controller(node, section, accepted, dt):
     try:
         resolved = registry.resolve(section['controller'])
     except ControllerError as error:
         raise ParameterError(f'controller: {error}') from None
     declarations = {p.name: Declared(p.default, p.low, p.high, p.above)
                     for p in resolved.parameters}
-    values = declared_values(node, section, declarations, 'controller')
+    values = declared_values(node, section, declarations, accepted)
     order = section.get('order', 0)
     if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
         order = known_gains(order or None, values['example'], values['g']).order
@@ -240,14 +241,19 @@ def build_loop(spec):
         Exit 2, one line naming the node and the parameter, for what a node would refuse.
     """
     parameters = node_parameters(spec)
+    run = run_sections(spec, Path(spec.out) / 'bag', 0)
     dt = seconds(period_ns(spec.rate))
     node = spec.controller_name
     built = {'dt': dt, 'parameters': parameters}
-    for name, build in (('plant', lambda s: dict(zip(('plant', 'x0', 'substeps'), _plant(s)))),
-                        ('reference', lambda s: {'reference': _reference(s)}),
-                        (node, lambda s: {'controller': _controller(node, s, dt)})):
+    builders = (
+        ('plant', lambda s, a: dict(zip(('plant', 'x0', 'substeps'), _plant(s, a)))),
+        ('reference', lambda s, a: {'reference': _reference(s, a)}),
+        (node, lambda s, a: {'controller': _controller(node, s, a, dt)}))
+    for name, build in builders:
+        role = name if name in ('plant', 'reference') else 'controller'
+        accepted = [*TIMING_PARAMETERS[role], *run.get(name, ())]
         try:
-            built.update(build(parameters.get(name, {})))
+            built.update(build(parameters.get(name, {}), accepted))
         except ParameterError as error:
             raise ExperimentError(f'{name}: {error}', 2) from None
     return built
@@ -281,8 +287,11 @@ def run_inprocess(spec):
     unused_out = Path(tempfile.gettempdir()) / f'cndsc-inprocess-{uuid.uuid4().hex}'
     dataclasses.replace(spec, out=unused_out, overwrite=False).check()
     built = build_loop(spec)
+    disturbances = getattr(spec, 'disturbances', None)  # ExperimentSpec's since issue 12
+    impaired = {'disturbances': disturbances} if disturbances is not None else {}
     loop = simulate_sampled(built['plant'], built['controller'], built['reference'],
-                            spec.duration, built['dt'], built['x0'], built['substeps'])
+                            spec.duration, built['dt'], built['x0'], built['substeps'],
+                            **impaired)
     return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), spec.controller_name),
                         built['parameters'])
 
@@ -297,7 +306,8 @@ def _stream(topic, stamps, names=(), frame_ids=(), **fields):
 
 def loop_run(loop, step_ns, controller_name):
     """A :class:`~cndsc_analysis.bag.Run` holding what a lockstep graph run of ``loop`` would
-    have recorded: every topic, stamped t_k = k·dt in integer ns.
+    have recorded: the topics the metrics read, stamped t_k = k·dt in integer ns; /control and
+    the diagnostics only at the steps the controller answered (u not NaN).
 
     Parameters
     ----------
@@ -308,11 +318,12 @@ def loop_run(loop, step_ns, controller_name):
         The diagnostics frame_id.
     """
     stamps = np.arange(len(loop.t), dtype=np.int64) * step_ns
+    answered = ~np.isnan(loop.u)  # a step whose state the link dropped has no /control
     n = loop.x.shape[1]
     truth_names = [f'f{i}' for i in range(1, n + 1)] + [f'g{i}' for i in range(1, n + 1)]
     names = list(loop.diagnostics)
     values = (np.column_stack([loop.diagnostics[name] for name in names]) if names
-              else np.zeros((len(stamps), 0)))
+              else np.zeros((len(stamps), 0)))[answered]
     streams = {
         topics.CLOCK.name: _stream(topics.CLOCK, stamps),
         topics.STATE.name: _stream(topics.STATE, stamps, [f'x{i}' for i in range(1, n + 1)],
@@ -322,8 +333,9 @@ def loop_run(loop, step_ns, controller_name):
         topics.REFERENCE.name: _stream(topics.REFERENCE, stamps, ['yr'],
                                        position=loop.y_r[:, None],
                                        velocity=loop.dy_r[:, None]),
-        topics.CONTROL.name: _stream(topics.CONTROL, stamps, ['u'], effort=loop.u[:, None]),
-        topics.DIAGNOSTICS.name: _stream(topics.DIAGNOSTICS, stamps, names,
+        topics.CONTROL.name: _stream(topics.CONTROL, stamps[answered], ['u'],
+                                     effort=loop.u[answered, None]),
+        topics.DIAGNOSTICS.name: _stream(topics.DIAGNOSTICS, stamps[answered], names,
                                          (controller_name,), position=values),
     }
     return Run(Path('<in-process loop>'), streams)

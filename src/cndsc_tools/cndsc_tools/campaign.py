@@ -1,0 +1,173 @@
+"""Campaigns: sweeps and Monte-Carlo over controllers, examples, gains and disturbances.
+
+:func:`run_campaign` reads a spec (:mod:`cndsc_tools.campaign_spec`), checks every point,
+runs the points that ``DIR/results.csv`` does not hold yet on Dask
+(:mod:`cndsc_tools.campaign_run`), optionally re-runs K of them on the node graph
+(:mod:`cndsc_tools.campaign_verify`) and writes the report
+(:mod:`cndsc_tools.campaign_report`). ``DIR/campaign.yaml`` keeps the spec; a later call
+with the same base resumes, and may add grid values or seeds. No rclpy import.
+"""
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import yaml
+
+from cndsc_tools.campaign_report import write_report
+from cndsc_tools.campaign_results import RESULTS, ResultsError, ResultsFile, columns
+from cndsc_tools.campaign_run import (
+    BACKENDS,
+    ClusterError,
+    dask_client,
+    execute,
+    run_campaign_points,
+)
+from cndsc_tools.campaign_spec import SpecError, load_campaign
+from cndsc_tools.campaign_verify import (
+    choose_points,
+    verify_task,
+    write_verification,
+)
+from cndsc_tools.supervision import ExperimentError
+
+__all__ = ['CampaignError', 'SPEC_COPY', 'run_campaign']
+
+#: The spec as this directory's campaign ran it; its base must match for a resume.
+SPEC_COPY = 'campaign.yaml'
+
+
+class CampaignError(RuntimeError):
+    """A campaign that cannot run (``exit_code`` 2: bad input, nothing run) or whose
+    verification found a difference (1)."""
+
+    def __init__(self, message, exit_code=2):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def _plant_order(campaign):
+    """The largest plant order among the points."""
+    with tempfile.TemporaryDirectory(prefix='cndsc-campaign-order-') as tmp:
+        return max(point.experiment(Path(tmp) / 'run', Path(tmp) / 'p.yaml').plant_order()
+                   for point in campaign.points())
+
+
+def _check_out(out, campaign):
+    """``out`` is new, empty, or this campaign's earlier directory (same base)."""
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise CampaignError(f'--out: {out} exists and is not a directory')
+    copy = out / SPEC_COPY
+    if not copy.exists():
+        if any(out.iterdir()):
+            raise CampaignError(f'--out: {out} is not empty and holds no {SPEC_COPY}: not a '
+                                'campaign directory; choose a new one')
+        return
+    earlier = yaml.safe_load(copy.read_text()) or {}
+    if earlier.get('base') != campaign.identity():
+        raise CampaignError(f'--out: {out} holds a campaign of another base ({copy}); resume '
+                            'with the same base, or choose a new --out')
+
+
+def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=None,
+                 verify=0, progress=True, command=''):
+    """Run (or resume) a campaign; write ``results.csv``, ``report.md`` and the figures.
+
+    Parameters
+    ----------
+    spec_path : path-like
+        The campaign's YAML spec.
+    out : path-like
+        The campaign directory.
+    backend : str
+        'inprocess' or 'graph'.
+    workers : int, optional
+        Processes of the local cluster, and the most graphs at once per machine (default:
+        the CPU count).
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a running Dask scheduler instead of a local cluster.
+    verify : int
+        Points to re-run on the graph and compare (in-process backend only).
+    progress : bool
+        Show progress bars.
+    command : str
+        The command line, for the report.
+
+    Returns
+    -------
+    dict
+        ``points``, ``ran``, ``wall_s``, ``statuses`` (status -> rows), ``verified``
+        (verdict -> points), ``report``.
+
+    Raises
+    ------
+    CampaignError
+        Exit 2, one line, nothing run: a bad spec or option, a foreign ``out``, a cluster
+        that cannot be reached. Exit 1: a verified point differs (everything written).
+    """
+    workers = workers or os.cpu_count() or 1
+    if backend not in BACKENDS:
+        raise CampaignError(f'--backend: must be one of {", ".join(BACKENDS)} (got {backend})')
+    if workers < 1:
+        raise CampaignError(f'--workers: must be >= 1 (got {workers})')
+    try:
+        campaign = load_campaign(spec_path)
+    except SpecError as error:
+        raise CampaignError(str(error)) from None
+    points = campaign.points()
+    if verify and backend != 'inprocess':
+        raise CampaignError('--verify-on-graph: compares in-process rows with the graph; '
+                            'use it with --backend inprocess')
+    if not 0 <= verify <= len(points):
+        raise CampaignError(f'--verify-on-graph: must be 0..{len(points)}, the number of '
+                            f'points (got {verify})')
+    _check_out(out, campaign)
+    header = columns(campaign.axes, _plant_order(campaign))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        results = ResultsFile(out / RESULTS, header)
+    except ResultsError as error:
+        raise CampaignError(str(error)) from None
+    (out / SPEC_COPY).write_text(yaml.safe_dump(
+        {'base': campaign.identity(), 'grid': campaign.grid, 'seeds': campaign.seeds},
+        sort_keys=False))
+    todo = [point for point in points if point.point_id not in results.done]
+    verification = []
+    try:
+        with dask_client(workers, scheduler) as client:
+            wall = run_campaign_points(client, todo, backend, out, workers, results.append,
+                                       progress) if todo else 0.0
+            if verify:
+                rows = {r['point_id']: r for r in results.records()}
+                tasks = [(verify_task, (p, str(out.resolve() / 'verify' / p.point_id),
+                                        workers, rows[p.point_id]),
+                          {'point_id': p.point_id, 'verdict': 'differs'})
+                         for p in choose_points(points, verify)]
+                execute(client, tasks, verification.append, progress, label='verify')
+                write_verification(out, verification)
+    except ClusterError as error:
+        raise CampaignError(str(error)) from None
+    except ExperimentError as error:
+        raise CampaignError(str(error), error.exit_code) from None
+    position = {point.point_id: index for index, point in enumerate(points)}
+    records = sorted(results.records(), key=lambda r: position.get(r['point_id'], len(points)))
+    statuses = {s: sum(r['status'] == s for r in records) for s in ('ok', 'diverged', 'failed')}
+    timing = (f'This call ran {len(todo)} points in {wall:.1f} s ({backend}, '
+              f'{scheduler or f"{workers} local workers"}).')
+    report = write_report(out, campaign, records, header[header.index('backend') + 1:],
+                          command, verification, timing)
+    verdicts = {}
+    for record in verification:
+        verdicts[record.get('verdict')] = verdicts.get(record.get('verdict'), 0) + 1
+    summary = {'points': len(points), 'ran': len(todo), 'wall_s': wall, 'statuses': statuses,
+               'verified': verdicts, 'report': str(report)}
+    if verdicts.get('differs'):
+        raise CampaignError(f'--verify-on-graph: {verdicts["differs"]} of {verify} points '
+                            f'differ between graph and in-process (see {report}): '
+                            f'{json.dumps(verdicts)}', 1)
+    return summary

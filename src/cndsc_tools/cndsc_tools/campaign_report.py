@@ -1,0 +1,286 @@
+"""A campaign's report: metrics aggregated over seeds, one figure per swept axis, PE/CLASSIC
+ratios, the failed points and what the graph verified.
+
+Writes ``DIR/aggregate.csv`` (every metric: n, mean, std, min, max over the seeds of each
+point), ``DIR/report.md`` and ``DIR/<axis>.png``: the metric against the axis, one line per
+controller, a band from min to max over the seeds, one panel per value of the other axes.
+Only rows with status ``ok`` enter the statistics. matplotlib (Agg); no rclpy.
+"""
+
+import csv
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from cndsc_analysis.metrics import format_value, kind_label
+from cndsc_tools.campaign_results import cell
+
+__all__ = ['HEADLINE', 'RATIO_METRICS', 'group_key', 'aggregate', 'ratio_rows',
+           'write_report']
+
+#: The metrics of the report's tables, with their headings.
+HEADLINE = (('rms_e1', 'RMS e1'), ('max_abs_e1_after_1s', 'max |e1|, t ≥ 1 s'),
+            ('iae_e1', 'IAE'), ('max_abs_u', 'max |u|'))
+#: Metrics of the PE/CLASSIC ratio table.
+RATIO_METRICS = (('rms_e1', 'RMS e1'), ('rms_e1_second_half', 'RMS e1, 2nd half'),
+                 ('max_abs_e1_after_1s', 'max |e1|, t ≥ 1 s'), ('iae_e1', 'IAE'))
+#: Most panels of one axis's figure (further combinations are listed, not drawn).
+MAX_PANELS = 9
+PAIR = ('dsc_pe', 'dsc_classic')
+
+
+def group_key(record, axes):
+    """The cells of ``axes`` in ``record``: what identifies a point across seeds."""
+    return tuple(cell(record.get(axis)) for axis in axes)
+
+
+def _stats(values):
+    values = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if not values:
+        return {'n': 0, 'mean': None, 'std': None, 'min': None, 'max': None}
+    array = np.asarray(values, float)
+    return {'n': len(values), 'mean': float(np.mean(array)), 'std': float(np.std(array)),
+            'min': float(np.min(array)), 'max': float(np.max(array))}
+
+
+def aggregate(records, axes, metrics):
+    """Per point (``axes`` without ``seed``): ``{key: {'axes': {...}, metric: stats}}``
+    over the seeds' ``ok`` rows, in the order the points first appear."""
+    point_axes = [axis for axis in axes if axis != 'seed']
+    groups = {}
+    for record in records:
+        key = group_key(record, point_axes)
+        group = groups.setdefault(key, {'axes': {a: record.get(a) for a in point_axes},
+                                        'rows': []})
+        if record.get('status') == 'ok':
+            group['rows'].append(record)
+    return {key: {'axes': group['axes'],
+                  **{m: _stats([row.get(m) for row in group['rows']]) for m in metrics}}
+            for key, group in groups.items()}
+
+
+def ratio_rows(records, axes):
+    """PE/CLASSIC per combination of the axes other than controller and seed: the ratio of
+    the means over seeds, and with seeds the min..max of the per-seed ratios."""
+    others = [a for a in axes if a not in ('controller', 'seed')]
+    by = {}
+    for record in records:
+        if record.get('status') == 'ok' and record.get('controller') in PAIR:
+            by.setdefault(group_key(record, others), {}).setdefault(
+                record['controller'], {})[cell(record.get('seed'))] = record
+    rows = []
+    for key, pair in by.items():
+        if set(pair) != set(PAIR):
+            continue
+        pe, classic = pair['dsc_pe'], pair['dsc_classic']
+        row = {'axes': dict(zip(others, key))}
+        for metric, _title in RATIO_METRICS:
+            a = [r.get(metric) for r in pe.values()]
+            b = [r.get(metric) for r in classic.values()]
+            row[metric] = (float(np.mean(a) / np.mean(b)) if all(v is not None for v in a + b)
+                           and np.mean(b) else None)
+            seeds = sorted(set(pe) & set(classic))
+            per_seed = [pe[s][metric] / classic[s][metric] for s in seeds
+                        if pe[s].get(metric) is not None and classic[s].get(metric)]
+            row[f'{metric}_range'] = (min(per_seed), max(per_seed)) if per_seed else None
+        rows.append(row)
+    return rows
+
+
+def _numeric(values):
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def _file_name(axis):
+    return re.sub(r'[^A-Za-z0-9_]+', '_', axis).strip('_') + '.png'
+
+
+def _panels(records, axis, others):
+    """Records split by the values of the ``others`` axes, in order."""
+    panels = {}
+    for record in records:
+        panels.setdefault(group_key(record, others), []).append(record)
+    return panels
+
+
+def _figure(out, records, axis, others, metric='rms_e1'):
+    """The figure of one swept axis; returns (file name, panels not drawn)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    panels = _panels([r for r in records if r.get('status') == 'ok'], axis, others)
+    drawn = list(panels.items())[:MAX_PANELS]
+    columns = min(3, max(1, len(drawn)))
+    rows = max(1, math.ceil(len(drawn) / columns))
+    figure, grid = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows),
+                                squeeze=False)
+    values = list(dict.fromkeys(cell(r.get(axis)) for r in records))
+    numeric = _numeric([r.get(axis) for r in records])
+    for ax, (key, group) in zip(grid.flat, drawn):
+        for controller in dict.fromkeys(r['controller'] for r in group):
+            stats = aggregate([r for r in group if r['controller'] == controller], [axis],
+                              [metric])
+            points = [(s['axes'][axis], s[metric]) for s in stats.values() if s[metric]['n']]
+            xs = [p[0] if numeric else values.index(cell(p[0])) for p in points]
+            order = np.argsort(xs)
+            xs = np.asarray(xs, float)[order]
+            mean = np.asarray([p[1]['mean'] for p in points])[order]
+            line, = ax.plot(xs, mean, marker='o', label=kind_label(controller))
+            low = np.asarray([p[1]['min'] for p in points])[order]
+            high = np.asarray([p[1]['max'] for p in points])[order]
+            if np.any(high > low):
+                ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2)
+        ax.set_title(', '.join(f'{a} = {v}' for a, v in zip(others, key)) or axis,
+                     fontsize=9)
+        ax.set_xlabel(axis)
+        ax.set_ylabel(metric)
+        if not numeric:
+            ax.set_xticks(range(len(values)), values)
+        ax.set_yscale('log')
+        ax.grid(True, which='both', alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in list(grid.flat)[len(drawn):]:
+        ax.set_visible(False)
+    figure.tight_layout()
+    name = _file_name(axis)
+    figure.savefig(Path(out) / name, dpi=110)
+    plt.close(figure)
+    return name, len(panels) - len(drawn)
+
+
+def _write_aggregate(out, stats, metrics):
+    axes = list(next(iter(stats.values()))['axes']) if stats else []
+    names = ('n', 'mean', 'std', 'min', 'max')
+    with open(Path(out) / 'aggregate.csv', 'w', newline='') as handle:
+        writer = csv.writer(handle, lineterminator='\n')
+        writer.writerow(axes + [f'{m}_{s}' for m in metrics for s in names])
+        for group in stats.values():
+            writer.writerow([cell(group['axes'][a]) for a in axes]
+                            + [cell(group[m][s]) for m in metrics for s in names])
+
+
+def _table(headings, rows):
+    def line(cells):
+        return '| ' + ' | '.join(str(c).replace('|', '\\|') for c in cells) + ' |'
+    lines = [line(headings), '|' + '---|' * len(headings)] + [line(row) for row in rows]
+    return '\n'.join(lines) + '\n'
+
+
+def _value(value):
+    return format_value(value) if isinstance(value, float) or value is None else cell(value)
+
+
+def write_report(out, campaign, records, metrics, command, verification=(), timing=None):
+    """Write ``aggregate.csv``, the figures and ``report.md`` into ``out``.
+
+    Parameters
+    ----------
+    out : Path
+    campaign : cndsc_tools.campaign_spec.Campaign
+    records : list of dict
+        The parsed rows of ``results.csv``.
+    metrics : list of str
+        The metric columns.
+    command : str
+        The command line, shown in the report.
+    verification : list of dict
+        The records of ``verification.csv``.
+    timing : str, optional
+        One sentence on the wall time.
+
+    Returns
+    -------
+    Path
+        ``out / 'report.md'``.
+    """
+    out = Path(out)
+    axes = ['example', 'controller'] + [a for a in campaign.axes
+                                        if a not in ('example', 'controller')]
+    metrics = [m for m in metrics if any(r.get(m) is not None for r in records)]
+    stats = aggregate(records, axes, metrics)
+    _write_aggregate(out, stats, metrics)
+    counts = {s: sum(r.get('status') == s for r in records) for s in ('ok', 'diverged',
+                                                                       'failed')}
+    text = [f'# Campaign: {campaign.source}\n', f'Command: `{command}`\n',
+            f'{len(records)} rows: {counts["ok"]} ok, {counts["diverged"]} diverged, '
+            f'{counts["failed"]} failed.' + (f' {timing}' if timing else '') + '\n',
+            f'Base: `{cell(campaign.base)}`; grid: '
+            + ', '.join(f'`{k}` ({len(v)} values)' for k, v in campaign.grid.items())
+            + (f'; {len(campaign.seeds)} seeds.' if campaign.seeds else '.') + '\n',
+            '## Metrics over seeds\n',
+            'Per point: n ok seeds, then mean, std, min and max of each metric over them '
+            '(every metric: `aggregate.csv`).\n']
+    point_axes = [a for a in axes if a != 'seed']
+    headings = point_axes + ['n'] + [f'{title} {s}' for _m, title in HEADLINE[:2]
+                                     for s in ('mean', 'std', 'min', 'max')] + [
+        f'{title} mean' for _m, title in HEADLINE[2:]]
+    rows = []
+    for group in stats.values():
+        row = [_value(group['axes'][a]) for a in point_axes] + [group['rms_e1']['n']]
+        row += [_value(group[m][s]) for m, _t in HEADLINE[:2] for s in ('mean', 'std', 'min',
+                                                                        'max')]
+        row += [_value(group[m]['mean']) for m, _t in HEADLINE[2:]]
+        rows.append(row)
+    text.append(_table(headings, rows))
+    ratios = ratio_rows(records, axes)
+    if ratios:
+        others = [a for a in axes if a not in ('controller', 'seed')]
+        seeded = campaign.seeds is not None
+        text += ['## DSC-PE / DSC-CLASSIC\n',
+                 'Ratio of the means over seeds' + (' (in brackets: min..max of the per-seed '
+                                                     'ratios)' if seeded else '') + '.\n']
+        table = []
+        for row in ratios:
+            cells = [_value(row['axes'][a]) for a in others]
+            for metric, _title in RATIO_METRICS:
+                span = row[f'{metric}_range']
+                cells.append(_value(row[metric]) + (f' [{span[0]:.3g}..{span[1]:.3g}]'
+                                                    if seeded and span else ''))
+            table.append(cells)
+        text.append(_table(others + [t for _m, t in RATIO_METRICS], table))
+    swept = [a for a in campaign.axes if a not in ('controller', 'seed')]
+    if swept:
+        text.append('## Figures\n')
+    for axis in swept:
+        others = [a for a in swept if a != axis]
+        name, hidden = _figure(out, records, axis, others)
+        text.append(f'RMS e1 against `{axis}`, one line per controller'
+                    + (', band: min..max over seeds' if campaign.seeds else '')
+                    + (f' ({hidden} more panels not drawn)' if hidden else '')
+                    + f':\n\n![{axis}]({name})\n')
+    bad = [r for r in records if r.get('status') != 'ok']
+    if bad:
+        text.append('## Points that did not complete\n')
+        text.append(_table(axes + ['status', 'error'], [
+            [_value(r.get(a)) for a in axes] + [r['status'], r.get('error') or '']
+            for r in bad]))
+    text.append(_verification_text(verification))
+    path = out / 'report.md'
+    path.write_text('\n'.join(text))
+    return path
+
+
+def _verification_text(records):
+    if not records:
+        return ''
+    equal = sum(r.get('verdict') in ('equal', 'both failed') for r in records)
+    lines = ['## Verified on the node graph\n',
+             f'{len(records)} points, chosen by a hash of their id (the same ones on every '
+             'call), re-run as full node graphs in lockstep and compared with the in-process '
+             'loop of the same point, bit for bit: the recorded /control against u, '
+             '/plant/state against x, every diagnostic, and the graph\'s metrics against the '
+             f'in-process row. {equal} of {len(records)} agree.\n',
+             _table(['point_id', 'point', 'graph', 'u', 'x', 'diagnostics', 'metrics',
+                     'max |Δu|', 'verdict'],
+                    [[r['point_id'], f'`{cell(r.get("point"))}`', r.get('graph_status'),
+                      *(_yes(r.get(c)) for c in ('u_equal', 'x_equal', 'diagnostics_equal',
+                                                 'metrics_equal')),
+                      _value(r.get('max_abs_du')), r.get('verdict')] for r in records])]
+    return '\n'.join(lines)
+
+
+def _yes(value):
+    return {True: 'equal', False: 'differs', None: '–'}.get(value, str(value))
+

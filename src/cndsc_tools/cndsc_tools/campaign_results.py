@@ -1,0 +1,118 @@
+"""A campaign's ``results.csv``: one row per point and seed, appended as each point finishes.
+
+The columns are fixed by the campaign: ``point_id``, ``example``, ``controller``, every other
+axis, ``status`` (:data:`STATUSES`), ``error`` (one line), ``wall_time_s`` (the point's time
+on its worker), ``backend``, then every metric of the analysis
+(:data:`cndsc_analysis.metrics.METRICS`, per network up to the campaign's largest n). A row
+is written and flushed to disk as soon as its point is done, so a killed campaign loses only
+the points in flight; a torn last line is dropped when the file is opened again. Values
+that are lists are written as JSON; floats as Python's shortest exact repr, so a number read
+back is the number computed.
+"""
+
+import csv
+import json
+import os
+from pathlib import Path
+
+from cndsc_analysis.metrics import METRICS
+
+__all__ = ['STATUSES', 'RESULTS', 'ResultsError', 'columns', 'metric_columns', 'ResultsFile',
+           'cell', 'parse_cell']
+
+#: A row's status: the run completed; the control diverged; anything else went wrong.
+STATUSES = ('ok', 'diverged', 'failed')
+RESULTS = 'results.csv'
+FIXED = ('status', 'error', 'wall_time_s', 'backend')
+
+
+class ResultsError(ValueError):
+    """A results file that does not belong to this campaign (one line)."""
+
+
+def metric_columns(order):
+    """Every metric key of the analysis for plants up to order n, in table order."""
+    return [key for metric in METRICS for key, _heading in metric.rows(order)]
+
+
+def columns(axes, order):
+    """The header of a campaign with swept ``axes`` on plants up to order ``order``."""
+    keys = ['example', 'controller'] + [axis for axis in axes
+                                        if axis not in ('example', 'controller')]
+    return ['point_id', *keys, *FIXED, *metric_columns(order)]
+
+
+def cell(value):
+    """A value as its CSV cell: '' for None, JSON for lists and mappings."""
+    if value is None:
+        return ''
+    if isinstance(value, (list, tuple, dict)):
+        return json.dumps(value)
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def parse_cell(text):
+    """The inverse of :func:`cell` for what it wrote: None, a number, JSON, else the text."""
+    if text == '':
+        return None
+    try:
+        return json.loads(text)
+    except ValueError:
+        try:
+            return float(text)  # nan, inf
+        except ValueError:
+            return text
+
+
+class ResultsFile:
+    """``DIR/results.csv`` of one campaign, opened for resuming and appending.
+
+    Parameters
+    ----------
+    path : Path
+    header : list of str
+        The campaign's :func:`columns`; an existing file must have exactly these.
+
+    Raises
+    ------
+    ResultsError
+        An existing file with other columns.
+    """
+
+    def __init__(self, path, header):
+        self.path, self.header = Path(path), list(header)
+        self.rows = []
+        if self.path.exists():
+            text = self.path.read_text()
+            if text and not text.endswith('\n'):  # killed while writing: drop the torn line
+                text = text[:text.rfind('\n') + 1]
+                self.path.write_text(text)
+            reader = csv.reader(text.splitlines())
+            found = next(reader, None)
+            if found is not None and found != self.header:
+                raise ResultsError(f'{self.path}: its columns are not this campaign\'s (another '
+                                   'spec wrote it); choose a new --out')
+            self.rows = [dict(zip(self.header, row)) for row in reader if row]
+        if not self.rows and (not self.path.exists() or not self.path.read_text()):
+            self.path.write_text(','.join(self.header) + '\n')
+
+    @property
+    def done(self):
+        """Point ids that have a row."""
+        return {row['point_id'] for row in self.rows}
+
+    def append(self, values):
+        """Write one row (a mapping column -> value; missing columns stay empty), flushed to
+        disk before returning."""
+        row = {key: cell(values.get(key)).replace('\n', ' ') for key in self.header}
+        with open(self.path, 'a', newline='') as handle:
+            csv.writer(handle, lineterminator='\n').writerow([row[k] for k in self.header])
+            handle.flush()
+            os.fsync(handle.fileno())
+        self.rows.append(row)
+
+    def records(self):
+        """Every row with its cells parsed (:func:`parse_cell`)."""
+        return [{key: parse_cell(text) for key, text in row.items()} for row in self.rows]

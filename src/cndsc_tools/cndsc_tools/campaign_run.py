@@ -1,0 +1,206 @@
+"""Running a campaign's points on Dask distributed, in-process or on the node graph.
+
+Each point is one Dask task that returns its row; the client appends rows to
+``results.csv`` as they complete (:class:`~cndsc_tools.campaign_results.ResultsFile`), so
+a second call runs only the points without a row. A point that diverges or fails is a row
+with its status and error line; even a task that Dask itself loses (a worker killed) becomes
+a ``failed`` row, never the end of the campaign.
+
+* ``inprocess``: :func:`cndsc_tools.inprocess.run_inprocess` in the worker.
+* ``graph``: a full node graph per point (:mod:`cndsc_tools.campaign_point`, its own
+  process, its own leased ROS domain), its run directory ``DIR/runs/<point_id>/``. At most
+  ``slots`` graphs run at once per machine, whatever the number of Dask workers on it: a
+  graph holds one of ``slots`` lock files in the machine's temporary directory.
+
+The cluster is a local one of ``workers`` processes (one thread each), started and stopped
+here, or the running cluster whose scheduler is at ``scheduler``. No rclpy import.
+"""
+
+import dataclasses
+import fcntl
+import json
+import logging
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.metrics import compute_metrics
+from cndsc_tools.campaign_point import spec_fields
+from cndsc_tools.campaign_results import metric_columns
+from cndsc_tools.inprocess import run_inprocess
+
+__all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
+           'graph_slot', 'run_on_graph', 'graph_task', 'execute', 'run_campaign_points']
+
+BACKENDS = ('inprocess', 'graph')
+#: Lock files of the graph slots of a machine.
+SLOT_FILE = 'cndsc-campaign-graph-slot-{}.lock'
+#: Words of an error line that mean the run diverged rather than failed.
+DIVERGED_WORDS = ('diverged', 'not finite')
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster cannot be reached or started (one line)."""
+
+
+@contextmanager
+def dask_client(workers, scheduler=None):
+    """A Dask client: of a local cluster of ``workers`` processes, or of ``scheduler``."""
+    from dask.distributed import Client, LocalCluster
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout='10s')
+        except (OSError, TimeoutError) as error:
+            raise ClusterError(f'--scheduler: cannot connect to {scheduler}: {error}') from None
+        with client:
+            yield client
+        return
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+            Client(cluster) as client:
+        yield client
+
+
+def point_row(point, backend):
+    """The row cells a point has before it runs: id, axes, example, controller, backend."""
+    return {'point_id': point.point_id, **point.axes,
+            'example': point.settings['example'], 'controller': point.settings['controller'],
+            'backend': backend}
+
+
+def _metrics(metrics):
+    return {key: metrics.get(key) for key in metric_columns(metrics.get('order') or 0)}
+
+
+def _error_line(error):
+    return f'{type(error).__name__}: {error}'.splitlines()[0]
+
+
+def inprocess_task(point):
+    """Run ``point`` in this worker; return its row."""
+    start = time.perf_counter()
+    row = point_row(point, 'inprocess')
+    with tempfile.TemporaryDirectory(prefix='cndsc-point-') as tmp:
+        spec = point.experiment(Path(tmp) / 'run', Path(tmp) / 'point.yaml')
+        try:
+            with np.errstate(all='ignore'):  # a diverging loop overflows on its way out
+                result = run_inprocess(spec)
+            row.update(status='ok', **_metrics(result.metrics))
+        except ArithmeticError as error:  # DivergenceError: u not finite
+            row.update(status='diverged', error=_error_line(error))
+        except Exception as error:  # any failure of the point is its row, not the campaign's
+            row.update(status='failed', error=_error_line(error))
+    row['wall_time_s'] = time.perf_counter() - start
+    return row
+
+
+@contextmanager
+def graph_slot(slots, poll_s=0.2):
+    """Hold one of this machine's ``slots`` graph slots (blocks until one is free)."""
+    while True:
+        for index in range(slots):
+            handle = open(Path(tempfile.gettempdir()) / SLOT_FILE.format(index), 'w')
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                handle.close()
+                continue
+            try:
+                yield index
+            finally:
+                handle.close()
+            return
+        time.sleep(poll_s)
+
+
+def run_on_graph(point, run_dir, slots):
+    """Run ``point`` as a node graph into ``run_dir`` (a slot held); returns ``(exit code,
+    last error line, spec)``."""
+    run_dir = Path(run_dir)
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    spec = point.experiment(run_dir, run_dir.parent / f'{run_dir.name}.params.yaml')
+    spec = dataclasses.replace(spec, overwrite=True)  # a run a killed campaign left behind
+    with graph_slot(slots):
+        done = subprocess.run([sys.executable, '-m', 'cndsc_tools.campaign_point',
+                               json.dumps(spec_fields(spec))],
+                              capture_output=True, text=True)
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    return done.returncode, (lines[-1] if lines else ''), spec
+
+
+def graph_task(point, run_dir, slots):
+    """Run ``point`` on the node graph; return its row (metrics read back from the bag)."""
+    start = time.perf_counter()
+    row = point_row(point, 'graph')
+    code, line, _spec = run_on_graph(point, run_dir, slots)
+    if code == 0:
+        try:
+            row.update(status='ok', **_metrics(compute_metrics(read_run(Path(run_dir) / 'bag'))))
+        except BagError as error:
+            row.update(status='failed', error=str(error))
+    else:
+        diverged = any(word in line for word in DIVERGED_WORDS)
+        row.update(status='diverged' if diverged else 'failed',
+                   error=f'exit {code}: {line}' if line else f'exit {code}')
+    row['wall_time_s'] = time.perf_counter() - start
+    return row
+
+
+def execute(client, tasks, on_row, progress=True, label='points'):
+    """Run ``tasks`` on ``client`` and hand each row to ``on_row`` as it completes.
+
+    Parameters
+    ----------
+    client : dask.distributed.Client
+    tasks : list of (callable, tuple, dict)
+        ``(function, args, fallback)``: a task whose future fails (a lost worker) becomes
+        ``fallback`` with status 'failed' and the error line.
+    on_row : callable
+        ``on_row(row)``, in the client, once per task.
+    progress : bool
+        Show a progress bar with the ETA (stderr).
+    label : str
+        The bar's description.
+
+    Returns
+    -------
+    float
+        Wall time [s] from the first submission to the last row.
+    """
+    from dask.distributed import as_completed
+    start = time.perf_counter()
+    futures = {}
+    for function, args, fallback in tasks:
+        futures[client.submit(function, *args, pure=False)] = fallback
+    failed = 0
+    with tqdm(total=len(futures), desc=label, unit='pt', file=sys.stderr,
+              disable=not progress, dynamic_ncols=True) as bar:
+        for future in as_completed(futures):
+            try:
+                row = future.result()
+            except Exception as error:  # the task itself was lost, not just its point
+                row = {**futures[future], 'status': 'failed', 'error': _error_line(error)}
+            finally:
+                future.release()
+            failed += row.get('status') != 'ok'
+            on_row(row)
+            bar.set_postfix(failed=failed, refresh=False)
+            bar.update()
+    return time.perf_counter() - start
+
+
+def run_campaign_points(client, points, backend, out, slots, on_row, progress=True):
+    """Run ``points`` with ``backend``; rows go to ``on_row``; returns the wall time [s]."""
+    if backend == 'inprocess':
+        tasks = [(inprocess_task, (p,), point_row(p, backend)) for p in points]
+    else:
+        tasks = [(graph_task, (p, str(Path(out).resolve() / 'runs' / p.point_id), slots),
+                  point_row(p, backend)) for p in points]
+    return execute(client, tasks, on_row, progress)

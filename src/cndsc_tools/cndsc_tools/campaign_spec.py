@@ -1,0 +1,380 @@
+"""A campaign's spec: the base run, the grid whose product gives the points, the seeds.
+
+The YAML file has three keys::
+
+    base:                       # one value per key, shared by every point
+      duration: 20
+      rate: 1000
+      controller.sigma_scale: 1.0
+    grid:                       # key -> list of values; the points are their product
+      example: [1, 2, 3]
+      controller: [dsc_pe, dsc_classic]
+    seeds: 10                   # Monte-Carlo: a count (seeds 0..9) or a list of seeds
+
+A key is either a run option, named as ``run_experiment.py`` names it (:data:`RUN_OPTIONS`,
+plus the disturbance options of :class:`~cndsc_tools.orchestration.ExperimentSpec` where it
+has them), or a node parameter ``NODE.NAME``: ``plant.x0``, ``reference.amplitude``,
+``controller.sigma_scale`` (the section of whichever controller runs), or
+``dsc_pe.beta`` (only where that controller runs). ``seeds:`` sets the option ``seed``.
+
+Every point is checked before anything runs, as the run itself would check it (the
+ExperimentSpec's checks, then the nodes' parameter checks of :mod:`cndsc_tools.inprocess`):
+a bad spec raises :class:`SpecError`, one line naming the key. No rclpy import.
+"""
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from cndsc_core import registry
+from cndsc_core.controllers import ControllerError
+from cndsc_tools.inprocess import (
+    KIND_PARAMETERS,
+    PLANT_PARAMETERS,
+    REFERENCE_PARAMETERS,
+    build_loop,
+)
+from cndsc_tools.orchestration import ExperimentSpec
+from cndsc_tools.presets import write_params_file
+from cndsc_tools.supervision import ExperimentError
+
+__all__ = ['SpecError', 'RUN_OPTIONS', 'DISTURBANCE_OPTIONS', 'run_options', 'Point',
+           'Campaign', 'load_campaign', 'parse_campaign']
+
+#: Run options a spec may set (run_experiment.py's names, without the dashes).
+RUN_OPTIONS = ('example', 'controller', 'duration', 'rate', 'reference', 'params',
+               'step_timeout')
+#: Disturbance options (issue 12): accepted where ExperimentSpec has a field of that name.
+DISTURBANCE_OPTIONS = ('noise_std', 'seed', 'input_disturbance', 'delay_steps',
+                       'control_delay_steps', 'drop_prob', 'control_drop_prob', 'g_factor')
+#: Node sections of ``NODE.NAME`` keys besides a controller's own name.
+NODE_PREFIXES = ('plant', 'reference', 'controller')
+#: Node parameters the run itself sets: the option to use instead.
+SET_BY_THE_RUN = {'rate': 'rate', 'duration': 'duration', 'kind': 'reference',
+                  'example': 'example', 'controller': 'controller'}
+REQUIRED = ('example', 'controller', 'duration')
+#: What each basic run option's value must be.
+OPTION_TYPES = {'example': (int, 'a whole number'), 'controller': (str, 'a controller spec'),
+                'duration': ((int, float), 'a number [s]'), 'rate': ((int, float),
+                                                                    'a number [Hz]'),
+                'reference': (str, 'a reference preset name'),
+                'step_timeout': ((int, float), 'a number [s]')}
+
+
+class SpecError(ValueError):
+    """A bad campaign spec; the message is one line naming the key."""
+
+
+def run_options():
+    """The run options this version accepts: :data:`RUN_OPTIONS`, then those of
+    :data:`DISTURBANCE_OPTIONS` that ExperimentSpec has a field for."""
+    names = {f.name for f in dataclasses.fields(ExperimentSpec)}
+    return RUN_OPTIONS + tuple(name for name in DISTURBANCE_OPTIONS if name in names)
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of a campaign.
+
+    Attributes
+    ----------
+    axes : dict
+        Grid key -> this point's value (``seed`` included with ``seeds:``).
+    settings : dict
+        Every key's value: the base updated by ``axes``.
+    """
+
+    axes: dict
+    settings: dict
+
+    @property
+    def point_id(self):
+        """A stable id of the axis values (12 hex digits): results are kept by it."""
+        text = json.dumps(self.axes, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+    @property
+    def controller_name(self):
+        """The node name of the point's controller."""
+        return registry.resolve(self.settings['controller']).name
+
+    def sections(self):
+        """``{node: {name: value}}`` of the point's node parameters, each value in the type
+        its node declares (an integer where a double is declared becomes a double; one
+        value where a list is declared becomes a one-value list)."""
+        name = self.controller_name
+        declared = {p.name: p.default for p in registry.resolve(
+            self.settings['controller']).parameters}
+        tables = {'plant': {k: d.default for k, d in PLANT_PARAMETERS.items()},
+                  'reference': {k: d.default for k, d in REFERENCE_PARAMETERS.items()},
+                  'controller': declared, name: declared}
+        sections = {}
+        for key, value in self.settings.items():
+            node, dot, parameter = key.partition('.')
+            if not dot or (node not in NODE_PREFIXES and node != name):
+                continue
+            section = name if node in ('controller', name) else node
+            default = tables[node].get(parameter)
+            sections.setdefault(section, {})[parameter] = _as_declared(value, default)
+        return sections
+
+    def experiment(self, out, params_file):
+        """The ExperimentSpec of this point, its node parameters in ``params_file`` (written
+        here when there are any), after the base's own ``params`` files."""
+        options = {k: v for k, v in self.settings.items() if '.' not in k}
+        params = [Path(p) for p in options.pop('params', [])]
+        sections = self.sections()
+        if sections:
+            write_params_file(params_file, sections)
+            params.append(Path(params_file))
+        defaults = {f.name: f.default for f in dataclasses.fields(ExperimentSpec)}
+        for key, value in options.items():
+            if isinstance(defaults.get(key), float) and _is_int(value):
+                options[key] = float(value)
+            elif isinstance(defaults.get(key), tuple):  # one value stands for a list of one
+                options[key] = tuple(value) if isinstance(value, list) else (value,)
+        return ExperimentSpec(out=Path(out), params=params, **options)
+
+
+def _as_declared(value, default):
+    """``value`` in the ROS type of ``default`` where that is what the user meant."""
+    if isinstance(default, list):
+        items = value if isinstance(value, list) else [value]
+        floats = bool(default) and isinstance(default[0], float)
+        return [float(v) if floats and _is_int(v) else v for v in items]
+    if isinstance(default, float) and _is_int(value):
+        return float(value)
+    return value
+
+
+def _is_int(value):
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+@dataclass
+class Campaign:
+    """A parsed campaign.
+
+    Attributes
+    ----------
+    source : str
+        Where the spec came from (for messages).
+    base : dict
+    grid : dict
+        key -> list of values, in the file's order.
+    seeds : list of int or None
+    """
+
+    source: str
+    base: dict
+    grid: dict
+    seeds: list
+
+    @property
+    def axes(self):
+        """The swept keys: the grid's, then ``seed`` with ``seeds:``."""
+        return list(self.grid) + (['seed'] if self.seeds is not None else [])
+
+    def points(self):
+        """Every point: the grid's product (first key slowest), times the seeds."""
+        grids = dict(self.grid)
+        if self.seeds is not None:
+            grids['seed'] = self.seeds
+        points = []
+        for values in itertools.product(*grids.values()):
+            axes = dict(zip(grids, values))
+            points.append(Point(axes, {**self.base, **axes}))
+        return points
+
+    def identity(self):
+        """What must stay the same for a results directory to be resumed: the base."""
+        return json.loads(json.dumps(self.base, sort_keys=True, default=str))
+
+
+def load_campaign(path):
+    """Read and check the spec file ``path``; raises SpecError (one line)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as error:
+        raise SpecError(f'{path}: cannot read: {error.strerror}') from None
+    except yaml.YAMLError as error:
+        mark = getattr(error, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark else ''
+        raise SpecError(f'{path}: not valid YAML{where}') from None
+    return parse_campaign(data, str(path), path.parent)
+
+
+def _check_key(source, where, key, options):
+    node, dot, parameter = key.partition('.')
+    if not dot:
+        if key not in options:
+            raise SpecError(f'{source}: {where}.{key}: unknown key; run options: '
+                            f'{", ".join(options)}; node parameters: plant.NAME, '
+                            'reference.NAME, controller.NAME or <controller>.NAME')
+        return
+    if not parameter:
+        raise SpecError(f'{source}: {where}.{key}: needs a parameter name after the dot')
+    if parameter in SET_BY_THE_RUN and node in NODE_PREFIXES:
+        raise SpecError(f'{source}: {where}.{key}: set by the run; use the key '
+                        f'{SET_BY_THE_RUN[parameter]}')
+    table = {'plant': PLANT_PARAMETERS, 'reference': REFERENCE_PARAMETERS}.get(node)
+    if table is not None and parameter not in table:
+        raise SpecError(f'{source}: {where}.{key}: not a parameter of the {node} node '
+                        f'(known: {", ".join(k for k in table if k not in SET_BY_THE_RUN)})')
+
+
+def parse_campaign(data, source='spec', root=Path('.')):
+    """Check a spec's data (the parsed YAML) and every point it gives.
+
+    Parameters
+    ----------
+    data : object
+        The YAML document.
+    source : str
+        Named in messages.
+    root : Path
+        Relative ``params`` files are taken from here (the spec file's directory).
+
+    Returns
+    -------
+    Campaign
+
+    Raises
+    ------
+    SpecError
+        One line naming the key: an unknown key, an empty list, a value the run would
+        refuse.
+    """
+    if not isinstance(data, dict):
+        raise SpecError(f'{source}: expected a mapping with base:, grid: and seeds:')
+    unknown = sorted(set(data) - {'base', 'grid', 'seeds'})
+    if unknown:
+        raise SpecError(f'{source}: {unknown[0]}: unknown key (a spec has base:, grid: and '
+                        'seeds:)')
+    base, grid = data.get('base') or {}, data.get('grid') or {}
+    options = run_options()
+    for where, mapping in (('base', base), ('grid', grid)):
+        if not isinstance(mapping, dict):
+            raise SpecError(f'{source}: {where}: must be a mapping of keys to values')
+        for key in mapping:
+            _check_key(source, where, str(key), options)
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise SpecError(f'{source}: grid.{key}: must be a non-empty list of values')
+        if key in base:
+            raise SpecError(f'{source}: grid.{key}: also in base; give it in one place')
+    if 'params' in grid:
+        raise SpecError(f'{source}: grid.params: give parameter files in base (sweep node '
+                        'parameters as NODE.NAME keys)')
+    if 'params' in base:
+        files = base['params'] if isinstance(base['params'], list) else [base['params']]
+        base = {**base, 'params': [str((root / str(p)).resolve()) for p in files]}
+    seeds = _seeds(source, data.get('seeds'), base, grid, options)
+    for key in REQUIRED:
+        if key not in base and key not in grid:
+            raise SpecError(f'{source}: {key}: required, in base or grid')
+    campaign = Campaign(source, base, grid, seeds)
+    for point in campaign.points():
+        _check_point(campaign, point)
+    return campaign
+
+
+def _seeds(source, seeds, base, grid, options):
+    if seeds is None:
+        return None
+    if 'seed' not in options:
+        raise SpecError(f'{source}: seeds: needs the run option seed of the disturbance '
+                        'models, which this version of cndsc does not have')
+    if 'seed' in base or 'seed' in grid:
+        raise SpecError(f'{source}: seeds: seed is also in {"base" if "seed" in base else "grid"}'
+                        '; give it in one place')
+    if _is_int(seeds):
+        if seeds < 1:
+            raise SpecError(f'{source}: seeds: a count must be >= 1 (got {seeds})')
+        return list(range(seeds))
+    if not isinstance(seeds, list) or not seeds:
+        raise SpecError(f'{source}: seeds: must be a count or a non-empty list of seeds')
+    bad = [s for s in seeds if not _is_int(s) or s < 0]
+    if bad:
+        raise SpecError(f'{source}: seeds: each must be a whole number >= 0 (got {bad[0]!r})')
+    if len(set(seeds)) != len(seeds):
+        raise SpecError(f'{source}: seeds: listed twice: {seeds}')
+    return list(seeds)
+
+
+def _where(campaign, key):
+    return f'grid.{key}' if key in campaign.grid else f'base.{key}'
+
+
+def _blame(campaign, point, message):
+    """The key of ``point`` an error message is about (its parameter name, or the option
+    of a ``--option:`` message); the point's axes when none matches."""
+    node_part, _, rest = message.partition(': ')
+    parameter = rest.split(':')[0].split('[')[0]
+    option = node_part.removeprefix('--').replace('-', '_')
+    for key in point.settings:
+        node, dot, name = key.partition('.')
+        if (dot and name == parameter) or (not dot and key in (option, parameter)):
+            return f'{_where(campaign, key)} = {point.settings[key]!r}'
+    return f'the point {json.dumps(point.axes, default=str)}'
+
+
+def _check_point(campaign, point):
+    """Raise SpecError for what the run of ``point`` would refuse."""
+    source = campaign.source
+    for key, (kind, what) in OPTION_TYPES.items():
+        value = point.settings.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, kind)):
+            raise SpecError(f'{source}: {_where(campaign, key)} = {value!r}: must be {what}')
+    if point.settings.get('reference', 'sine') not in KIND_PARAMETERS:
+        raise SpecError(f'{source}: {_where(campaign, "reference")} = '
+                        f'{point.settings["reference"]!r}: must be one of '
+                        f'{", ".join(KIND_PARAMETERS)}')
+    try:
+        name = point.controller_name
+    except (ControllerError, TypeError) as error:
+        raise SpecError(f'{source}: {_where(campaign, "controller")}: {error}') from None
+    declared = {p.name for p in registry.resolve(point.settings['controller']).parameters}
+    for key in point.settings:
+        node, dot, parameter = key.partition('.')
+        if not dot or node in ('plant', 'reference'):
+            continue
+        if node not in ('controller', name) and not _names_a_controller(campaign, node):
+            raise SpecError(f'{source}: {_where(campaign, key)}: {node} is neither plant, '
+                            'reference, controller nor a controller of this campaign')
+        if node in ('controller', name) and parameter not in declared:
+            raise SpecError(f'{source}: {_where(campaign, key)}: {name} has no parameter '
+                            f'{parameter} (its parameters: {", ".join(sorted(declared))})')
+    with tempfile.TemporaryDirectory(prefix='cndsc-campaign-check-') as tmp:
+        try:
+            spec = point.experiment(Path(tmp) / 'run', Path(tmp) / 'point.yaml')
+        except (TypeError, ValueError) as error:  # a value ExperimentSpec cannot take
+            raise SpecError(f'{source}: {_blame(campaign, point, str(error))}: {error}') from None
+        try:
+            spec.check()
+            build_loop(spec)
+        except ExperimentError as error:
+            raise SpecError(f'{source}: {_blame(campaign, point, str(error))}: '
+                            f'{error}') from None
+        except (TypeError, ValueError) as error:
+            raise SpecError(f'{source}: the point {json.dumps(point.axes, default=str)}: '
+                            f'{error}') from None
+
+
+def _names_a_controller(campaign, node):
+    """Whether some point's controller is named ``node``."""
+    specs = campaign.grid.get('controller', [campaign.base.get('controller')])
+    names = set()
+    for spec in specs:
+        try:
+            names.add(registry.resolve(spec).name)
+        except ControllerError:
+            continue
+    return node in names

@@ -1,0 +1,115 @@
+"""Campaign specs: base, grid and seeds parsed into points; every bad spec one line naming
+the key, exit 2, nothing run or written."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from cndsc_tools import campaign_spec
+from cndsc_tools.campaign_spec import RUN_OPTIONS, SpecError, parse_campaign
+
+ROOT = Path(__file__).resolve().parents[1]
+ISSUE_SPEC = {'base': {'duration': 20, 'rate': 1000},
+              'grid': {'example': [1, 2, 3], 'controller': ['dsc_pe', 'dsc_classic']}}
+
+
+def test_the_issues_spec_gives_the_product_of_its_grid():
+    points = parse_campaign(ISSUE_SPEC).points()
+    assert [(p.axes['example'], p.axes['controller']) for p in points] == [
+        (e, c) for e in (1, 2, 3) for c in ('dsc_pe', 'dsc_classic')]
+    assert len({p.point_id for p in points}) == 6
+    assert all(p.settings['duration'] == 20 for p in points)
+    spec = points[0].experiment(Path('/tmp/unused'), Path('/tmp/unused.yaml'))
+    assert (spec.example, spec.controller, spec.duration, spec.rate) == (1, 'dsc_pe', 20.0,
+                                                                         1000.0)
+    assert spec.params == []  # no node parameters: no params file
+
+
+def test_point_ids_depend_only_on_the_axis_values():
+    again = parse_campaign({**ISSUE_SPEC, 'grid': dict(reversed(ISSUE_SPEC['grid'].items()))})
+    assert ({p.point_id for p in parse_campaign(ISSUE_SPEC).points()}
+            == {p.point_id for p in again.points()})
+
+
+def test_controller_keys_follow_the_controller_and_values_take_the_declared_type():
+    campaign = parse_campaign({
+        'base': {'duration': 1, 'example': 1, 'controller.k': 30, 'dsc_pe.beta': [2],
+                 'plant.x0': [0, 0, 0], 'reference.amplitude': 1},
+        'grid': {'controller': ['dsc_pe', 'dsc_classic'], 'controller.sigma_scale': [1, 2]}})
+    sections = {(p.axes['controller'], p.axes['controller.sigma_scale']): p.sections()
+                for p in campaign.points()}
+    assert sections['dsc_pe', 2] == {
+        'dsc_pe': {'k': [30.0], 'beta': [2.0], 'sigma_scale': 2.0},
+        'plant': {'x0': [0.0, 0.0, 0.0]}, 'reference': {'amplitude': 1.0}}
+    assert sections['dsc_classic', 1]['dsc_classic'] == {'k': [30.0], 'sigma_scale': 1.0}
+
+
+def test_seeds_are_a_count_or_a_list_and_set_the_seed_option(monkeypatch):
+    if 'seed' not in campaign_spec.run_options():
+        pytest.skip('ExperimentSpec has no seed option yet (disturbances, issue 12)')
+    counted = parse_campaign({**ISSUE_SPEC, 'seeds': 3})
+    assert counted.axes[-1] == 'seed' and len(counted.points()) == 18
+    listed = parse_campaign({**ISSUE_SPEC, 'seeds': [7, 11]})
+    assert {p.settings['seed'] for p in listed.points()} == {7, 11}
+
+
+def test_seeds_need_the_seed_option(monkeypatch):
+    monkeypatch.setattr(campaign_spec, 'run_options', lambda: RUN_OPTIONS)
+    with pytest.raises(SpecError, match=r'^spec: seeds: needs the run option seed'):
+        parse_campaign({**ISSUE_SPEC, 'seeds': 3})
+
+
+def bad(base=None, grid=None, **top):
+    return {'base': {'duration': 1, **(base or {})},
+            'grid': {'example': [1], 'controller': ['dsc_pe'], **(grid or {})}, **top}
+
+
+@pytest.mark.parametrize('data, start', [
+    (bad(top_level=1), 'spec: top_level: unknown key'),
+    (bad(base={'durations': 1}), 'spec: base.durations: unknown key; run options: example'),
+    (bad(grid={'rate': []}), 'spec: grid.rate: must be a non-empty list'),
+    (bad(grid={'rate': 1000}), 'spec: grid.rate: must be a non-empty list'),
+    (bad(grid={'example': [1, 4]}), 'spec: grid.example = 4: --example: must be 1, 2 or 3'),
+    (bad(base={'duration': 1.0005}), 'spec: base.duration = 1.0005: --duration: 1.0005 s is '
+                                     'not a whole number of steps'),
+    (bad(base={'duration': 'long'}), "spec: base.duration = 'long': must be a number"),
+    (bad(grid={'controller': ['dsc_pe', 'nope']}), 'spec: grid.controller: nope: not a '
+                                                   'registered controller'),
+    (bad(grid={'controller.sigma_scale': [1, -1]}), 'spec: grid.controller.sigma_scale = -1:'
+                                                    ' dsc_pe: sigma_scale: must be > 0'),
+    (bad(base={'controller.beta': [2.0]}, grid={'controller': ['dsc_pe', 'dsc_classic']}),
+     'spec: base.controller.beta: dsc_classic has no parameter beta'),
+    (bad(base={'plant.x0': [1.0, 2.0]}), 'spec: base.plant.x0 = [1.0, 2.0]: plant: x0: '),
+    (bad(base={'plant.x1': [1.0]}), 'spec: base.plant.x1: not a parameter of the plant node'),
+    (bad(base={'plant.rate': 10}), 'spec: base.plant.rate: set by the run; use the key rate'),
+    (bad(base={'rate': 100}), 'spec: base.rate = 100: dsc_pe: rate: dt = 0.01 s'),
+    (bad(base={'reference.step_time': 2.0}), 'spec: base.reference.step_time = 2.0: '
+                                             'reference: step_time: not a parameter of '
+                                             "reference kind 'sine'"),
+    (bad(base={'reference': 'square'}), "spec: base.reference = 'square': must be one of"),
+    (bad(base={'gains.k': 1}), 'spec: base.gains.k: gains is neither plant, reference'),
+    (bad(base={'params': ['missing.yaml']}), 'spec: base.params = '),
+    ({'base': {'duration': 1}, 'grid': {'example': [1]}}, 'spec: controller: required'),
+    (bad(base={'example': 2}), 'spec: grid.example: also in base'),
+])
+def test_a_bad_spec_is_one_line_naming_the_key(data, start):
+    with pytest.raises(SpecError) as caught:
+        parse_campaign(data)
+    assert str(caught.value).startswith(start)
+    assert '\n' not in str(caught.value)
+
+
+def test_the_script_refuses_a_bad_spec_with_exit_2_and_writes_nothing(tmp_path):
+    spec = tmp_path / 'spec.yaml'
+    spec.write_text(yaml.safe_dump(bad(grid={'controller.gamma': [10.0, 0.0]})))
+    out = tmp_path / 'out'
+    done = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'campaign.py'), str(spec),
+                           '--out', str(out)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.splitlines() == [
+        f'campaign.py: {spec}: grid.controller.gamma = 0.0: dsc_pe: gamma[0]: must be > 0.0 '
+        '(got 0.0)']
+    assert not out.exists()
