@@ -11,6 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from cndsc_tools.cli import add_disturbance_options, disturbance_fields
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.supervision import ExperimentError
 
@@ -49,6 +50,7 @@ def parse_arguments(argv=None):
                         help='SCHED_FIFO priority 1-99 of the plant and controller, 0 = '
                         'normal scheduling (default 0; in realtime mode 80 where the OS '
                         'allows SCHED_FIFO, else 0, as summary.json says)')
+    add_disturbance_options(parser)
     return parser.parse_args(argv)
 
 
@@ -61,7 +63,8 @@ def main(argv=None):
                           step_timeout=args.step_timeout,
                           clock_period_steps=args.clock_period_steps,
                           realtime_priority=args.realtime_priority,
-                          controller_command=args.controller_command)
+                          controller_command=args.controller_command,
+                          **disturbance_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

@@ -241,6 +241,28 @@ class Run:
         return stream
 
     @property
+    def disturbed(self):
+        """Whether the run had disturbances on (its bag holds /plant/link)."""
+        return topics.LINK.name in self.streams
+
+    @property
+    def measured(self):
+        """/plant/measured stream (``x1..xn``): what the controller received (runs with
+        disturbances; delivered steps only)."""
+        return self._get(topics.MEASURED)
+
+    @property
+    def applied(self):
+        """/plant/applied stream (``u_applied``, ``d`` in effort; runs with disturbances)."""
+        return self._get(topics.APPLIED)
+
+    @property
+    def link(self):
+        """/plant/link stream (``state_dropped``, ``control_arrived`` as 0/1 and
+        ``state_source_step`` in position; runs with disturbances)."""
+        return self._get(topics.LINK)
+
+    @property
     def controller(self):
         """Controller name from the diagnostics frame_id ('dsc_pe', 'pd_law', ...; '' if
         the run has no diagnostics)."""

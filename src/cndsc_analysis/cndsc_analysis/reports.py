@@ -132,6 +132,40 @@ def _run_labels(runs):
     return {key: kind_label(key) for key in runs}
 
 
+def disturbance_realisation(run):
+    """What the disturbances drew in a run with them: d_k, the dropped-state flags, and the
+    measurement noise (each delivered sample minus the true state it was measured from).
+
+    Returns
+    -------
+    (ndarray, ndarray, ndarray)
+        d (N+1,), state_dropped (N+1,) of bool, noise (delivered steps, n).
+    """
+    link, state, measured = run.link, run.state, run.measured
+    row = {int(ns): k for k, ns in enumerate(state.stamp_ns)}
+    steps = [row[int(ns)] for ns in measured.stamp_ns]
+    sources = link.value('state_source_step').astype(int)
+    noise = measured.position - state.position[sources[steps]]
+    return run.applied.value('d', 'effort'), link.value('state_dropped') > 0.5, noise
+
+
+def _same_disturbances(run_a, run_b):
+    """Whether two runs met the same disturbance realisation (None: neither had any)."""
+    if not (run_a.disturbed or run_b.disturbed):
+        return None
+    if not (run_a.disturbed and run_b.disturbed):
+        return False
+    (d_a, dropped_a, noise_a), (d_b, dropped_b, noise_b) = (
+        disturbance_realisation(run) for run in (run_a, run_b))
+    if not (np.array_equal(d_a, d_b) and np.array_equal(dropped_a, dropped_b)
+            and noise_a.shape == noise_b.shape):
+        return False
+    # (x + w) − x recovers w to a rounding of x: the states differ, so allow a few ulps.
+    scale = max(1.0, float(np.max(np.abs(run_a.state.position))),
+                float(np.max(np.abs(run_b.state.position))))
+    return bool(np.allclose(noise_a, noise_b, rtol=0.0, atol=8 * np.finfo(float).eps * scale))
+
+
 def _pair_checks(run_a, run_b):
     ra, rb = run_a.reference, run_b.reference
     ia, ib = match_stamps(ra.stamp_ns, rb.stamp_ns)
@@ -146,6 +180,7 @@ def _pair_checks(run_a, run_b):
             run_a.state.position[0], run_b.state.position[0])),
         'initial_truth_identical': bool(run_a.truth.names == run_b.truth.names and np.array_equal(
             run_a.truth.position[0], run_b.truth.position[0])),
+        'disturbance_identical': _same_disturbances(run_a, run_b),
     }
 
 
@@ -166,8 +201,10 @@ def input_checks(first, *others, names=None):
         Over all runs: ``reference_max_abs_diff`` (y_r and dy_r/dt over common stamps, the
         largest; None if a pair has no common stamp), ``reference_stamps_identical``,
         ``initial_state_identical`` (x(t_0)), ``initial_truth_identical`` (f_i, g_i at t_0:
-        same plant functions at the same state), ``controllers`` (the diagnostics
-        frame_ids); ``against_first``: name of each other run → those four for that run.
+        same plant functions at the same state), ``disturbance_identical`` (the same d_k,
+        dropped states and measurement noise, :func:`disturbance_realisation`; None when no
+        run had disturbances), ``controllers`` (the diagnostics frame_ids);
+        ``against_first``: name of each other run → those five for that run.
     """
     runs = [first, *others]
     names = list(names) if names is not None else [
@@ -176,6 +213,8 @@ def input_checks(first, *others, names=None):
     diffs = [p['reference_max_abs_diff'] for p in pairs.values()]
     flags = ('reference_stamps_identical', 'initial_state_identical', 'initial_truth_identical')
     result = {flag: all(p[flag] for p in pairs.values()) for flag in flags}
+    same = [p['disturbance_identical'] for p in pairs.values()]
+    result['disturbance_identical'] = None if all(v is None for v in same) else all(same)
     result['reference_max_abs_diff'] = None if None in diffs else max(diffs)
     result['controllers'] = [run.controller for run in runs]
     result['against_first'] = pairs
@@ -268,18 +307,32 @@ def ab_report_markdown(data, out_dir):
     if data.get('params'):
         lines += [f'Extra parameter files (given to {"both" if count == 2 else "all"} runs): '
                   + ', '.join(f'`{p}`' for p in data['params']), '']
+    disturbed = bool(data.get('disturbances', {}).get('active'))
+    if disturbed:
+        settings = {k: v for k, v in data['disturbances'].items()
+                    if k not in ('active', 'dropped_states')}
+        lines += ['Disturbances, the same settings and seed in every run (the realisation '
+                  'is checked in the table: d_k, dropped states and measurement noise): '
+                  + ', '.join(f'`{k}` = {v}' for k, v in settings.items()) + '. Metrics are '
+                  'on the true state /plant/state.', '']
     lines += ['| example | controller | run directory | steps | wall time [s] | steps/s | '
-              'same /reference | same x(0) |', '|---|---|---|---:|---:|---:|---|---|']
+              'same /reference | same x(0) |' + (' same disturbances |' if disturbed else ''),
+              '|---|---|---|---:|---:|---:|---|---|' + ('---|' if disturbed else '')]
     for number, ex in examples.items():
         checks = ex['checks']
         own = checks.get('against_first') or {}
         for kind, label in _run_labels(ex['runs']).items():
             run = ex['runs'][kind]
             summary = run['summary']
-            same_ref, same_x0 = _same(own.get(kind, checks))
+            pair = own.get(kind, checks)
+            same_ref, same_x0 = _same(pair)
+            same_d = ''
+            if disturbed:
+                same_d = ' ' + ('yes' if pair.get('disturbance_identical', True) else
+                                '**no**') + ' |'
             lines.append(f'| {number} | {label} | [`{run["dir"]}`]({run["dir"]}) | '
                          f'{summary["steps"]} | {summary["wall_time_s"]:.2f} | '
-                         f'{summary["steps_per_s"]:.0f} | {same_ref} | {same_x0} |')
+                         f'{summary["steps_per_s"]:.0f} | {same_ref} | {same_x0} |{same_d}')
     lines += ['', f'Total wall time of the comparison: {data["wall_time_s"]:.1f} s.', '']
     for number, ex in examples.items():
         names = list(_run_labels(ex['runs']).values())

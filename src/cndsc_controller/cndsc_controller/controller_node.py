@@ -67,6 +67,8 @@ class ControllerNode(Node):
         self.realtime = declare(self, 'mode', 'lockstep', 'lockstep (every step answered in '
                                 'order) or realtime (answer the newest state)',
                                 choices=['lockstep', 'realtime']) == 'realtime'
+        state_drops = declare(self, 'state_drops', False, 'the link drops states (set by the '
+                              'run): in lockstep a step without one is held, as in real time')
         self.inject_delay = declare(self, 'inject_delay_s', 0.0, 'test knob: busy-wait this '
                                     'long [s] before publishing each /control', 0.0, 10.0)
         roles = declare_roles(self)
@@ -97,7 +99,7 @@ class ControllerNode(Node):
         self.create_subscription(JointState, topics.REFERENCE.name, self.on_reference,
                                  DATA_QOS)
         self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
-                                   self.realtime)
+                                   self.realtime, state_drops)
         self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
         self.ready = ReadyAnnouncer(self, 'controller', [
             (self.control_pub, expected_subscribers(topics.CONTROL, roles)),

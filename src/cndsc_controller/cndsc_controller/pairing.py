@@ -8,9 +8,13 @@ as soon as both halves are in:
   by exactly one period, otherwise the run stops;
 * real time: answering it drops every older unanswered half (the plant has moved on), and
   the steps between the previously answered stamp and this one count as skipped, for the
-  controller to integrate with the last sample held.
+  controller to integrate with the last sample held;
+* lockstep over a link that drops states (``state_drops``): a step may follow the previous
+  one by several periods, the steps between are held as in real time, and a reference
+  whose state never comes is dropped with them.
 
-A half that waits longer than ``step_timeout`` for its partner stops the run.
+A half that waits longer than ``step_timeout`` for its partner stops the run (over a link
+that drops states, only a state can: its reference always comes).
 """
 
 from typing import NamedTuple
@@ -80,14 +84,17 @@ class StepPairing:
         Wall time [s] a half may wait for its partner.
     realtime : bool
         Real-time behaviour (drop older halves, count skipped steps) instead of lockstep.
+    state_drops : bool
+        Lockstep over a link that drops states: gaps on the grid are held, not faults.
     """
 
-    def __init__(self, period_ns, order, step_timeout, realtime=False):
+    def __init__(self, period_ns, order, step_timeout, realtime=False, state_drops=False):
         self.period_ns = period_ns
         self.dt = seconds(period_ns)
         self.order = order
         self.step_timeout = step_timeout
         self.realtime = realtime
+        self.state_drops = state_drops
         self.states = {}  # ns -> (wall [s] at arrival, x)
         self.references = {}  # ns -> (wall [s] at arrival, y_r, dy_r)
         self.last_ns = None
@@ -120,6 +127,8 @@ class StepPairing:
         if len(position) != 1 or len(velocity) != 1:
             raise PairingFault(f'{topics.REFERENCE.name} must carry position [y_r] and '
                                'velocity [dy_r/dt]')
+        if self.state_drops and self.last_ns is not None and ns <= self.last_ns:
+            return None  # its state was dropped: a later step is answered already
         self.references[ns] = (wall, position[0], velocity[0])
         return self._pair(ns)
 
@@ -127,6 +136,10 @@ class StepPairing:
         if ns not in self.states or ns not in self.references:
             return None
         if self.realtime:
+            self._drop_older_than(ns)
+            skipped = self._skipped_before(ns)
+        elif self.state_drops:
+            self._check_grid(ns, gaps=True)
             self._drop_older_than(ns)
             skipped = self._skipped_before(ns)
         else:
@@ -140,13 +153,15 @@ class StepPairing:
         self.skipped_steps += skipped
         return Pair(ns, self.last_sample, skipped, held)
 
-    def _check_grid(self, ns):
-        """Lockstep: the stamp is on the grid and one period after the last answered."""
-        if ns % self.period_ns or (self.last_ns is not None
-                                   and ns != self.last_ns + self.period_ns):
+    def _check_grid(self, ns, gaps=False):
+        """Lockstep: the stamp is on the grid and one period after the last answered (with
+        ``gaps``: any whole number of periods after it)."""
+        follows = (self.last_ns is None or ns == self.last_ns + self.period_ns
+                   or (gaps and ns > self.last_ns))
+        if ns % self.period_ns or not follows:
             raise PairingFault(f'step stamped {seconds(ns):.9f} s does not follow '
-                               f'{seconds(self.last_ns or 0):.9f} s by one period '
-                               f'({self.dt} s)')
+                               f'{seconds(self.last_ns or 0):.9f} s by '
+                               f'{"whole periods" if gaps else "one period"} ({self.dt} s)')
 
     def _drop_older_than(self, ns):
         """Real time: halves older than the step answered now will never be answered."""
@@ -168,8 +183,10 @@ class StepPairing:
         (str, int) or None
             The topic that did not deliver the partner, and the stamp [ns].
         """
-        for missing, pending in ((topics.REFERENCE.name, self.states),
-                                 (topics.STATE.name, self.references)):
+        waiting = [(topics.REFERENCE.name, self.states)]
+        if not self.state_drops:
+            waiting.append((topics.STATE.name, self.references))
+        for missing, pending in waiting:
             for ns, entry in pending.items():
                 if wall - entry[0] > self.step_timeout:
                     return missing, ns

@@ -4,6 +4,8 @@ One place turns the parameter names of the ROS nodes (and of the in-process tool
 core objects, so that the node graph and the in-process loop build identical objects.
 """
 
+import math
+
 import numpy as np
 
 from cndsc_core.checks import ParameterError
@@ -48,14 +50,31 @@ def split_counts(flat, order):
     return counts
 
 
-def build_plant(example=0, f=(), g=()):
-    """The paper's example 1-3, or (example = 0) the plant of expression lists f and g."""
+def build_plant(example=0, f=(), g=(), g_factor=(1.0,)):
+    """The paper's example 1-3, or (example = 0) the plant of expression lists f and g.
+
+    ``g_factor`` (one value, or one per state) scales the plant's true g_i: a model
+    mismatch, since the controller keeps the nominal g_i it is given. Factors of 1 leave the
+    plant as defined.
+    """
     if example:
         if example not in EXAMPLES:
             raise ParameterError(f'example: must be 1, 2, 3, or 0 for f/g given (got {example})')
         f, g = EXAMPLES[example]['f'], EXAMPLES[example]['g']
-        return StrictFeedbackPlant(f, g, name=f'example{example}')
-    return StrictFeedbackPlant(f, g, name='plant')
+    name = f'example{example}' if example else 'plant'
+    factors = list(g_factor)
+    if len(factors) not in (1, len(g)):
+        raise ParameterError(f'g_factor: needs one value or one per state, n = {len(g)} '
+                             f'(got {len(factors)})')
+    factors = factors * len(g) if len(factors) == 1 else factors
+    for i, c in enumerate(factors):
+        if not (math.isfinite(c) and c != 0):
+            raise ParameterError(f'g_factor[{i}]: must be finite and nonzero (got {c})')
+    if any(c != 1.0 for c in factors):
+        if not all(isinstance(gi, str) for gi in g):
+            raise ParameterError('g_factor: applies to g given as expressions only')
+        g = [gi if c == 1.0 else f'{c!r} * ({gi})' for c, gi in zip(factors, g)]
+    return StrictFeedbackPlant(f, g, name=name)
 
 
 #: Parameters DSC-CLASSIC does not have.

@@ -17,6 +17,7 @@ from scipy.integrate import solve_ivp
 
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
 from cndsc_core.controllers import SampledController
+from cndsc_core.disturbances import Link
 from cndsc_core.dsc import ControllerState
 
 __all__ = ['LoopResult', 'rk4_step', 'sample_count', 'simulate_sampled',
@@ -41,6 +42,11 @@ class LoopResult:
         True f_i(x̄_i), g_i(x̄_i) (ground truth).
     diagnostics : dict of ndarray (N+1,)
         Controller diagnostics by name.
+    link : dict of ndarray, optional
+        With disturbances (None without): ``measured`` (N+1, n), the sample the controller
+        received (NaN where dropped); ``u_applied`` and ``d`` (N+1,), the applied input
+        u_held + d_k and d_k; ``state_dropped`` and ``control_arrived`` (N+1,) of bool. On a
+        dropped step ``u`` and the diagnostics are NaN (the controller sent nothing).
     """
 
     t: np.ndarray
@@ -51,6 +57,7 @@ class LoopResult:
     f: np.ndarray = None
     g: np.ndarray = None
     diagnostics: dict = field(default_factory=dict)
+    link: dict = None
 
     @property
     def e1(self):
@@ -88,7 +95,8 @@ def rk4_step(plant, t, x, u, dt, substeps=1):
     return np.array(xs)
 
 
-def simulate_sampled(plant, controller, reference, duration, dt, x0=None, substeps=1):
+def simulate_sampled(plant, controller, reference, duration, dt, x0=None, substeps=1,
+                     disturbances=None):
     """Run the sampled closed loop for k = 0..N, N = duration / dt.
 
     Parameters
@@ -105,6 +113,11 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
         x(0) (default zeros, the paper's).
     substeps : int
         RK4 sub-steps per sample.
+    disturbances : cndsc_core.disturbances.Disturbances, optional
+        Noise, input disturbances and link impairments, as the plant node applies them: the
+        controller steps on the delivered sample; after dropped samples it first holds the
+        last one over them (``hold``, as the controller node does when the next one comes);
+        the plant integrates with u_held + d_k.
 
     Returns
     -------
@@ -121,19 +134,47 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
     gs = np.empty((steps + 1, n))
     if not isinstance(controller, SampledController):
         controller = SampledController(controller)
+    link = None
+    if disturbances is not None and disturbances.active:
+        link = Link(disturbances.realise(n, steps, dt))
+        record = {'measured': np.full((steps + 1, n), np.nan), 'u_applied': np.empty(steps + 1),
+                  'd': np.empty(steps + 1), 'state_dropped': np.zeros(steps + 1, bool),
+                  'control_arrived': np.zeros(steps + 1, bool)}
     diagnostics = None
+    held, holding = None, 0  # the last sample answered; dropped samples since
     for k in range(steps + 1):
         t_k = t[k]
         y_r, dy_r = reference(t_k)
-        u, values = controller.step(t_k, x, y_r, dy_r, dt)
+        sample = x if link is None else link.deliver(k, x)
+        if sample is None:
+            holding += 1
+            u, values = None, np.nan
+        else:
+            if holding:
+                controller.hold(*held, holding, dt)
+                holding = 0
+            u, values = controller.step(t_k, sample, y_r, dy_r, dt)
+            held = (t_k, sample, y_r, dy_r)
         if diagnostics is None:  # the names are known after the first step
             diagnostics = np.empty((steps + 1, len(values)))
-        xs[k], us[k], refs[k], diagnostics[k] = x, u, (y_r, dy_r), values
+        applied = u
+        if link is not None:
+            if u is not None:
+                link.receive(k, u)
+            applied, d, arrived = link.apply(k)
+            record['u_applied'][k], record['d'][k] = applied, d
+            record['control_arrived'][k] = arrived is not None
+            record['state_dropped'][k] = sample is None
+            if sample is not None:
+                record['measured'][k] = sample
+        xs[k], us[k], refs[k], diagnostics[k] = x, np.nan if u is None else u, (y_r, dy_r), \
+            values
         fs[k], gs[k] = plant.f(x), plant.g(x)
         if k < steps:
-            x = rk4_step(plant, t_k, x, u, dt, substeps)
+            x = rk4_step(plant, t_k, x, applied, dt, substeps)
     return LoopResult(t, xs, us, refs[:, 0], refs[:, 1], fs, gs,
-                      dict(zip(controller.diagnostic_names, diagnostics.T)))
+                      dict(zip(controller.diagnostic_names, diagnostics.T)),
+                      None if link is None else record)
 
 
 def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,

@@ -7,7 +7,8 @@ the analysis scripts all take names and types from here (``docs/graph.md``).
 from dataclasses import dataclass
 
 __all__ = ['ROLES', 'Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS',
-           'READY', 'RECORDED_TOPICS', 'JOINT_STATE', 'TIMING', 'topic_by_name']
+           'MEASURED', 'APPLIED', 'LINK', 'READY', 'RECORDED_TOPICS', 'DISTURBANCE_TOPICS',
+           'JOINT_STATE', 'TIMING', 'recorded_topics', 'topic_by_name']
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: The roles of the standard graph; a node's ``graph_roles`` names those present.
@@ -54,6 +55,17 @@ CONTROL = Topic('/control', JOINT_STATE, 'controller', ('plant', 'recorder'),
                 'name u, effort = [u_k], stamp = t_k of the state it answers')
 DIAGNOSTICS = Topic('/controller/diagnostics', JOINT_STATE, 'controller', ('recorder',),
                     'name per signal, position = values; frame_id = controller kind')
+#: With disturbances on (cndsc_core.disturbances): what the controller received, which it
+#: subscribes to instead of /plant/state (remapped); published only on delivered steps.
+MEASURED = Topic('/plant/measured', JOINT_STATE, 'plant', ('controller', 'recorder'),
+                 'name x1..xn, position = the sample delivered at t_k (noisy, delayed)')
+#: With disturbances on: the input the plant applied over [t_k, t_{k+1}).
+APPLIED = Topic('/plant/applied', JOINT_STATE, 'plant', ('recorder',),
+                'name u_applied, d; effort = [u_held + d_k, d_k]')
+#: With disturbances on: what the link did at step k (1.0 = yes, 0.0 = no).
+LINK = Topic('/plant/link', JOINT_STATE, 'plant', ('recorder',),
+             'name state_dropped, control_arrived (1.0 = yes), state_source_step (the step '
+             'whose sample is delivered at t_k); position = values of step k')
 #: Live real-time statistics of the plant (realtime mode; not recorded: wall-clock paced).
 TIMING = Topic('/plant/timing', JOINT_STATE, 'plant', (),
                'name = statistics (fresh_control_ratio, latency_p99_us, ...), position = values')
@@ -63,11 +75,19 @@ READY = Topic('/cndsc/ready', 'std_msgs/msg/String', 'every node', ('plant',),
 
 #: Everything the recorder writes to the bag, in this order.
 RECORDED_TOPICS = (CLOCK, STATE, TRUTH, REFERENCE, CONTROL, DIAGNOSTICS)
+#: Recorded too in a run with disturbances.
+DISTURBANCE_TOPICS = (MEASURED, APPLIED, LINK)
+
+
+def recorded_topics(disturbed=False):
+    """The topics the recorder writes: :data:`RECORDED_TOPICS`, and with disturbances on
+    :data:`DISTURBANCE_TOPICS` after them."""
+    return RECORDED_TOPICS + (DISTURBANCE_TOPICS if disturbed else ())
 
 
 def topic_by_name(name):
     """The :class:`Topic` of a recorded topic name; KeyError if it is not in the table."""
-    for topic in RECORDED_TOPICS:
+    for topic in RECORDED_TOPICS + DISTURBANCE_TOPICS:
         if topic.name == name:
             return topic
     raise KeyError(name)

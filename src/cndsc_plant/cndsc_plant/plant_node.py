@@ -30,6 +30,7 @@ from std_msgs.msg import String
 from cndsc_core import topics
 from cndsc_core.builders import build_plant
 from cndsc_core.checks import ParameterError, finite_vector
+from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_plant.stepping import STEPPERS
@@ -50,8 +51,34 @@ from cndsc_runtime.node_support import (
 from cndsc_runtime.node_support import monotonic as now
 from cndsc_runtime.start_gate import Progress, StartGate
 
+#: Names of /plant/applied (effort) and /plant/link (position).
+APPLIED_NAMES = ('u_applied', 'd')
+LINK_NAMES = ('state_dropped', 'control_arrived', 'state_source_step')
 #: The gate's entry for an external controller: its /control publisher, matched.
 EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher (the external controller)'
+
+
+def declare_disturbances(node):
+    """Declare the disturbance parameters (:mod:`cndsc_core.disturbances`); returns the
+    checked :class:`Disturbances` (ParameterError naming the bad parameter)."""
+    return Disturbances.from_parameters(
+        noise_std=declare(node, 'noise_std', [0.0], 'measurement noise σ on what the '
+                          'controller receives, one value or one per state', low=0.0),
+        input_disturbance=declare(node, 'input_disturbance', [''], 'input disturbances added '
+                                  'to u, summed: step:amplitude=A,time=T, sine:amplitude=A,'
+                                  'frequency=W, noise:std=S[,cutoff=F], impulse:amplitude=A,'
+                                  'time=T (empty: none)'),
+        delay_steps=declare(node, 'delay_steps', 0, 'delay of the state, plant → controller '
+                            '[steps]', 0, 1000000),
+        control_delay_steps=declare(node, 'control_delay_steps', 0, 'delay of the control, '
+                                    'controller → plant [steps]', 0, 1000000),
+        drop_prob=declare(node, 'drop_prob', 0.0, 'probability that a step\'s state is '
+                          'dropped (the controller holds its last one), in [0, 1)', 0.0),
+        control_drop_prob=declare(node, 'control_drop_prob', 0.0, 'probability that a '
+                                  'step\'s control is dropped (the plant holds its last u), '
+                                  'in [0, 1)', 0.0),
+        seed=declare(node, 'seed', 0, 'seed of every random draw of the disturbances', 0,
+                     2**62))
 
 
 class PlantNode(Node):
@@ -82,6 +109,9 @@ class PlantNode(Node):
         external = declare(self, 'external_controller', False, 'the controller is not a cndsc '
                            'node: start once its /control publisher is matched, without its '
                            'ready announcement')
+        g_factor = declare(self, 'g_factor', [1.0], 'model mismatch: factor on the true g_i, '
+                           'one value or one per state (the controller keeps its nominal g_i)')
+        disturbances = declare_disturbances(self)
         roles = declare_roles(self)
         finish_parameters(self)
         if example == 0 and (f == [''] or g == ['']):
@@ -89,13 +119,16 @@ class PlantNode(Node):
         if example != 0 and (f != [''] or g != ['']):
             raise ParameterError(f'f: f and g are given by example {example}; set example: 0 '
                                  'to define your own plant')
-        plant = build_plant(example, f, g)
+        plant = build_plant(example, f, g, g_factor)
         n = plant.order
         x = finite_vector('x0', x0[0] if len(x0) == 1 else x0, n)
         period = period_ns(rate)
+        steps = sample_count(duration, seconds(period))
+        link = (Link(disturbances.realise(n, steps, seconds(period)))
+                if disturbances.active else None)
         self.stepper = STEPPERS[mode](
-            plant, x, period, sample_count(duration, seconds(period)),
-            substeps, clock_every, step_timeout, log=self.get_logger().error)
+            plant, x, period, steps, substeps, clock_every, step_timeout,
+            log=self.get_logger().error, link=link)
         self.state_names = conversion.state_names(n)
         self.truth_names = conversion.truth_names(n)
 
@@ -104,13 +137,21 @@ class PlantNode(Node):
         self.truth_pub = self.create_publisher(JointState, topics.TRUTH.name, DATA_QOS)
         self.timing_pub = None if self.stepper.stats is None else self.create_publisher(
             JointState, topics.TIMING.name, DATA_QOS)
+        self.disturbance_pubs = None
+        watched = [(self.clock_pub, topics.CLOCK), (self.state_pub, topics.STATE),
+                   (self.truth_pub, topics.TRUTH)]
+        if link is not None:
+            self.disturbance_pubs = {topic.name: self.create_publisher(
+                JointState, topic.name, DATA_QOS) for topic in topics.DISTURBANCE_TOPICS}
+            watched += [(self.disturbance_pubs[t.name], t) for t in topics.DISTURBANCE_TOPICS]
         self.control_sub = self.create_subscription(JointState, topics.CONTROL.name,
                                                     self.on_control, DATA_QOS)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
-        watched = ((self.clock_pub, topics.CLOCK), (self.state_pub, topics.STATE),
-                   (self.truth_pub, topics.TRUTH))
         self.watched = [pub for pub, _ in watched]
         needed = {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched}
+        if link is not None:  # the controller reads /plant/measured instead (remapped)
+            needed[topics.STATE.name] = expected_subscribers(
+                topics.STATE, [role for role in roles if role != 'controller'])
         announcing = [role for role in roles if role != 'plant']
         self.external = external
         if external:  # an external controller is seen on the ROS graph, not on /cndsc/ready
@@ -120,7 +161,7 @@ class PlantNode(Node):
             announcing = [role for role in announcing if role != 'controller']
         self.gate = StartGate(needed, announcing, self.start_timeout, now())
         self.progress = Progress()
-        self.published = {t.name: 0 for t in (topics.CLOCK, topics.STATE, topics.TRUTH)}
+        self.published = {pub.topic_name: 0 for pub in self.watched}
         self.finished = False
         self.timer = wall_timer(self, 0.02, self.on_tick)
 
@@ -158,17 +199,51 @@ class PlantNode(Node):
                wall_time=t - stepper.started_at)
 
     def publish_step(self):
-        """Publish /plant/state, /clock (when the schedule says) and /plant/truth of t_k."""
-        ns, x = self.stepper.ns, self.stepper.x
-        self.state_pub.publish(conversion.joint_state(ns, self.state_names, x))
-        # The state first: it is the critical path of the step.
-        if self.stepper.state_sent(now()):
-            self.clock_pub.publish(conversion.clock(ns))
-            self.published[topics.CLOCK.name] += 1
-        values = self.stepper.truth()
-        self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
-        self.published[topics.STATE.name] += 1
-        self.published[topics.TRUTH.name] += 1
+        """Publish /plant/state, /clock (when the schedule says) and /plant/truth of t_k; with
+        disturbances /plant/measured too, unless the link drops it. In lockstep a dropped
+        state is answered by no /control: the held input is applied and the next step
+        published at once."""
+        stepper = self.stepper
+        while True:
+            ns, x = stepper.ns, stepper.x
+            sample = None if stepper.link is None else stepper.deliver()
+            # What the controller reads first: it is the critical path of the step.
+            if stepper.link is None:
+                self.state_pub.publish(conversion.joint_state(ns, self.state_names, x))
+            elif sample is not None:
+                self.publish(topics.MEASURED, conversion.joint_state(ns, self.state_names,
+                                                                     sample))
+            if stepper.link is not None:
+                self.state_pub.publish(conversion.joint_state(ns, self.state_names, x))
+            if stepper.state_sent(now()):
+                self.clock_pub.publish(conversion.clock(ns))
+                self.published[topics.CLOCK.name] += 1
+            values = stepper.truth()
+            self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
+            self.published[topics.STATE.name] += 1
+            self.published[topics.TRUTH.name] += 1
+            if stepper.link is None or sample is not None or stepper.ticking:
+                return
+            more = stepper.dropped()
+            self.publish_link_records()
+            if not more:
+                return
+
+    def publish(self, topic, message):
+        """Publish on a disturbance topic and count it."""
+        self.disturbance_pubs[topic.name].publish(message)
+        self.published[topic.name] += 1
+
+    def publish_link_records(self):
+        """/plant/applied and /plant/link of the steps the link has applied since."""
+        for record in self.stepper.link_records:
+            self.publish(topics.APPLIED, conversion.joint_state(
+                record.ns, APPLIED_NAMES, effort=[record.u_applied, record.d]))
+            self.publish(topics.LINK, conversion.joint_state(
+                record.ns, LINK_NAMES,
+                [float(record.state_dropped), float(record.control_arrived),
+                 float(record.state_source)]))
+        self.stepper.link_records.clear()
 
     def finish(self):
         """Report 'done' once, when the last step is over; returns whether it is."""
@@ -185,6 +260,8 @@ class PlantNode(Node):
             return SPIN_SLICE_S
         t = now()
         advanced = stepper.advance(t)
+        if stepper.link_records:
+            self.publish_link_records()
         if advanced:
             self.publish_step()
             if self.finish():
@@ -198,6 +275,8 @@ class PlantNode(Node):
         """Hand u to the stepper; publish the step it makes (or finish)."""
         publish = self.stepper.control(stamp_ns(message.header.stamp),
                                        list(message.effort), now())
+        if self.stepper.link_records:
+            self.publish_link_records()
         if publish:
             self.publish_step()
         self.finish()

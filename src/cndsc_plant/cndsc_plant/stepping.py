@@ -15,6 +15,7 @@ Wall times are monotonic seconds given by the caller.
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,12 +24,35 @@ from cndsc_core.simulate import rk4_step
 from cndsc_core.timebase import seconds
 from cndsc_plant.timing import RealtimeStats
 
-__all__ = ['PlantFault', 'ClockSchedule', 'Stepper', 'LockstepStepper', 'RealtimeStepper',
-           'STEPPERS']
+__all__ = ['PlantFault', 'LinkRecord', 'ClockSchedule', 'Stepper', 'LockstepStepper',
+           'RealtimeStepper', 'STEPPERS']
 
 
 class PlantFault(GraphFault):
     """The run must stop: a wrong /control, a missing one, or a diverged state."""
+
+
+class LinkRecord(NamedTuple):
+    """What the link did at one step (published on /plant/applied and /plant/link).
+
+    Attributes
+    ----------
+    ns : int
+        t_k [ns].
+    u_applied, d : float
+        The input applied over [t_k, t_{k+1}), u_held + d_k, and d_k.
+    state_dropped, control_arrived : bool
+        Whether the controller got nothing at t_k; whether a control arrived at t_k.
+    state_source : int
+        The step whose measurement the link delivers at t_k (k − delay_steps, at least 0).
+    """
+
+    ns: int
+    u_applied: float
+    d: float
+    state_dropped: bool
+    control_arrived: bool
+    state_source: int
 
 
 class ClockSchedule:
@@ -73,13 +97,17 @@ class Stepper:
         Wall time [s] a step may wait for its /control.
     log : callable, optional
         ``log(text)`` for errors worth a line that do not stop the run by themselves.
+    link : cndsc_core.disturbances.Link, optional
+        With disturbances: what the controller receives (:meth:`deliver`) and the input
+        applied; each step's record (:class:`LinkRecord`) is kept in :attr:`link_records`
+        for the node to publish.
     """
 
     #: Real-time statistics (None in lockstep).
     stats = None
 
     def __init__(self, plant, x0, period_ns, steps, substeps=1, clock_period_steps=1,
-                 step_timeout=5.0, log=None):
+                 step_timeout=5.0, log=None, link=None):
         self.plant = plant
         self.x = x0
         self.period_ns = period_ns
@@ -93,6 +121,8 @@ class Stepper:
         self.done = False
         self.started_at = None
         self.sent_at = None
+        self.link = link
+        self.link_records = []
 
     @property
     def started(self):
@@ -113,6 +143,24 @@ class Stepper:
         """x(t_k) was published at ``wall`` [s]; returns whether /clock of t_k goes too."""
         self.sent_at = wall
         return self.clock.due(self.k)
+
+    def deliver(self):
+        """With disturbances: the sample of the current step the controller receives (None:
+        dropped). Called once per published step."""
+        return self.link.deliver(self.k, self.x)
+
+    def applied_input(self, u):
+        """The input applied over the current step: ``u`` without disturbances, else the
+        link's u_held + d_k (``u``, the control sent for this step, None if none was)."""
+        if self.link is None:
+            return u
+        if u is not None:
+            self.link.receive(self.k, u)
+        applied, d, arrived = self.link.apply(self.k)
+        self.link_records.append(LinkRecord(
+            self.ns, applied, d, bool(self.link.realisation.state_dropped[self.k]),
+            arrived is not None, max(self.k - self.link.delay, 0)))
+        return applied
 
     def truth(self):
         """[f_1..f_n, g_1..g_n] at x(t_k) (ground truth); a failure is divergence."""
@@ -196,10 +244,19 @@ class LockstepStepper(Stepper):
         if len(effort) != 1 or not math.isfinite(effort[0]):
             raise PlantFault(f'/control of step {self.k} has effort {effort}; '
                              'expected one finite value u')
+        return self._finish_step(effort[0])
+
+    def dropped(self):
+        """The state of the current step was dropped: no /control will come; apply the held
+        input and integrate (True: publish the next step), or finish at step N."""
+        return self._finish_step(None)
+
+    def _finish_step(self, u):
+        applied = self.applied_input(u)
         if self.k == self.steps:
             self.done = True
             return False
-        self.integrate(effort[0])
+        self.integrate(applied)
         return True
 
 
@@ -240,6 +297,8 @@ class RealtimeStepper(Stepper):
         self.stats.control_received(k, wall)
         if self.newest_control[0] is None or k > self.newest_control[0]:
             self.newest_control = (k, effort[0])
+            if self.link is not None:
+                self.link.receive(k, effort[0])
         if not self.clock_started and k == 0:
             self.clock_started = True
             self.started_at = wall
@@ -263,8 +322,13 @@ class RealtimeStepper(Stepper):
         skipped = due - self.k - 1
         while self.k < due:
             control_k, u = self.newest_control
+            if self.link is not None:  # the link decides what arrived
+                u = self.applied_input(None)
+                control_k = self.link.held_from
             self.stats.step_applied(self.k, control_k)
             self.integrate(u)
+            if self.link is not None and self.k < due:  # a skipped step still is measured
+                self.link.deliver(self.k, self.x)
         self.stats.tick(wall, skipped)
         if self.k == self.steps:
             self.done = True

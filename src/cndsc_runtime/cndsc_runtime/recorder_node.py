@@ -52,7 +52,7 @@ class RecorderNode(Node):
                                  'overwritten')
         if not path.parent.is_dir():
             raise ParameterError(f'output: parent directory {path.parent} does not exist')
-        table = {t.name: t for t in topics.RECORDED_TOPICS}
+        table = {t.name: t for t in topics.recorded_topics(disturbed=True)}
         unknown = [name for name in names if name not in table]
         if unknown:
             raise ParameterError(f'topics: {unknown[0]} is not in the topic table '

@@ -73,6 +73,19 @@ def _check_out(out, campaign):
                             'with the same base, or choose a new --out')
 
 
+def _open_results(out, campaign, header):
+    """Create (or reopen) ``out`` with its results file and its copy of the spec."""
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        results = ResultsFile(out / RESULTS, header)
+    except ResultsError as error:
+        raise CampaignError(str(error)) from None
+    (out / SPEC_COPY).write_text(yaml.safe_dump(
+        {'base': campaign.identity(), 'grid': campaign.grid, 'seeds': campaign.seeds},
+        sort_keys=False))
+    return results
+
+
 def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=None,
                  verify=0, progress=True, command=''):
     """Run (or resume) a campaign; write ``results.csv``, ``report.md`` and the figures.
@@ -128,18 +141,11 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
     _check_out(out, campaign)
     header = columns(campaign.axes, _plant_order(campaign))
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        results = ResultsFile(out / RESULTS, header)
-    except ResultsError as error:
-        raise CampaignError(str(error)) from None
-    (out / SPEC_COPY).write_text(yaml.safe_dump(
-        {'base': campaign.identity(), 'grid': campaign.grid, 'seeds': campaign.seeds},
-        sort_keys=False))
-    todo = [point for point in points if point.point_id not in results.done]
     verification = []
     try:
-        with dask_client(workers, scheduler) as client:
+        with dask_client(workers, scheduler) as client:  # reached before anything is written
+            results = _open_results(out, campaign, header)
+            todo = [point for point in points if point.point_id not in results.done]
             wall = run_campaign_points(client, todo, backend, out, workers, results.append,
                                        progress) if todo else 0.0
             if verify:

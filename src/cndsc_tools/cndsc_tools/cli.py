@@ -5,7 +5,8 @@ import os
 import shlex
 import sys
 
-__all__ = ['UsageError', 'ArgumentParser', 'command_line']
+__all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
+           'disturbance_fields']
 
 
 class UsageError(Exception):
@@ -23,3 +24,42 @@ class ArgumentParser(argparse.ArgumentParser):
 def command_line(argv):
     """The exact command (interpreter, script, ``argv``), shell-quoted."""
     return shlex.join([os.path.relpath(sys.executable), sys.argv[0], *argv])
+
+
+def _number_list(text):
+    try:
+        return tuple(float(item) for item in text.split(','))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected S[,S...], numbers (got {text!r})') from None
+
+
+def add_disturbance_options(parser):
+    """The disturbance options of ``run_experiment.py`` and ``ab_compare.py``
+    (:mod:`cndsc_core.disturbances`); their values are checked by the run."""
+    group = parser.add_argument_group('disturbances (seeded; docs/disturbances.md)')
+    group.add_argument('--noise-std', type=_number_list, default=(0.0,), metavar='S[,S...]',
+                       help='measurement noise σ on what the controller receives, one value '
+                       'or one per state (default 0)')
+    group.add_argument('--input-disturbance', action='append', default=[], metavar='SPEC',
+                       help='added to u, repeatable (summed): step:amplitude=A,time=T, '
+                       'sine:amplitude=A,frequency=W, noise:std=S[,cutoff=F], '
+                       'impulse:amplitude=A,time=T')
+    group.add_argument('--delay-steps', type=int, default=0, metavar='D',
+                       help='the state reaches the controller D steps late (default 0)')
+    group.add_argument('--control-delay-steps', type=int, default=0, metavar='D',
+                       help='the control reaches the plant D steps late (default 0)')
+    group.add_argument('--drop-prob', type=float, default=0.0, metavar='P',
+                       help='probability in [0, 1) that a step\'s state is dropped')
+    group.add_argument('--control-drop-prob', type=float, default=0.0, metavar='P',
+                       help='probability in [0, 1) that a step\'s control is dropped')
+    group.add_argument('--seed', type=int, default=0, metavar='N',
+                       help='seed of every disturbance draw (default 0)')
+
+
+def disturbance_fields(args):
+    """The ExperimentSpec fields of the options of :func:`add_disturbance_options`."""
+    return {'noise_std': tuple(args.noise_std),
+            'input_disturbance': tuple(args.input_disturbance),
+            'delay_steps': args.delay_steps, 'control_delay_steps': args.control_delay_steps,
+            'drop_prob': args.drop_prob, 'control_drop_prob': args.control_drop_prob,
+            'seed': args.seed}

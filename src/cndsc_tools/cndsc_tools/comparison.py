@@ -19,8 +19,9 @@ from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics, kind_label
 from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_checks, write_json
 from cndsc_core.controllers import ControllerError
+from cndsc_core.disturbances import Disturbances
 from cndsc_core.registry import resolve
-from cndsc_tools.cli import command_line
+from cndsc_tools.cli import command_line, disturbance_fields
 from cndsc_tools.orchestration import (
     ExperimentSpec,
     check_controller_command,
@@ -137,7 +138,17 @@ def spec_for(args, example, name):
                           rate=args.rate, mode='lockstep', params=list(args.params),
                           overwrite=True, reference=args.reference,
                           step_timeout=args.step_timeout,
-                          sibling_controllers=tuple(args.controller_names))
+                          sibling_controllers=tuple(args.controller_names),
+                          **disturbance_fields(args))
+
+
+def disturbance_settings(args):
+    """metrics.json's ``disturbances``: ``active`` and, when on, the plant's parameters."""
+    disturbances = Disturbances.from_parameters(**{
+        **disturbance_fields(args), 'noise_std': list(args.noise_std),
+        'input_disturbance': list(args.input_disturbance)})
+    return {'active': disturbances.active,
+            **(disturbances.parameters() if disturbances.active else {})}
 
 
 def run_comparison(args, argv, progress=sys.stderr):
@@ -169,6 +180,7 @@ def run_comparison(args, argv, progress=sys.stderr):
         'controller_specs': list(args.controllers),
         'controller_commands': {name: command for name, (_, command)
                                 in args.controller_names.items() if command is not None},
+        'disturbances': disturbance_settings(args),
         'examples': {},
     }
     for example in args.examples:

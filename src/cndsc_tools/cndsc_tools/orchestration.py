@@ -25,6 +25,7 @@ from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
+from cndsc_core.disturbances import Disturbances
 from cndsc_core.plants import EXAMPLES
 from cndsc_core.registry import controller_names, resolve
 from cndsc_core.simulate import sample_count
@@ -61,6 +62,10 @@ RUN_OPTIONS = {
     'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
     'controller': '--controller', 'order': "nothing (the plant's order)",
     'external_controller': '--controller-command',
+    'noise_std': '--noise-std', 'input_disturbance': '--input-disturbance',
+    'delay_steps': '--delay-steps', 'control_delay_steps': '--control-delay-steps',
+    'drop_prob': '--drop-prob', 'control_drop_prob': '--control-drop-prob', 'seed': '--seed',
+    'state_drops': '--drop-prob', 'topics': 'nothing (the run records the topic table)',
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -158,6 +163,16 @@ class ExperimentSpec:
     sibling_controllers : tuple of str
         Node sections the --params files may hold for the other runs of a comparison
         (accepted, not used by this run).
+    noise_std : sequence of float
+        Measurement noise σ, one value or one per state (``--noise-std``).
+    input_disturbance : sequence of str
+        Input disturbance specs, summed (``--input-disturbance``).
+    delay_steps, control_delay_steps : int
+        Link delays [steps] of the state and of the control.
+    drop_prob, control_drop_prob : float
+        Probabilities in [0, 1) that a step's state or control is dropped.
+    seed : int
+        Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
     """
 
     example: int
@@ -175,11 +190,37 @@ class ExperimentSpec:
     realtime_priority: int = None
     controller_command: str = None
     sibling_controllers: tuple = ()
+    noise_std: tuple = (0.0,)
+    input_disturbance: tuple = ()
+    delay_steps: int = 0
+    control_delay_steps: int = 0
+    drop_prob: float = 0.0
+    control_drop_prob: float = 0.0
+    seed: int = 0
+
+    @property
+    def disturbances(self):
+        """The checked :class:`Disturbances`; ExperimentError (exit 2) names the option."""
+        try:
+            return Disturbances.from_parameters(
+                list(self.noise_std), list(self.input_disturbance), self.delay_steps,
+                self.control_delay_steps, self.drop_prob, self.control_drop_prob, self.seed)
+        except ParameterError as error:
+            name, _, rest = str(error).partition(':')
+            option = RUN_OPTIONS.get(name.split('[')[0], name)
+            raise ExperimentError(f'{option}: {rest.strip()}', 2) from None
 
     def check(self):
         """Raise ExperimentError (exit 2) naming the bad argument."""
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
+        disturbances = self.disturbances
+        if disturbances.active:
+            try:
+                disturbances.realise(self.plant_order(), 0, 1.0)
+            except ParameterError as error:
+                raise ExperimentError(f'--noise-std: {str(error).partition(":")[2].strip()}',
+                                      2) from None
         if self.controller_command is not None:
             check_controller_command(self.controller_command, self.controller)
         else:
@@ -289,10 +330,16 @@ def fifo_refused(priority):
     return '' if probe.returncode == 0 else (probe.stderr.strip() or 'refused')
 
 
-def expected_counts(steps, clock_period_steps=1):
-    """Messages each recorded topic carries in a complete lockstep run of N = ``steps``."""
-    counts = {t.name: steps + 1 for t in topics.RECORDED_TOPICS}
+def expected_counts(steps, clock_period_steps=1, realisation=None):
+    """Messages each recorded topic carries in a complete lockstep run of N = ``steps``; with
+    the disturbances' ``realisation``, the disturbance topics too, and the answered steps
+    only (a dropped state gets no /control)."""
+    counts = {t.name: steps + 1 for t in topics.recorded_topics(realisation is not None)}
     counts[topics.CLOCK.name] = steps // clock_period_steps + 1
+    if realisation is not None:
+        answered = steps + 1 - int(realisation.state_dropped.sum())
+        for topic in (topics.MEASURED, topics.CONTROL, topics.DIAGNOSTICS):
+            counts[topic.name] = answered
     return counts
 
 
@@ -302,17 +349,21 @@ def run_sections(spec, bag_dir, priority):
     run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
     clock = {'clock_period_steps': spec.clock_period}
     critical = {'realtime_priority': int(priority)}  # the critical path of a step
+    disturbances = spec.disturbances
     sections = {
         'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
                   'step_timeout': float(spec.step_timeout),
-                  'external_controller': spec.controller_command is not None},
+                  'external_controller': spec.controller_command is not None,
+                  **disturbances.parameters()},
         'reference': {**run, **clock, 'duration': float(spec.duration)},
-        'recorder': {'output': str(bag_dir), 'graph_roles': ROLES},
+        'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
+                     'topics': [t.name for t in topics.recorded_topics(disturbances.active)]},
     }
     if spec.controller_command is None:
         sections[spec.controller_name] = {
             **run, **critical, 'step_timeout': float(spec.step_timeout),
-            'controller': spec.controller, 'order': spec.plant_order()}
+            'controller': spec.controller, 'order': spec.plant_order(),
+            'state_drops': disturbances.drop_prob > 0}
     return sections
 
 
@@ -325,15 +376,31 @@ def _commands(spec, run_params):
         extra = ['-p', 'use_sim_time:=true'] if sim_time else []
         if name:
             extra += ['-r', f'__node:={name}']
+        if role == 'controller':
+            extra += measured
         return [sys.executable, '-m', NODE_MODULES[role], '--ros-args', *args, *extra]
+    # With disturbances the controller reads what the link delivers (ROS remapping).
+    measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
+                if spec.disturbances.active else [])
     # Start order: recorder first (it must hear step 0), the plant last (it drives).
     name = spec.controller_name
     controller = (name, 'controller', command('controller', True, name))
     if spec.controller_command is not None:  # its own process, the run's environment
-        controller = (name, 'controller', shlex.split(spec.controller_command), True)
+        external = shlex.split(spec.controller_command)
+        controller = (name, 'controller',
+                      external + (['--ros-args', *measured] if measured else []), True)
     return [('recorder', 'recorder', command('recorder', False)), controller,
             ('reference', 'reference', command('reference', True)),
             ('plant', 'plant', command('plant', False))]
+
+
+def disturbance_summary(disturbances, realisation):
+    """summary.json's ``disturbances``: the settings (the plant's parameters), and for a run
+    with any on, how many states the link dropped (in lockstep: exactly these steps)."""
+    if realisation is None:
+        return {'active': False}
+    return {'active': True, **disturbances.parameters(),
+            'dropped_states': int(realisation.state_dropped.sum())}
 
 
 def summary_metrics(bag_dir):
@@ -374,7 +441,11 @@ def run_experiment(spec, progress=sys.stderr):
         shutil.rmtree(out)
         raise ExperimentError(str(error), 2) from None
 
-    expected = expected_counts(spec.steps, spec.clock_period)
+    disturbances = spec.disturbances
+    realisation = (disturbances.realise(spec.plant_order(), spec.steps,
+                                        seconds(period_ns(spec.rate)))
+                   if disturbances.active else None)
+    expected = expected_counts(spec.steps, spec.clock_period, realisation)
     if spec.controller_command is not None:  # its diagnostics are optional
         del expected[topics.DIAGNOSTICS.name]
 
@@ -396,7 +467,8 @@ def run_experiment(spec, progress=sys.stderr):
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,
-                   realtime_priority_reason=priority_reason)
+                   realtime_priority_reason=priority_reason,
+                   disturbances=disturbance_summary(disturbances, realisation))
     summary.update(summary_metrics(bag_dir))
     temporary = out / 'summary.json.tmp'
     temporary.write_text(json.dumps(summary, indent=2) + '\n')

@@ -405,8 +405,9 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     published = published_counts(children)
     controller = next((c for c in children if c.role == 'controller'), None)
     if controller is not None and controller.external and not realtime:
-        # In lockstep the plant finished only after a /control for every step k = 0..N.
-        published.setdefault(topics.CONTROL.name, steps + 1)
+        # In lockstep the plant finished only after a /control for every step k = 0..N
+        # whose state the controller received.
+        published.setdefault(topics.CONTROL.name, expected[topics.CONTROL.name])
     recorded = recorder.counts['recorded']
     wall = done['wall_time']
     realtime_stats = done.get('realtime', {})
