@@ -10,6 +10,7 @@ import yaml
 
 from cndsc_tools import campaign_spec
 from cndsc_tools.campaign_spec import RUN_OPTIONS, SpecError, parse_campaign
+from cndsc_tools.campaign_verify import choose_points
 
 ROOT = Path(__file__).resolve().parents[1]
 ISSUE_SPEC = {'base': {'duration': 20, 'rate': 1000},
@@ -32,6 +33,15 @@ def test_point_ids_depend_only_on_the_axis_values():
     again = parse_campaign({**ISSUE_SPEC, 'grid': dict(reversed(ISSUE_SPEC['grid'].items()))})
     assert ({p.point_id for p in parse_campaign(ISSUE_SPEC).points()}
             == {p.point_id for p in again.points()})
+
+
+def test_the_points_to_verify_are_the_same_on_every_call_and_spread():
+    points = parse_campaign({**ISSUE_SPEC, 'grid': {**ISSUE_SPEC['grid'],
+                                                    'controller.sigma_scale': [0.5, 1, 2]}})
+    chosen = [p.point_id for p in choose_points(points.points(), 4)]
+    again = [p.point_id for p in choose_points(list(reversed(points.points())), 4)]
+    assert chosen == again and len(set(chosen)) == 4
+    assert chosen != [p.point_id for p in points.points()[:4]]  # not simply the first ones
 
 
 def test_controller_keys_follow_the_controller_and_values_take_the_declared_type():

@@ -122,7 +122,7 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
         Exit 2, one line, nothing run: a bad spec or option, a foreign ``out``, a cluster
         that cannot be reached. Exit 1: a verified point differs (everything written).
     """
-    workers = workers or os.cpu_count() or 1
+    workers = (os.cpu_count() or 1) if workers is None else workers
     if backend not in BACKENDS:
         raise CampaignError(f'--backend: must be one of {", ".join(BACKENDS)} (got {backend})')
     if workers < 1:

@@ -198,7 +198,6 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
     out = Path(out)
     axes = ['example', 'controller'] + [a for a in campaign.axes
                                         if a not in ('example', 'controller')]
-    metrics = [m for m in metrics if any(r.get(m) is not None for r in records)]
     stats = aggregate(records, axes, metrics)
     _write_aggregate(out, stats, metrics)
     counts = {s: sum(r.get('status') == s for r in records) for s in ('ok', 'diverged',

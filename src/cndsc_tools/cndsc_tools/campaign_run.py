@@ -42,6 +42,8 @@ __all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_ta
 BACKENDS = ('inprocess', 'graph')
 #: Lock files of the graph slots of a machine.
 SLOT_FILE = 'cndsc-campaign-graph-slot-{}.lock'
+#: How long a client waits for a scheduler to answer.
+CONNECT_TIMEOUT = '5s'
 #: Words of an error line that mean the run diverged rather than failed.
 DIVERGED_WORDS = ('diverged', 'not finite')
 
@@ -56,7 +58,7 @@ def dask_client(workers, scheduler=None):
     from dask.distributed import Client, LocalCluster
     if scheduler:
         try:
-            client = Client(scheduler, timeout='10s')
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as error:
             raise ClusterError(f'--scheduler: cannot connect to {scheduler}: {error}') from None
         with client:
