@@ -173,3 +173,25 @@ def test_a_disturbance_parameter_in_params_is_refused(tmp_path):
     assert result.returncode == 2
     assert 'plant.noise_std is set by the run' in result.stderr and '--noise-std' in \
         result.stderr
+
+
+def test_ab_compare_gives_every_controller_the_same_realisation(tmp_path):
+    out = tmp_path / 'ab'
+    result = subprocess.run(
+        [sys.executable, str(ROOT / 'scripts' / 'ab_compare.py'), '--example', '1',
+         '--duration', '1', '--noise-std', '1e-3', '--drop-prob', '0.05',
+         '--input-disturbance', 'noise:std=0.05', '--seed', '11', '--out', str(out)],
+        capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((out / 'metrics.json').read_text())
+    assert data['disturbances']['noise_std'] == [1e-3] and data['disturbances']['seed'] == 11
+    assert data['examples']['1']['checks']['disturbance_identical'] is True
+    pe, classic = (read_run(out / f'ex1_{name}' / 'bag') for name in ('dsc_pe', 'dsc_classic'))
+    assert not np.array_equal(pe.control['u'], classic.control['u'])
+    for drawn_pe, drawn_classic in zip(disturbance_realisation(pe),
+                                       disturbance_realisation(classic), strict=True):
+        np.testing.assert_allclose(drawn_pe, drawn_classic, rtol=0, atol=1e-14)
+    report = (out / 'report.md').read_text()
+    assert '| same disturbances |' in report and '`seed` = 11' in report
+    rows = [line for line in report.splitlines() if line.startswith('| 1 |')]
+    assert len(rows) == 2 and all(row.endswith('| yes | yes | yes |') for row in rows)
