@@ -27,6 +27,7 @@ from cndsc_tools.campaign_run import (
 from cndsc_tools.campaign_spec import SpecError, load_campaign
 from cndsc_tools.campaign_verify import (
     choose_points,
+    read_verification,
     verify_task,
     write_verification,
 )
@@ -156,6 +157,8 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
                          for p in choose_points(points, verify)]
                 execute(client, tasks, verification.append, progress, label='verify')
                 write_verification(out, verification)
+            else:  # an earlier call's verification still holds: rows are never re-run
+                verification = read_verification(out)
     except ClusterError as error:
         raise CampaignError(str(error)) from None
     except ExperimentError as error:
@@ -168,7 +171,7 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
     report = write_report(out, campaign, records, header[header.index('backend') + 1:],
                           command, verification, timing)
     verdicts = {}
-    for record in verification:
+    for record in verification if verify else ():
         verdicts[record.get('verdict')] = verdicts.get(record.get('verdict'), 0) + 1
     summary = {'points': len(points), 'ran': len(todo), 'wall_s': wall, 'statuses': statuses,
                'verified': verdicts, 'report': str(report)}

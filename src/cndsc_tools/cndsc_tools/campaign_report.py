@@ -118,6 +118,7 @@ def _figure(out, records, axis, others, metric='rms_e1'):
                                 squeeze=False)
     values = list(dict.fromkeys(cell(r.get(axis)) for r in records))
     numeric = _numeric([r.get(axis) for r in records])
+    xs_all = [r.get(axis) for r in records]
     for ax, (key, group) in zip(grid.flat, drawn):
         for controller in dict.fromkeys(r['controller'] for r in group):
             stats = aggregate([r for r in group if r['controller'] == controller], [axis],
@@ -138,6 +139,8 @@ def _figure(out, records, axis, others, metric='rms_e1'):
         ax.set_ylabel(metric)
         if not numeric:
             ax.set_xticks(range(len(values)), values)
+        if numeric and min(xs_all) > 0 and max(xs_all) >= 10 * min(xs_all):
+            ax.set_xscale('log')
         ax.set_yscale('log')
         ax.grid(True, which='both', alpha=0.3)
         ax.legend(fontsize=8)
@@ -208,18 +211,19 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
             f'Base: `{cell(campaign.base)}`; grid: '
             + ', '.join(f'`{k}` ({len(v)} values)' for k, v in campaign.grid.items())
             + (f'; {len(campaign.seeds)} seeds.' if campaign.seeds else '.') + '\n',
-            '## Metrics over seeds\n',
-            'Per point: n ok seeds, then mean, std, min and max of each metric over them '
-            '(every metric: `aggregate.csv`).\n']
+            '## Metrics over seeds\n' if campaign.seeds else '## Metrics\n',
+            'Per point: n ok seeds, then each metric (with seeds: mean, std, min and max over '
+            'them; every metric in `aggregate.csv`).\n']
     point_axes = [a for a in axes if a != 'seed']
-    headings = point_axes + ['n'] + [f'{title} {s}' for _m, title in HEADLINE[:2]
-                                     for s in ('mean', 'std', 'min', 'max')] + [
-        f'{title} mean' for _m, title in HEADLINE[2:]]
+    spread = ('mean', 'std', 'min', 'max') if campaign.seeds else ('mean',)
+    headings = point_axes + ['n'] + [
+        f'{title} {s}' if campaign.seeds else title for _m, title in HEADLINE[:2]
+        for s in spread] + [f'{title} mean' if campaign.seeds else title
+                            for _m, title in HEADLINE[2:]]
     rows = []
     for group in stats.values():
         row = [_value(group['axes'][a]) for a in point_axes] + [group['rms_e1']['n']]
-        row += [_value(group[m][s]) for m, _t in HEADLINE[:2] for s in ('mean', 'std', 'min',
-                                                                        'max')]
+        row += [_value(group[m][s]) for m, _t in HEADLINE[:2] for s in spread]
         row += [_value(group[m]['mean']) for m, _t in HEADLINE[2:]]
         rows.append(row)
     text.append(_table(headings, rows))

@@ -17,13 +17,15 @@ from pathlib import Path
 
 from cndsc_analysis.metrics import METRICS
 
-__all__ = ['STATUSES', 'RESULTS', 'ResultsError', 'columns', 'metric_columns', 'ResultsFile',
-           'cell', 'parse_cell']
+__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'ResultsError', 'columns', 'metric_columns',
+           'ResultsFile', 'cell', 'parse_cell', 'parse_row']
 
 #: A row's status: the run completed; the control diverged; anything else went wrong.
 STATUSES = ('ok', 'diverged', 'failed')
 RESULTS = 'results.csv'
 FIXED = ('status', 'error', 'wall_time_s', 'backend')
+#: Columns that are text whatever they look like (an id of digits stays an id).
+TEXT_COLUMNS = ('point_id', 'controller', 'status', 'error', 'backend')
 
 
 class ResultsError(ValueError):
@@ -114,5 +116,12 @@ class ResultsFile:
         self.rows.append(row)
 
     def records(self):
-        """Every row with its cells parsed (:func:`parse_cell`)."""
-        return [{key: parse_cell(text) for key, text in row.items()} for row in self.rows]
+        """Every row with its cells parsed (:func:`parse_cell`; :data:`TEXT_COLUMNS` kept as
+        text, empty as None)."""
+        return [parse_row(row) for row in self.rows]
+
+
+def parse_row(row):
+    """A row of text cells parsed as :meth:`ResultsFile.records` does."""
+    return {key: (text or None) if key in TEXT_COLUMNS else parse_cell(text)
+            for key, text in row.items()}

@@ -30,6 +30,8 @@ __all__ = ['VERIFICATION', 'CHECKS', 'choose_points', 'verify_task', 'write_veri
 VERIFICATION = 'verification.csv'
 #: What each verified point compares, graph against in-process.
 CHECKS = ('u_equal', 'x_equal', 'diagnostics_equal', 'metrics_equal')
+#: Columns read back as text.
+TEXT = ('point_id', 'point', 'graph_status', 'verdict', 'error')
 COLUMNS = ('point_id', 'point', 'graph_status', *CHECKS, 'max_abs_du', 'verdict', 'error',
            'wall_time_s')
 
@@ -106,5 +108,11 @@ def read_verification(out):
     if not path.exists():
         return []
     with open(path, newline='') as handle:
-        return [{key: parse_cell(value) for key, value in row.items()}
+        return [{key: _parsed(key, value) for key, value in row.items()}
                 for row in csv.DictReader(handle)]
+
+
+def _parsed(key, text):
+    if key in CHECKS:
+        return {'True': True, 'False': False}.get(text)
+    return text if key in TEXT else parse_cell(text)
