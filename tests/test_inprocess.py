@@ -90,3 +90,21 @@ def test_graph_control_equals_in_process_u_with_changed_gains(tmp_path):
     # The params file did change the run: the presets' gains give another trajectory.
     preset = run_inprocess(spec(tmp_path, example=2, controller='dsc_classic', duration=1.0))
     assert not np.array_equal(preset.loop.u, result.loop.u)
+
+
+@pytest.mark.graph
+def test_graph_equals_in_process_with_noise_drops_and_model_mismatch(tmp_path):
+    mismatch = params_file(tmp_path / 'mismatch.yaml', {'plant': {'g_factor': [1.2, 1.0, 0.8]}})
+    run = spec(tmp_path, duration=1.0, params=[mismatch], noise_std=(1e-3,), seed=5,
+               drop_prob=0.05, input_disturbance=('sine:amplitude=2,frequency=3',))
+    run_experiment(run, progress=open('/dev/null', 'w'))
+    recorded = read_run(run.out / 'bag')
+    result = run_inprocess(run)
+    answered = recorded.control.stamp_ns // 1_000_000
+    assert 0 < np.count_nonzero(np.isnan(result.loop.u)) == 1001 - len(answered)
+    assert_array_equal(recorded.control['u'], result.loop.u[answered])
+    assert_array_equal(recorded.state.position, result.loop.x)
+    graph_metrics = compute_metrics(recorded)
+    for key in ('rms_e1', 'iae_e1', 'max_abs_u', 'rms_f_err2', 'final_w_norm3',
+                'e1_diagnostic_max_deviation'):
+        assert result.metrics[key] == graph_metrics[key], key

@@ -222,7 +222,7 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
                             for _m, title in HEADLINE[2:]]
     rows = []
     for group in stats.values():
-        row = [_value(group['axes'][a]) for a in point_axes] + [group['rms_e1']['n']]
+        row = [cell(group['axes'][a]) for a in point_axes] + [group['rms_e1']['n']]
         row += [_value(group[m][s]) for m, _t in HEADLINE[:2] for s in spread]
         row += [_value(group[m]['mean']) for m, _t in HEADLINE[2:]]
         rows.append(row)
@@ -257,7 +257,7 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
     if bad:
         text.append('## Points that did not complete\n')
         text.append(_table(axes + ['status', 'error'], [
-            [_value(r.get(a)) for a in axes] + [r['status'], r.get('error') or '']
+            [cell(r.get(a)) for a in axes] + [r['status'], r.get('error') or '']
             for r in bad]))
     text.append(_verification_text(verification))
     path = out / 'report.md'

@@ -224,6 +224,8 @@ def _check_key(source, where, key, options):
     if parameter in SET_BY_THE_RUN and node in NODE_PREFIXES:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key '
                         f'{SET_BY_THE_RUN[parameter]}')
+    if node == 'plant' and parameter in options:  # the disturbance options of the plant
+        raise SpecError(f'{source}: {where}.{key}: set by the run; use the key {parameter}')
     table = {'plant': PLANT_PARAMETERS, 'reference': REFERENCE_PARAMETERS}.get(node)
     if table is not None and parameter not in table:
         raise SpecError(f'{source}: {where}.{key}: not a parameter of the {node} node '
