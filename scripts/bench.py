@@ -195,6 +195,45 @@ def realtime_table(scratch, duration, progress):
     return '\n'.join(lines)
 
 
+def campaign_table(scratch, duration=20.0):
+    """Campaigns: in-process points/s with 1 and 2 local Dask workers (goal >= 1.8x), and the
+    campaign's overhead per point against the run itself, timed alone (goal <= 5 %)."""
+    import yaml
+
+    from cndsc_tools.campaign import run_campaign
+    from cndsc_tools.campaign_spec import load_campaign
+    from cndsc_tools.inprocess import run_inprocess
+    spec = Path(scratch) / 'campaign_bench.yaml'
+    spec.write_text(yaml.safe_dump({'base': {'example': 1, 'duration': duration}, 'grid': {
+        'controller': ['dsc_pe', 'dsc_classic'], 'controller.sigma_scale': [0.5, 1.0, 2.0, 4.0]}}))
+    points = load_campaign(spec).points()
+    start = time.perf_counter()
+    for point in points:
+        run_inprocess(point.experiment(Path(scratch) / 'alone', Path(scratch) / 'alone.yaml'))
+    alone = (time.perf_counter() - start) / len(points)
+    walls = {}
+    for workers in (1, 2):
+        start = time.perf_counter()
+        summary = run_campaign(spec, Path(scratch) / f'campaign_{workers}', workers=workers,
+                               progress=False)
+        walls[workers] = (summary['wall_s'], time.perf_counter() - start)
+    lines = [f'{len(points)} in-process points of {duration:g} s at 1 kHz (example 1, DSC-PE and '
+             'DSC-CLASSIC × 4 sigma_scale); points/s from the first submission to the last '
+             'row, and with the local cluster\'s start-up\n',
+             '| what | result | goal |', '|---|---|---|',
+             f'| one run alone (run_inprocess, no Dask) | {alone:.3f} s per point | |']
+    for workers, (wall, total) in walls.items():
+        lines.append(f'| {workers} worker{"s" * (workers > 1)} | {len(points) / wall:.2f} '
+                     f'points/s ({len(points) / total:.2f} with start-up {total - wall:.1f} s) '
+                     '| |')
+    lines.append(f'| 2 workers / 1 worker | {walls[1][0] / walls[2][0]:.2f}× | >= 1.8× |')
+    overhead = walls[1][0] / len(points) / alone - 1
+    lines.append(f'| overhead per point, 1 worker, against the run alone | '
+                 f'{100 * overhead:+.1f} % ({walls[1][0] / len(points) - alone:+.3f} s) '
+                 '| <= 5 % |')
+    return '\n'.join(lines)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=10.0,
@@ -274,6 +313,9 @@ def main(argv=None):
         run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=20.0, out=out),
                        progress=quiet)
         print(bench_analysis(out, Path(scratch)))
+
+        print('\n## Campaigns (in-process points on a local Dask cluster)\n')
+        print(campaign_table(Path(scratch)))
     return 0
 
 

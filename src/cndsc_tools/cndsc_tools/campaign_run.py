@@ -52,6 +52,23 @@ class ClusterError(RuntimeError):
     """The Dask cluster cannot be reached or started (one line)."""
 
 
+def _load_point_code():
+    """On a worker: import what the tasks run (its import time is the worker's start-up, not
+    a point's)."""
+    import cndsc_tools.campaign_verify  # noqa: F401  (imports campaign_run and inprocess)
+
+
+def _ready(client, where):
+    """Every worker so far can import the tasks' code (a worker of another environment is
+    named here, not in every row)."""
+    try:
+        client.run(_load_point_code)
+    except Exception as error:  # the worker's own exception, whatever it is
+        raise ClusterError(f'{where}: a worker cannot load cndsc_tools (run the workers in '
+                           f'this project\'s environment): {_error_line(error)}') from None
+    return client
+
+
 @contextmanager
 def dask_client(workers, scheduler=None):
     """A Dask client: of a local cluster of ``workers`` processes, or of ``scheduler``."""
@@ -62,12 +79,12 @@ def dask_client(workers, scheduler=None):
         except (OSError, TimeoutError) as error:
             raise ClusterError(f'--scheduler: cannot connect to {scheduler}: {error}') from None
         with client:
-            yield client
+            yield _ready(client, '--scheduler')
         return
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                       dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
             Client(cluster) as client:
-        yield client
+        yield _ready(client, 'local cluster')
 
 
 def point_row(point, backend):
