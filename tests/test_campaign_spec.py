@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from cndsc_tools import campaign_spec
+from cndsc_tools.campaign_results import columns
 from cndsc_tools.campaign_spec import RUN_OPTIONS, SpecError, parse_campaign
 from cndsc_tools.campaign_verify import choose_points
 
@@ -124,3 +125,22 @@ def test_the_script_refuses_a_bad_spec_with_exit_2_and_writes_nothing(tmp_path):
         f'campaign.py: {spec}: grid.controller.gamma = 0.0: dsc_pe: gamma[0]: must be > 0.0 '
         '(got 0.0)']
     assert not out.exists()
+
+
+def test_a_user_plant_of_order_2_from_node_parameters(tmp_path):
+    law = {'controller.k': [20.0], 'controller.gamma': [10.0], 'controller.delta': [0.001],
+           'controller.alpha': [0.005],
+           'controller.grid_lower': [-1.0, -3.0], 'controller.grid_upper': [1.0, 3.0],
+           'controller.grid_counts': [21, 7, 7], 'dsc_pe.beta': [5.0], 'dsc_pe.gamma_z': [1.0]}
+    campaign = parse_campaign({'base': {
+        'duration': 1, 'example': 1, 'plant.example': 0, 'plant.f': ['x1**2', '0'],
+        'plant.g': ['1', '1 + x1**2'], 'plant.x0': [0.0], 'controller.example': 0,
+        'controller.g': ['1', '1 + x1**2'], **law},
+        'grid': {'controller': ['dsc_pe', 'dsc_classic']}})
+    spec = campaign.points()[1].experiment(tmp_path / 'run', tmp_path / 'point.yaml')
+    assert spec.plant_order() == 2
+    sections = yaml.safe_load((tmp_path / 'point.yaml').read_text())
+    assert sections['dsc_classic']['ros__parameters']['g'] == ['1', '1 + x1**2']
+    assert 'beta' not in sections['dsc_classic']['ros__parameters']
+    header = columns(campaign.axes, spec.plant_order())
+    assert 'final_w_norm2' in header and 'final_w_norm3' not in header

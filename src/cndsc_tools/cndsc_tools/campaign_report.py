@@ -97,7 +97,7 @@ def _file_name(axis):
     return re.sub(r'[^A-Za-z0-9_]+', '_', axis).strip('_') + '.png'
 
 
-def _panels(records, axis, others):
+def _panels(records, others):
     """Records split by the values of the ``others`` axes, in order."""
     panels = {}
     for record in records:
@@ -110,7 +110,7 @@ def _figure(out, records, axis, others, metric='rms_e1'):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    panels = _panels([r for r in records if r.get('status') == 'ok'], axis, others)
+    panels = _panels([r for r in records if r.get('status') == 'ok'], others)
     drawn = list(panels.items())[:MAX_PANELS]
     columns = min(3, max(1, len(drawn)))
     rows = max(1, math.ceil(len(drawn) / columns))

@@ -57,7 +57,7 @@ DISTURBANCE_OPTIONS = ('noise_std', 'seed', 'input_disturbance', 'delay_steps',
 NODE_PREFIXES = ('plant', 'reference', 'controller')
 #: Node parameters the run itself sets: the option to use instead.
 SET_BY_THE_RUN = {'rate': 'rate', 'duration': 'duration', 'kind': 'reference',
-                  'example': 'example', 'controller': 'controller'}
+                  'controller': 'controller'}
 REQUIRED = ('example', 'controller', 'duration')
 #: What each basic run option's value must be.
 OPTION_TYPES = {'example': (int, 'a whole number'), 'controller': (str, 'a controller spec'),
@@ -224,7 +224,7 @@ def _check_key(source, where, key, options):
     if parameter in SET_BY_THE_RUN and node in NODE_PREFIXES:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key '
                         f'{SET_BY_THE_RUN[parameter]}')
-    if node == 'plant' and parameter in options:  # the disturbance options of the plant
+    if node == 'plant' and parameter in DISTURBANCE_OPTIONS and parameter in options:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key {parameter}')
     table = {'plant': PLANT_PARAMETERS, 'reference': REFERENCE_PARAMETERS}.get(node)
     if table is not None and parameter not in table:
