@@ -11,7 +11,8 @@ ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
 ``metrics.json`` and ``ex{N}_*.png`` (all controllers overlaid).
 
 Exit codes: 0 done; 2 bad arguments, a bad controller spec or command, or two controllers
-of the same name (one line on stderr, nothing written); 1 a run failed
+of the same name (one line on stderr, nothing written; a bad value only a node sees, in a
+later run, keeps the finished runs); 1 a run failed
 (the orchestrator's message on stderr; the run directories stay for their logs);
 130 / 143 interrupted.
 """
@@ -87,8 +88,11 @@ def main(argv=None):
     try:
         data = run_comparison(args, argv)
     except ExperimentError as error:
-        print(f'{PROG}: {error}', file=sys.stderr)
-        if error.exit_code == 2:  # a bad parameter only a node could see: leave nothing
+        finished = getattr(args, 'finished', [])
+        kept = (f'; the finished runs are kept: {", ".join(str(p) for p in finished)}'
+                if finished else '')
+        print(f'{PROG}: {error}{kept}', file=sys.stderr)
+        if error.exit_code == 2 and not finished:  # a bad parameter only a node could see
             shutil.rmtree(args.out, ignore_errors=True)
         return error.exit_code or 1
     except KeyboardInterrupt:

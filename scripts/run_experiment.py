@@ -11,7 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from cndsc_tools.cli import add_disturbance_options, disturbance_fields
+from cndsc_core.rbf import center_box_line
+from cndsc_tools.cli import add_disturbance_options, command_line, disturbance_fields
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.supervision import ExperimentError
 
@@ -64,6 +65,7 @@ def main(argv=None):
                           clock_period_steps=args.clock_period_steps,
                           realtime_priority=args.realtime_priority,
                           controller_command=args.controller_command,
+                          argv=command_line(sys.argv[1:] if argv is None else argv),
                           **disturbance_fields(args))
     try:
         summary = run_experiment(spec)
@@ -72,10 +74,13 @@ def main(argv=None):
         return error.exit_code
     late = summary['max_abs_e1_after_1s']
     late = 'n/a (run shorter than 1 s)' if late is None else f'{late:.3e}'
-    print(f'{summary["controller"]} on example {summary["example"]}: {summary["steps"]} steps '
+    print(f'{summary["controller"]} on {summary["plant"]}: {summary["steps"]} steps '
           f'in {summary["wall_time_s"]:.2f} s ({summary["steps_per_s"]:.0f} steps/s), '
           f'RMS e1 = {summary["rms_e1"]:.3e}, max |e1| after 1 s = {late}; '
           f'bag and summary in {args.out}')
+    if summary['center_box']:
+        print('warning: the states left the RBF center box (f̂ cannot follow there): '
+              + center_box_line(summary['center_box']), file=sys.stderr)
     if summary['mode'] == 'realtime':
         print(f'real time: fresh control {100 * summary["fresh_control_ratio"]:.2f} %, '
               f'{summary["stale_steps"]} stale steps, latency p50 / p99 / max '

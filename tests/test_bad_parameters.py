@@ -88,6 +88,17 @@ PLANT = [
     case('plant', p('mode:=fast'), 'mode', 'fast', 'one of'),
     case('plant', p('executor:=threads'), 'executor', 'threads', 'one of'),
     case('plant', p('gain:=1.0'), 'gain', 'gain', 'known'),
+    case('plant', p('g_factor:=[1.0, 0.0, 1.0]'), 'g_factor[1]', '0.0', 'nonzero'),
+    case('plant', p('noise_std:=[-0.1]'), 'noise_std[0]', '-0.1', 'must be >= 0'),
+    case('plant', p("input_disturbance:=['square:amplitude=1']"), 'input_disturbance',
+         'square', 'known'),
+    case('plant', p('delay_steps:=-1'), 'delay_steps', '-1'),
+    case('plant', p('control_delay_steps:=-2'), 'control_delay_steps', '-2'),
+    case('plant', p('drop_prob:=1.0'), 'drop_prob', '1.0', 'must be in [0, 1)'),
+    case('plant', p('control_drop_prob:=-0.5'), 'control_drop_prob', '-0.5'),
+    case('plant', p('seed:=-1'), 'seed', '-1'),
+    case('plant', p('example:=1.5'), 'example', '1.5', 'must be an integer'),
+    case('plant', p("x0:=['a']"), 'x0[0]', 'a', 'must be a number'),
 ]
 
 REFERENCE = [
@@ -154,6 +165,7 @@ def controller_cases(node):
         case(node, p('step_timeout:=0.0'), 'step_timeout', '0.0'),
         case(node, p('mode:=fast'), 'mode', 'fast', 'one of'),
         case(node, p('inject_delay_s:=-0.1'), 'inject_delay_s', '-0.1'),
+        case(node, p('state_drops:=3'), 'state_drops', '3', 'must be a boolean'),
         case(node, p('inject_delay_s:=nan'), 'inject_delay_s', 'nan'),
         case(node, p('graph_roles:=[controller, bogus]'), 'graph_roles', 'bogus'),
         case(node, p('executor:=threads'), 'executor', 'threads', 'one of'),
@@ -380,7 +392,7 @@ def script_cases(tmp):
         ('pe_grid', 'grid_counts', '3', 'needs 6', pe),
         ('classic_beta', 'beta', 'beta', 'known', classic),
         ('classic_alpha', 'alpha[0]', '0.0', 'must be > 0', classic),
-        ('recorder_topics', 'topics', '/bogus', None, pe),
+        ('recorder_topics', 'topics', 'recorder.topics', 'set by the run', pe),
         ('recorder_unknown', 'compression', 'compression', 'known', pe),
         ('run_level', 'plant.rate', 'plant.rate', 'use --rate', pe),
     ]

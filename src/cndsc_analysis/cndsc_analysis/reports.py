@@ -31,6 +31,7 @@ from cndsc_analysis.metrics import (
     rms,
     short_label,
 )
+from cndsc_core.rbf import center_box_line
 
 __all__ = ['AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios', 'format_value', 'ab_table',
            'input_checks', 'ab_report_markdown', 'write_json', 'reevaluation_comparison',
@@ -252,6 +253,14 @@ def _colours(names):
                      for k, name in enumerate(names))
 
 
+def _center_box_warnings(ex):
+    """Report lines for each run whose states left its RBF center box (summary.json)."""
+    lines = [f'**Warning**: {kind_label(kind)}: the states left the RBF center box, where f̂ '
+             f'cannot follow: {center_box_line(run["summary"]["center_box"])}.'
+             for kind, run in ex['runs'].items() if run['summary'].get('center_box')]
+    return lines + [''] if lines else []
+
+
 def ab_report_markdown(data, out_dir):
     """The comparison report (``report.md``) from the ``metrics.json`` data of
     ``ab_compare.py``.
@@ -348,6 +357,7 @@ def ab_report_markdown(data, out_dir):
                   + f'means {names[0]} has the smaller value; – marks a metric a controller '
                   'does not publish the diagnostics for.', '',
                   ab_table(*metrics, ratios=_example_ratios(ex), labels=names),
+                  *_center_box_warnings(ex),
                   '### Figures', '',
                   f'{"Both" if len(names) == 2 else f"All {len(names)}"} controllers overlaid '
                   f'({_colours(names)}).', '']

@@ -25,6 +25,7 @@ from cndsc_core.builders import known_gains
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
+from cndsc_core.rbf import CenterBoxWatch, center_box_line
 from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -100,6 +101,8 @@ class ControllerNode(Node):
                                  DATA_QOS)
         self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
                                    self.realtime, state_drops)
+        box = getattr(self.controller.law, 'center_box', None)
+        self.box = None if box is None else CenterBoxWatch(*box)
         self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
         self.ready = ReadyAnnouncer(self, 'controller', [
             (self.control_pub, expected_subscribers(topics.CONTROL, roles)),
@@ -127,6 +130,8 @@ class ControllerNode(Node):
                 # advance the law's states over them with the last sample held.
                 self.controller.hold(*pair.held, pair.skipped, self.dt)
             u, values = self.controller.step(t, x, y_r, dy_r, self.dt)
+            if self.box is not None:
+                self.box.update(x)
         except DivergenceError as error:
             raise GraphFault(f'control diverged at t = {t:.6f} s: {error}') from None
         except ControllerError as error:
@@ -150,9 +155,13 @@ class ControllerNode(Node):
         self.pairing.check_timeout(now())
 
     def close(self):
-        """Report the published counts."""
+        """Report the published counts, and warn if the states left the center box."""
+        box = {} if self.box is None else self.box.report()
+        if box:
+            self.get_logger().warning(f'states left the RBF center box: '
+                                      f'{center_box_line(box)}')
         status('counts', role='controller', published=self.published,
-               held_steps=self.pairing.skipped_steps)
+               held_steps=self.pairing.skipped_steps, center_box=box)
 
 
 def main(args=None):

@@ -28,7 +28,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import lfilter
 
 from cndsc_core.checks import ParameterError, finite_scalar
 
@@ -213,10 +212,14 @@ def _input_signal(disturbance, t, dt, rng):
         return v['std'] * white
     # First-order low-pass y_k = a y_{k-1} + sqrt(1 - a²) w_k, started at y_0 = w_0: its
     # output is stationary with unit variance, so std keeps its meaning.
+    # (A loop over time steps: scipy.signal.lfilter would do it, but importing scipy.signal
+    # costs the plant node 0.7 s of start-up.)
     a = math.exp(-2.0 * math.pi * v['cutoff'] * dt)
     gain = math.sqrt(1.0 - a * a)
-    filtered, _ = lfilter([gain], [1.0, -a], white, zi=[(1.0 - gain) * white[0]])
-    return v['std'] * filtered
+    filtered = white.tolist()
+    for k in range(1, len(filtered)):
+        filtered[k] = a * filtered[k - 1] + gain * filtered[k]
+    return v['std'] * np.array(filtered)
 
 
 class Link:

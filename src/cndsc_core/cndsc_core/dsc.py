@@ -153,6 +153,11 @@ class DscController:
         self.state = None
         self.diagnostic_names = tuple(self._diagnostic_names())
 
+    @property
+    def center_box(self):
+        """(lower, upper) per state: where the networks have centers (RbfBank.center_box)."""
+        return self.bank.center_box
+
     def _diagnostic_names(self):
         n = range(1, self.order + 1)
         names = [f'e{i}' for i in n] + [f'f_hat{i}' for i in n] + [f'w_norm{i}' for i in n]

@@ -16,7 +16,7 @@ import numpy as np
 
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
 
-__all__ = ['PAPER_GRID', 'RbfNetwork', 'RbfBank', 'grid_bank']
+__all__ = ['CenterBoxWatch', 'center_box_line', 'PAPER_GRID', 'RbfNetwork', 'RbfBank', 'grid_bank']
 
 
 class RbfNetwork:
@@ -129,6 +129,13 @@ class RbfBank:
         """θ_i(x̄_i) of (4) for i = 1..n, concatenated; ``x`` shape (n,), returns (N_total,)."""
         return np.exp(self._offset + self._linear @ np.concatenate([x, x * x]))
 
+    @property
+    def center_box(self):
+        """(lower, upper), shape (n,) each: the box of state space the centers cover, per
+        state x_j over every network that takes it."""
+        last = self.networks[-1].centers  # network n takes x1..xn
+        return last.min(axis=0), last.max(axis=0)
+
     def per_network_sum(self, values):
         """Sum ``values`` (N_total,) over the nodes of each network; returns (n,)."""
         return np.add.reduceat(values, self.starts)
@@ -163,3 +170,48 @@ def grid_bank(lower, upper, counts, sigma_scale=1.0):
     return RbfBank(
         RbfNetwork(lower[:i + 1], upper[:i + 1], counts[i], sigma_scale, name=f'network{i + 1}')
         for i in range(order))
+
+
+class CenterBoxWatch:
+    """How far the states leave the networks' center box during a run: outside it the
+    Gaussian activations (4) vanish and f̂_i cannot follow (the estimate stays near 0).
+
+    Parameters
+    ----------
+    lower, upper : array_like (n,)
+        The box (:attr:`RbfBank.center_box`).
+    """
+
+    def __init__(self, lower, upper):
+        self.lower = np.asarray(lower, dtype=float)
+        self.upper = np.asarray(upper, dtype=float)
+        self.steps = 0
+        self.outside = np.zeros(self.lower.size, dtype=np.int64)
+        self.excursion = np.zeros(self.lower.size)  # largest distance beyond the box
+        self.extreme = np.full(self.lower.size, np.nan)  # the state value there
+
+    def update(self, x):
+        """Count one step at state ``x`` (n,)."""
+        x = np.asarray(x, dtype=float)
+        beyond = np.maximum(self.lower - x, x - self.upper)
+        self.steps += 1
+        self.outside += beyond > 0
+        farther = beyond > self.excursion
+        self.excursion[farther] = beyond[farther]
+        self.extreme[farther] = x[farther]
+
+    def report(self):
+        """Per state that left the box (name 'x{j}'): the fraction of steps outside, the
+        largest excursion beyond it, the state value there and the box; {} if none left."""
+        return {f'x{j + 1}': {'fraction_outside': float(self.outside[j] / self.steps),
+                              'largest_excursion': float(self.excursion[j]),
+                              'value': float(self.extreme[j]),
+                              'box': [float(self.lower[j]), float(self.upper[j])]}
+                for j in np.flatnonzero(self.outside)}
+
+
+def center_box_line(report):
+    """One line of a :meth:`CenterBoxWatch.report`: 'x3 outside 42.0 % of the steps, ...'."""
+    return '; '.join(f'{name} outside {100 * r["fraction_outside"]:.1f} % of the steps, '
+                     f'at most {r["largest_excursion"]:.3g} beyond (reached {r["value"]:.4g}, '
+                     f'box [{r["box"][0]:g}, {r["box"][1]:g}])' for name, r in report.items())

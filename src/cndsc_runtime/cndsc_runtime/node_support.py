@@ -71,17 +71,21 @@ IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
 
 def declare(node, name, default, description, low=None, high=None, choices=None,
             above=None):
-    """Declare a parameter with a descriptor (description, range) and return its value.
+    """Declare a read-only parameter with a descriptor (description, range) and return its
+    value.
 
     ``low`` and ``high`` are inclusive bounds; ``above`` (instead of ``low``) is an exclusive
-    one: every value must be > above. Ranges are given to rclpy (``ros2 param describe``
-    shows them) after the checks here, which cover every element of an array, so that a bad
-    value gets this module's message naming the parameter, not rclpy's. rclpy's ranges are
-    inclusive: ``above`` is their from_value, and only the check here excludes it.
+    one: every value must be > above. The value given (YAML or ``-p``) is checked here, every
+    element of an array, so that a bad one names the parameter; integers are accepted where
+    the default is a float (``k: [20, 20, 20]``). Then the parameter is declared for good with
+    its range (``ros2 param describe`` shows it; rclpy's ranges are inclusive, so ``above``
+    is their from_value and only the check here excludes it) and ``read_only``: every
+    parameter is read once, at start-up, so a live ``ros2 param set`` is refused with that
+    reason instead of being silently ignored.
     """
     if low is not None and above is not None:
         raise ValueError(f'{name}: give low or above, not both')
-    descriptor = ParameterDescriptor(description=description)
+    descriptor = ParameterDescriptor(description=description, read_only=True)
     if choices:
         descriptor.additional_constraints = f'one of: {", ".join(map(str, choices))}'
     scalar = default[0] if isinstance(default, list) and default else default
@@ -93,11 +97,12 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
         else:
             descriptor.floating_point_range = [FloatingPointRange(
                 from_value=float(lower), to_value=float(high), step=0.0)]
-    try:
-        value = node.declare_parameter(name, default,
-                                       ParameterDescriptor(description=description)).value
-    except Exception as error:  # rclpy's type errors carry long texts
+    try:  # first as given, of any type: the checks below name what is wrong
+        given = node.declare_parameter(name, default, ParameterDescriptor(
+            description=description, dynamic_typing=True)).value
+    except Exception as error:  # rclpy's own errors carry long texts
         raise ParameterError(f'{name}: {_short(error)}') from None
+    value = _as_declared_type(name, given, default)
     for index, item in enumerate(value if isinstance(value, (list, tuple)) else [value]):
         label = f'{name}[{index}]' if isinstance(value, (list, tuple)) else name
         if isinstance(item, float) and not math.isfinite(item):
@@ -111,9 +116,37 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
         if choices and item not in choices:
             raise ParameterError(
                 f'{label}: must be one of {", ".join(map(str, choices))} (got {item!r})')
-    descriptor.type = node.describe_parameter(name).type
-    node.set_descriptor(name, descriptor)  # the value is in range: this cannot refuse it
-    return list(value) if isinstance(value, (list, tuple)) else value
+    node.undeclare_parameter(name)
+    node.declare_parameter(name, value, descriptor, ignore_override=True)
+    return value
+
+
+#: Python type of each kind of parameter value, as the defaults are written.
+_KINDS = ((bool, 'a boolean'), (int, 'an integer'), (float, 'a number'), (str, 'a string'))
+
+
+def _kind(value):
+    return next(label for kind, label in _KINDS if isinstance(value, kind))
+
+
+def _as_declared_type(name, value, default):
+    """``value`` in the type of ``default`` (an integer, or a list of them, where a float is
+    meant becomes float); ParameterError naming ``name`` for any other mismatch."""
+    listed = isinstance(default, (list, tuple))
+    if listed != isinstance(value, (list, tuple)):
+        want = 'a list' if listed else 'a single value'
+        raise ParameterError(f'{name}: must be {want} (got {value!r})')
+    items = list(value) if listed else [value]
+    model = default[0] if listed and default else (None if listed else default)
+    if model is not None:
+        for index, item in enumerate(items):
+            if isinstance(model, float) and isinstance(item, int) and not isinstance(item,
+                                                                                     bool):
+                items[index] = float(item)
+            elif _kind(items[index]) != _kind(model):
+                label = f'{name}[{index}]' if listed else name
+                raise ParameterError(f'{label}: must be {_kind(model)} (got {item!r})')
+    return items if listed else items[0]
 
 
 def declare_roles(node):
@@ -129,18 +162,25 @@ def _short(error):
 
 
 def finish_parameters(node):
-    """Declare the executor choice, then reject parameter overrides (YAML or --ros-args -p)
-    that no declaration used."""
+    """Declare the executor choice, reject parameter overrides (YAML or --ros-args -p) that
+    no declaration used (but those of ``/**`` sections, ``wildcard_parameters``, meant for
+    other nodes), and report the node's effective parameters to the orchestrator."""
     declare(node, 'executor', 'events', 'rclpy executor: events (EventsExecutor, fastest '
             'here) or single (SingleThreadedExecutor)', choices=list(EXECUTORS))
     declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority of all the node\'s threads '
             '(1-99; 0 = the normal time-sharing scheduler)', 0, 99)
+    wildcards = declare(node, 'wildcard_parameters', [''], 'names set in /** sections of '
+                        'the parameter files (set by the run): a node that does not declare '
+                        'one ignores it')
     declared = set(node._parameters)  # rclpy keeps no public list of unused overrides
-    unknown = sorted(set(node._parameter_overrides) - declared)
+    unknown = sorted(set(node._parameter_overrides) - declared - set(wildcards))
     if unknown:
         raise ParameterError(
             f'{unknown[0]}: unknown parameter of node {node.get_name()}; known: '
             f'{", ".join(sorted(declared - IMPLICIT_PARAMETERS))}')
+    status('parameters', node=node.get_name(), rmw=rclpy.get_rmw_implementation_identifier(),
+           values={name: node.get_parameter(name).value for name in sorted(declared)
+                   if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters'}})
 
 
 def use_realtime_priority(priority):

@@ -165,6 +165,7 @@ def run_comparison(args, argv, progress=sys.stderr):
         The ``metrics.json`` data.
     """
     started = time.monotonic()
+    args.finished = []  # run directories complete so far: never removed after a later failure
     out = fresh_output_dir(args.out, MARKER, f'written by {PROG}\n')
     data = {
         'tool': PROG,
@@ -191,6 +192,7 @@ def run_comparison(args, argv, progress=sys.stderr):
             print(f'{PROG}: example {example}, {kind}: {args.duration:g} s at {args.rate:g} Hz '
                   f'→ {spec.out}', file=progress, flush=True)
             summary = run_experiment(spec, progress=progress)
+            args.finished.append(spec.out)
             try:
                 run = read_run(spec.out / 'bag')
                 metrics = compute_metrics(run)

@@ -13,6 +13,7 @@ per topic.
 
 import json
 import math
+import re
 import shlex
 import shutil
 import subprocess
@@ -31,7 +32,16 @@ from cndsc_core.registry import controller_names, resolve
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
-from cndsc_tools.presets import PresetError, check_params_file, example_presets, write_params_file
+from cndsc_tools.presets import (
+    WILDCARD,
+    PresetError,
+    check_params_file,
+    example_presets,
+    wildcard_names,
+    write_normalised_copy,
+    write_params_file,
+)
+from cndsc_tools.provenance import plant_label, provenance
 from cndsc_tools.supervision import (
     DomainLease,
     ExperimentError,
@@ -80,6 +90,13 @@ MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1e6
 MIN_STEP_TIMEOUT_S, MAX_STEP_TIMEOUT_S = 0.01, 3600.0
 #: The child's name (and log) of a controller given as a command.
 EXTERNAL_CONTROLLER = 'external_controller'
+#: The environment a ROS tool needs to see a run's graph (printed at start).
+ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+#: A node's own bad-parameter line: its class, the parameter.
+BAD_PARAMETER = re.compile(r'(\w+Node): bad parameter: (\w+)')
+#: The section of each node class's parameters (the controller's is its spec's name).
+NODE_OF_CLASS = {'PlantNode': 'plant', 'ReferenceNode': 'reference',
+                 'RecorderNode': 'recorder'}
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
 
@@ -173,6 +190,8 @@ class ExperimentSpec:
         Probabilities in [0, 1) that a step's state or control is dropped.
     seed : int
         Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
+    argv : sequence of str or None
+        The command line that asked for the run (recorded in summary.json's provenance).
     """
 
     example: int
@@ -190,6 +209,7 @@ class ExperimentSpec:
     realtime_priority: int = None
     controller_command: str = None
     sibling_controllers: tuple = ()
+    argv: tuple = None
     noise_std: tuple = (0.0,)
     input_disturbance: tuple = ()
     delay_steps: int = 0
@@ -243,7 +263,9 @@ class ExperimentSpec:
                 raise ExperimentError(f'--params: {error}', 2) from None
             for node, section in sections.items():
                 for name in section['ros__parameters']:
-                    if name in run.get(node, {}) or name == 'use_sim_time':
+                    set_by_run = (any(name in values for values in run.values())
+                                  if node == WILDCARD else name in run.get(node, {}))
+                    if set_by_run or name == 'use_sim_time':
                         raise ExperimentError(
                             f'--params: {path}: {node}.{name} is set by the run (a value '
                             f'here would be overridden); use {RUN_OPTIONS[name]}', 2)
@@ -287,7 +309,8 @@ class ExperimentSpec:
                 sections = check_params_file(path)
             except PresetError:  # reported by check(), which reads every file
                 continue
-            section = sections.get('plant', {}).get('ros__parameters', {})
+            section = {**sections.get(WILDCARD, {}).get('ros__parameters', {}),
+                       **sections.get('plant', {}).get('ros__parameters', {})}
             example = section.get('example', example)
             f = section.get('f', f)
         return len(EXAMPLES[example]['f']) if example else len(f or [])
@@ -364,12 +387,36 @@ def run_sections(spec, bag_dir, priority):
             **run, **critical, 'step_timeout': float(spec.step_timeout),
             'controller': spec.controller, 'order': spec.plant_order(),
             'state_drops': disturbances.drop_prob > 0}
+    wildcards = wildcard_names(spec.params)
+    if wildcards:
+        for section in sections.values():
+            section['wildcard_parameters'] = wildcards
     return sections
 
 
-def _commands(spec, run_params):
+def run_nodes(spec):
+    """The node names of the run's graph (an external controller's is unknown)."""
+    return ['plant', 'reference', 'recorder'] + (
+        [] if spec.controller_command is not None else [spec.controller_name])
+
+
+def prepare_params_files(spec, out):
+    """Copy each ``--params`` file into ``out/params/`` as given (``NN_name.yaml``) and as the
+    nodes read it (``NN_name.rcl.yaml``, :func:`write_normalised_copy`); returns the latter."""
+    directory = out / 'params'
+    directory.mkdir()
+    normalised = []
+    for index, path in enumerate(spec.params):
+        stem = f'{index:02d}_{Path(path).stem}'
+        shutil.copyfile(path, directory / f'{stem}.yaml')
+        write_normalised_copy(path, directory / f'{stem}.rcl.yaml', run_nodes(spec))
+        normalised.append(directory / f'{stem}.rcl.yaml')
+    return normalised
+
+
+def _commands(spec, run_params, params_files):
     files = [str(p) for p in example_presets(spec.example, spec.reference)]
-    files += [str(p) for p in spec.params] + [str(run_params)]
+    files += [str(p) for p in params_files] + [str(run_params)]
     args = [a for f in files for a in ('--params-file', f)]
 
     def command(role, sim_time, name=None):
@@ -403,6 +450,25 @@ def disturbance_summary(disturbances, realisation):
             'dropped_states': int(realisation.state_dropped.sum())}
 
 
+def with_origin(message, params):
+    """A node's bad-parameter line, with the --params file and section that set it (if one
+    did): 'PlantNode: bad parameter: x0: ...' → '... (set in FILE, section plant)'."""
+    found = BAD_PARAMETER.search(message)
+    if not found:
+        return message
+    node, name = NODE_OF_CLASS.get(found.group(1)), found.group(2)
+    origins = []
+    for path in params:
+        try:
+            sections = check_params_file(path)
+        except PresetError:
+            continue
+        for section in (node, WILDCARD):
+            if name in sections.get(section, {}).get('ros__parameters', {}):
+                origins.append(f'{path}, section {section}')
+    return message + (f' (set in {"; ".join(origins)})' if origins else '')
+
+
 def summary_metrics(bag_dir):
     """Tracking metrics of a finished run, read back from its bag."""
     try:
@@ -434,9 +500,10 @@ def run_experiment(spec, progress=sys.stderr):
     bag_dir = out / 'bag'
     run_params = out / RUN_MARKER
     priority, priority_reason = spec.priority()
-    write_params_file(run_params, run_sections(spec, bag_dir, priority))
+    sections = run_sections(spec, bag_dir, priority)
+    write_params_file(run_params, sections)
     try:
-        commands = _commands(spec, run_params)
+        commands = _commands(spec, run_params, prepare_params_files(spec, out))
     except PresetError as error:
         shutil.rmtree(out)
         raise ExperimentError(str(error), 2) from None
@@ -454,13 +521,26 @@ def run_experiment(spec, progress=sys.stderr):
                          spec.mode == 'realtime')
 
     with DomainLease(spec.domain_id) as lease:
+        environment = ros_environment(lease.domain_id)
+        attach = ' '.join(f'{name}={environment[name]}' for name in ATTACH_VARIABLES)
+        print(f'ROS graph of this run: {attach} (to attach: export {attach})', flush=True)
         try:
-            summary = run_graph(commands, ros_environment(lease.domain_id), out / 'logs',
-                                bag_dir, supervise_run)
+            summary = run_graph(commands, environment, out / 'logs', bag_dir, supervise_run)
         except ExperimentError as error:
             if error.exit_code == 2 and created:
                 shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
+            if error.exit_code == 2:
+                raise ExperimentError(with_origin(str(error), spec.params), 2) from None
             raise
+    node_parameters = summary.pop('node_parameters')
+    plant = node_parameters.get('plant', {}).get('values', {})
+    summary.update(plant=plant_label(plant),
+                   **({'plant_f': plant['f'], 'plant_g': plant['g']}
+                      if plant_label(plant) == 'custom' else {}),
+                   plant_g_factor=plant.get('g_factor'),
+                   provenance=provenance(out, spec.argv, spec.params, node_parameters,
+                                         {node: set(values) for node, values
+                                          in sections.items()}))
     summary.update(example=spec.example, controller=spec.controller_name,
                    controller_spec=spec.controller, controller_command=spec.controller_command,
                    mode=spec.mode,

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ['PresetError', 'preset_path', 'example_presets', 'check_params_file',
-           'write_params_file']
+__all__ = ['PresetError', 'WILDCARD', 'preset_path', 'example_presets', 'check_params_file',
+           'wildcard_names', 'write_normalised_copy', 'write_params_file']
 
 
 class PresetError(ValueError):
@@ -32,12 +32,26 @@ def example_presets(example, reference='sine'):
             preset_path('cndsc_reference', f'{reference}.yaml')]
 
 
-def check_params_file(path, nodes=None):
-    """Check that ``path`` is readable ROS parameter YAML (``node: ros__parameters: {...}``).
+#: The section of a parameter file that applies to every node (rcl's ``/**``).
+WILDCARD = '/**'
 
-    With ``nodes`` (the node names of the run), a section for any other name is an error:
-    rcl would ignore it silently. Returns the parsed mapping; raises PresetError naming the
-    file and the problem.
+
+def _section_name(name):
+    """A section's node name as the graph names it: ``/dsc_pe`` → ``dsc_pe``; ``/**`` and
+    ``**`` → :data:`WILDCARD`."""
+    name = str(name)
+    return WILDCARD if name in ('/**', '**') else name.lstrip('/')
+
+
+def check_params_file(path, nodes=None):
+    """Check that ``path`` is readable ROS parameter YAML (``node: ros__parameters: {...}``)
+    and return it with its section names normalised (:func:`_section_name`).
+
+    Sections may be written as rcl reads them: ``dsc_pe:``, ``/dsc_pe:``, and ``/**:`` for
+    every node; YAML anchors and aliases are expanded (the file the nodes get is a normalised
+    copy, :func:`write_normalised_copy`). With ``nodes`` (the node names of the run), a
+    section for any other name is an error: rcl would ignore it silently. Raises PresetError
+    naming the file and the problem.
     """
     path = Path(path)
     try:
@@ -52,15 +66,46 @@ def check_params_file(path, nodes=None):
         raise PresetError(f'{path}: not valid YAML{where}') from None
     if not isinstance(data, dict) or not data:
         raise PresetError(f'{path}: expected "node_name: ros__parameters: {{...}}" mappings')
-    for node, section in data.items():
-        if nodes is not None and node not in nodes:
-            raise PresetError(f'{path}: section {node!r} is not a node of this graph (nodes: '
-                              f'{", ".join(nodes)})')
+    sections = {}
+    for given, section in data.items():
+        node = _section_name(given)
+        if nodes is not None and node != WILDCARD and node not in nodes:
+            raise PresetError(f'{path}: section {given!r} is not a node of this graph (nodes: '
+                              f'{", ".join(nodes)}; {WILDCARD} for all)')
         if not isinstance(section, dict) or set(section) != {'ros__parameters'} \
                 or not isinstance(section['ros__parameters'], dict):
-            raise PresetError(f'{path}: section {node!r} must hold exactly one '
+            raise PresetError(f'{path}: section {given!r} must hold exactly one '
                               '"ros__parameters:" mapping')
-    return data
+        if node in sections:
+            raise PresetError(f'{path}: sections {given!r} and another name the same node')
+        sections[node] = section
+    return sections
+
+
+def wildcard_names(paths):
+    """Names set in the :data:`WILDCARD` sections of ``paths`` (unreadable files skipped)."""
+    names = []
+    for path in paths:
+        try:
+            sections = check_params_file(path)
+        except PresetError:  # reported where the files are checked
+            continue
+        section = sections.get(WILDCARD, {}).get('ros__parameters', {})
+        names += [name for name in section if name not in names]
+    return names
+
+
+def write_normalised_copy(path, target, nodes):
+    """Write ``path`` as rcl parses it to ``target``: plain node names, anchors expanded,
+    and each :data:`WILDCARD` entry copied into the section of every node in ``nodes`` (the
+    run's nodes; a node's own section in the same file wins; sections of other nodes are left
+    out). Nodes that do not declare a wildcard name ignore it (their
+    ``wildcard_parameters``)."""
+    sections = check_params_file(path)
+    wildcard = sections.pop(WILDCARD, {}).get('ros__parameters', {})
+    merged = {node: {**wildcard, **sections.get(node, {}).get('ros__parameters', {})}
+              for node in nodes if wildcard or node in sections}
+    write_params_file(target, {node: values for node, values in merged.items() if values})
 
 
 class _NoAliasDumper(yaml.SafeDumper):

@@ -349,19 +349,24 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     Returns
     -------
     dict
-        The 'done' event's real-time statistics (if any), steps, wall times, steps/s and
+        The 'done' event's real-time statistics (if any), ``node_parameters`` (node name →
+        its 'parameters' event: effective values and rmw), ``center_box`` (the states that
+        left the controller's RBF center box, :class:`cndsc_core.rbf.CenterBoxWatch`), steps,
+        wall times, steps/s and
         published / recorded counts per expected topic.
     """
     recorder = next(c for c in children if c.role == 'recorder')
     started_at = done = None
-    recorded = {}
+    recorded, parameters = {}, {}
     last_progress = 0.0
     while done is None:
         event = next_event(events, children)
         if event is None:
             continue
         kind = event['event']
-        if kind == 'started':
+        if kind == 'parameters':
+            parameters[event['node']] = event
+        elif kind == 'started':
             started_at = time.monotonic()
         elif kind == 'progress' and time.monotonic() - last_progress > (
                 0.2 if progress.isatty() else 5.0):
@@ -413,7 +418,10 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     realtime_stats = done.get('realtime', {})
     if realtime_stats and controller is not None and controller.counts:
         realtime_stats['controller_held_steps'] = controller.counts.get('held_steps', 0)
-    return {**realtime_stats, 'steps': steps, 'wall_time_s': wall,
+    center_box = (controller.counts or {}).get('center_box', {}) if controller else {}
+    return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
+            'steps': steps,
+            'wall_time_s': wall,
             'steps_per_s': steps / wall if wall else 0.0,
             'orchestrator_wall_s': time.monotonic() - (started_at or time.monotonic()),
             'topics': {name: {'published': published.get(name),
