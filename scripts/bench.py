@@ -197,7 +197,11 @@ def realtime_table(scratch, duration, progress):
 
 def campaign_table(scratch, duration=20.0):
     """Campaigns: in-process points/s with 1 and 2 local Dask workers (goal >= 1.8x), and the
-    campaign's overhead per point against the run itself, timed alone (goal <= 5 %)."""
+    campaign's overhead per point against the run itself (goal <= 5 %): the campaign's wall
+    time with 1 worker against the points' own times on the worker (rows' wall_time_s), and
+    against the same points run alone in this process."""
+    import csv
+
     import yaml
 
     from cndsc_tools.campaign import run_campaign
@@ -207,32 +211,36 @@ def campaign_table(scratch, duration=20.0):
     spec.write_text(yaml.safe_dump({'base': {'example': 1, 'duration': duration}, 'grid': {
         'controller': ['dsc_pe', 'dsc_classic'], 'controller.sigma_scale': [0.5, 1.0, 2.0, 4.0]}}))
     points = load_campaign(spec).points()
+    load = os.getloadavg()[0]
     start = time.perf_counter()
     for point in points:
         run_inprocess(point.experiment(Path(scratch) / 'alone', Path(scratch) / 'alone.yaml'))
     alone = (time.perf_counter() - start) / len(points)
-    walls = {}
+    walls, own = {}, {}
     for workers in (1, 2):
+        out = Path(scratch) / f'campaign_{workers}'
         start = time.perf_counter()
-        summary = run_campaign(spec, Path(scratch) / f'campaign_{workers}', workers=workers,
-                               progress=False)
+        summary = run_campaign(spec, out, workers=workers, progress=False)
         walls[workers] = (summary['wall_s'], time.perf_counter() - start)
+        with open(out / 'results.csv', newline='') as handle:
+            own[workers] = sum(float(row['wall_time_s']) for row in csv.DictReader(handle))
+    per_point = walls[1][0] / len(points)
     lines = [f'{len(points)} in-process points of {duration:g} s at 1 kHz (example 1, DSC-PE and '
              'DSC-CLASSIC × 4 sigma_scale); points/s from the first submission to the last '
-             'row, and with the local cluster\'s start-up\n',
-             '| what | result | goal |', '|---|---|---|',
-             f'| one run alone (run_inprocess, no Dask) | {alone:.3f} s per point | |']
+             f'row, and with the local cluster\'s start-up; load average before: '
+             f'{load:.2f} on {os.cpu_count()} CPUs\n',
+             '| what | result | goal |', '|---|---|---|']
     for workers, (wall, total) in walls.items():
         lines.append(f'| {workers} worker{"s" * (workers > 1)} | {len(points) / wall:.2f} '
                      f'points/s ({len(points) / total:.2f} with start-up {total - wall:.1f} s) '
                      '| |')
     lines.append(f'| 2 workers / 1 worker | {walls[1][0] / walls[2][0]:.2f}× | >= 1.8× |')
-    overhead = walls[1][0] / len(points) / alone - 1
-    lines.append(f'| overhead per point, 1 worker, against the run alone | '
-                 f'{100 * overhead:+.1f} % ({walls[1][0] / len(points) - alone:+.3f} s) '
-                 '| <= 5 % |')
+    lines.append(f'| overhead per point, 1 worker, against the point\'s own time on the worker | '
+                 f'{100 * (walls[1][0] / own[1] - 1):+.1f} % '
+                 f'({per_point - own[1] / len(points):+.3f} s) | <= 5 % |')
+    lines.append(f'| overhead per point, 1 worker, against the run alone in this process '
+                 f'({alone:.3f} s) | {100 * (per_point / alone - 1):+.1f} % | <= 5 % |')
     return '\n'.join(lines)
-
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
