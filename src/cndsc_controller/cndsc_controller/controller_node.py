@@ -16,6 +16,7 @@ lockstep grid, or a diverging law stop the run (exit 1).
 
 import math
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -30,6 +31,7 @@ from cndsc_core.timebase import period_ns, seconds, stamp_ns
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
     DATA_QOS,
+    DiagnosticsReporter,
     GraphFault,
     ReadyAnnouncer,
     declare,
@@ -108,6 +110,7 @@ class ControllerNode(Node):
             (self.control_pub, expected_subscribers(topics.CONTROL, roles)),
             (self.diagnostics_pub, expected_subscribers(topics.DIAGNOSTICS, roles))])
         self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
+        self.health = DiagnosticsReporter(self)
 
     def on_state(self, message):
         pair = self.pairing.add_state(stamp_ns(message.header.stamp),
@@ -153,6 +156,17 @@ class ControllerNode(Node):
     def on_watchdog(self):
         """A half older than step_timeout means its partner was lost: stop."""
         self.pairing.check_timeout(now())
+
+    def diagnostics(self):
+        """/diagnostics: steps answered and held; a warning once the states left the RBF
+        center box."""
+        values = {'controller': self.kind, 'answered_steps': self.published[
+            topics.CONTROL.name], 'held_steps': self.pairing.skipped_steps}
+        box = {} if self.box is None else self.box.report()
+        if box:
+            values['center_box'] = center_box_line(box)
+            return DiagnosticStatus.WARN, 'states outside the RBF center box', values
+        return DiagnosticStatus.OK, 'running', values
 
     def close(self):
         """Report the published counts, and warn if the states left the center box."""

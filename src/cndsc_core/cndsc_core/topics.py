@@ -7,8 +7,8 @@ the analysis scripts all take names and types from here (``docs/graph.md``).
 from dataclasses import dataclass
 
 __all__ = ['ROLES', 'Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS',
-           'MEASURED', 'APPLIED', 'LINK', 'READY', 'RECORDED_TOPICS', 'DISTURBANCE_TOPICS',
-           'JOINT_STATE', 'TIMING', 'recorded_topics', 'topic_by_name']
+           'MEASURED', 'APPLIED', 'LINK', 'ROS_DIAGNOSTICS', 'READY', 'RECORDED_TOPICS',
+           'DISTURBANCE_TOPICS', 'JOINT_STATE', 'TIMING', 'recorded_topics', 'topic_by_name']
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: The roles of the standard graph; a node's ``graph_roles`` names those present.
@@ -69,6 +69,9 @@ LINK = Topic('/plant/link', JOINT_STATE, 'plant', ('recorder',),
 #: Live real-time statistics of the plant (realtime mode; not recorded: wall-clock paced).
 TIMING = Topic('/plant/timing', JOINT_STATE, 'plant', (),
                'name = statistics (fresh_control_ratio, latency_p99_us, ...), position = values')
+#: Every node's health, the ROS convention (not recorded): once a second.
+ROS_DIAGNOSTICS = Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 'every node',
+                        (), 'one DiagnosticStatus per report: level, message, key-values')
 #: Start-up handshake (not recorded): each node announces that its publishers are matched.
 READY = Topic('/cndsc/ready', 'std_msgs/msg/String', 'every node', ('plant',),
               'data = name of a node whose publishers are all matched')

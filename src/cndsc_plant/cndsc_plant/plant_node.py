@@ -22,6 +22,7 @@ announced on /cndsc/ready that its publishers are matched and its own publishers
 their subscriptions.
 """
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -40,6 +41,7 @@ from cndsc_runtime.node_support import (
     DATA_QOS,
     READY_QOS,
     SPIN_SLICE_S,
+    DiagnosticsReporter,
     declare,
     declare_roles,
     expected_subscribers,
@@ -51,6 +53,8 @@ from cndsc_runtime.node_support import (
 from cndsc_runtime.node_support import monotonic as now
 from cndsc_runtime.start_gate import Progress, StartGate
 
+#: /diagnostics warns below this share of fresh controls (real time).
+FRESH_WARNING = 0.9
 #: Names of /plant/applied (effort) and /plant/link (position).
 APPLIED_NAMES = ('u_applied', 'd')
 LINK_NAMES = ('state_dropped', 'control_arrived', 'state_source_step')
@@ -164,6 +168,8 @@ class PlantNode(Node):
         self.published = {pub.topic_name: 0 for pub in self.watched}
         self.finished = False
         self.timer = wall_timer(self, 0.02, self.on_tick)
+        self.last_timing = None
+        self.health = DiagnosticsReporter(self)
 
     def on_ready(self, message):
         self.gate.announced(message.data)
@@ -192,6 +198,7 @@ class PlantNode(Node):
             return
         stepper = self.stepper
         summary = stepper.live_timing()
+        self.last_timing = summary
         if summary is not None:
             self.timing_pub.publish(conversion.joint_state(
                 stepper.ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
@@ -280,6 +287,21 @@ class PlantNode(Node):
         if publish:
             self.publish_step()
         self.finish()
+
+    def diagnostics(self):
+        """/diagnostics: where the run is and, in real time, its live timing."""
+        stepper = self.stepper
+        values = {'mode': type(stepper).__name__.removesuffix('Stepper').lower(),
+                  'step': max(stepper.k, 0), 'steps': stepper.steps,
+                  'sim_time_s': max(stepper.k, 0) * stepper.dt}
+        if self.last_timing:
+            values.update({name: self.last_timing[name] for name in TIMING_NAMES})
+        if not stepper.started:
+            return DiagnosticStatus.OK, 'waiting for the graph to match', values
+        fresh = (self.last_timing or {}).get('fresh_control_ratio', 1.0)
+        if fresh < FRESH_WARNING:
+            return DiagnosticStatus.WARN, f'fresh control {100 * fresh:.1f} %', values
+        return DiagnosticStatus.OK, 'done' if stepper.done else 'running', values
 
     def close(self):
         """Report the published counts (the orchestrator checks them against the bag)."""

@@ -10,6 +10,7 @@ both modes (in real time the controller simply drops those of steps the plant sk
 The schedule is ROS-free (:mod:`cndsc_reference.schedule`); this node publishes it.
 """
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -24,6 +25,7 @@ from cndsc_reference.schedule import ReferenceSchedule
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
     DATA_QOS,
+    DiagnosticsReporter,
     ReadyAnnouncer,
     declare,
     declare_roles,
@@ -83,6 +85,7 @@ class ReferenceNode(Node):
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
         self.published = 0
+        self.health = DiagnosticsReporter(self)
         self.ready = ReadyAnnouncer(self, 'reference', [
             (self.publisher, expected_subscribers(topics.REFERENCE, roles))])
 
@@ -92,6 +95,10 @@ class ReferenceNode(Node):
         for ns, y_r, dy_r in burst:
             self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
             self.published += 1
+
+    def diagnostics(self):
+        """/diagnostics: how many references went out."""
+        return DiagnosticStatus.OK, 'running', {'published': self.published}
 
     def close(self):
         """Report the published count."""

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -28,7 +29,8 @@ from cndsc_core.checks import GraphFault, ParameterError
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'finish_parameters', 'limit_time_left',
-           'ReadyAnnouncer', 'status', 'expected_subscribers', 'wall_timer', 'run_node']
+           'DiagnosticsReporter', 'ReadyAnnouncer', 'status', 'expected_subscribers',
+           'wall_timer', 'run_node']
 
 #: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
 #: The depth bounds how far a slow reader (the recorder, under load) may fall behind before
@@ -214,6 +216,37 @@ def wall_timer(node, period_s, callback):
     return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
+class DiagnosticsReporter:
+    """Publish the node's health on /diagnostics (``diagnostic_msgs/DiagnosticArray``, the
+    ROS convention that rqt_robot_monitor and Foxglove read) once every ``period_s``.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Its ``diagnostics()`` returns (level, message, {key: value}), level one of
+        ``DiagnosticStatus.OK / WARN / ERROR``.
+    period_s : float
+        Wall seconds between two reports.
+    """
+
+    def __init__(self, node, period_s=1.0):
+        self._node = node
+        self._publisher = node.create_publisher(DiagnosticArray, topics.ROS_DIAGNOSTICS.name,
+                                                10)
+        self._timer = wall_timer(node, period_s, self.publish)
+
+    def publish(self):
+        """One report of the node's current state."""
+        level, message, values = self._node.diagnostics()
+        report = DiagnosticArray()
+        report.header.stamp = self._node.get_clock().now().to_msg()
+        report.status = [DiagnosticStatus(
+            level=level, name=self._node.get_fully_qualified_name(), message=message,
+            hardware_id='cndsc', values=[KeyValue(key=k, value=str(v))
+                                         for k, v in values.items()])]
+        self._publisher.publish(report)
+
+
 class ReadyAnnouncer:
     """Announce on /cndsc/ready once every publisher of a node is matched.
 
@@ -255,6 +288,11 @@ def run_node(node_class, args=None):
     peer's death DDS calls can stall, see supervision.HURRIED_STOP_GRACE_S). SIGUSR1 prints
     the Python stack of every thread on stderr (for a node that seems stuck).
 
+    What the node tells people goes through ROS logging (rcutils: stderr, /rosout): a bad
+    parameter or a fault is one ERROR line of the logger named after the node class, e.g.
+    ``[ERROR] [<time>] [PlantNode]: bad parameter: x0: ...``; the orchestrator's channel is
+    apart, the ``CNDSC {json}`` lines on stdout (:func:`status`).
+
     Exit codes: 0 after a stop by SIGINT / SIGTERM, 2 for a bad parameter (one line naming
     it), 1 for a fault during the run; killed by SIGALRM (-14) if the exit-time clean-up
     hung past EXIT_LIMIT_S. Once the node is built, this never returns: the process exits.
@@ -287,14 +325,14 @@ def run_node(node_class, args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as error:
-        print(f'{node_class.__name__}: bad parameter: {error}', file=sys.stderr, flush=True)
+        rclpy.logging.get_logger(node_class.__name__).error(f'bad parameter: {error}')
         if node is None:
             # A node whose __init__ failed holds nothing of value; freeing its DDS entities can
             # hang, so they are left to the OS, as after a kill -9.
             _exit_now(2)
         code = 2
     except GraphFault as error:
-        print(f'{node_class.__name__}: FAULT: {error}', file=sys.stderr, flush=True)
+        rclpy.logging.get_logger(node_class.__name__).error(f'FAULT: {error}')
         code = 1
     finally:
         hurried = signal.SIGTERM in stop
@@ -340,9 +378,9 @@ def _await_acknowledged(node, name):
                       if not publisher.wait_for_all_acked(
                           Duration(seconds=max(0.0, deadline - time.monotonic())))]
     if unacknowledged:
-        print(f'{name}: WARNING: {", ".join(unacknowledged)} not acknowledged by every '
-              f'reader within {ACK_WAIT_S} s (a reader stopped at the same time, or died)',
-              file=sys.stderr, flush=True)
+        node.get_logger().warning(f'{", ".join(unacknowledged)} not acknowledged by every '
+                                  f'reader within {ACK_WAIT_S} s (a reader stopped at the '
+                                  'same time, or died)')
 
 
 def _tear_down(node, name, code):

@@ -11,6 +11,7 @@ Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 import time
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -21,6 +22,7 @@ from cndsc_core import topics
 from cndsc_core.checks import ParameterError
 from cndsc_runtime.node_support import (
     DATA_QOS,
+    DiagnosticsReporter,
     ReadyAnnouncer,
     declare,
     declare_roles,
@@ -71,6 +73,7 @@ class RecorderNode(Node):
         self.path = path
         self.ready = ReadyAnnouncer(self, 'recorder', [])
         self.report = wall_timer(self, 0.1, self.on_report)
+        self.health = DiagnosticsReporter(self)
 
     def _writer_for(self, name, connection):
         write = self.writer.write
@@ -97,6 +100,10 @@ class RecorderNode(Node):
                 subscription.callback(taken[0])
                 drained += 1
         return drained
+
+    def diagnostics(self):
+        """/diagnostics: messages written to the bag per topic."""
+        return DiagnosticStatus.OK, f'recording to {self.path}', dict(self.recorded)
 
     def close(self):
         """Write what is still queued, close the bag (writes metadata.yaml), report counts."""

@@ -93,10 +93,10 @@ EXTERNAL_CONTROLLER = 'external_controller'
 #: The environment a ROS tool needs to see a run's graph (printed at start).
 ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
 #: A node's own bad-parameter line: its class, the parameter.
-BAD_PARAMETER = re.compile(r'(\w+Node): bad parameter: (\w+)')
+BAD_PARAMETER = re.compile(r'\[?(\w+Node)\]?: bad parameter: (\w+)')
 #: The section of each node class's parameters (the controller's is its spec's name).
 NODE_OF_CLASS = {'PlantNode': 'plant', 'ReferenceNode': 'reference',
-                 'RecorderNode': 'recorder'}
+                 'RecorderNode': 'recorder', 'ControllerNode': None}
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
 
@@ -450,13 +450,14 @@ def disturbance_summary(disturbances, realisation):
             'dropped_states': int(realisation.state_dropped.sum())}
 
 
-def with_origin(message, params):
+def with_origin(message, params, controller):
     """A node's bad-parameter line, with the --params file and section that set it (if one
-    did): 'PlantNode: bad parameter: x0: ...' → '... (set in FILE, section plant)'."""
+    did): '[PlantNode]: bad parameter: x0: ...' → '... (set in FILE, section plant)';
+    ``controller`` is the controller node's name (its section)."""
     found = BAD_PARAMETER.search(message)
     if not found:
         return message
-    node, name = NODE_OF_CLASS.get(found.group(1)), found.group(2)
+    node, name = NODE_OF_CLASS.get(found.group(1)) or controller, found.group(2)
     origins = []
     for path in params:
         try:
@@ -518,7 +519,17 @@ def run_experiment(spec, progress=sys.stderr):
 
     def supervise_run(children, events):
         return supervise(children, events, expected, progress, spec.steps, spec.duration,
-                         spec.mode == 'realtime')
+                         spec.mode == 'realtime', on_started=check_wildcards)
+
+    def check_wildcards(parameters):
+        """A /** entry that no node declares is a typo: unknown names stay errors."""
+        declared = {name for event in parameters.values() for name in event['values']}
+        for path in spec.params:
+            section = check_params_file(path).get(WILDCARD, {}).get('ros__parameters', {})
+            unknown = sorted(set(section) - declared)
+            if unknown:
+                raise ExperimentError(f'--params: {path}: section {WILDCARD}: {unknown[0]} is '
+                                      f'a parameter of no node of this graph', 2)
 
     with DomainLease(spec.domain_id) as lease:
         environment = ros_environment(lease.domain_id)
@@ -530,7 +541,8 @@ def run_experiment(spec, progress=sys.stderr):
             if error.exit_code == 2 and created:
                 shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
             if error.exit_code == 2:
-                raise ExperimentError(with_origin(str(error), spec.params), 2) from None
+                raise ExperimentError(with_origin(str(error), spec.params,
+                                                  spec.controller_name), 2) from None
             raise
     node_parameters = summary.pop('node_parameters')
     plant = node_parameters.get('plant', {}).get('values', {})

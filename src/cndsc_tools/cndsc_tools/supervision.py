@@ -33,7 +33,10 @@ __all__ = ['STOP_GRACE_S', 'ExperimentError', 'DomainLease', 'ros_environment', 
 #: Wall time [s] from SIGINT until SIGTERM (then SIGKILL after 2 s more) at a normal stop.
 STOP_GRACE_S = 5.0
 #: A node's own one-line errors (cndsc_runtime.node_support.run_node).
-_OWN_ERROR = re.compile(r'^\w+Node: (FAULT|bad parameter|bad arguments):')
+#: A node's own one-line errors: its ROS logger's ERROR line (the time stamp is left out of
+#: what is reported), or, before rclpy is up, a plain 'ClassNode: bad arguments:' line.
+_OWN_ERROR = re.compile(r'^(?:\[ERROR\] \[[\d.]+\] )?(\[?\w+Node\]?: '
+                        r'(?:FAULT|bad parameter|bad arguments):.*)$')
 
 #: After a node has died: each other graph node gets HURRIED_STOP_GRACE_S [s] from SIGTERM
 #: before SIGKILL, and the recorder, stopped after them, must be gone HURRIED_STOP_LIMIT_S
@@ -141,7 +144,7 @@ class Child:
     def last_words(self):
         """What the child printed last: its own error line(s) if it printed any (rclpy's
         callback dump around them is left in the log), else the tail of its output."""
-        own = [line for line in self.tail if _OWN_ERROR.match(line)]
+        own = [found.group(1) for found in map(_OWN_ERROR.match, self.tail) if found]
         return '\n'.join(own or self.tail) or '(nothing printed)'
 
     def stop(self, grace=STOP_GRACE_S):
@@ -324,7 +327,29 @@ def report_progress(stream, step, steps, sim_time, wall):
     stream.flush()
 
 
-def supervise(children, events, expected, progress, steps, duration, realtime=False):
+def await_parameters(children, events, parameters, timeout=2.0):
+    """``parameters`` once every cndsc child has reported its 'parameters' event (each does
+    before it announces ready, so they are due when step 0 starts; at most ``timeout`` [s]
+    more); other events met on the way are put back."""
+    wanted = sum(1 for child in children if not child.external)
+    deadline = time.monotonic() + timeout
+    later = []
+    while len(parameters) < wanted and time.monotonic() < deadline:
+        try:
+            child, event = events.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        if event['event'] == 'parameters':
+            parameters[event['node']] = event
+        else:
+            later.append((child, event))
+    for item in later:
+        events.put(item)
+    return parameters
+
+
+def supervise(children, events, expected, progress, steps, duration, realtime=False,
+              on_started=None):
     """Wait until the driving node (role 'plant') reports 'done', then stop in order: the
     graph together once the recorder has what it published, the recorder last.
 
@@ -345,6 +370,9 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     realtime : bool
         The driver skips states on overruns: instead of ``expected``, wait until the
         recorder reported the same counts three times (0.1 s apart) after the end.
+    on_started : callable, optional
+        ``on_started(parameters)`` when the driver starts step 0, with the 'parameters'
+        events of every cndsc node (node name → event); it may raise ExperimentError.
 
     Returns
     -------
@@ -368,6 +396,8 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
             parameters[event['node']] = event
         elif kind == 'started':
             started_at = time.monotonic()
+            if on_started is not None:
+                on_started(await_parameters(children, events, parameters))
         elif kind == 'progress' and time.monotonic() - last_progress > (
                 0.2 if progress.isatty() else 5.0):
             last_progress = time.monotonic()
