@@ -417,14 +417,15 @@ CONTROLLERS = {
     # (a) the topic is recorded but holds no messages; the label comes from summary.json
     'silent': (dict(kind='pd_law', diagnostics=(), summary={'controller': 'pd_law'}),
                'pd_law', [*DIAG_KEYS, 'e1_diagnostic_max_deviation'], NO_DIAGNOSTICS,
-               ['tracking.png']),
+               ['tracking.png', 'states_and_input.png']),
     # ... or no such topic in the bag at all (an external controller), nor a summary
     'external': (dict(omit=[topics.DIAGNOSTICS.name]), 'unknown controller',
                  [*DIAG_KEYS, 'e1_diagnostic_max_deviation'], NO_DIAGNOSTICS,
-                 ['tracking.png']),
+                 ['tracking.png', 'states_and_input.png']),
     # (b) only an e1 (and a custom u_p) diagnostic, (c) under its own frame_id
     'pd_law': (dict(kind='pd_law', diagnostics=('e1', 'u_p')), 'pd_law', DIAG_KEYS,
-               '/controller/diagnostics has no f_hat1, f_hat2, f_hat3', ['tracking.png']),
+               '/controller/diagnostics has no f_hat1, f_hat2, f_hat3',
+               ['tracking.png', 'states_and_input.png']),
     # some networks only: DSC with f̂2 alone
     'partial': (dict(kind='dsc_f2', diagnostics=('e1', 'f_hat2', 'w_norm2')), 'dsc_f2',
                 ['rms_f_err1', 'rms_f_err3', 'final_w_norm1', 'final_w_norm3'],
@@ -516,17 +517,44 @@ def test_function_estimate_panels_only_for_published_f_hat(custom_runs, tmp_path
     notes = []
     paths = figures.write_figures(run, tmp_path, notes=notes)
     assert [p.name for p in paths] == list(figures.FIGURES) and notes == []
-    assert [len(axes) for axes in panels] == [2, 1, 1]
+    assert [len(axes) for axes in panels] == [2, 1, 1, 4]  # states: x1..x3 and u
     assert panels[1][0].get_title() == 'Weight norm of network 2'
     assert panels[2][0].get_ylabel() == '$f_2$, $\\hat f_2$'
     pd = read_run(custom_runs / 'pd_law')
     paths = figures.write_figures([run, pd], tmp_path, prefix='ab_', notes=notes)
     assert [p.name for p in paths] == [f'ab_{f}' for f in figures.FIGURES] and notes == []
     paths = figures.write_figures(pd, tmp_path, prefix='pd_', notes=notes)
-    assert [p.name for p in paths] == ['pd_tracking.png']
+    assert [p.name for p in paths] == ['pd_tracking.png', 'pd_states_and_input.png']
     assert notes == ['pd_weight_norms.png: not drawn (the run publishes no w_norm diagnostic)',
                      'pd_function_estimates.png: not drawn (the run publishes no f_hat '
                      'diagnostic)']
+
+
+def test_states_figure_draws_each_command_from_the_surface_errors(tmp_path):
+    """x_i^c = x_i − e_i where the controller reports e_i (i >= 2); the data drawn are those."""
+    run = read_run(bagfactory.write_run(tmp_path / 'run', 1.2, 100))
+    axes_of = []
+    real = figures._figure
+
+    def spy(rows, height=2.6):
+        fig, axes = real(rows, height)
+        axes_of.append(axes)
+        return fig, axes
+
+    figures._figure, saved = spy, figures._figure
+    try:
+        figures.plot_states_and_input(run, tmp_path / 'states.png')
+    finally:
+        figures._figure = saved
+    axes = axes_of[0]
+    assert len(axes) == run.order + 1
+    dashed = [line for line in axes[1].get_lines() if line.get_linestyle() == '--']
+    assert len(dashed) == 1 and len(axes[0].get_lines()) == 2  # y_r and x1, no command
+    expected = run.state.position[:, 1] - run.diagnostics['e2']
+    np.testing.assert_array_equal(dashed[0].get_ydata(), expected)
+    assert axes[-1].get_yscale() == 'symlog'
+    np.testing.assert_array_equal(axes[-1].get_lines()[0].get_ydata(), run.control['u'])
+    _png_is_a_real_figure(tmp_path / 'states.png', 300)
 
 
 def test_labels_fall_back_to_the_controller_name(custom_runs, two_metrics):

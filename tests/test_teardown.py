@@ -53,7 +53,7 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
                             stdin=subprocess.DEVNULL)
     elapsed = time.monotonic() - started
     assert result.returncode == 1, result.stderr
-    assert 'FaultingNode: FAULT: first poll' in result.stderr
+    assert '[FaultingNode]: FAULT: first poll' in result.stderr
     assert result.stdout.splitlines() == ['closed']  # close() runs before the watchdog
     abandoned = 'FaultingNode: shutting down took more than 1.0 s' in result.stderr
     assert abandoned == stuck, result.stderr
@@ -73,7 +73,7 @@ def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
                             stdin=subprocess.DEVNULL)
     elapsed = time.monotonic() - started
     assert result.returncode == -signal.SIGALRM, result.stderr
-    assert 'FaultingNode: FAULT: first poll' in result.stderr
+    assert '[FaultingNode]: FAULT: first poll' in result.stderr
     assert result.stdout.splitlines() == ['closed']
     assert node_support.EXIT_LIMIT_S <= elapsed < 20, elapsed
 

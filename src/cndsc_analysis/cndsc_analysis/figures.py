@@ -18,10 +18,12 @@ from cndsc_analysis.bag import BagError, Run
 from cndsc_analysis.metrics import estimate_errors, kind_label, tracking_error
 
 __all__ = ['FIGURES', 'run_label', 'weight_norm_indices', 'estimate_indices', 'plot_tracking',
-           'plot_weight_norms', 'plot_function_estimates', 'write_figures', 'plot_reevaluation']
+           'plot_weight_norms', 'plot_function_estimates', 'plot_states_and_input',
+           'write_figures', 'plot_reevaluation']
 
 #: File names of the figures :func:`write_figures` draws.
-FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png')
+FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png',
+           'states_and_input.png')
 
 _COLORS = ('tab:blue', 'tab:red', 'tab:green', 'tab:purple', 'tab:orange', 'tab:brown')
 
@@ -190,11 +192,62 @@ def plot_function_estimates(runs, path, labels=None):
     return _save(fig, path)
 
 
+def _commands(run, i):
+    """(t, x_i^c) of a run whose controller reports e_i = x_i − x_i^c (the DSC surfaces
+    (18), (28), i >= 2), on the stamps both streams have; None otherwise."""
+    name = f'e{i}'
+    if i < 2 or name not in run.diagnostics:
+        return None
+    state, diagnostics = run.state, run.diagnostics
+    common, at_state, at_diag = np.intersect1d(state.stamp_ns, diagnostics.stamp_ns,
+                                               return_indices=True)
+    x = state.position[at_state, i - 1]
+    return common * 1e-9, x - diagnostics[name][at_diag]
+
+
+def plot_states_and_input(runs, path, labels=None):
+    """x_1 with y_r, each x_i (i >= 2) with its command x_i^c where the controller reports
+    one (x_i − e_i), and u(t); one colour per run.
+
+    The u panel has a symmetric-log axis: the start-up transient of u is several orders of
+    magnitude above its steady level.
+    """
+    runs = _runs(runs)
+    labels = _labels(runs, labels)
+    order = max(run.order for run in runs)
+    fig, axes = _figure(order + 1, 2.2)
+    first = runs[0].reference
+    axes[0].plot(first.t, first.value('yr'), color='black', lw=2.2, alpha=0.4,
+                 label='$y_r$')
+    for run, label, color in zip(runs, labels, _COLORS, strict=False):
+        state = run.state
+        for i in range(1, run.order + 1):
+            ax = axes[i - 1]
+            ax.plot(state.t, state.position[:, i - 1], color=color, lw=1.0,
+                    label=f'$x_{i}$ ({label})')
+            command = _commands(run, i)
+            if command is not None:
+                ax.plot(*command, color=color, lw=1.0, ls='--',
+                        label=f'$x_{i}^c$ ({label})')
+        axes[-1].plot(run.control.t, run.control['u'], color=color, lw=0.8, label=label)
+    for i, ax in enumerate(axes[:-1], start=1):
+        ax.set_ylabel(f'$x_{i}$')
+    ax = axes[-1]
+    magnitude = np.concatenate([np.abs(run.control['u']) for run in runs])
+    ax.set_yscale('symlog', linthresh=max(float(np.percentile(magnitude, 90)), 1e-6))
+    ax.set_ylabel('u (symlog)')
+    axes[0].set_title('States, commands $x_i^c$ (dashed) and control')
+    for ax in axes:
+        ax.legend(loc='upper right', fontsize='small')
+    return _save(fig, path)
+
+
 def write_figures(runs, out_dir, labels=None, prefix='', notes=None):
     """Draw the figures of :data:`FIGURES` the runs have data for into ``out_dir``.
 
-    The tracking figure is always drawn; the weight-norm figure only if some run publishes
-    ``w_norm{i}``, the function-estimate figure only if some run has ``f_hat{i}``.
+    The tracking and the states-and-input figures are always drawn; the weight-norm figure
+    only if some run publishes ``w_norm{i}``, the function-estimate figure only if some run
+    has ``f_hat{i}``.
 
     Parameters
     ----------
@@ -219,8 +272,8 @@ def write_figures(runs, out_dir, labels=None, prefix='', notes=None):
         FIGURES[2]: None if estimate_indices(runs) else 'f_hat',
     }
     written = []
-    for plot, name in zip((plot_tracking, plot_weight_norms, plot_function_estimates),
-                          FIGURES, strict=True):
+    plots = (plot_tracking, plot_weight_norms, plot_function_estimates, plot_states_and_input)
+    for plot, name in zip(plots, FIGURES, strict=True):
         if skipped.get(name):
             if notes is not None:
                 who = 'no run publishes a' if len(runs) > 1 else 'the run publishes no'

@@ -73,7 +73,8 @@ class ReferenceNode(Node):
                            'the plant may skip steps, and with them a /clock)',
                            choices=['lockstep', 'realtime']) == 'lockstep'
         roles = declare_roles(self)
-        finish_parameters(self)
+        finish_parameters(self, unused=[name for name in values
+                                        if name not in KIND_PARAMETERS[kind]])
         for name in values:
             if name in self._parameter_overrides and name not in KIND_PARAMETERS[kind]:
                 raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} '

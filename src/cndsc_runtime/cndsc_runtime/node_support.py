@@ -163,10 +163,11 @@ def _short(error):
     return text[-1] if text else type(error).__name__
 
 
-def finish_parameters(node):
+def finish_parameters(node, unused=()):
     """Declare the executor choice, reject parameter overrides (YAML or --ros-args -p) that
     no declaration used (but those of ``/**`` sections, ``wildcard_parameters``, meant for
-    other nodes), and report the node's effective parameters to the orchestrator."""
+    other nodes), and report the node's effective parameters to the orchestrator (all it
+    declared but ``unused``: those its configuration ignores, e.g. another reference kind's)."""
     declare(node, 'executor', 'events', 'rclpy executor: events (EventsExecutor, fastest '
             'here) or single (SingleThreadedExecutor)', choices=list(EXECUTORS))
     declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority of all the node\'s threads '
@@ -182,7 +183,7 @@ def finish_parameters(node):
             f'{", ".join(sorted(declared - IMPLICIT_PARAMETERS))}')
     status('parameters', node=node.get_name(), rmw=rclpy.get_rmw_implementation_identifier(),
            values={name: node.get_parameter(name).value for name in sorted(declared)
-                   if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters'}})
+                   if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters', *unused}})
 
 
 def use_realtime_priority(priority):
