@@ -13,6 +13,7 @@ from numpy.testing import assert_array_equal
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_analysis.reports import disturbance_realisation
+from cndsc_analysis.run_dir import analyze_run_dir
 from cndsc_core import registry
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.disturbances import Disturbances
@@ -113,6 +114,10 @@ def test_a_noisy_run_records_what_the_controller_received(tmp_path):
     assert compute_metrics(run)['rms_e1'] == summary['rms_e1']
     saved = json.loads((tmp_path / 'run' / 'summary.json').read_text())
     assert saved['disturbances']['noise_std'] == [sigma] and saved['disturbances']['seed'] == 3
+    analyze_run_dir(tmp_path / 'run', tmp_path / 'analysis')  # its report names the settings
+    report = (tmp_path / 'analysis' / 'metrics.md').read_text()
+    assert 'Disturbances: `noise_std` = [0.01]' in report and '`seed` = 3' in report
+    assert 'metric are on the true state' in report
 
 
 def test_real_time_with_noise_and_drops(tmp_path):

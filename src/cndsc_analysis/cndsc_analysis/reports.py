@@ -33,7 +33,7 @@ from cndsc_analysis.metrics import (
 )
 from cndsc_core.rbf import center_box_line
 
-__all__ = ['AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios', 'format_value', 'ab_table',
+__all__ = ['run_context_markdown', 'AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios', 'format_value', 'ab_table',
            'input_checks', 'ab_report_markdown', 'write_json', 'reevaluation_comparison',
            'reevaluation_markdown']
 
@@ -251,6 +251,31 @@ def _same(checks):
 def _colours(names):
     return ', '.join(f'{name} {RUN_COLOURS[k % len(RUN_COLOURS)]}'
                      for k, name in enumerate(names))
+
+
+def run_context_markdown(summary):
+    """What a run's summary.json says of the conditions it ran under, for its metrics.md:
+    the plant, the disturbance settings, a warning when the states left the RBF center box
+    ('' without a summary)."""
+    if not summary:
+        return ''
+    plant = summary.get('plant', '?')
+    if plant == 'custom':
+        plant += f' (f = {summary.get("plant_f")}, g = {summary.get("plant_g")})'
+    factor = summary.get('plant_g_factor')
+    if factor and any(c != 1.0 for c in factor):
+        plant += f', true g_i scaled by g_factor = {factor} (model mismatch)'
+    lines = [f'Plant: {plant}.']
+    disturbances = summary.get('disturbances') or {}
+    if disturbances.get('active'):
+        settings = ', '.join(f'`{k}` = {v}' for k, v in disturbances.items()
+                             if k not in ('active', 'dropped_states'))
+        lines.append(f'Disturbances: {settings}; {disturbances["dropped_states"]} states '
+                     'dropped. e1 and every metric are on the true state /plant/state.')
+    if summary.get('center_box'):
+        lines.append('**Warning**: the states left the RBF center box, where f̂ cannot '
+                     f'follow: {center_box_line(summary["center_box"])}.')
+    return '\n\n'.join(lines) + '\n\n'
 
 
 def _center_box_warnings(ex):

@@ -14,6 +14,7 @@ from pathlib import Path
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics, controller_label, metrics_markdown
+from cndsc_analysis.reports import run_context_markdown
 
 __all__ = ['load_summary', 'analyze_run_dir']
 
@@ -91,7 +92,8 @@ def analyze_run_dir(run_dir, out_dir):
         metrics['figures'] = [path.name for path in drawn]
         (tmp / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
         (tmp / 'metrics.md').write_text(
-            f'# Metrics: {label} ({run.path})\n\n' + metrics_markdown(metrics, [label]))
+            f'# Metrics: {label} ({run.path})\n\n' + run_context_markdown(summary)
+            + metrics_markdown(metrics, [label]))
         _install(tmp, out_dir)
     finally:
         if tmp.exists():
