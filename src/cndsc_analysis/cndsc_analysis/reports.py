@@ -34,7 +34,8 @@ from cndsc_analysis.metrics import (
 from cndsc_core.rbf import center_box_line
 
 __all__ = ['run_context_markdown', 'AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios',
-           'format_value', 'ab_table', 'disturbance_realisation', 'input_checks', 'ab_report_markdown', 'write_json', 'reevaluation_comparison',
+           'format_value', 'ab_table', 'disturbance_realisation', 'input_checks',
+           'ab_report_markdown', 'write_json', 'reevaluation_comparison',
            'reevaluation_markdown']
 
 #: The default controllers of an A/B comparison, in column order.
