@@ -239,7 +239,8 @@ def campaign_table(scratch, duration=20.0):
                  f'{100 * (walls[1][0] / own[1] - 1):+.1f} % '
                  f'({per_point - own[1] / len(points):+.3f} s) | <= 5 % |')
     lines.append(f'| overhead per point, 1 worker, against the run alone in this process '
-                 f'({alone:.3f} s) | {100 * (per_point / alone - 1):+.1f} % | <= 5 % |')
+                 f'({alone:.3f} s, timed before: a changing load skews it) | '
+                 f'{100 * (per_point / alone - 1):+.1f} % | <= 5 % |')
     return '\n'.join(lines)
 
 def main(argv=None):
