@@ -177,6 +177,11 @@ def test_a_separately_started_scheduler_and_two_workers(tmp_path):
             metrics = run_inprocess(point.experiment(tmp_path / 'x', tmp_path / 'x.yaml'))
             assert float(remote[point.point_id]['rms_e1']) == metrics.metrics['rms_e1']
         assert f'(inprocess, {address})' in (tmp_path / 'remote' / 'report.md').read_text()
+        with Client(address, timeout='60s') as client:  # both workers ran points
+            ran = client.run(lambda dask_worker: sum(
+                'inprocess_task' in str(entry[0]) and entry[2] == 'memory'
+                for entry in dask_worker.state.log))
+        assert len(ran) == 2 and sum(ran.values()) == 6 and min(ran.values()) >= 1
     finally:
         stop(started[::-1])
 
