@@ -114,7 +114,8 @@ def test_figures_linked_and_non_trivial(ab_dir):
 
     report = (ab_dir / 'report.md').read_text()
     links = re.findall(r'!\[[^\]]*\]\(([^)]+)\)', report)
-    assert links == ['ex1_tracking.png', 'ex1_weight_norms.png', 'ex1_function_estimates.png']
+    assert links == ['ex1_tracking.png', 'ex1_weight_norms.png', 'ex1_function_estimates.png',
+                     'ex1_states_and_input.png']
     for link in links:
         path = ab_dir / link
         assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'

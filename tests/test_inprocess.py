@@ -50,8 +50,9 @@ def test_presets_alone_give_the_in_process_loop_of_the_core(tmp_path):
 
 
 @pytest.mark.parametrize('sections, message', [
-    ({'dsc_pe': {'sigma_scale': 2}}, 'dsc_pe: sigma_scale: must be of type double (got '
-                                     'integer 2)'),
+    ({'dsc_pe': {'sigma_scale': 'wide'}}, "dsc_pe: sigma_scale: must be a number (got "
+                                          "'wide')"),
+    ({'dsc_pe': {'k': [20, 20.0, 'x']}}, "dsc_pe: k[2]: must be a number (got 'x')"),
     ({'dsc_pe': {'sigma_scale': -1.0}}, 'dsc_pe: sigma_scale: must be > 0.0 (got -1.0)'),
     ({'plant': {'x0s': [0.0]}}, 'plant: x0s: unknown parameter of node plant'),
     ({'reference': {'step_time': 2.0}}, "reference: step_time: not a parameter of reference "
@@ -108,3 +109,22 @@ def test_graph_equals_in_process_with_noise_drops_and_model_mismatch(tmp_path):
     for key in ('rms_e1', 'iae_e1', 'max_abs_u', 'rms_f_err2', 'final_w_norm3',
                 'e1_diagnostic_max_deviation'):
         assert result.metrics[key] == graph_metrics[key], key
+
+
+def test_integers_and_wildcard_sections_as_the_nodes_take_them(tmp_path):
+    """k: [20, 20, 20] is k = 20.0 each; a /** entry reaches every node that declares it."""
+    path = tmp_path / 'ros.yaml'
+    path.write_text('/**:\n  ros__parameters:\n    sigma_scale: 2\n    start_timeout: 30.0\n'
+                    '/dsc_pe:\n  ros__parameters:\n    k: [20, 20, 20]\n')
+    spec = ExperimentSpec(example=1, controller='dsc_pe', duration=0.2, out=tmp_path / 'run',
+                          params=[path])
+    values = node_parameters(spec)
+    assert values['dsc_pe']['k'] == [20, 20, 20] and values['dsc_pe']['sigma_scale'] == 2
+    assert values['plant']['start_timeout'] == 30.0
+    mine = run_inprocess(spec).loop
+    reference = run_inprocess(ExperimentSpec(example=1, controller='dsc_pe', duration=0.2,
+                                             out=tmp_path / 'other', params=[
+                                                 params_file(tmp_path / 'floats.yaml', {
+                                                     'dsc_pe': {'k': [20.0] * 3,
+                                                                'sigma_scale': 2.0}})])).loop
+    np.testing.assert_array_equal(mine.u, reference.u)

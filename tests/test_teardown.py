@@ -54,7 +54,7 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
     elapsed = time.monotonic() - started
     assert result.returncode == 1, result.stderr
     assert '[FaultingNode]: FAULT: first poll' in result.stderr
-    assert result.stdout.splitlines() == ['closed']  # close() runs before the watchdog
+    assert people(result.stdout) == ['closed']  # close() runs before the watchdog
     abandoned = 'FaultingNode: shutting down took more than 1.0 s' in result.stderr
     assert abandoned == stuck, result.stderr
     if stuck:
@@ -74,7 +74,7 @@ def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
     elapsed = time.monotonic() - started
     assert result.returncode == -signal.SIGALRM, result.stderr
     assert '[FaultingNode]: FAULT: first poll' in result.stderr
-    assert result.stdout.splitlines() == ['closed']
+    assert people(result.stdout) == ['closed']
     assert node_support.EXIT_LIMIT_S <= elapsed < 20, elapsed
 
 
@@ -93,6 +93,11 @@ def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path
         assert [node_support.os.environ.get(n) for n in node_support.PROFILE_VARIABLES
                 if n != name] == [None], name
         assert node_support.os.environ[name] == str(tmp_path / 'mine.xml')
+
+
+def people(stdout):
+    """The lines of ``stdout`` that are not the orchestrator's CNDSC status lines."""
+    return [line for line in stdout.splitlines() if not line.startswith('CNDSC ')]
 
 
 STOPPED_BY_SIGNAL = textwrap.dedent('''
@@ -122,7 +127,9 @@ def stop_by_signal(signum, env):
     with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL], env=env, text=True,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           stdin=subprocess.DEVNULL) as child:
-        assert child.stdout.readline() == 'spinning\n'
+        lines = iter(child.stdout.readline, '')
+        first = next(line for line in lines if not line.startswith('CNDSC '))  # status lines
+        assert first == 'spinning\n'
         child.send_signal(signum)
         sent = time.monotonic()
         stdout, stderr = child.communicate(timeout=30)

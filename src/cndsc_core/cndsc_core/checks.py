@@ -4,9 +4,8 @@ import math
 
 import numpy as np
 
-__all__ = ['ParameterError', 'GraphFault', 'positive_vector',
-           'finite_vector',
-           'positive_scalar', 'finite_scalar']
+__all__ = ['ParameterError', 'GraphFault', 'positive_vector', 'finite_vector',
+           'positive_scalar', 'finite_scalar', 'declared_value']
 
 
 class ParameterError(ValueError):
@@ -69,3 +68,51 @@ def positive_scalar(name, value):
     if number <= 0:
         raise ParameterError(f'{name}: must be > 0 (got {number})')
     return number
+
+
+#: Python type of each kind of parameter value, as the defaults are written.
+_KINDS = ((bool, 'a boolean'), (int, 'an integer'), (float, 'a number'), (str, 'a string'))
+
+
+def _kind(value):
+    return next((label for kind, label in _KINDS if isinstance(value, kind)),
+                type(value).__name__)
+
+
+def declared_value(name, value, default, low=None, high=None, above=None, choices=None):
+    """A node parameter's given ``value`` checked against its declaration, the one rule of
+    the nodes (``cndsc_runtime.node_support.declare``) and of the in-process stand-in.
+
+    It must have the type of ``default`` (a single value or a list, every element the type
+    of the default's), except that an integer is accepted, as a float, where a float is
+    meant; it must be finite, within ``low`` <= v <= ``high`` and v > ``above``, and one of
+    ``choices`` (every element of a list). Returns the value (floats where meant); raises
+    ParameterError naming the parameter (and index) otherwise.
+    """
+    listed = isinstance(default, (list, tuple))
+    if listed != isinstance(value, (list, tuple)):
+        want = 'a list' if listed else 'a single value'
+        raise ParameterError(f'{name}: must be {want} (got {value!r})')
+    items = list(value) if listed else [value]
+    model = default[0] if listed and default else (None if listed else default)
+    for index, item in enumerate(items):
+        label = f'{name}[{index}]' if listed else name
+        if model is not None:
+            if isinstance(model, float) and isinstance(item, int) and not isinstance(item,
+                                                                                     bool):
+                item = items[index] = float(item)
+            elif _kind(item) != _kind(model):
+                raise ParameterError(f'{label}: must be {_kind(model)} (got {item!r})')
+        number = isinstance(item, (int, float)) and not isinstance(item, bool)
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ParameterError(f'{label}: must be finite (got {item})')
+        if number and low is not None and item < low:
+            raise ParameterError(f'{label}: must be >= {low} (got {item})')
+        if number and above is not None and not item > above:
+            raise ParameterError(f'{label}: must be > {above} (got {item})')
+        if number and high is not None and item > high:
+            raise ParameterError(f'{label}: must be <= {high} (got {item})')
+        if choices and item not in choices:
+            raise ParameterError(
+                f'{label}: must be one of {", ".join(map(str, choices))} (got {item!r})')
+    return items if listed else items[0]

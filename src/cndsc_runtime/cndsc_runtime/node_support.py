@@ -5,7 +5,6 @@ the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown 
 import faulthandler
 import gc
 import json
-import math
 import os
 import signal
 import sys
@@ -25,7 +24,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 
 from cndsc_core import topics
-from cndsc_core.checks import GraphFault, ParameterError
+from cndsc_core.checks import GraphFault, ParameterError, declared_value
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'finish_parameters', 'limit_time_left',
@@ -104,51 +103,10 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
             description=description, dynamic_typing=True)).value
     except Exception as error:  # rclpy's own errors carry long texts
         raise ParameterError(f'{name}: {_short(error)}') from None
-    value = _as_declared_type(name, given, default)
-    for index, item in enumerate(value if isinstance(value, (list, tuple)) else [value]):
-        label = f'{name}[{index}]' if isinstance(value, (list, tuple)) else name
-        if isinstance(item, float) and not math.isfinite(item):
-            raise ParameterError(f'{label}: must be finite (got {item})')
-        if low is not None and isinstance(item, (int, float)) and item < low:
-            raise ParameterError(f'{label}: must be >= {low} (got {item})')
-        if above is not None and isinstance(item, (int, float)) and not item > above:
-            raise ParameterError(f'{label}: must be > {above} (got {item})')
-        if high is not None and isinstance(item, (int, float)) and item > high:
-            raise ParameterError(f'{label}: must be <= {high} (got {item})')
-        if choices and item not in choices:
-            raise ParameterError(
-                f'{label}: must be one of {", ".join(map(str, choices))} (got {item!r})')
+    value = declared_value(name, given, default, low, high, above, choices)
     node.undeclare_parameter(name)
     node.declare_parameter(name, value, descriptor, ignore_override=True)
     return value
-
-
-#: Python type of each kind of parameter value, as the defaults are written.
-_KINDS = ((bool, 'a boolean'), (int, 'an integer'), (float, 'a number'), (str, 'a string'))
-
-
-def _kind(value):
-    return next(label for kind, label in _KINDS if isinstance(value, kind))
-
-
-def _as_declared_type(name, value, default):
-    """``value`` in the type of ``default`` (an integer, or a list of them, where a float is
-    meant becomes float); ParameterError naming ``name`` for any other mismatch."""
-    listed = isinstance(default, (list, tuple))
-    if listed != isinstance(value, (list, tuple)):
-        want = 'a list' if listed else 'a single value'
-        raise ParameterError(f'{name}: must be {want} (got {value!r})')
-    items = list(value) if listed else [value]
-    model = default[0] if listed and default else (None if listed else default)
-    if model is not None:
-        for index, item in enumerate(items):
-            if isinstance(model, float) and isinstance(item, int) and not isinstance(item,
-                                                                                     bool):
-                items[index] = float(item)
-            elif _kind(items[index]) != _kind(model):
-                label = f'{name}[{index}]' if listed else name
-                raise ParameterError(f'{label}: must be {_kind(model)} (got {item!r})')
-    return items if listed else items[0]
 
 
 def declare_roles(node):

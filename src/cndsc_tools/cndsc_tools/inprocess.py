@@ -16,7 +16,6 @@ definitions. No rclpy import.
 
 import dataclasses
 import inspect
-import math
 import tempfile
 import uuid
 from dataclasses import dataclass
@@ -28,12 +27,18 @@ from cndsc_analysis.bag import Run, Stream
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import registry, topics
 from cndsc_core.builders import build_plant, build_reference, known_gains
-from cndsc_core.checks import ParameterError, finite_vector
+from cndsc_core.checks import ParameterError, declared_value, finite_vector
 from cndsc_core.controllers import ControllerError
 from cndsc_core.simulate import LoopResult, simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.orchestration import run_sections
-from cndsc_tools.presets import PresetError, check_params_file, example_presets
+from cndsc_tools.presets import (
+    WILDCARD,
+    PresetError,
+    check_params_file,
+    example_presets,
+    wildcard_names,
+)
 from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['Declared', 'PLANT_PARAMETERS', 'REFERENCE_PARAMETERS', 'KIND_PARAMETERS',
@@ -118,10 +123,15 @@ def node_parameters(spec):
     a later file wins per parameter (rcl's rule). Raises ExperimentError (exit 2) for a file
     that is not ROS parameter YAML."""
     merged = {}
+    nodes = ['plant', 'reference', spec.controller_name]
     try:
         files = [*example_presets(spec.example, spec.reference), *spec.params]
         for path in files:
-            for node, section in check_params_file(path).items():
+            sections = check_params_file(path)
+            wildcard = sections.pop(WILDCARD, {}).get('ros__parameters', {})
+            for node in nodes:  # /** for every node; its own section in the file wins
+                merged.setdefault(node, {}).update(wildcard)
+            for node, section in sections.items():
                 merged.setdefault(node, {}).update(section['ros__parameters'])
     except PresetError as error:
         raise ExperimentError(f'--params: {error}', 2) from None
@@ -130,36 +140,10 @@ def node_parameters(spec):
     return merged
 
 
-def _ros_type(value):
-    """rclpy's parameter type of a value (Parameter.Type.from_value), as a word."""
-    scalar = {bool: 'bool', int: 'integer', float: 'double', str: 'string'}
-    if isinstance(value, (list, tuple)):
-        kinds = {scalar.get(type(item)) for item in value}
-        return f'{kinds.pop()} array' if len(kinds) == 1 and None not in kinds else 'mixed array'
-    return scalar.get(type(value), type(value).__name__)
-
-
 def _checked(name, value, declared):
-    """``value`` checked as node_support.declare checks it (type, finiteness, range)."""
-    expected, got = _ros_type(declared.default), _ros_type(value)
-    if got != expected:
-        raise ParameterError(f'{name}: must be of type {expected} (got {got} {value!r})')
-    items = value if isinstance(value, (list, tuple)) else [value]
-    for index, item in enumerate(items):
-        label = f'{name}[{index}]' if isinstance(value, (list, tuple)) else name
-        number = isinstance(item, (int, float)) and not isinstance(item, bool)
-        if isinstance(item, float) and not math.isfinite(item):
-            raise ParameterError(f'{label}: must be finite (got {item})')
-        if number and declared.low is not None and item < declared.low:
-            raise ParameterError(f'{label}: must be >= {declared.low} (got {item})')
-        if number and declared.above is not None and not item > declared.above:
-            raise ParameterError(f'{label}: must be > {declared.above} (got {item})')
-        if number and declared.high is not None and item > declared.high:
-            raise ParameterError(f'{label}: must be <= {declared.high} (got {item})')
-        if declared.choices and item not in declared.choices:
-            raise ParameterError(f'{label}: must be one of {", ".join(declared.choices)} '
-                                 f'(got {item!r})')
-    return list(value) if isinstance(value, (list, tuple)) else value
+    """``value`` checked as the nodes check it (:func:`cndsc_core.checks.declared_value`)."""
+    return declared_value(name, value, declared.default, declared.low, declared.high,
+                          declared.above, declared.choices)
 
 
 def declared_values(node, section, declarations, accepted):
@@ -251,7 +235,8 @@ def build_loop(spec):
         (node, lambda s, a: {'controller': _controller(node, s, a, dt)}))
     for name, build in builders:
         role = name if name in ('plant', 'reference') else 'controller'
-        accepted = [*TIMING_PARAMETERS[role], *run.get(name, ())]
+        accepted = [*TIMING_PARAMETERS[role], *run.get(name, ()),
+                    *wildcard_names(spec.params)]
         try:
             built.update(build(parameters.get(name, {}), accepted))
         except ParameterError as error:
