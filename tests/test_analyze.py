@@ -502,8 +502,8 @@ def test_compute_metrics_omits_exactly_what_needs_a_missing_diagnostic(custom_ru
     assert compute_metrics(read_run(custom_runs / 'silent'))['controller'] == ''
 
 
-def test_function_estimate_panels_only_for_published_f_hat(custom_runs, tmp_path,
-                                                           monkeypatch):
+def spy_on_panels(monkeypatch):
+    """The axes of every figure drawn from now on, one list per figure."""
     panels = []
     real = figures._figure
 
@@ -513,6 +513,12 @@ def test_function_estimate_panels_only_for_published_f_hat(custom_runs, tmp_path
         return fig, axes
 
     monkeypatch.setattr(figures, '_figure', spy)
+    return panels
+
+
+def test_function_estimate_panels_only_for_published_f_hat(custom_runs, tmp_path,
+                                                           monkeypatch):
+    panels = spy_on_panels(monkeypatch)
     run = read_run(custom_runs / 'partial')
     notes = []
     paths = figures.write_figures(run, tmp_path, notes=notes)
@@ -530,23 +536,12 @@ def test_function_estimate_panels_only_for_published_f_hat(custom_runs, tmp_path
                      'diagnostic)']
 
 
-def test_states_figure_draws_each_command_from_the_surface_errors(tmp_path):
+def test_states_figure_draws_each_command_from_the_surface_errors(tmp_path, monkeypatch):
     """x_i^c = x_i − e_i where the controller reports e_i (i >= 2); the data drawn are those."""
     run = read_run(bagfactory.write_run(tmp_path / 'run', 1.2, 100))
-    axes_of = []
-    real = figures._figure
-
-    def spy(rows, height=2.6):
-        fig, axes = real(rows, height)
-        axes_of.append(axes)
-        return fig, axes
-
-    figures._figure, saved = spy, figures._figure
-    try:
-        figures.plot_states_and_input(run, tmp_path / 'states.png')
-    finally:
-        figures._figure = saved
-    axes = axes_of[0]
+    panels = spy_on_panels(monkeypatch)
+    figures.plot_states_and_input(run, tmp_path / 'states.png')
+    axes = panels[0]
     assert len(axes) == run.order + 1
     dashed = [line for line in axes[1].get_lines() if line.get_linestyle() == '--']
     assert len(dashed) == 1 and len(axes[0].get_lines()) == 2  # y_r and x1, no command
