@@ -52,6 +52,16 @@ def parse_arguments(argv=None):
                         'normal scheduling (default 0; in realtime mode 80 where the OS '
                         'allows SCHED_FIFO, else 0, as summary.json says)')
     add_disturbance_options(parser)
+    hosts = parser.add_argument_group('across hosts (docs/robot.md)')
+    hosts.add_argument('--prefix', action='append', default=[], metavar='ROLE=CMD',
+                       help="put CMD in front of ROLE's command line (repeatable), e.g. "
+                       "'controller=ssh robot' or 'controller=ip netns exec hostb'")
+    hosts.add_argument('--peers', default='', metavar='IP[,IP...]',
+                       help='static DDS peers (ROS_STATIC_PEERS); with them the run talks '
+                       'UDPv4 only')
+    hosts.add_argument('--discovery', default='localhost', metavar='localhost|subnet',
+                       help='ROS_AUTOMATIC_DISCOVERY_RANGE (default localhost); subnet '
+                       'talks UDPv4 only')
     return parser.parse_args(argv)
 
 
@@ -66,7 +76,8 @@ def main(argv=None):
                           realtime_priority=args.realtime_priority,
                           controller_command=args.controller_command,
                           argv=command_line(sys.argv[1:] if argv is None else argv),
-                          **disturbance_fields(args))
+                          prefixes=tuple(args.prefix), peers=args.peers,
+                          discovery=args.discovery, **disturbance_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

@@ -63,6 +63,12 @@ EXIT_LIMIT_S = 2.0
 ACK_WAIT_S = 1.0
 #: The Fast DDS profile of every node's writers (heartbeat 0.5 s instead of 3 s).
 FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
+#: The profile of a run across hosts: FASTDDS_PROFILE's writers, UDPv4 as the only transport.
+FASTDDS_UDP_PROFILE = Path(__file__).with_name('fastdds_udp_profile.xml')
+#: 'udp' (set by the orchestrator for a run that leaves the machine): FASTDDS_UDP_PROFILE.
+TRANSPORT_VARIABLE = 'CNDSC_FASTDDS_TRANSPORT'
+#: '1' (set by the orchestrator behind a launch prefix): stop on the signal names on stdin.
+STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
 #: Environment variables by which the user gives Fast DDS a profile of their own.
 PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 
@@ -263,6 +269,8 @@ def run_node(node_class, args=None):
     stop = []
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda number, _frame: stop.append(number))
+    if os.environ.get(STOP_ON_STDIN_VARIABLE) == '1':
+        threading.Thread(target=_stop_on_stdin, args=(stop,), daemon=True).start()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rcl's argument / params-file errors
@@ -306,6 +314,17 @@ def run_node(node_class, args=None):
     sys.exit(code)
 
 
+def _stop_on_stdin(stop):
+    """Behind a launch prefix (ssh passes no signal on): each line SIGINT or SIGTERM on stdin
+    asks for that stop; the end of stdin (the prefix, e.g. the ssh connection, has gone)
+    for the hurried one."""
+    for line in sys.stdin:
+        name = line.strip()
+        if name in ('SIGINT', 'SIGTERM'):
+            stop.append(getattr(signal, name))
+    stop.append(signal.SIGTERM)
+
+
 def limit_time_left(limit=EXIT_LIMIT_S):
     """From now on the process may run at most ``limit`` [s] more (for the rclpy / DDS
     teardown and the exit-time clean-up once its work is done): then SIGALRM's default action
@@ -323,9 +342,11 @@ def _exit_now(code):
 
 
 def use_fastdds_profile():
-    """Give Fast DDS FASTDDS_PROFILE (before rclpy.init), unless the user set a profile."""
+    """Give Fast DDS FASTDDS_PROFILE, or FASTDDS_UDP_PROFILE when TRANSPORT_VARIABLE is 'udp'
+    (before rclpy.init), unless the user set a profile."""
     if not any(os.environ.get(name) for name in PROFILE_VARIABLES):
-        os.environ[PROFILE_VARIABLES[0]] = str(FASTDDS_PROFILE)
+        udp = os.environ.get(TRANSPORT_VARIABLE) == 'udp'
+        os.environ[PROFILE_VARIABLES[0]] = str(FASTDDS_UDP_PROFILE if udp else FASTDDS_PROFILE)
 
 
 def _await_acknowledged(node, name):

@@ -31,6 +31,7 @@ from cndsc_core.plants import EXAMPLES
 from cndsc_core.registry import controller_names, resolve
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds
+from cndsc_tools.hosts import Network
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
 from cndsc_tools.presets import (
     WILDCARD,
@@ -91,7 +92,7 @@ MIN_STEP_TIMEOUT_S, MAX_STEP_TIMEOUT_S = 0.01, 3600.0
 #: The child's name (and log) of a controller given as a command.
 EXTERNAL_CONTROLLER = 'external_controller'
 #: The environment a ROS tool needs to see a run's graph (printed at start).
-ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS')
 #: A node's own bad-parameter line: its class, the parameter.
 BAD_PARAMETER = re.compile(r'\[?(\w+Node)\]?: bad parameter: (\w+)')
 #: The section of each node class's parameters (the controller's is its spec's name).
@@ -192,6 +193,12 @@ class ExperimentSpec:
         Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
     argv : sequence of str or None
         The command line that asked for the run (recorded in summary.json's provenance).
+    prefixes : tuple of str
+        ``ROLE=CMD`` launch prefixes (``--prefix``; :mod:`cndsc_tools.hosts`).
+    peers : str
+        ``IP[,IP...]``, the static peers (``--peers``).
+    discovery : str
+        'localhost' or 'subnet' (``--discovery``).
     """
 
     example: int
@@ -217,6 +224,13 @@ class ExperimentSpec:
     drop_prob: float = 0.0
     control_drop_prob: float = 0.0
     seed: int = 0
+    prefixes: tuple = ()
+    peers: str = ''
+    discovery: str = 'localhost'
+
+    def network(self):
+        """The checked :class:`~cndsc_tools.hosts.Network` (ExperimentError, exit 2)."""
+        return Network.from_options(self.prefixes, self.peers, self.discovery)
 
     @property
     def disturbances(self):
@@ -234,6 +248,7 @@ class ExperimentSpec:
         """Raise ExperimentError (exit 2) naming the bad argument."""
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
+        self.network()
         disturbances = self.disturbances
         if disturbances.active:
             try:
@@ -436,9 +451,12 @@ def _commands(spec, run_params, params_files):
         external = shlex.split(spec.controller_command)
         controller = (name, 'controller',
                       external + (['--ros-args', *measured] if measured else []), True)
-    return [('recorder', 'recorder', command('recorder', False)), controller,
-            ('reference', 'reference', command('reference', True)),
-            ('plant', 'plant', command('plant', False))]
+    graph = [('recorder', 'recorder', command('recorder', False)), controller,
+             ('reference', 'reference', command('reference', True)),
+             ('plant', 'plant', command('plant', False))]
+    network = spec.network()
+    return [(name, role, network.command(role, argv), external == [True],
+             role in network.prefixes) for name, role, argv, *external in graph]
 
 
 def disturbance_summary(disturbances, realisation):
@@ -532,8 +550,9 @@ def run_experiment(spec, progress=sys.stderr):
                                       f'a parameter of no node of this graph', 2)
 
     with DomainLease(spec.domain_id) as lease:
-        environment = ros_environment(lease.domain_id)
-        attach = ' '.join(f'{name}={environment[name]}' for name in ATTACH_VARIABLES)
+        environment = spec.network().environment(ros_environment(lease.domain_id))
+        attach = ' '.join(f'{name}={shlex.quote(environment[name])}'
+                          for name in ATTACH_VARIABLES if name in environment)
         print(f'ROS graph of this run: {attach} (to attach: export {attach})', flush=True)
         try:
             summary = run_graph(commands, environment, out / 'logs', bag_dir, supervise_run)
@@ -560,7 +579,8 @@ def run_experiment(spec, progress=sys.stderr):
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,
                    realtime_priority_reason=priority_reason,
-                   disturbances=disturbance_summary(disturbances, realisation))
+                   disturbances=disturbance_summary(disturbances, realisation),
+                   network=spec.network().summary())
     summary.update(summary_metrics(bag_dir))
     temporary = out / 'summary.json.tmp'
     temporary.write_text(json.dumps(summary, indent=2) + '\n')

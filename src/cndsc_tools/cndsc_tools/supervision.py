@@ -50,6 +50,9 @@ HURRIED_RECORDER_GRACE_S = 0.4
 #: last published before it is stopped too (HURRIED_CATCH_UP_S after a node's death).
 RECORDER_CATCH_UP_S = 1.0
 HURRIED_CATCH_UP_S = 0.3
+#: In a node's environment, '1': it stops on the signal names it reads on its stdin, and at
+#: once when its stdin closes (cndsc_runtime.node_support.run_node).
+STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
 
 
 class ExperimentError(RuntimeError):
@@ -113,15 +116,22 @@ def _child_setup():
 class Child:
     """One node process, its status events and the tail of what it printed."""
 
-    def __init__(self, name, role, command, env, events, log_dir, external=False):
+    def __init__(self, name, role, command, env, events, log_dir, external=False,
+                 stop_by_stdin=False):
         self.name, self.role = name, role
         #: Not a cndsc node: it reports no status events, and SIGINT may end it by default.
         self.external = external
+        #: Behind a launch prefix (ssh, ip netns exec): SIGINT and SIGTERM go as lines on its
+        #: stdin, which a prefix passes on where it passes no signal (see :meth:`send`).
+        self.stop_by_stdin = stop_by_stdin and not external
+        if self.stop_by_stdin:
+            env = dict(env, **{STOP_ON_STDIN_VARIABLE: '1'})
         self.log_path = log_dir / f'{name}.log'
         self.tail = collections.deque(maxlen=12)
         self.counts = None
         self._log = open(self.log_path, 'w', buffering=1)
-        self.process = subprocess.Popen(command, env=env, stdin=subprocess.DEVNULL,
+        self.process = subprocess.Popen(command, env=env, stdin=subprocess.PIPE
+                                        if self.stop_by_stdin else subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                         text=True, bufsize=1, preexec_fn=_child_setup)
         self._threads = [threading.Thread(target=self._read, args=(stream, events), daemon=True)
@@ -147,12 +157,30 @@ class Child:
         own = [found.group(1) for found in map(_OWN_ERROR.match, self.tail) if found]
         return '\n'.join(own or self.tail) or '(nothing printed)'
 
+    def send(self, sig):
+        """Signal the node: directly, or behind a prefix as the signal's name on its stdin
+        (SIGKILL: its stdin closed, which stops the node at once, and the prefix killed)."""
+        if not self.stop_by_stdin:
+            self.process.send_signal(sig)
+            return
+        with contextlib.suppress(OSError, ValueError):  # it has gone: nothing to tell it
+            if sig == signal.SIGKILL:
+                self.process.stdin.close()
+            else:
+                self.process.stdin.write(f'{signal.Signals(sig).name}\n')
+                self.process.stdin.flush()
+        if sig == signal.SIGKILL:
+            self.process.kill()
+
     def stop(self, grace=STOP_GRACE_S):
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
         return stop_together([self], grace)[0]
 
     def _finish(self):
         code = self.process.wait()
+        if self.stop_by_stdin:
+            with contextlib.suppress(OSError, ValueError):
+                self.process.stdin.close()
         for thread in self._threads:
             thread.join(2.0)
         self._log.close()
@@ -175,7 +203,7 @@ def stop_together(children, grace=STOP_GRACE_S, hurry=False):
         if not running:
             break
         for child in running:
-            child.process.send_signal(sig)
+            child.send(sig)
         deadline = time.monotonic() + wait
         for child in running:
             try:
@@ -465,8 +493,9 @@ def run_graph(commands, env, log_dir, bag_dir, run):
 
     Parameters
     ----------
-    commands : list of (name, role, argv) or (name, role, argv, external)
-        In start order (the driver last); ``external``: not a cndsc node (see :class:`Child`).
+    commands : list of (name, role, argv[, external[, stop_by_stdin]])
+        In start order (the driver last); ``external``: not a cndsc node, ``stop_by_stdin``:
+        behind a launch prefix (see :class:`Child`).
     env : dict
         The children's environment (:func:`ros_environment`).
     log_dir : Path
