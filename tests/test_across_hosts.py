@@ -30,8 +30,11 @@ STEPS = 1000
 #: to the controller; b -> a: /control to plant and recorder, diagnostics): a packet lower
 #: bound per step and direction that shared memory would never reach.
 CROSSING_PER_STEP = 2
-#: The netem delay [ms] on the controller's egress.
-NETEM_DELAY_MS = 5
+#: Real-time runs step at this rate [Hz]: half of 1 kHz leaves a loaded machine slack
+#: (docs/robot.md), and DSC-PE takes dt <= 2.5 ms.
+REALTIME_RATE_HZ = 500
+#: The netem delay [ms] on the controller's egress: one period at REALTIME_RATE_HZ.
+NETEM_DELAY_MS = 2
 
 
 def run(out, *arguments, env=None, duration=1.0, wait=True):
@@ -64,13 +67,14 @@ def summary(out):
     return json.loads((Path(out) / 'summary.json').read_text())
 
 
-def across(link, *arguments):
-    """Options of a run with the controller in b, the rest in a, static peers both ends."""
+def across(link, *arguments, peers=True):
+    """Options of a run with the controller in b, the rest in a: static peers both ends, or
+    (``peers=False``) discovery by multicast on the subnet."""
     prefixes = [f'{role}={link.prefix(link.a)}' for role in ('plant', 'reference', 'recorder')]
     # setsid -w forks and passes no signal on, as ssh does: the stop goes by stdin.
     prefixes.append(f'controller={link.prefix(link.b)} setsid -w')
-    return [*(a for p in prefixes for a in ('--prefix', p)),
-            '--peers', f'{link.a_ip},{link.b_ip}', *arguments]
+    discovery = ['--peers', f'{link.a_ip},{link.b_ip}'] if peers else ['--discovery', 'subnet']
+    return [*(a for p in prefixes for a in ('--prefix', p)), *discovery, *arguments]
 
 
 @pytest.fixture(scope='module')
@@ -184,10 +188,13 @@ def test_lockstep_across_the_link_equals_localhost(link, localhost_run, tmp_path
 
 @pytest.mark.graph
 def test_realtime_across_the_link_reports_its_latency(link, tmp_path):
+    """Real time, the participants found by subnet discovery (multicast on the veth)."""
     out = tmp_path / 'rt'
-    result = run(out, *across(link, '--mode', 'realtime'))
+    result = run(out, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ,
+                              peers=False))
     assert result.returncode == 0, result.stderr
     stats = summary(out)
+    assert stats['network']['discovery'] == 'subnet' and not stats['network']['peers']
     print(f'real time over the veth: latency p50 / p99 / max {stats["latency_p50_us"]:.0f} / '
           f'{stats["latency_p99_us"]:.0f} / {stats["latency_max_us"]:.0f} us, fresh '
           f'{100 * stats["fresh_control_ratio"]:.2f} %')
@@ -206,12 +213,12 @@ def test_netem_delay_raises_realtime_latency_and_keeps_lockstep(link, request, t
     reference_out, reference = request.getfixturevalue('localhost_run')
     assert reference.returncode == 0, reference.stderr
     before = tmp_path / 'rt_before'
-    result = run(before, *across(link, '--mode', 'realtime', '--rate', 100))
+    result = run(before, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ))
     assert result.returncode == 0, result.stderr
     assert not link.add_netem_delay(NETEM_DELAY_MS)
     try:
         delayed = tmp_path / 'rt_delayed'
-        result = run(delayed, *across(link, '--mode', 'realtime', '--rate', 100))
+        result = run(delayed, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ))
         assert result.returncode == 0, result.stderr
         lockstep = tmp_path / 'lockstep_delayed'
         result = run(lockstep, *across(link))
@@ -244,8 +251,24 @@ def node_pid(orchestrator, module, timeout=60.0):
     raise AssertionError(f'no {module} process below {orchestrator}')
 
 
+def shared_memory(link):
+    """Namespace -> the Fast DDS shared-memory segments its processes have mapped."""
+    mapped = {}
+    for namespace, pid in link_processes(link):
+        try:
+            maps = Path(f'/proc/{pid}/maps').read_text().splitlines()
+        except OSError:
+            continue
+        mapped.setdefault(namespace, set()).update(
+            line.split()[-1] for line in maps if '/dev/shm/fastrtps_' in line)
+    return mapped
+
+
 @pytest.mark.graph
 def test_a_node_dying_on_the_other_host_stops_the_run(link, tmp_path):
+    """Mid-run, no Fast DDS shared-memory segment is mapped on both sides of the link (rmw
+    adds shared memory back for localhost discovery, used within a host only); then the
+    controller is killed in its namespace."""
     out = tmp_path / 'killed'
     process = run(out, *across(link), duration=30.0, wait=False)
     try:
@@ -253,6 +276,11 @@ def test_a_node_dying_on_the_other_host_stops_the_run(link, tmp_path):
         while not any((out / 'bag').glob('*.mcap')) and process.poll() is None:
             time.sleep(0.1)
         time.sleep(1.0)  # well into the run
+        mapped = shared_memory(link)
+        in_a, in_b = mapped.get(link.a, set()), mapped.get(link.b, set())
+        print(f'Fast DDS shared memory mapped: {len(in_a)} segments in {link.a}, {len(in_b)} '
+              f'in {link.b}, {len(in_a & in_b)} in both')
+        assert in_a and in_b and not in_a & in_b, mapped
         os.kill(controller, signal.SIGKILL)
         code = process.wait(30)
     finally:
@@ -265,8 +293,8 @@ def test_a_node_dying_on_the_other_host_stops_the_run(link, tmp_path):
 
 
 def link_processes(link):
-    """Pids of processes still running in the link's namespaces."""
+    """(namespace, pid) of the processes running in the link's namespaces."""
     for namespace in (link.a, link.b):
         listed = subprocess.run(['ip', 'netns', 'pids', namespace], capture_output=True,
                                 text=True, timeout=30).stdout.split()
-        yield from map(int, listed)
+        yield from ((namespace, int(pid)) for pid in listed)
