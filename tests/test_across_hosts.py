@@ -177,7 +177,7 @@ def test_lockstep_across_the_link_equals_localhost(link, localhost_run, tmp_path
     for out, code in zip(outs, codes):
         assert code == 0, Path(f'{out}.stderr').read_text()
         assert_same_streams(out, reference_out)
-        assert summary(out)['network']['transport'] == 'udpv4'
+        assert summary(out)['network']['fastdds_profile'] == 'udpv4'
     assert summary(outs[0])['domain_id'] != summary(outs[1])['domain_id']
     crossing = len(outs) * CROSSING_PER_STEP * (STEPS + 1)
     print(f'veth ({link.a} side): {received} packets received, {sent} sent; '

@@ -121,4 +121,4 @@ class Network:
         """summary.json's ``network``."""
         return {'discovery': self.discovery, 'peers': list(self.peers),
                 'prefixes': {role: shlex.join(argv) for role, argv in self.prefixes.items()},
-                'transport': 'udpv4' if self.leaves_the_machine else 'shm+udpv4'}
+                'fastdds_profile': 'udpv4' if self.leaves_the_machine else 'default'}

@@ -455,7 +455,7 @@ def _commands(spec, run_params, params_files):
              ('reference', 'reference', command('reference', True)),
              ('plant', 'plant', command('plant', False))]
     network = spec.network()
-    return [(name, role, network.command(role, argv), external == [True],
+    return [(name, role, network.command(role, argv), bool(external and external[0]),
              role in network.prefixes) for name, role, argv, *external in graph]
 
 
