@@ -44,8 +44,8 @@ def run(out, *arguments, env=None, duration=1.0, wait=True):
                '--duration', str(duration), '--out', str(out), *map(str, arguments)]
     if wait:
         return subprocess.run(command, capture_output=True, text=True, timeout=180, env=env)
-    with open(f'{out}.stderr', 'w') as stderr:
-        return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+    with open(f'{out}.stdout', 'w') as stdout, open(f'{out}.stderr', 'w') as stderr:
+        return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=stdout,
                                 stderr=stderr, env=env)
 
 
@@ -176,6 +176,7 @@ def test_lockstep_across_the_link_equals_localhost(link, localhost_run, tmp_path
     received, sent = (now - before for now, before in zip(link.packets(), (received, sent)))
     for out, code in zip(outs, codes):
         assert code == 0, Path(f'{out}.stderr').read_text()
+        assert f"ROS_STATIC_PEERS='{link.a_ip};{link.b_ip}'" in Path(f'{out}.stdout').read_text()
         assert_same_streams(out, reference_out)
         assert summary(out)['network']['fastdds_profile'] == 'udpv4'
     assert summary(outs[0])['domain_id'] != summary(outs[1])['domain_id']
