@@ -23,7 +23,7 @@ from pathlib import Path
 
 from cndsc_analysis.metrics import kind_label, short_label
 from cndsc_analysis.reports import AB_KINDS
-from cndsc_tools.cli import ArgumentParser, UsageError, add_disturbance_options
+from cndsc_tools.cli import COMPOSED_HELP, ArgumentParser, UsageError, add_disturbance_options
 from cndsc_tools.comparison import REFERENCES, check_comparison, run_comparison
 from cndsc_tools.supervision import ExperimentError
 
@@ -58,6 +58,7 @@ def parse_arguments(argv=None):
     parser.add_argument('--out', type=Path, required=True, help='output directory to create')
     parser.add_argument('--overwrite', action='store_true',
                         help='replace an existing --out (only one written by this tool)')
+    parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     args = parser.parse_args(argv)
     args.examples = [1, 2, 3] if args.all else [args.example]

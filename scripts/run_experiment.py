@@ -12,7 +12,12 @@ import sys
 from pathlib import Path
 
 from cndsc_core.rbf import center_box_line
-from cndsc_tools.cli import add_disturbance_options, command_line, disturbance_fields
+from cndsc_tools.cli import (
+    COMPOSED_HELP,
+    add_disturbance_options,
+    command_line,
+    disturbance_fields,
+)
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.supervision import ExperimentError
 
@@ -51,6 +56,7 @@ def parse_arguments(argv=None):
                         help='SCHED_FIFO priority 1-99 of the plant and controller, 0 = '
                         'normal scheduling (default 0; in realtime mode 80 where the OS '
                         'allows SCHED_FIFO, else 0, as summary.json says)')
+    parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
     hosts.add_argument('--prefix', action='append', default=[], metavar='ROLE=CMD',
@@ -77,7 +83,8 @@ def main(argv=None):
                           controller_command=args.controller_command,
                           argv=command_line(sys.argv[1:] if argv is None else argv),
                           prefixes=tuple(args.prefix), peers=args.peers,
-                          discovery=args.discovery, **disturbance_fields(args))
+                          discovery=args.discovery, composed=args.composed,
+                          **disturbance_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

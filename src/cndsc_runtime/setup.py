@@ -22,6 +22,7 @@ setup(
             'recorder_node = cndsc_runtime.recorder_node:main',
             'feeder_node = cndsc_runtime.feeder_node:main',
             'replay = cndsc_runtime.replay:main',
+            'cndsc_container = cndsc_runtime.container:main',
         ],
     },
 )

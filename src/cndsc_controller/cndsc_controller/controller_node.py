@@ -48,8 +48,8 @@ from cndsc_runtime.node_support import monotonic as now
 class ControllerNode(Node):
     """The controller of the graph (role 'controller'); see the module docstring."""
 
-    def __init__(self):
-        super().__init__('controller')
+    def __init__(self, **node_options):
+        super().__init__('controller', **node_options)
         text = declare(self, 'controller', self.get_name(), 'controller spec: a registered '
                        'name, PATH.py:CLASS or module:CLASS')
         try:

@@ -88,8 +88,8 @@ def declare_disturbances(node):
 class PlantNode(Node):
     """The plant of the graph (role 'plant'); see the module docstring."""
 
-    def __init__(self):
-        super().__init__('plant')
+    def __init__(self, **node_options):
+        super().__init__('plant', **node_options)
         example = declare(self, 'example', 1, 'paper example 1-3 (Section VI); 0 = use f, g',
                           0, 3)
         f = declare(self, 'f', [''], 'f_1..f_n as expressions in x1..xi (example 0 only)')

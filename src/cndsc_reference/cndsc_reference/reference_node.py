@@ -46,8 +46,8 @@ KIND_PARAMETERS = {
 class ReferenceNode(Node):
     """The reference generator (role 'reference'); see the module docstring."""
 
-    def __init__(self):
-        super().__init__('reference')
+    def __init__(self, **node_options):
+        super().__init__('reference', **node_options)
         kind = declare(self, 'kind', 'sine', 'reference signal', choices=list(REFERENCE_KINDS))
         values = {
             'amplitude': declare(self, 'amplitude', 1.0, 'amplitude A / step height'),

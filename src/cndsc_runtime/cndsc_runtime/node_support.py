@@ -10,6 +10,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import rclpy
@@ -19,6 +20,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
@@ -29,7 +31,7 @@ from cndsc_core.checks import GraphFault, ParameterError, declared_value
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
            'finish_parameters', 'limit_time_left',
            'DiagnosticsReporter', 'ReadyAnnouncer', 'status', 'expected_subscribers',
-           'wall_timer', 'run_node']
+           'wall_timer', 'run_node', 'run_nodes']
 
 #: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
 #: The depth bounds how far a slow reader (the recorder, under load) may fall behind before
@@ -71,6 +73,9 @@ TRANSPORT_VARIABLE = 'CNDSC_FASTDDS_TRANSPORT'
 STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
 #: Environment variables by which the user gives Fast DDS a profile of their own.
 PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+
+#: rcl's error type (a node's bad --ros-args surface as one when it is built).
+RCLError = _rclpy.RCLError
 
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
@@ -262,6 +267,28 @@ def run_node(node_class, args=None):
     it), 1 for a fault during the run; killed by SIGALRM (-14) if the exit-time clean-up
     hung past EXIT_LIMIT_S. Once the node is built, this never returns: the process exits.
     """
+    return run_nodes([(node_class, {})], args)
+
+
+def run_nodes(nodes, args=None):
+    """:func:`run_node` for several nodes in one process (composition,
+    :mod:`cndsc_runtime.container`): built in the order given, spun on one executor, and at
+    a stop closed in the same order once every node's readers have acknowledged (so a
+    recorder given last drains what the others published before its bag closes).
+
+    Parameters
+    ----------
+    nodes : list of (type, dict)
+        Each node's class and the keyword arguments it is built with (``cli_args``,
+        ``use_global_arguments``: each node's own --ros-args).
+    args : list of str, optional
+        The process's own arguments for ``rclpy.init``.
+
+    The nodes share the executor kind (parameter ``executor``, which they must agree on) and
+    the process's scheduling: the highest ``realtime_priority`` of any of them. A fault or a
+    bad parameter is reported with the class of the node it came from (the innermost frame
+    of the traceback that belongs to one of them) and a 'failed' status event naming it.
+    """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     use_fastdds_profile()
     # Our own SIGINT / SIGTERM handlers only ask the spin loop to end: rclpy's would shut the
@@ -271,47 +298,89 @@ def run_node(node_class, args=None):
         signal.signal(signum, lambda number, _frame: stop.append(number))
     if os.environ.get(STOP_ON_STDIN_VARIABLE) == '1':
         threading.Thread(target=_stop_on_stdin, args=(stop,), daemon=True).start()
+    label = nodes[0][0].__name__
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rcl's argument / params-file errors
-        print(f'{node_class.__name__}: bad arguments: {_short(error)}', file=sys.stderr,
-              flush=True)
+        print(f'{label}: bad arguments: {_short(error)}', file=sys.stderr, flush=True)
         return 2
-    node = None
+    built = _build(nodes)
     code = 0
     try:
-        node = node_class()
-        executor = EXECUTORS[node.get_parameter('executor').value]()
-        executor.add_node(node)
-        use_realtime_priority(node.get_parameter('realtime_priority').value)
-        poll = getattr(node, 'poll', lambda: SPIN_SLICE_S)
+        executor = EXECUTORS[_shared_executor(built)]()
+        for node in built:
+            executor.add_node(node)
+        use_realtime_priority(max(node.get_parameter('realtime_priority').value
+                                  for node in built))
+        polls = [node.poll for node in built if hasattr(node, 'poll')]
         timeout = SPIN_SLICE_S
         while rclpy.ok() and not stop:
             executor.spin_once(timeout_sec=timeout)
-            timeout = poll()
+            timeout = min((poll() for poll in polls), default=SPIN_SLICE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as error:
-        rclpy.logging.get_logger(node_class.__name__).error(f'bad parameter: {error}')
-        if node is None:
-            # A node whose __init__ failed holds nothing of value; freeing its DDS entities can
-            # hang, so they are left to the OS, as after a kill -9.
-            _exit_now(2)
+        label = _report_failure(built, error)
+        rclpy.logging.get_logger(label).error(f'bad parameter: {error}')
         code = 2
     except GraphFault as error:
-        rclpy.logging.get_logger(node_class.__name__).error(f'FAULT: {error}')
+        label = _report_failure(built, error)
+        rclpy.logging.get_logger(label).error(f'FAULT: {error}')
         code = 1
     finally:
         hurried = signal.SIGTERM in stop
-        if node is not None:
-            if not hurried:
-                _await_acknowledged(node, node_class.__name__)
+        if not hurried:
+            _await_acknowledged(built)
+        for node in built:
             node.close()
         if hurried:
             _exit_now(code)
-        _tear_down(node, node_class.__name__, code)
+        _tear_down(built, label, code)
     limit_time_left(EXIT_LIMIT_S)  # the exit-time clean-up below removes the /dev/shm segment
     sys.exit(code)
+
+
+def _build(nodes):
+    """Build every node in order; on a bad parameter or bad arguments of one, close those
+    built (a recorder's bag is closed) and exit 2 at once: a node whose __init__ failed holds
+    nothing of value, and freeing its DDS entities can hang, so they are left to the OS, as
+    after a kill -9."""
+    built = []
+    for node_class, options in nodes:
+        try:
+            built.append(node_class(**options))
+        except ParameterError as error:
+            message = f'bad parameter: {error}'
+        except RCLError as error:  # a node's own --ros-args (composition)
+            message = f'bad arguments: {_short(error)}'
+        else:
+            continue
+        rclpy.logging.get_logger(node_class.__name__).error(message)
+        for node in built:
+            node.close()
+        _exit_now(2)
+    return built
+
+
+def _shared_executor(nodes):
+    """The executor kind every node asked for (ParameterError if they differ)."""
+    kinds = {node.get_parameter('executor').value for node in nodes}
+    if len(kinds) > 1:
+        raise ParameterError(f'executor: nodes in one process share one executor (got '
+                             f'{", ".join(sorted(kinds))})')
+    return kinds.pop()
+
+
+def _report_failure(nodes, error):
+    """The class name of the node ``error`` came from (innermost frame of its traceback whose
+    ``self`` is one of ``nodes``; else the first node), announced in a 'failed' status."""
+    culprit = nodes[0]
+    for frame, _line in traceback.walk_tb(error.__traceback__):
+        owner = frame.f_locals.get('self')
+        if any(owner is node for node in nodes):
+            culprit = owner
+    status('failed', node=culprit.get_name())
+    return type(culprit).__name__
 
 
 def _stop_on_stdin(stop):
@@ -349,28 +418,29 @@ def use_fastdds_profile():
         os.environ[PROFILE_VARIABLES[0]] = str(FASTDDS_UDP_PROFILE if udp else FASTDDS_PROFILE)
 
 
-def _await_acknowledged(node, name):
-    """Before a node goes: wait (at most ACK_WAIT_S) until every live reader acknowledged
-    every message, so that none is lost with the node's writers; warn about those that did
+def _await_acknowledged(nodes):
+    """Before nodes go: wait (at most ACK_WAIT_S for all) until every live reader acknowledged
+    every message, so that none is lost with the nodes' writers; warn about those that did
     not."""
     deadline = time.monotonic() + ACK_WAIT_S
-    unacknowledged = [publisher.topic_name for publisher in node.publishers
-                      if not publisher.wait_for_all_acked(
-                          Duration(seconds=max(0.0, deadline - time.monotonic())))]
-    if unacknowledged:
-        node.get_logger().warning(f'{", ".join(unacknowledged)} not acknowledged by every '
-                                  f'reader within {ACK_WAIT_S} s (a reader stopped at the '
-                                  'same time, or died)')
+    for node in nodes:
+        unacknowledged = [publisher.topic_name for publisher in node.publishers
+                          if not publisher.wait_for_all_acked(
+                              Duration(seconds=max(0.0, deadline - time.monotonic())))]
+        if unacknowledged:
+            node.get_logger().warning(f'{", ".join(unacknowledged)} not acknowledged by '
+                                      f'every reader within {ACK_WAIT_S} s (a reader stopped '
+                                      'at the same time, or died)')
 
 
-def _tear_down(node, name, code):
-    """Destroy the node, shut rclpy down and free the DDS participant, in that order and
+def _tear_down(nodes, name, code):
+    """Destroy the nodes, shut rclpy down and free the DDS participant, in that order and
     while the interpreter still runs; exit ``code`` after TEARDOWN_LIMIT_S should it hang
     (DDS teardown can, rarely: ros2/rclpy#456, eProsima/Fast-DDS#235)."""
     watchdog = threading.Timer(TEARDOWN_LIMIT_S, _abandon_teardown, args=(name, code))
     watchdog.daemon = True
     watchdog.start()
-    if node is not None:
+    for node in nodes:
         node.destroy_node()
     gc.collect()  # what cycles still hold of rclpy goes now, while the context lives
     rclpy.try_shutdown()

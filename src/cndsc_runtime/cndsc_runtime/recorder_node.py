@@ -39,8 +39,8 @@ MESSAGE_CLASSES = {topics.JOINT_STATE: JointState, topics.CLOCK.type: Clock}
 class RecorderNode(Node):
     """The recorder (role 'recorder'); see the module docstring."""
 
-    def __init__(self):
-        super().__init__('recorder')
+    def __init__(self, **node_options):
+        super().__init__('recorder', **node_options)
         output = declare(self, 'output', '', 'bag directory to create (must not exist)')
         names = declare(self, 'topics', [t.name for t in topics.RECORDED_TOPICS],
                         'topics to record (from the topic table)')

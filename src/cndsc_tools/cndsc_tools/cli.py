@@ -6,7 +6,12 @@ import shlex
 import sys
 
 __all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
-           'disturbance_fields']
+           'disturbance_fields', 'COMPOSED_HELP']
+
+#: ``--composed`` of run_experiment.py, ab_compare.py and campaign.py (docs/graph.md).
+COMPOSED_HELP = ('plant, reference, controller and recorder as separate nodes in one '
+                 'container process (an external --controller-command stays its own): '
+                 'in-process DDS delivery, lockstep bit for bit as separate processes')
 
 
 class UsageError(Exception):

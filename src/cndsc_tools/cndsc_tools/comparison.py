@@ -139,7 +139,7 @@ def spec_for(args, example, name):
                           overwrite=True, reference=args.reference,
                           step_timeout=args.step_timeout,
                           sibling_controllers=tuple(args.controller_names),
-                          **disturbance_fields(args))
+                          composed=args.composed, **disturbance_fields(args))
 
 
 def disturbance_settings(args):
@@ -157,7 +157,7 @@ def run_comparison(args, argv, progress=sys.stderr):
     ``args`` holds ``controllers`` (specs), ``controller_command`` (``NAME=CMD`` entries),
     ``controller_names`` (name → (spec, command), from :func:`check_comparison`),
     ``examples``, ``duration``, ``rate``, ``reference``, ``params``,
-    ``step_timeout``, ``out`` and ``overwrite`` (the script's arguments).
+    ``step_timeout``, ``out``, ``overwrite`` and ``composed`` (the script's arguments).
 
     Returns
     -------

@@ -61,6 +61,14 @@ NODE_MODULES = {
     'controller': 'cndsc_controller.controller_node',
     'recorder': 'cndsc_runtime.recorder_node',
 }
+#: Each role's node class, for a container (``--composed``).
+NODE_CLASSES = {'plant': 'PlantNode', 'reference': 'ReferenceNode',
+                'controller': 'ControllerNode', 'recorder': 'RecorderNode'}
+#: The container process of a composed run (its child's name and log).
+COMPOSED = 'composed'
+#: A container closes its nodes in this order: the recorder last, once it has drained what
+#: the others published.
+COMPOSED_ORDER = ('plant', 'reference', 'controller', 'recorder')
 ROLES = list(topics.ROLES)
 #: Metrics of the bag that go into summary.json.
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
@@ -199,6 +207,10 @@ class ExperimentSpec:
         ``IP[,IP...]``, the static peers (``--peers``).
     discovery : str
         'localhost' or 'subnet' (``--discovery``).
+    composed : bool
+        Plant, reference, controller (not a ``controller_command``) and recorder as separate
+        nodes in one container process (:mod:`cndsc_runtime.container`) instead of one
+        process each.
     """
 
     example: int
@@ -227,6 +239,7 @@ class ExperimentSpec:
     prefixes: tuple = ()
     peers: str = ''
     discovery: str = 'localhost'
+    composed: bool = False
 
     def network(self):
         """The checked :class:`~cndsc_tools.hosts.Network` (ExperimentError, exit 2)."""
@@ -248,7 +261,13 @@ class ExperimentSpec:
         """Raise ExperimentError (exit 2) naming the bad argument."""
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
-        self.network()
+        network = self.network()
+        inside = [role for role in network.prefixes
+                  if self.composed and (role != 'controller' or self.controller_command is None)]
+        if inside:
+            raise ExperimentError(f'--prefix: {inside[0]} runs inside the one container process '
+                                  'of --composed; only an external --controller-command takes '
+                                  'a prefix there', 2)
         disturbances = self.disturbances
         if disturbances.active:
             try:
@@ -433,30 +452,40 @@ def _commands(spec, run_params, params_files):
     files = [str(p) for p in example_presets(spec.example, spec.reference)]
     files += [str(p) for p in params_files] + [str(run_params)]
     args = [a for f in files for a in ('--params-file', f)]
-
-    def command(role, sim_time, name=None):
-        extra = ['-p', 'use_sim_time:=true'] if sim_time else []
-        if name:
-            extra += ['-r', f'__node:={name}']
-        if role == 'controller':
-            extra += measured
-        return [sys.executable, '-m', NODE_MODULES[role], '--ros-args', *args, *extra]
+    name = spec.controller_name
     # With disturbances the controller reads what the link delivers (ROS remapping).
     measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
                 if spec.disturbances.active else [])
-    # Start order: recorder first (it must hear step 0), the plant last (it drives).
-    name = spec.controller_name
-    controller = (name, 'controller', command('controller', True, name))
+
+    def ros_args(role):
+        extra = ['-p', 'use_sim_time:=true'] if role in ('reference', 'controller') else []
+        if role == 'controller':
+            extra += ['-r', f'__node:={name}', *measured]
+        return ['--ros-args', *args, *extra]
+    external = None
     if spec.controller_command is not None:  # its own process, the run's environment
-        external = shlex.split(spec.controller_command)
-        controller = (name, 'controller',
-                      external + (['--ros-args', *measured] if measured else []), True)
-    graph = [('recorder', 'recorder', command('recorder', False)), controller,
-             ('reference', 'reference', command('reference', True)),
-             ('plant', 'plant', command('plant', False))]
+        external = (name, 'controller', shlex.split(spec.controller_command)
+                    + (['--ros-args', *measured] if measured else []), True)
     network = spec.network()
-    return [(name, role, network.command(role, argv), bool(external and external[0]),
-             role in network.prefixes) for name, role, argv, *external in graph]
+
+    def behind_prefix(name, role, argv, external=False):
+        return (name, role, network.command(role, argv), external, role in network.prefixes)
+    if spec.composed:  # check() refuses a prefix on a role of the container
+        roles = [role for role in COMPOSED_ORDER if role != 'controller' or external is None]
+        container = [sys.executable, '-m', 'cndsc_runtime.container']
+        for role in roles:
+            container += ['--node', f'{NODE_MODULES[role]}:{NODE_CLASSES[role]}',
+                          *ros_args(role)]
+        return [*([behind_prefix(*external)] if external else []),
+                (COMPOSED, tuple(roles), container)]
+
+    def command(role):
+        return [sys.executable, '-m', NODE_MODULES[role], *ros_args(role)]
+    # Start order: recorder first (it must hear step 0), the plant last (it drives).
+    controller = external or (name, 'controller', command('controller'))
+    return [behind_prefix(*entry) for entry in (
+        ('recorder', 'recorder', command('recorder')), controller,
+        ('reference', 'reference', command('reference')), ('plant', 'plant', command('plant')))]
 
 
 def disturbance_summary(disturbances, realisation):
@@ -578,7 +607,7 @@ def run_experiment(spec, progress=sys.stderr):
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,
-                   realtime_priority_reason=priority_reason,
+                   realtime_priority_reason=priority_reason, composed=spec.composed,
                    disturbances=disturbance_summary(disturbances, realisation),
                    network=spec.network().summary())
     summary.update(summary_metrics(bag_dir))

@@ -114,11 +114,18 @@ def _child_setup():
 
 
 class Child:
-    """One node process, its status events and the tail of what it printed."""
+    """One node process (or a container of several nodes), its status events and the tail
+    of what it printed.
+
+    ``role`` is the role of its node, or a tuple of the roles of a container's nodes
+    (:mod:`cndsc_runtime.container`): each node's status events carry its role, and
+    ``counts`` holds each role's 'counts' event.
+    """
 
     def __init__(self, name, role, command, env, events, log_dir, external=False,
                  stop_by_stdin=False):
-        self.name, self.role = name, role
+        self.name = name
+        self.roles = (role,) if isinstance(role, str) else tuple(role)
         #: Not a cndsc node: it reports no status events, and SIGINT may end it by default.
         self.external = external
         #: Behind a launch prefix (ssh, ip netns exec): SIGINT and SIGTERM go as lines on its
@@ -128,7 +135,10 @@ class Child:
             env = dict(env, **{STOP_ON_STDIN_VARIABLE: '1'})
         self.log_path = log_dir / f'{name}.log'
         self.tail = collections.deque(maxlen=12)
-        self.counts = None
+        #: Role -> that node's 'counts' event (what it published or recorded).
+        self.counts = {}
+        #: The name of the node that reported a fault or a bad parameter ('failed' event).
+        self.failed_node = None
         self._log = open(self.log_path, 'w', buffering=1)
         self.process = subprocess.Popen(command, env=env, stdin=subprocess.PIPE
                                         if self.stop_by_stdin else subprocess.DEVNULL,
@@ -147,9 +157,20 @@ class Child:
                     event = json.loads(line[6:])
                 except json.JSONDecodeError:
                     continue
+                if event.get('event') == 'failed':
+                    self.failed_node = event.get('node')
                 events.put((self, event))
             elif line.strip():
                 self.tail.append(line.rstrip())
+
+    def plays(self, role):
+        """Whether one of this process's nodes has ``role``."""
+        return role in self.roles
+
+    def took(self, event):
+        """Keep ``event`` if it is a node's 'counts' (under that node's role)."""
+        if event['event'] == 'counts':
+            self.counts[event.get('role', self.roles[0])] = event
 
     def last_words(self):
         """What the child printed last: its own error line(s) if it printed any (rclpy's
@@ -216,7 +237,7 @@ def stop_together(children, grace=STOP_GRACE_S, hurry=False):
 def salvage_bag(children, bag_dir):
     """If the recorder died, its bag has no metadata.yaml and no MCAP summary: recover the
     complete messages (cndsc_analysis.recovery) and say how much was kept."""
-    recorder = next((c for c in children if c.role == 'recorder'), None)
+    recorder = next((c for c in children if c.plays('recorder')), None)
     if recorder is None or recorder.process.returncode in (0, 2) or not bag_dir.is_dir() \
             or (bag_dir / 'metadata.yaml').exists() or not any(bag_dir.glob('*.mcap')):
         return ''
@@ -237,10 +258,10 @@ def stop_all(children, events, hurry=False):
     HURRIED_STOP_LIMIT_S (the recorder) is killed. Returns the names of the nodes that had
     to be killed."""
     started = time.monotonic()
-    graph = [c for c in children if c.role != 'recorder']
+    graph = [c for c in children if not c.plays('recorder')]
     was_running = [c for c in children if c.process.poll() is None]
     stop_together(graph, HURRIED_STOP_GRACE_S if hurry else STOP_GRACE_S, hurry)
-    recorder = next((c for c in children if c.role == 'recorder'), None)
+    recorder = next((c for c in children if c.plays('recorder')), None)
     if recorder is not None:
         await_recorded(recorder, graph, events,
                         HURRIED_CATCH_UP_S if hurry else RECORDER_CATCH_UP_S)
@@ -254,19 +275,23 @@ def published_counts(children):
     """Messages per topic the children reported as published (those that reported)."""
     published = {}
     for child in children:
-        published.update((child.counts or {}).get('published', {}))
+        for counts in child.counts.values():
+            published.update(counts.get('published', {}))
     return published
 
 
 def await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
     """After the graph has stopped: wait until the recorder reports at least the counts the
     graph's nodes reported as published (their last messages may still be in flight when
-    they exit), at most ``limit`` [s]. Keeps every 'counts' event."""
+    they exit), at most ``limit`` [s]; at once when no graph process reports counts (the
+    nodes are in the recorder's container, or external). Keeps every 'counts' event."""
     deadline = time.monotonic() + limit
     recorded = {}
+    reporting = [c for c in graph if not c.external]
     while recorder.process.poll() is None:
         published = published_counts(graph)
-        if published and all(recorded.get(t, 0) >= n for t, n in published.items()):
+        if (published or not reporting) and all(recorded.get(t, 0) >= n
+                                                for t, n in published.items()):
             return
         remaining = deadline - time.monotonic()
         if remaining <= 0:
@@ -275,9 +300,8 @@ def await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
             child, event = events.get(timeout=min(remaining, 0.05))
         except queue.Empty:
             continue
-        if event['event'] == 'counts':
-            child.counts = event
-        elif event['event'] == 'recorded' and child is recorder:
+        child.took(event)
+        if event['event'] == 'recorded' and child is recorder:
             recorded = event['recorded']
 
 
@@ -291,8 +315,10 @@ def failure(child, children, events, what):
              f'sending to the dead node\'s shared-memory port) and '
              f'{"was" if len(killed) == 1 else "were"} killed'
              if killed and not bad_parameter else '')
-    return ExperimentError(f'{child.name} {what} (exit code {child.process.returncode}); '
-                           f'its last words:\n{child.last_words()}{stuck}',
+    # A container names the node that failed (its 'failed' event), like a node's own process.
+    return ExperimentError(f'{child.failed_node or child.name} {what} (exit code '
+                           f'{child.process.returncode}); its last words:\n'
+                           f'{child.last_words()}{stuck}',
                            2 if bad_parameter else 1)
 
 
@@ -359,7 +385,7 @@ def await_parameters(children, events, parameters, timeout=2.0):
     """``parameters`` once every cndsc child has reported its 'parameters' event (each does
     before it announces ready, so they are due when step 0 starts; at most ``timeout`` [s]
     more); other events met on the way are put back."""
-    wanted = sum(1 for child in children if not child.external)
+    wanted = sum(len(child.roles) for child in children if not child.external)
     deadline = time.monotonic() + timeout
     later = []
     while len(parameters) < wanted and time.monotonic() < deadline:
@@ -384,7 +410,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     Parameters
     ----------
     children : list of Child
-        The graph, one child with role 'recorder'.
+        The graph, one child with role 'recorder' (possibly a container of more roles).
     events : queue.Queue
         The children's status events.
     expected : dict
@@ -411,7 +437,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         wall times, steps/s and
         published / recorded counts per expected topic.
     """
-    recorder = next(c for c in children if c.role == 'recorder')
+    recorder = next(c for c in children if c.plays('recorder'))
     started_at = done = None
     recorded, parameters = {}, {}
     last_progress = 0.0
@@ -451,7 +477,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         if event is not None and event['event'] == 'recorded':
             unchanged = unchanged + 1 if event['recorded'] == recorded else 0
             recorded = event['recorded']
-    graph = [c for c in children if c.role != 'recorder']
+    graph = [c for c in children if not c.plays('recorder')]
     for child, code in zip(graph, stop_together(graph)):
         if not stopped_cleanly(child, code, progress):
             raise failure(child, children, events, 'failed while stopping')
@@ -460,23 +486,27 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         raise failure(recorder, children, events, 'failed while closing the bag')
     while not events.empty():
         child, event = events.get()
-        if event['event'] == 'counts':
-            child.counts = event
+        child.took(event)
     for child in children:
-        if child.counts is None and not child.external:
-            raise ExperimentError(f'{child.name} stopped without reporting its counts', 1)
+        silent = [role for role in child.roles if role not in child.counts]
+        if silent and not child.external:
+            raise ExperimentError(f'{child.name} stopped without reporting its counts'
+                                  + (f' ({", ".join(silent)})' if len(child.roles) > 1 else ''),
+                                  1)
     published = published_counts(children)
-    controller = next((c for c in children if c.role == 'controller'), None)
+    controller = next((c for c in children if c.plays('controller')), None)
     if controller is not None and controller.external and not realtime:
         # In lockstep the plant finished only after a /control for every step k = 0..N
         # whose state the controller received.
         published.setdefault(topics.CONTROL.name, expected[topics.CONTROL.name])
-    recorded = recorder.counts['recorded']
+    recorded = recorder.counts['recorder']['recorded']
     wall = done['wall_time']
     realtime_stats = done.get('realtime', {})
-    if realtime_stats and controller is not None and controller.counts:
-        realtime_stats['controller_held_steps'] = controller.counts.get('held_steps', 0)
-    center_box = (controller.counts or {}).get('center_box', {}) if controller else {}
+    if realtime_stats and controller is not None and 'controller' in controller.counts:
+        realtime_stats['controller_held_steps'] = controller.counts['controller'].get(
+            'held_steps', 0)
+    center_box = (controller.counts.get('controller', {}).get('center_box', {})
+                  if controller else {})
     return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
             'steps': steps,
             'wall_time_s': wall,
@@ -494,8 +524,9 @@ def run_graph(commands, env, log_dir, bag_dir, run):
     Parameters
     ----------
     commands : list of (name, role, argv[, external[, stop_by_stdin]])
-        In start order (the driver last); ``external``: not a cndsc node, ``stop_by_stdin``:
-        behind a launch prefix (see :class:`Child`).
+        In start order (the driver last); ``role`` a tuple for a container of nodes;
+        ``external``: not a cndsc node, ``stop_by_stdin``: behind a launch prefix (see
+        :class:`Child`).
     env : dict
         The children's environment (:func:`ros_environment`).
     log_dir : Path
