@@ -327,6 +327,9 @@ def run_nodes(nodes, args=None):
         label = _report_failure(built, error)
         rclpy.logging.get_logger(label).error(f'FAULT: {error}')
         code = 1
+    except Exception as error:  # a bug, e.g. a plugin's: its traceback, and whose it is
+        label = _report_failure(built, error)
+        raise
     finally:
         hurried = signal.SIGTERM in stop
         if not hurried:

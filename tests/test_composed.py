@@ -1,0 +1,281 @@
+"""The composed graph (issue 15): every node in one container process, ``--composed``.
+
+Real processes: run_experiment.py, ab_compare.py and reevaluate.py as subprocesses, the
+container as their child, a listener in the run's domain. What a composed run records
+equals a separate-process run's byte for byte; other processes hear it; faults, SIGINT and
+SIGTERM end it as they end a separate-process run.
+"""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from numpy.testing import assert_array_equal
+from test_faults import (
+    DIVERGENCE_CASES,
+    Experiment,
+    alive,
+    assert_consistent_step_counts,
+    assert_contiguous,
+    params_file,
+    published_counts,
+)
+
+from cndsc_analysis.bag import RunReader, read_run
+from cndsc_core import registry, topics
+from cndsc_core.builders import build_plant
+from cndsc_core.reference import Sine
+from cndsc_core.simulate import simulate_sampled
+from cndsc_tools.supervision import DomainLease, ros_environment
+
+pytestmark = pytest.mark.graph
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
+#: Disturbances on: the controller is remapped to /plant/measured, three more topics.
+DISTURBED = ('--noise-std', '1e-3', '--drop-prob', '0.05', '--input-disturbance',
+             'sine:amplitude=0.5,frequency=3', '--seed', '7')
+
+
+def run(out, *arguments, controller='dsc_pe', duration=1.0, env=None, timeout=120):
+    return subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
+                           controller, '--duration', str(duration), '--out', str(out),
+                           *arguments], capture_output=True, text=True, env=env,
+                          timeout=timeout)
+
+
+def raw_streams(out):
+    """Topic -> the CDR bytes recorded on it, in arrival order (each topic has one writer)."""
+    streams = {}
+    with RunReader(Path(out) / 'bag') as reader:
+        for record in reader.raw():
+            streams.setdefault(record.topic, []).append(bytes(record.data))
+    return streams
+
+
+@pytest.mark.parametrize('arguments', [(), DISTURBED], ids=['plain', 'disturbed'])
+def test_composed_equals_separate_byte_for_byte(arguments, tmp_path):
+    runs = {}
+    for layout in ('separate', 'composed'):
+        out = tmp_path / layout
+        extra = ('--composed',) if layout == 'composed' else ()
+        result = run(out, *arguments, *extra)
+        assert result.returncode == 0, result.stderr
+        runs[layout] = out
+    summaries = {k: json.loads((out / 'summary.json').read_text()) for k, out in runs.items()}
+    assert summaries['composed']['composed'] and not summaries['separate']['composed']
+    assert summaries['composed']['topics'] == summaries['separate']['topics']
+    assert sorted(p.name for p in (runs['composed'] / 'logs').iterdir()) == ['composed.log']
+    separate, composed = raw_streams(runs['separate']), raw_streams(runs['composed'])
+    expected = {t.name for t in topics.recorded_topics(bool(arguments))}
+    assert set(composed) == set(separate) == expected
+    for name in expected:
+        assert composed[name] == separate[name], f'{name} differs'
+    assert len(composed[topics.STATE.name]) == 1001
+
+
+LISTENER = textwrap.dedent('''
+    """Print JSON {topic: [[stamp_ns, values...], ...]} of what arrives until it is quiet."""
+    import json, signal, sys, time
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node('test_composed_listener')
+    qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    got = {'/plant/state': [], '/control': []}
+    def callback(name):
+        def on_message(msg):
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            got[name].append([stamp, *msg.position, *msg.effort])
+        return on_message
+    for name in got:
+        node.create_subscription(JointState, name, callback(name), qos)
+    print('listening', flush=True)
+    end, last = time.monotonic() + float(sys.argv[1]), None
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        count = sum(map(len, got.values()))
+        if count and count == last and time.monotonic() - quiet_since > 1.0:
+            break
+        if count != last:
+            last, quiet_since = count, time.monotonic()
+    print(json.dumps(got), flush=True)
+    signal.setitimer(signal.ITIMER_REAL, 3.0)  # the output is out: SIGALRM bounds the teardown
+    node.destroy_node()
+    rclpy.try_shutdown()
+''')
+
+
+def test_a_subscriber_in_another_process_hears_the_composed_graph(tmp_path):
+    script = tmp_path / 'listener.py'
+    script.write_text(LISTENER)
+    # The listener is up in the domain before the run leases it (released just before).
+    lease = DomainLease()
+    listener = subprocess.Popen([sys.executable, str(script), '60'],
+                                env=ros_environment(lease.domain_id), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+    try:
+        assert listener.stdout.readline().strip() == 'listening'
+        out = tmp_path / 'run'
+        lease.release()
+        result = run(out, '--composed', '--domain-id', str(lease.domain_id), duration=4.0)
+        assert result.returncode == 0, result.stderr
+        heard, errors = listener.communicate(timeout=60)
+    finally:
+        lease.release()
+        if listener.poll() is None:
+            os.kill(listener.pid, signal.SIGKILL)
+            listener.wait(5)
+    assert listener.returncode in (0, -signal.SIGALRM), errors
+    heard = json.loads(heard.strip().splitlines()[-1])
+    recorded = read_run(out / 'bag')
+    for name, stream, values in ((topics.STATE.name, recorded.state, 'position'),
+                                 (topics.CONTROL.name, recorded.control, 'effort')):
+        messages = heard[name]
+        # Discovery may match it some steps into the run (the plant waits for the graph's
+        # nodes only): from there on it hears every message, each equal to the recorded one.
+        assert len(messages) >= 100, (name, len(messages))
+        first = (len(stream) - len(messages))
+        assert [m[0] for m in messages] == list(stream.stamp_ns[first:]), name
+        assert_array_equal([m[1:] for m in messages], getattr(stream, values)[first:])
+
+
+def test_an_external_controller_stays_its_own_process(tmp_path):
+    node = ROOT / 'examples' / 'surface_law_node.py'
+    result = subprocess.run(
+        [sys.executable, str(SCRIPT), '--example', '1', '--duration', '1', '--out',
+         str(tmp_path / 'run'), '--composed', '--controller-command',
+         f'{sys.executable} {node}'], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    logs = sorted(p.name for p in (tmp_path / 'run' / 'logs').iterdir())
+    assert logs == ['composed.log', 'external_controller.log']
+    container = (tmp_path / 'run' / 'logs' / 'composed.log').read_text()
+    assert '"role": "controller"' not in container
+    loop = simulate_sampled(build_plant(1), registry.create(
+        f'{ROOT / "examples" / "surface_law.py"}:SurfaceLaw', order=3), Sine(), 1.0, 0.001)
+    assert_array_equal(read_run(tmp_path / 'run' / 'bag').control['u'], loop.u)
+
+
+@pytest.fixture(scope='module')
+def composed_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('composed') / 'run'
+    result = run(out, '--composed')
+    assert result.returncode == 0, result.stderr
+    return out
+
+
+def test_replay_and_reevaluation_of_a_composed_run(composed_run, tmp_path, ros_env):
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'reevaluate.py'),
+                             str(composed_run), '--controller', 'dsc_pe', '--out',
+                             str(tmp_path / 'again'), '--quiet'], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert_array_equal(read_run(tmp_path / 'again' / 'bag', required=(
+        topics.CONTROL.name,)).control['u'], read_run(composed_run / 'bag').control['u'])
+    replay = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'replay.py'),
+                             str(composed_run / 'bag'), '--rate', '20', '--quiet'],
+                            capture_output=True, text=True, env=ros_env, timeout=60)
+    assert replay.returncode == 0, replay.stderr
+
+
+def test_ab_compare_composed(tmp_path):
+    out = tmp_path / 'ab'
+    result = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'ab_compare.py'),
+                             '--example', '1', '--duration', '1', '--out', str(out),
+                             '--composed'], capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr
+    assert (out / 'report.md').exists()
+    for kind in ('dsc_pe', 'dsc_classic'):
+        summary = json.loads((out / f'ex1_{kind}' / 'summary.json').read_text())
+        assert summary['composed'], kind
+        loop = simulate_sampled(build_plant(1), registry.create(kind, order=3), Sine(), 1.0,
+                                0.001)
+        assert_array_equal(read_run(out / f'ex1_{kind}' / 'bag').control['u'], loop.u)
+
+
+# --------------------------------------------------------------------------- faults
+
+
+def test_divergence_in_the_container(tmp_path):
+    params = params_file(tmp_path / 'huge.yaml', DIVERGENCE_CASES['huge_gains'])
+    out = tmp_path / 'run'
+    result = run(out, '--composed', '--params', str(params), duration=2.0)
+    assert result.returncode == 1, result.stderr
+    assert re.search(r'plant stopped before the run completed \(exit code 1\); its last '
+                     r'words:\nPlantNode: FAULT: state diverged at step \d+', result.stderr), \
+        result.stderr
+    assert 'Traceback' not in result.stderr
+    bag = read_run(out / 'bag')  # closed: metadata.yaml written
+    assert_contiguous(bag)
+    for topic, count in published_counts(out).items():
+        assert bag.counts[topic] == count, (topic, count, bag.counts)
+
+
+LAWS = {
+    'raises': '        raise ValueError("no law today")\n',
+    'breaks_the_protocol': '        return (1.0, 2.0)\n',
+}
+
+
+@pytest.mark.parametrize('law', sorted(LAWS))
+def test_a_failing_plugin_in_the_container_fails_as_in_its_own_process(law, tmp_path):
+    path = tmp_path / 'broken_law.py'
+    path.write_text('class Broken:\n    def __init__(self, order):\n        pass\n'
+                    '    def step(self, t, x, y_r, dy_r, dt):\n' + LAWS[law])
+    errors = {}
+    for layout in ('separate', 'composed'):
+        out = tmp_path / layout
+        extra = ('--composed',) if layout == 'composed' else ()
+        result = run(out, *extra, controller=f'{path}:Broken')
+        assert result.returncode == 1, result.stderr
+        assert (out / 'bag' / 'metadata.yaml').exists()  # the bag is intact
+        assert read_run(out / 'bag', required=(topics.STATE.name,)).state.stamp_ns[0] == 0
+        errors[layout] = [line for line in result.stderr.splitlines()
+                          if not line.startswith('step ')]  # progress lines
+    # The same error: the node named, its own last line (a fault, or the exception's). The
+    # exit code is 1, or SIGALRM's when the exit-time clean-up after the fault hung (loaded
+    # machine) and node_support's backstop cut it short.
+    for layout, lines in errors.items():
+        assert re.fullmatch(r'run_experiment\.py: broken stopped before the run completed '
+                            r'\(exit code (1|-14)\); its last words:', lines[0]), (layout, lines)
+    last = {'raises': 'ValueError: no law today',
+            'breaks_the_protocol': 'ControllerNode: FAULT: broken: step must return u or (u, '
+                                   'diagnostics mapping), got a tuple of 2'}[law]
+    assert errors['composed'][-1] == errors['separate'][-1] == last, errors
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_signal_stops_the_container_and_loses_nothing(signum, ros_env, tmp_path):
+    out = tmp_path / 'run'
+    experiment = Experiment(out, ros_env, '--composed', duration=60.0)
+    try:
+        container = experiment.find_children(count=4)['plant']
+        experiment.wait_for_bag(1 << 20)
+        os.kill(experiment.pid, signum)
+        code = experiment.wait(20)
+    finally:
+        if experiment.process.poll() is None:
+            experiment.kill_everything()
+    assert code == 128 + signum, experiment.stderr()
+    assert signal.Signals(signum).name in experiment.stderr()
+    deadline = time.monotonic() + 2.0
+    while alive(container) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not alive(container)
+    bag = read_run(out / 'bag')
+    assert_contiguous(bag)
+    assert_consistent_step_counts(bag)
+    assert len(bag.state) >= 1000
+    published = published_counts(out)
+    assert set(published) == {t.name for t in topics.RECORDED_TOPICS}, published
+    for topic, count in published.items():
+        assert bag.counts[topic] == count, (topic, count, bag.counts)
