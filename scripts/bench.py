@@ -9,7 +9,9 @@
 3. Lockstep and real time: mode × rate (and the real-time choices, each taken back once)
    → steps/s, fresh control ratio, latency p50 / p99, jitter p99, overruns, RMS e1 and its
    ratio to lockstep (targets at 1 kHz: fresh >= 99.5 %, p99 < 1 ms, RMS within 10 %).
-4. Analysis of a 20 s, 1 kHz bag: reading (numpy fast path and rosbags decoding alone), metrics
+4. The composed graph (scripts/bench_composed.py): lockstep steps/s and CPU per step against
+   separate processes, alternating, and the in-process loop; real time at 1 kHz both ways.
+5. Analysis of a 20 s, 1 kHz bag: reading (numpy fast path and rosbags decoding alone), metrics
    and all figures (target < 5 s).
 """
 
@@ -23,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_composed import bag_steps_per_s, composed_section
 
 from cndsc_analysis.bag import RunReader, read_run
 from cndsc_analysis.figures import write_figures
@@ -32,7 +35,6 @@ from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.registry import resolve
 from cndsc_core.simulate import simulate_sampled
-from cndsc_core.timebase import seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.pingpong import run_pingpong
 from cndsc_tools.supervision import ExperimentError
@@ -80,13 +82,6 @@ def bench_loop(kind, duration=20.0):
     start = time.perf_counter()
     simulate_sampled(plant, controller, Sine(), duration, 0.001)
     return (round(duration * 1000) + 1) / (time.perf_counter() - start)
-
-
-def bag_steps_per_s(bag_dir):
-    """Lockstep rate seen by the recorder: steps / (last /control − first state) receive."""
-    run = read_run(bag_dir)
-    span_ns = run.control.recv_ns[-1] - run.state.recv_ns[0]
-    return (len(run.control) - 1) / seconds(span_ns)
 
 
 def bench_analysis(run_dir, scratch):
@@ -316,6 +311,9 @@ def main(argv=None):
         print('| scheduling | lateness | late by > 300 µs / > 500 µs |\n|---|---|---|')
         for priority in (0, 80):
             print(wakeup_floor(priority))
+
+        print()
+        print(composed_section(Path(scratch), args.duration, 2, quiet))
 
         print('\n## Analysis of a 20 s, 1 kHz bag\n')
         out = Path(scratch) / 'analysis_run'
