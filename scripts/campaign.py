@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from cndsc_tools.campaign import CampaignError, run_campaign
-from cndsc_tools.cli import ArgumentParser, UsageError, command_line
+from cndsc_tools.cli import COMPOSED_HELP, ArgumentParser, UsageError, command_line
 
 
 def parse_arguments(argv):
@@ -36,6 +36,8 @@ def parse_arguments(argv):
     parser.add_argument('--verify-on-graph', type=int, default=0, metavar='K',
                         help='re-run K points (chosen reproducibly) on the node graph and '
                              'compare them with their in-process rows, bit for bit')
+    parser.add_argument('--composed', action='store_true',
+                        help=f'graph runs (--backend graph, --verify-on-graph): {COMPOSED_HELP}')
     parser.add_argument('--quiet', action='store_true', help='no progress bars')
     return parser.parse_args(argv)
 
@@ -50,7 +52,7 @@ def main(argv=None):
     try:
         summary = run_campaign(args.spec, args.out, args.backend, args.workers,
                                args.scheduler, args.verify_on_graph, not args.quiet,
-                               command_line(argv))
+                               command_line(argv), args.composed)
     except CampaignError as error:
         print(f'campaign.py: {error}', file=sys.stderr)
         return error.exit_code

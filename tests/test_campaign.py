@@ -198,6 +198,7 @@ def test_an_unreachable_scheduler_is_exit_2(tmp_path):
     (['--backend', 'graph', '--verify-on-graph', '1'], 'campaign.py: --verify-on-graph: '),
     (['--verify-on-graph', '7'], 'campaign.py: --verify-on-graph: must be 0..6'),
     (['--workers', '0'], 'campaign.py: --workers: must be >= 1'),
+    (['--composed'], 'campaign.py: --composed: puts graph runs in one container process'),
 ])
 def test_bad_options_are_exit_2_and_run_nothing(tmp_path, options, start):
     spec = write_spec(tmp_path / 'spec.yaml', SPEC)

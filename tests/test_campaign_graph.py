@@ -2,6 +2,7 @@
 in-process rows of the same spec."""
 
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -69,3 +70,14 @@ def test_the_graph_backend_gives_the_in_process_rows(tmp_path):
         assert (tmp_path / 'graph' / 'runs' / point_id / 'summary.json').is_file()
         for key in metric_columns(3):
             assert row[key] == in_process[point_id][key], key
+
+
+def test_verify_on_graph_composed(spec, tmp_path):
+    """--composed: the verified point runs in one container process, bit for bit equal."""
+    done = campaign(spec, tmp_path / 'out', '--verify-on-graph', '1', '--composed')
+    assert done.returncode == 0, done.stderr
+    assert 'verified on the graph: 1 equal' in done.stdout
+    [record] = read(tmp_path / 'out' / 'verification.csv').values()
+    run_dir = tmp_path / 'out' / 'verify' / record['point_id']
+    assert json.loads((run_dir / 'summary.json').read_text())['composed']
+    assert sorted(p.name for p in (run_dir / 'logs').iterdir()) == ['composed.log']

@@ -88,7 +88,7 @@ def _open_results(out, campaign, header):
 
 
 def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=None,
-                 verify=0, progress=True, command=''):
+                 verify=0, progress=True, command='', composed=False):
     """Run (or resume) a campaign; write ``results.csv``, ``report.md`` and the figures.
 
     Parameters
@@ -110,6 +110,9 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
         Show progress bars.
     command : str
         The command line, for the report.
+    composed : bool
+        Graph runs (``backend`` 'graph', or verification) with their nodes in one container
+        process (``--composed``).
 
     Returns
     -------
@@ -136,6 +139,9 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
     if verify and backend != 'inprocess':
         raise CampaignError('--verify-on-graph: compares in-process rows with the graph; '
                             'use it with --backend inprocess')
+    if composed and backend != 'graph' and not verify:
+        raise CampaignError('--composed: puts graph runs in one container process; use it '
+                            'with --backend graph or --verify-on-graph')
     if not 0 <= verify <= len(points):
         raise CampaignError(f'--verify-on-graph: must be 0..{len(points)}, the number of '
                             f'points (got {verify})')
@@ -148,11 +154,11 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
             results = _open_results(out, campaign, header)
             todo = [point for point in points if point.point_id not in results.done]
             wall = run_campaign_points(client, todo, backend, out, workers, results.append,
-                                       progress) if todo else 0.0
+                                       progress, composed) if todo else 0.0
             if verify:
                 rows = {r['point_id']: r for r in results.records()}
                 tasks = [(verify_task, (p, str(out.resolve() / 'verify' / p.point_id),
-                                        workers, rows[p.point_id]),
+                                        workers, rows[p.point_id], composed),
                           {'point_id': p.point_id, 'verdict': 'differs'})
                          for p in choose_points(points, verify)]
                 execute(client, tasks, verification.append, progress, label='verify')

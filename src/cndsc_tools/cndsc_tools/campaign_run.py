@@ -139,13 +139,14 @@ def graph_slot(slots, poll_s=0.2):
         time.sleep(poll_s)
 
 
-def run_on_graph(point, run_dir, slots):
-    """Run ``point`` as a node graph into ``run_dir`` (a slot held); returns ``(exit code,
-    last error line, spec)``."""
+def run_on_graph(point, run_dir, slots, composed=False):
+    """Run ``point`` as a node graph into ``run_dir`` (a slot held; ``composed``: its nodes
+    in one container process); returns ``(exit code, last error line, spec)``."""
     run_dir = Path(run_dir)
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     spec = point.experiment(run_dir, run_dir.parent / f'{run_dir.name}.params.yaml')
-    spec = dataclasses.replace(spec, overwrite=True)  # a run a killed campaign left behind
+    # overwrite: a run a killed campaign left behind
+    spec = dataclasses.replace(spec, overwrite=True, composed=composed)
     with graph_slot(slots):
         done = subprocess.run([sys.executable, '-m', 'cndsc_tools.campaign_point',
                                json.dumps(spec_fields(spec))],
@@ -154,11 +155,11 @@ def run_on_graph(point, run_dir, slots):
     return done.returncode, (lines[-1] if lines else ''), spec
 
 
-def graph_task(point, run_dir, slots):
+def graph_task(point, run_dir, slots, composed=False):
     """Run ``point`` on the node graph; return its row (metrics read back from the bag)."""
     start = time.perf_counter()
     row = point_row(point, 'graph')
-    code, line, _spec = run_on_graph(point, run_dir, slots)
+    code, line, _spec = run_on_graph(point, run_dir, slots, composed)
     if code == 0:
         try:
             row.update(status='ok', **_metrics(compute_metrics(read_run(Path(run_dir) / 'bag'))))
@@ -215,11 +216,14 @@ def execute(client, tasks, on_row, progress=True, label='points'):
     return time.perf_counter() - start
 
 
-def run_campaign_points(client, points, backend, out, slots, on_row, progress=True):
-    """Run ``points`` with ``backend``; rows go to ``on_row``; returns the wall time [s]."""
+def run_campaign_points(client, points, backend, out, slots, on_row, progress=True,
+                        composed=False):
+    """Run ``points`` with ``backend`` (graph points ``composed`` or not); rows go to
+    ``on_row``; returns the wall time [s]."""
     if backend == 'inprocess':
         tasks = [(inprocess_task, (p,), point_row(p, backend)) for p in points]
     else:
-        tasks = [(graph_task, (p, str(Path(out).resolve() / 'runs' / p.point_id), slots),
+        tasks = [(graph_task, (p, str(Path(out).resolve() / 'runs' / p.point_id), slots,
+                               composed),
                   point_row(p, backend)) for p in points]
     return execute(client, tasks, on_row, progress)

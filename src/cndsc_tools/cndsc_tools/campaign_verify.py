@@ -72,11 +72,12 @@ def _compare(run_dir, spec, row):
     return checks
 
 
-def verify_task(point, run_dir, slots, row):
-    """Re-run ``point`` on the graph and compare it with its in-process ``row``."""
+def verify_task(point, run_dir, slots, row, composed=False):
+    """Re-run ``point`` on the graph (``composed``: in one container) and compare it with
+    its in-process ``row``."""
     start = time.perf_counter()
     record = {'point_id': point.point_id, 'point': json.dumps(point.axes, default=str)}
-    code, line, spec = run_on_graph(point, run_dir, slots)
+    code, line, spec = run_on_graph(point, run_dir, slots, composed)
     record['graph_status'] = 'ok' if code == 0 else f'exit {code}'
     if code == 0 and row.get('status') == 'ok':
         try:
