@@ -376,13 +376,15 @@ def _shared_executor(nodes):
 
 def _report_failure(nodes, error):
     """The class name of the node ``error`` came from (innermost frame of its traceback whose
-    ``self`` is one of ``nodes``; else the first node), announced in a 'failed' status."""
+    ``self`` is one of ``nodes``; else the first node); with several nodes in the process,
+    also announced in a 'failed' status naming it (a node's own process needs none)."""
     culprit = nodes[0]
     for frame, _line in traceback.walk_tb(error.__traceback__):
         owner = frame.f_locals.get('self')
         if any(owner is node for node in nodes):
             culprit = owner
-    status('failed', node=culprit.get_name())
+    if len(nodes) > 1:
+        status('failed', node=culprit.get_name())
     return type(culprit).__name__
 
 
