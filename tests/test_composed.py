@@ -211,8 +211,8 @@ def test_divergence_in_the_container(tmp_path):
     result = run(out, '--composed', '--params', str(params), duration=2.0)
     assert result.returncode == 1, result.stderr
     assert re.search(r'plant stopped before the run completed \(exit code 1\); its last '
-                     r'words:\nPlantNode: FAULT: state diverged at step \d+', result.stderr), \
-        result.stderr
+                     r'words:\n\[PlantNode\]: FAULT: state diverged at step \d+',
+                     result.stderr), result.stderr
     assert 'Traceback' not in result.stderr
     bag = read_run(out / 'bag')  # closed: metadata.yaml written
     assert_contiguous(bag)
@@ -248,8 +248,8 @@ def test_a_failing_plugin_in_the_container_fails_as_in_its_own_process(law, tmp_
         assert re.fullmatch(r'run_experiment\.py: broken stopped before the run completed '
                             r'\(exit code (1|-14)\); its last words:', lines[0]), (layout, lines)
     last = {'raises': 'ValueError: no law today',
-            'breaks_the_protocol': 'ControllerNode: FAULT: broken: step must return u or (u, '
-                                   'diagnostics mapping), got a tuple of 2'}[law]
+            'breaks_the_protocol': '[ControllerNode]: FAULT: broken: step must return u or '
+                                   '(u, diagnostics mapping), got a tuple of 2'}[law]
     assert errors['composed'][-1] == errors['separate'][-1] == last, errors
 
 
