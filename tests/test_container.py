@@ -8,6 +8,7 @@ import pytest
 
 from cndsc_runtime.container import ContainerError, load_class, parse_nodes
 from cndsc_tools.orchestration import COMPOSED, ExperimentSpec, _commands
+from cndsc_tools.supervision import ExperimentError
 
 PLANT = 'cndsc_plant.plant_node:PlantNode'
 
@@ -82,3 +83,24 @@ def test_an_external_controller_is_not_in_the_container(tmp_path):
     assert external[:2] == ('external_controller', 'controller') and external[3] is True
     assert container[1] == ('plant', 'reference', 'recorder')
     assert list(groups(container[2])) == ['PlantNode', 'ReferenceNode', 'RecorderNode']
+
+
+@pytest.mark.parametrize('role, command', [('plant', None), ('controller', None),
+                                           ('recorder', f'{sys.executable} -V')])
+def test_no_launch_prefix_for_a_role_inside_the_container(tmp_path, role, command):
+    spec = ExperimentSpec(example=1, controller=None if command else 'dsc_pe', duration=1.0,
+                          out=tmp_path / 'run', composed=True, controller_command=command,
+                          prefixes=(f'{role}={sys.executable}',))
+    with pytest.raises(ExperimentError, match=rf'^--prefix: {role} runs inside the one '
+                       'container process of --composed') as raised:
+        spec.check()
+    assert raised.value.exit_code == 2 and not (tmp_path / 'run').exists()
+
+
+def test_an_external_controller_keeps_its_launch_prefix(tmp_path):
+    spec = ExperimentSpec(example=1, controller=None, duration=1.0, out=tmp_path / 'run',
+                          composed=True, controller_command=f'{sys.executable} -V',
+                          prefixes=(f'controller={sys.executable} -X dev',))
+    spec.check()
+    external, _container = _commands(spec, Path('run_params.yaml'), [])
+    assert external[2][:3] == [sys.executable, '-X', 'dev'] and external[4] is True
