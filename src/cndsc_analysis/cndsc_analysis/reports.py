@@ -281,7 +281,7 @@ def run_context_markdown(summary):
 
 def _center_box_warnings(ex):
     """Report lines for each run whose states left its RBF center box (summary.json)."""
-    lines = [f'**Warning**: {kind_label(kind)}: the states left the RBF center box, where f̂ '
+    lines = [f'- **Warning**: {kind_label(kind)}: the states left the RBF center box, where f̂ '
              f'cannot follow: {center_box_line(run["summary"]["center_box"])}.'
              for kind, run in ex['runs'].items() if run['summary'].get('center_box')]
     return lines + [''] if lines else []
