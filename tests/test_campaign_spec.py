@@ -8,9 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cndsc_tools import campaign_spec
 from cndsc_tools.campaign_results import columns
-from cndsc_tools.campaign_spec import RUN_OPTIONS, SpecError, parse_campaign
+from cndsc_tools.campaign_spec import SpecError, parse_campaign
 from cndsc_tools.campaign_verify import choose_points
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,19 +57,11 @@ def test_controller_keys_follow_the_controller_and_values_take_the_declared_type
     assert sections['dsc_classic', 1]['dsc_classic'] == {'k': [30.0], 'sigma_scale': 1.0}
 
 
-def test_seeds_are_a_count_or_a_list_and_set_the_seed_option(monkeypatch):
-    if 'seed' not in campaign_spec.run_options():
-        pytest.skip('ExperimentSpec has no seed option yet (disturbances, issue 12)')
+def test_seeds_are_a_count_or_a_list_and_set_the_seed_option():
     counted = parse_campaign({**ISSUE_SPEC, 'seeds': 3})
     assert counted.axes[-1] == 'seed' and len(counted.points()) == 18
     listed = parse_campaign({**ISSUE_SPEC, 'seeds': [7, 11]})
     assert {p.settings['seed'] for p in listed.points()} == {7, 11}
-
-
-def test_seeds_need_the_seed_option(monkeypatch):
-    monkeypatch.setattr(campaign_spec, 'run_options', lambda: RUN_OPTIONS)
-    with pytest.raises(SpecError, match=r'^spec: seeds: needs the run option seed'):
-        parse_campaign({**ISSUE_SPEC, 'seeds': 3})
 
 
 def bad(base=None, grid=None, **top):

@@ -11,11 +11,11 @@ The YAML file has three keys::
       controller: [dsc_pe, dsc_classic]
     seeds: 10                   # Monte-Carlo: a count (seeds 0..9) or a list of seeds
 
-A key is either a run option, named as ``run_experiment.py`` names it (:data:`RUN_OPTIONS`,
-plus the disturbance options of :class:`~cndsc_tools.orchestration.ExperimentSpec` where it
-has them), or a node parameter ``NODE.NAME``: ``plant.x0``, ``reference.amplitude``,
-``controller.sigma_scale`` (the section of whichever controller runs), or
-``dsc_pe.beta`` (only where that controller runs). ``seeds:`` sets the option ``seed``.
+A key is either a run option, named as ``run_experiment.py`` names it (:data:`RUN_OPTIONS`
+and the disturbance options :data:`DISTURBANCE_OPTIONS`), or a node parameter
+``NODE.NAME``: ``plant.x0``, ``reference.amplitude``, ``controller.sigma_scale`` (the
+section of whichever controller runs), or ``dsc_pe.beta`` (only where that controller
+runs). ``seeds:`` sets the option ``seed``.
 
 Every point is checked before anything runs, as the run itself would check it (the
 ExperimentSpec's checks, then the nodes' parameter checks of :mod:`cndsc_tools.inprocess`):
@@ -44,15 +44,18 @@ from cndsc_tools.orchestration import ExperimentSpec
 from cndsc_tools.presets import write_params_file
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['SpecError', 'RUN_OPTIONS', 'DISTURBANCE_OPTIONS', 'run_options', 'Point',
+__all__ = ['SpecError', 'RUN_OPTIONS', 'DISTURBANCE_OPTIONS', 'OPTIONS', 'Point',
            'Campaign', 'load_campaign', 'parse_campaign']
 
 #: Run options a spec may set (run_experiment.py's names, without the dashes).
 RUN_OPTIONS = ('example', 'controller', 'duration', 'rate', 'reference', 'params',
                'step_timeout')
-#: Disturbance options (issue 12): accepted where ExperimentSpec has a field of that name.
+#: Disturbance options (ExperimentSpec's fields of the same names; the plant parameters the
+#: run sets from them).
 DISTURBANCE_OPTIONS = ('noise_std', 'seed', 'input_disturbance', 'delay_steps',
-                       'control_delay_steps', 'drop_prob', 'control_drop_prob', 'g_factor')
+                       'control_delay_steps', 'drop_prob', 'control_drop_prob')
+#: Every run option a spec may set.
+OPTIONS = RUN_OPTIONS + DISTURBANCE_OPTIONS
 #: Node sections of ``NODE.NAME`` keys besides a controller's own name.
 NODE_PREFIXES = ('plant', 'reference', 'controller')
 #: Node parameters the run itself sets: the option to use instead.
@@ -69,13 +72,6 @@ OPTION_TYPES = {'example': (int, 'a whole number'), 'controller': (str, 'a contr
 
 class SpecError(ValueError):
     """A bad campaign spec; the message is one line naming the key."""
-
-
-def run_options():
-    """The run options this version accepts: :data:`RUN_OPTIONS`, then those of
-    :data:`DISTURBANCE_OPTIONS` that ExperimentSpec has a field for."""
-    names = {f.name for f in dataclasses.fields(ExperimentSpec)}
-    return RUN_OPTIONS + tuple(name for name in DISTURBANCE_OPTIONS if name in names)
 
 
 @dataclass(frozen=True)
@@ -224,7 +220,7 @@ def _check_key(source, where, key, options):
     if parameter in SET_BY_THE_RUN and node in NODE_PREFIXES:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key '
                         f'{SET_BY_THE_RUN[parameter]}')
-    if node == 'plant' and parameter in DISTURBANCE_OPTIONS and parameter in options:
+    if node == 'plant' and parameter in DISTURBANCE_OPTIONS:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key {parameter}')
     table = {'plant': PLANT_PARAMETERS, 'reference': REFERENCE_PARAMETERS}.get(node)
     if table is not None and parameter not in table:
@@ -261,7 +257,7 @@ def parse_campaign(data, source='spec', root=Path('.')):
         raise SpecError(f'{source}: {unknown[0]}: unknown key (a spec has base:, grid: and '
                         'seeds:)')
     base, grid = data.get('base') or {}, data.get('grid') or {}
-    options = run_options()
+    options = OPTIONS
     for where, mapping in (('base', base), ('grid', grid)):
         if not isinstance(mapping, dict):
             raise SpecError(f'{source}: {where}: must be a mapping of keys to values')
@@ -291,9 +287,6 @@ def parse_campaign(data, source='spec', root=Path('.')):
 def _seeds(source, seeds, base, grid, options):
     if seeds is None:
         return None
-    if 'seed' not in options:
-        raise SpecError(f'{source}: seeds: needs the run option seed of the disturbance '
-                        'models, which this version of cndsc does not have')
     if 'seed' in base or 'seed' in grid:
         raise SpecError(f'{source}: seeds: seed is also in {"base" if "seed" in base else "grid"}'
                         '; give it in one place')

@@ -15,7 +15,6 @@ definitions. No rclpy import.
 """
 
 import dataclasses
-import inspect
 import tempfile
 import uuid
 from dataclasses import dataclass
@@ -72,6 +71,7 @@ class Declared:
 PLANT_PARAMETERS = {
     'example': Declared(1, 0, 3), 'f': Declared(['']), 'g': Declared(['']),
     'x0': Declared([0.0]), 'substeps': Declared(1, 1, 1000),
+    'g_factor': Declared([1.0]),  # model mismatch
 }
 #: The reference node's declarations that shape the signal (reference_node.py).
 REFERENCE_PARAMETERS = {
@@ -87,8 +87,6 @@ KIND_PARAMETERS = {
     'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
     'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
 }
-if 'g_factor' in inspect.signature(build_plant).parameters:  # model mismatch (issue 12)
-    PLANT_PARAMETERS['g_factor'] = Declared([1.0])
 #: Parameters a user may give each node that do not change the loop's numbers in lockstep
 #: (timing and scheduling): accepted by name, like the node accepts them. The names of the
 #: run's own sections (:func:`~cndsc_tools.orchestration.run_sections`) are accepted too.
