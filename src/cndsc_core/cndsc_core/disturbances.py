@@ -31,9 +31,13 @@ import numpy as np
 
 from cndsc_core.checks import ParameterError, finite_scalar
 
-__all__ = ['INPUT_KINDS', 'InputDisturbance', 'parse_input_disturbance', 'Disturbances',
-           'Realisation', 'Link']
+__all__ = ['PARAMETER_NAMES', 'INPUT_KINDS', 'InputDisturbance', 'parse_input_disturbance',
+           'Disturbances', 'Realisation', 'Link']
 
+#: The plant node's disturbance parameters, as :meth:`Disturbances.from_parameters` takes
+#: them (the run options of the same names set them).
+PARAMETER_NAMES = ('noise_std', 'input_disturbance', 'delay_steps', 'control_delay_steps',
+                   'drop_prob', 'control_drop_prob', 'seed')
 #: Each input disturbance kind: its keys, and which of them must be given.
 INPUT_KINDS = {
     'step': {'keys': ('amplitude', 'time'), 'required': ('amplitude', 'time')},

@@ -34,6 +34,7 @@ import yaml
 
 from cndsc_core import registry
 from cndsc_core.controllers import ControllerError
+from cndsc_core.disturbances import PARAMETER_NAMES
 from cndsc_tools.inprocess import (
     KIND_PARAMETERS,
     PLANT_PARAMETERS,
@@ -52,8 +53,7 @@ RUN_OPTIONS = ('example', 'controller', 'duration', 'rate', 'reference', 'params
                'step_timeout')
 #: Disturbance options (ExperimentSpec's fields of the same names; the plant parameters the
 #: run sets from them).
-DISTURBANCE_OPTIONS = ('noise_std', 'seed', 'input_disturbance', 'delay_steps',
-                       'control_delay_steps', 'drop_prob', 'control_drop_prob')
+DISTURBANCE_OPTIONS = PARAMETER_NAMES
 #: Every run option a spec may set.
 OPTIONS = RUN_OPTIONS + DISTURBANCE_OPTIONS
 #: Node sections of ``NODE.NAME`` keys besides a controller's own name.

@@ -5,6 +5,8 @@ import os
 import shlex
 import sys
 
+from cndsc_core.disturbances import PARAMETER_NAMES
+
 __all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
            'disturbance_fields', 'COMPOSED_HELP']
 
@@ -63,8 +65,5 @@ def add_disturbance_options(parser):
 
 def disturbance_fields(args):
     """The ExperimentSpec fields of the options of :func:`add_disturbance_options`."""
-    return {'noise_std': tuple(args.noise_std),
-            'input_disturbance': tuple(args.input_disturbance),
-            'delay_steps': args.delay_steps, 'control_delay_steps': args.control_delay_steps,
-            'drop_prob': args.drop_prob, 'control_drop_prob': args.control_drop_prob,
-            'seed': args.seed}
+    return {name: tuple(value) if isinstance(value, list) else value
+            for name, value in ((name, getattr(args, name)) for name in PARAMETER_NAMES)}

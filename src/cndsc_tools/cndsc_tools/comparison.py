@@ -19,7 +19,6 @@ from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics, kind_label
 from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_checks, write_json
 from cndsc_core.controllers import ControllerError
-from cndsc_core.disturbances import Disturbances
 from cndsc_core.registry import resolve
 from cndsc_tools.cli import command_line, disturbance_fields
 from cndsc_tools.orchestration import (
@@ -143,10 +142,10 @@ def spec_for(args, example, name):
 
 
 def disturbance_settings(args):
-    """metrics.json's ``disturbances``: ``active`` and, when on, the plant's parameters."""
-    disturbances = Disturbances.from_parameters(**{
-        **disturbance_fields(args), 'noise_std': list(args.noise_std),
-        'input_disturbance': list(args.input_disturbance)})
+    """metrics.json's ``disturbances``: ``active`` and, when on, the plant's parameters (the
+    same for every run: each run's spec takes them from ``args``)."""
+    disturbances = spec_for(args, args.examples[0], next(iter(args.controller_names))
+                            ).disturbances
     return {'active': disturbances.active,
             **(disturbances.parameters() if disturbances.active else {})}
 

@@ -26,7 +26,7 @@ from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
-from cndsc_core.disturbances import Disturbances
+from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances
 from cndsc_core.plants import EXAMPLES
 from cndsc_core.registry import controller_names, resolve
 from cndsc_core.simulate import sample_count
@@ -250,8 +250,7 @@ class ExperimentSpec:
         """The checked :class:`Disturbances`; ExperimentError (exit 2) names the option."""
         try:
             return Disturbances.from_parameters(
-                list(self.noise_std), list(self.input_disturbance), self.delay_steps,
-                self.control_delay_steps, self.drop_prob, self.control_drop_prob, self.seed)
+                **{name: getattr(self, name) for name in PARAMETER_NAMES})
         except ParameterError as error:
             name, _, rest = str(error).partition(':')
             option = RUN_OPTIONS.get(name.split('[')[0], name)
