@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from cndsc_core.checks import ParameterError
-from cndsc_core.rbf import PAPER_GRID, RbfNetwork, grid_bank
+from cndsc_core.rbf import PAPER_GRID, CenterBoxWatch, RbfNetwork, grid_bank
 
 
 def paper_bank():
@@ -92,3 +92,18 @@ def test_bad_network_definitions_are_rejected(kwargs, message):
 def test_grid_counts_per_network_checked():
     with pytest.raises(ParameterError, match='grid_counts: needs one grid per network'):
         grid_bank([-1, -3, -5], [1, 3, 5], [[21], [7, 7]])
+
+
+def test_center_box_watch_counts_steps_outside_and_the_farthest_excursion():
+    watch = CenterBoxWatch([-1.0, -3.0], [1.0, 3.0])
+    for x in ([0.0, 0.0], [1.5, 0.0], [0.0, -3.5], [1.2, 2.0], [0.0, float('nan')]):
+        watch.update(x)
+    report = watch.report()
+    assert set(report) == {'x1', 'x2'}
+    assert report['x1']['fraction_outside'] == 2 / 5
+    assert report['x1']['largest_excursion'] == 0.5 and report['x1']['value'] == 1.5
+    assert report['x2'] == {'fraction_outside': 1 / 5, 'largest_excursion': 0.5,
+                            'value': -3.5, 'box': [-3.0, 3.0]}
+    inside = CenterBoxWatch([-1.0], [1.0])
+    inside.update([1.0])  # on the edge is inside
+    assert inside.report() == {}

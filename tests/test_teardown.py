@@ -26,6 +26,8 @@ NODE = textwrap.dedent('''
     node_support.TEARDOWN_LIMIT_S = 1.0
 
     class FaultingNode(Node):
+        paced = True  # the spin loop calls poll()
+
         def __init__(self):
             super().__init__('faulting')
             node_support.finish_parameters(self)

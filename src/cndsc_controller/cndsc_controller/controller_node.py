@@ -27,7 +27,7 @@ from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
 from cndsc_core.rbf import CenterBoxWatch, center_box_line
-from cndsc_core.timebase import period_ns, seconds, stamp_ns
+from cndsc_core.timebase import period_ns, seconds
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
     DATA_QOS,
@@ -98,9 +98,13 @@ class ControllerNode(Node):
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
                                                      DATA_QOS)
-        self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS)
+        # raw: the values are read straight from the CDR (conversion.joint_state_values)
+        self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS,
+                                 raw=True)
         self.create_subscription(JointState, topics.REFERENCE.name, self.on_reference,
-                                 DATA_QOS)
+                                 DATA_QOS, raw=True)
+        self.control_out = conversion.JointStateOut(['u'])
+        self.diagnostics_out = None  # the names are known after the first step
         self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
                                    self.realtime, state_drops)
         box = getattr(self.controller.law, 'center_box', None)
@@ -112,15 +116,13 @@ class ControllerNode(Node):
         self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
         self.health = DiagnosticsReporter(self)
 
-    def on_state(self, message):
-        pair = self.pairing.add_state(stamp_ns(message.header.stamp),
-                                      message.position, now())
-        self.answer(pair)
+    def on_state(self, data):
+        ns, position, _, _ = conversion.received_joint_state(data, topics.STATE)
+        self.answer(self.pairing.add_state(ns, position, now()))
 
-    def on_reference(self, message):
-        pair = self.pairing.add_reference(stamp_ns(message.header.stamp),
-                                          message.position, message.velocity, now())
-        self.answer(pair)
+    def on_reference(self, data):
+        ns, position, velocity, _ = conversion.received_joint_state(data, topics.REFERENCE)
+        self.answer(self.pairing.add_reference(ns, position, velocity, now()))
 
     def answer(self, pair):
         """Compute and publish u of a step whose state and reference are both in."""
@@ -147,9 +149,10 @@ class ControllerNode(Node):
             until = now() + self.inject_delay
             while now() < until:
                 pass
-        self.control_pub.publish(conversion.joint_state(ns, ['u'], effort=[u]))
-        self.diagnostics_pub.publish(
-            conversion.joint_state(ns, names, values, frame_id=self.kind))
+        if self.diagnostics_out is None:
+            self.diagnostics_out = conversion.JointStateOut(names, frame_id=self.kind)
+        self.control_pub.publish(self.control_out.fill(ns, effort=(u,)))
+        self.diagnostics_pub.publish(self.diagnostics_out.fill(ns, values))
         self.published[topics.CONTROL.name] += 1
         self.published[topics.DIAGNOSTICS.name] += 1
 

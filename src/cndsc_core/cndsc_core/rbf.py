@@ -195,10 +195,11 @@ class CenterBoxWatch:
         x = np.asarray(x, dtype=float)
         beyond = np.maximum(self.lower - x, x - self.upper)
         self.steps += 1
-        self.outside += beyond > 0
-        farther = beyond > self.excursion
-        self.excursion[farther] = beyond[farther]
-        self.extreme[farther] = x[farther]
+        if beyond.max() > 0.0:  # else inside the box: nothing more changes (excursion >= 0)
+            self.outside += beyond > 0
+            farther = beyond > self.excursion
+            self.excursion[farther] = beyond[farther]
+            self.extreme[farther] = x[farther]
 
     def report(self):
         """Per state that left the box (name 'x{j}'): the fraction of steps outside, the

@@ -33,7 +33,7 @@ from cndsc_core.builders import build_plant
 from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.simulate import sample_count
-from cndsc_core.timebase import period_ns, seconds, stamp_ns
+from cndsc_core.timebase import period_ns, seconds
 from cndsc_plant.stepping import STEPPERS
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
@@ -133,8 +133,14 @@ class PlantNode(Node):
         self.stepper = STEPPERS[mode](
             plant, x, period, steps, substeps, clock_every, step_timeout,
             log=self.get_logger().error, link=link)
-        self.state_names = conversion.state_names(n)
-        self.truth_names = conversion.truth_names(n)
+        self.paced = self.stepper.paced  # real time: run_nodes calls poll()
+        state_names = conversion.state_names(n)
+        self.state_out = conversion.JointStateOut(state_names)
+        self.measured_out = conversion.JointStateOut(state_names)
+        self.truth_out = conversion.JointStateOut(conversion.truth_names(n))
+        self.clock_out = conversion.ClockOut()
+        self.applied_out = conversion.JointStateOut(APPLIED_NAMES)
+        self.link_out = conversion.JointStateOut(LINK_NAMES)
 
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK.name, DATA_QOS)
         self.state_pub = self.create_publisher(JointState, topics.STATE.name, DATA_QOS)
@@ -149,7 +155,7 @@ class PlantNode(Node):
                 JointState, topic.name, DATA_QOS) for topic in topics.DISTURBANCE_TOPICS}
             watched += [(self.disturbance_pubs[t.name], t) for t in topics.DISTURBANCE_TOPICS]
         self.control_sub = self.create_subscription(JointState, topics.CONTROL.name,
-                                                    self.on_control, DATA_QOS)
+                                                    self.on_control, DATA_QOS, raw=True)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
         self.watched = [pub for pub, _ in watched]
         needed = {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched}
@@ -216,17 +222,15 @@ class PlantNode(Node):
             sample = None if stepper.link is None else stepper.deliver()
             # What the controller reads first: it is the critical path of the step.
             if stepper.link is None:
-                self.state_pub.publish(conversion.joint_state(ns, self.state_names, x))
+                self.state_pub.publish(self.state_out.fill(ns, x))
             elif sample is not None:
-                self.publish(topics.MEASURED, conversion.joint_state(ns, self.state_names,
-                                                                     sample))
+                self.publish(topics.MEASURED, self.measured_out.fill(ns, sample))
             if stepper.link is not None:
-                self.state_pub.publish(conversion.joint_state(ns, self.state_names, x))
+                self.state_pub.publish(self.state_out.fill(ns, x))
             if stepper.state_sent(now()):
-                self.clock_pub.publish(conversion.clock(ns))
+                self.clock_pub.publish(self.clock_out.fill(ns))
                 self.published[topics.CLOCK.name] += 1
-            values = stepper.truth()
-            self.truth_pub.publish(conversion.joint_state(ns, self.truth_names, values))
+            self.truth_pub.publish(self.truth_out.fill(ns, stepper.truth()))
             self.published[topics.STATE.name] += 1
             self.published[topics.TRUTH.name] += 1
             if stepper.link is None or sample is not None or stepper.ticking:
@@ -244,12 +248,11 @@ class PlantNode(Node):
     def publish_link_records(self):
         """/plant/applied and /plant/link of the steps the link has applied since."""
         for record in self.stepper.link_records:
-            self.publish(topics.APPLIED, conversion.joint_state(
-                record.ns, APPLIED_NAMES, effort=[record.u_applied, record.d]))
-            self.publish(topics.LINK, conversion.joint_state(
-                record.ns, LINK_NAMES,
-                [float(record.state_dropped), float(record.control_arrived),
-                 float(record.state_source)]))
+            self.publish(topics.APPLIED, self.applied_out.fill(
+                record.ns, effort=(record.u_applied, record.d)))
+            self.publish(topics.LINK, self.link_out.fill(
+                record.ns, (record.state_dropped, record.control_arrived,
+                            record.state_source)))
         self.stepper.link_records.clear()
 
     def finish(self):
@@ -278,10 +281,10 @@ class PlantNode(Node):
             t = now()
         return stepper.wait_s(t)
 
-    def on_control(self, message):
+    def on_control(self, data):
         """Hand u to the stepper; publish the step it makes (or finish)."""
-        publish = self.stepper.control(stamp_ns(message.header.stamp),
-                                       list(message.effort), now())
+        ns, _, _, effort = conversion.received_joint_state(data, topics.CONTROL)
+        publish = self.stepper.control(ns, list(effort), now())
         if self.stepper.link_records:
             self.publish_link_records()
         if publish:

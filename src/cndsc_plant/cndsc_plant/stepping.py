@@ -80,6 +80,9 @@ class ClockSchedule:
 class Stepper:
     """What both steppers share: x(t_k), step k, integration, the /clock schedule.
 
+    ``paced`` (class attribute) tells whether steps fall due on the wall clock, so that the
+    node's spin loop must poll the stepper (real time) instead of staying in the executor.
+
     Parameters
     ----------
     plant : cndsc_core.plants.StrictFeedbackPlant
@@ -177,7 +180,7 @@ class Stepper:
         except (OverflowError, ValueError, ZeroDivisionError) as error:
             x = np.full(self.plant.order, np.nan)
             self.log(f'f_i or g_i failed integrating step {self.k}: {error}')
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise self.divergence(f'state diverged at step {self.k + 1} '
                                   f'(t = {(self.k + 1) * self.dt:.6f} s): x = '
                                   f'{self.x.tolist()} -> {x.tolist()} under u = {u}')
@@ -208,6 +211,8 @@ class Stepper:
             Whether a new step is to be published now.
         """
         raise NotImplementedError
+
+    paced = False
 
     @property
     def ticking(self):
@@ -267,6 +272,9 @@ class RealtimeStepper(Stepper):
     started_at + k·dt. Each step is integrated with the newest control received: fresh if
     stamped t_k, stale otherwise (u = 0 before any).
     """
+
+    #: Steps come from the clock, not from /control: the spin loop must call the node's poll.
+    paced = True
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)

@@ -84,6 +84,7 @@ class ReferenceNode(Node):
         steps = sample_count(duration, seconds(period))
         self.schedule = ReferenceSchedule(signal, period, steps, clock_period, lockstep)
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
+        self.reference_out = conversion.JointStateOut(['yr'])
         self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
         self.published = 0
         self.health = DiagnosticsReporter(self)
@@ -94,7 +95,7 @@ class ReferenceNode(Node):
         """On the /clock of step c: publish the references through step c + 2P."""
         burst = self.schedule.on_clock(stamp_ns_from_cdr(data))
         for ns, y_r, dy_r in burst:
-            self.publisher.publish(conversion.joint_state(ns, ['yr'], [y_r], [dy_r]))
+            self.publisher.publish(self.reference_out.fill(ns, (y_r,), (dy_r,)))
             self.published += 1
 
     def diagnostics(self):

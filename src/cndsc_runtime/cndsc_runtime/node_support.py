@@ -23,6 +23,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from std_msgs.msg import String
 
 from cndsc_core import topics
@@ -49,6 +50,8 @@ READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 EXECUTORS = {'events': EventsExecutor, 'single': SingleThreadedExecutor}
 #: EventsExecutor runs no callback in a wait without timeout (rclpy 7.1): spin in slices.
 SPIN_SLICE_S = 0.1
+#: How often [s] a spin without polls looks whether a signal asked for the stop.
+STOP_CHECK_S = 0.02
 
 #: Wall time [s] the teardown after the spin loop (destroy the node, shut rclpy down, free
 #: the DDS participant) may take before the process exits anyway; within the supervisor's
@@ -246,9 +249,10 @@ class ReadyAnnouncer:
 def run_node(node_class, args=None):
     """``main()`` of every node: build, spin, report, shut down (Jazzy pattern).
 
-    A node may define ``poll()``: called after every ``spin_once``, it does the node's
-    own timed work and returns the timeout [s] of the next ``spin_once`` (a deadline loop
-    without a timer thread: the plant's real-time mode).
+    A node whose attribute ``paced`` is true defines ``poll()``: called after every
+    ``spin_once``, it does the node's own timed work and returns the timeout [s] of the next
+    ``spin_once`` (a deadline loop without a timer thread: the plant's real-time mode).
+    Without such a node the spin stays inside the executor between callbacks.
 
     SIGINT stops the node in order: it waits (at most ACK_WAIT_S) until its readers have
     acknowledged everything it published, closes (counts reported, the recorder's bag
@@ -312,11 +316,15 @@ def run_nodes(nodes, args=None):
             executor.add_node(node)
         use_realtime_priority(max(node.get_parameter('realtime_priority').value
                                   for node in built))
-        polls = [node.poll for node in built if hasattr(node, 'poll')]
-        timeout = SPIN_SLICE_S
-        while rclpy.ok() and not stop:
-            executor.spin_once(timeout_sec=timeout)
-            timeout = min((poll() for poll in polls), default=SPIN_SLICE_S)
+        polls = [node.poll for node in built if getattr(node, 'paced', False)]
+        # What exists now (modules, the nodes, the laws' arrays) is never garbage: moved out
+        # of the collector's reach, so that its full collections walk only what the run
+        # allocates (they walked every object of numpy, rclpy and scipy; docs/performance.md).
+        gc.freeze()
+        if polls:
+            _spin_paced(executor, polls, stop)
+        else:
+            _spin_until_stopped(executor, built[0], stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ParameterError as error:
@@ -341,6 +349,34 @@ def run_nodes(nodes, args=None):
         _tear_down(built, label, code)
     limit_time_left(EXIT_LIMIT_S)  # the exit-time clean-up below removes the /dev/shm segment
     sys.exit(code)
+
+
+def _spin_paced(executor, polls, stop):
+    """Spin one callback at a time, each followed by every node's ``poll()``, whose smallest
+    answer is the next wait's timeout (a deadline loop: the real-time plant's ticks)."""
+    timeout = SPIN_SLICE_S
+    while rclpy.ok() and not stop:
+        executor.spin_once(timeout_sec=timeout)
+        timeout = min(poll() for poll in polls)
+
+
+def _spin_until_stopped(executor, node, stop):
+    """Spin inside the executor (no return to Python between callbacks, about a tenth of a
+    composed graph's time per step) until a stop is asked for: a wall timer of ``node``
+    completes the future the executor waits on once ``stop`` holds a signal, so the spin
+    ends between two callbacks (a signal handler itself touches no future: its lock could
+    be held by the code the handler interrupted)."""
+    stopped = Future()
+
+    def check_stop():
+        if stop and not stopped.done():
+            stopped.set_result(stop[0])
+    timer = wall_timer(node, STOP_CHECK_S, check_stop)
+    try:
+        while rclpy.ok() and not stopped.done():
+            executor.spin_until_future_complete(stopped, timeout_sec=SPIN_SLICE_S)
+    finally:
+        node.destroy_timer(timer)
 
 
 def _build(nodes):
@@ -447,6 +483,7 @@ def _tear_down(nodes, name, code):
     watchdog.start()
     for node in nodes:
         node.destroy_node()
+    gc.unfreeze()
     gc.collect()  # what cycles still hold of rclpy goes now, while the context lives
     rclpy.try_shutdown()
     rclpy.get_default_context().destroy()

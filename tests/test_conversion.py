@@ -1,0 +1,81 @@
+"""The graph's message code (cndsc_runtime.conversion) against rclpy's own serialization.
+
+Reference values come from rclpy: ``serialize_message`` / ``deserialize_message`` with the
+Jazzy typesupport (rmw_fastrtps_cpp's CDR), the same code the nodes published with before
+they refilled messages and read raw CDR.
+"""
+
+import random
+import struct
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from cndsc_core import topics
+from cndsc_core.checks import GraphFault
+from cndsc_runtime import conversion
+
+
+def random_joint_states(count, seed=1):
+    """(ns, names, frame_id, position, velocity, effort): every alignment of the strings
+    (lengths 0-8) and arrays of 0-5 values, some of them non-finite."""
+    rng = random.Random(seed)
+    for _ in range(count):
+        names = ['n' * rng.randint(0, 8) for _ in range(rng.randint(0, 5))]
+        arrays = [[rng.choice([rng.uniform(-1e6, 1e6), rng.uniform(-1, 1) * 1e-300])
+                   for _ in range(rng.randint(0, 5))] for _ in range(3)]
+        if rng.random() < 0.1 and arrays[0]:
+            arrays[0][0] = rng.choice([float('inf'), float('-inf')])
+        yield (rng.randint(0, 10 ** 13), names, 'f' * rng.randint(0, 9), *arrays)
+
+
+def test_a_refilled_message_serializes_as_a_new_one():
+    for ns, names, frame_id, position, velocity, effort in random_joint_states(300):
+        out = conversion.JointStateOut(names, frame_id)
+        out.fill(ns + 1, [1.0] * 7)  # what a previous step left must not remain
+        filled = out.fill(ns, np.array(position), tuple(velocity), effort)
+        expected = conversion.joint_state(ns, names, position, velocity, effort, frame_id)
+        assert deserialize_message(serialize_message(filled), JointState) == expected
+
+
+def test_filled_values_keep_every_bit():
+    values = np.array([0.1, -1e-310, 2.0 ** 60 + 1.0, np.nextafter(1.0, 2.0)])
+    message = conversion.JointStateOut(['a', 'b', 'c', 'd']).fill(5, values)
+    back = deserialize_message(serialize_message(message), JointState)
+    assert np.array(back.position).tobytes() == values.tobytes()
+    flags = conversion.JointStateOut(['dropped', 'arrived', 'source']).fill(5, (True, False, 7))
+    assert list(flags.position) == [1.0, 0.0, 7.0]
+
+
+def test_a_refilled_clock_serializes_as_a_new_one():
+    out = conversion.ClockOut()
+    for ns in (0, 1, 999_999_999, 1_000_000_000, 123_456_789_012):
+        back = deserialize_message(serialize_message(out.fill(ns)), Clock)
+        assert back == conversion.clock(ns)
+        assert back.clock.sec * 10 ** 9 + back.clock.nanosec == ns
+
+
+def test_values_read_from_the_cdr_equal_rclpys():
+    for ns, names, frame_id, *arrays in random_joint_states(500, seed=2):
+        data = serialize_message(conversion.joint_state(ns, names, *arrays, frame_id=frame_id))
+        got_ns, *got = conversion.joint_state_values(data)
+        message = deserialize_message(data, JointState)
+        assert got_ns == message.header.stamp.sec * 10 ** 9 + message.header.stamp.nanosec
+        for got_values, field in zip(got, (message.position, message.velocity,
+                                           message.effort)):
+            assert struct.pack(f'<{len(field)}d', *field) == \
+                struct.pack(f'<{len(got_values)}d', *got_values)
+
+
+def test_unreadable_cdr_is_refused():
+    data = serialize_message(conversion.joint_state(5, ['x1', 'x2'], [1.0, 2.0]))
+    with pytest.raises(ValueError, match='not a serialized JointState'):
+        conversion.joint_state_values(data[:-9])
+    big_endian = data[:1] + b'\x00' + data[2:]
+    with pytest.raises(ValueError, match='little-endian'):
+        conversion.joint_state_values(big_endian)
+    with pytest.raises(GraphFault, match='^/control: not a serialized JointState'):
+        conversion.received_joint_state(data[:20], topics.CONTROL)
