@@ -23,6 +23,7 @@ from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_core.timebase import seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.skeleton import SkeletonError, run_skeleton
 from cndsc_tools.supervision import ExperimentError
 
 LAYOUTS = ('separate', 'composed')
@@ -61,6 +62,25 @@ def in_process_floor(duration):
     simulate_sampled(plant, controller, Sine(), duration, 0.001)
     steps = round(duration * 1000) + 1
     return steps / (time.perf_counter() - wall), 1e6 * (time.process_time() - cpu) / steps
+
+
+def skeleton_table(scratch, steps, pairs):
+    """Markdown: the skeleton's steps/s in both layouts (alternating) and their ratio."""
+    lines = ['| layout | skeleton steps/s (no model, no law, no bag) |', '|---|---|']
+    rates = {layout: [] for layout in LAYOUTS}
+    for index in range(pairs):
+        for layout in LAYOUTS:
+            try:
+                rate = run_skeleton(layout, steps, scratch / f'skeleton_{layout}{index}')
+            except SkeletonError as error:
+                lines.append(f'| {layout} | failed: {error} |')
+                continue
+            rates[layout].append(rate)
+            lines.append(f'| {layout} | {rate:,.0f} |')
+    if all(rates.values()):
+        separate, composed = (sum(rates[k]) / len(rates[k]) for k in LAYOUTS)
+        lines.append(f'\nSkeleton composed / separate: {composed / separate:.2f}× steps/s.')
+    return '\n'.join(lines)
 
 
 def lockstep_table(scratch, duration, pairs, progress):
@@ -128,6 +148,10 @@ def composed_section(scratch, duration, pairs, progress):
     return (f'## Composed graph against separate processes (example 1, DSC-PE, {duration:g} s, '
             f'recording)\n\nLockstep:\n\n'
             + lockstep_table(scratch, duration, pairs, progress)
+            + '\n\nThe same per step without the nodes\' work (cndsc_runtime.skeleton: the '
+            'graph\'s topics, QoS, handshake and callbacks, which compute nothing), '
+            f'{round(duration * 1000):,} steps:\n\n'
+            + skeleton_table(scratch, round(duration * 1000), pairs)
             + '\n\nReal time at 1 kHz (defaults: /clock every 10, SCHED_FIFO 80 where '
             'allowed; composed: the whole container at that priority):\n\n'
             + realtime_table(scratch, duration, pairs, progress))

@@ -279,3 +279,13 @@ def test_signal_stops_the_container_and_loses_nothing(signum, ros_env, tmp_path)
     assert set(published) == {t.name for t in topics.RECORDED_TOPICS}, published
     for topic, count in published.items():
         assert bag.counts[topic] == count, (topic, count, bag.counts)
+
+
+def test_the_skeleton_graph_runs_composed_and_separate(tmp_path):
+    """make bench's middleware ceiling: the skeleton's plant drives every step to the end in
+    both layouts (a lost message would stall it: run_skeleton then raises)."""
+    from cndsc_tools.skeleton import LAYOUTS, run_skeleton
+    for layout in LAYOUTS:
+        assert run_skeleton(layout, 300, tmp_path / layout) > 0
+    with pytest.raises(ValueError, match='layout'):
+        run_skeleton('threads', 300, tmp_path / 'threads')

@@ -96,13 +96,14 @@ def test_grid_counts_per_network_checked():
 
 def test_center_box_watch_counts_steps_outside_and_the_farthest_excursion():
     watch = CenterBoxWatch([-1.0, -3.0], [1.0, 3.0])
-    for x in ([0.0, 0.0], [1.5, 0.0], [0.0, -3.5], [1.2, 2.0], [0.0, float('nan')]):
+    for x in ([0.0, 0.0], [1.5, 0.0], [0.0, -3.5], [1.2, 2.0], [0.0, float('nan')],
+              [float('nan'), -3.2]):
         watch.update(x)
     report = watch.report()
     assert set(report) == {'x1', 'x2'}
-    assert report['x1']['fraction_outside'] == 2 / 5
+    assert report['x1']['fraction_outside'] == 2 / 6
     assert report['x1']['largest_excursion'] == 0.5 and report['x1']['value'] == 1.5
-    assert report['x2'] == {'fraction_outside': 1 / 5, 'largest_excursion': 0.5,
+    assert report['x2'] == {'fraction_outside': 2 / 6, 'largest_excursion': 0.5,
                             'value': -3.5, 'box': [-3.0, 3.0]}
     inside = CenterBoxWatch([-1.0], [1.0])
     inside.update([1.0])  # on the edge is inside

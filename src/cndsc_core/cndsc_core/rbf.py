@@ -189,17 +189,19 @@ class CenterBoxWatch:
         self.outside = np.zeros(self.lower.size, dtype=np.int64)
         self.excursion = np.zeros(self.lower.size)  # largest distance beyond the box
         self.extreme = np.full(self.lower.size, np.nan)  # the state value there
+        self._bounds = list(zip(self.lower.tolist(), self.upper.tolist()))
 
     def update(self, x):
         """Count one step at state ``x`` (n,)."""
+        self.steps += 1
+        if all(low <= v <= high for (low, high), v in zip(self._bounds, x)):
+            return  # inside the box (the usual case, checked on floats): nothing changes
         x = np.asarray(x, dtype=float)
         beyond = np.maximum(self.lower - x, x - self.upper)
-        self.steps += 1
-        if beyond.max() > 0.0:  # else inside the box: nothing more changes (excursion >= 0)
-            self.outside += beyond > 0
-            farther = beyond > self.excursion
-            self.excursion[farther] = beyond[farther]
-            self.extreme[farther] = x[farther]
+        self.outside += beyond > 0
+        farther = beyond > self.excursion
+        self.excursion[farther] = beyond[farther]
+        self.extreme[farther] = x[farther]
 
     def report(self):
         """Per state that left the box (name 'x{j}'): the fraction of steps outside, the

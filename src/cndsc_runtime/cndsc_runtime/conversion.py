@@ -72,9 +72,12 @@ class JointStateOut:
         """The message stamped ``ns`` [ns] with these values (valid until the next fill)."""
         self._stamp.sec, self._stamp.nanosec = divmod(ns, NS_PER_S)
         message = self.message
-        message.position = _doubles(position)
-        message.velocity = _doubles(velocity)
-        message.effort = _doubles(effort)
+        if len(position) or len(message.position):  # an array empty before and now stays
+            message.position = _doubles(position)
+        if len(velocity) or len(message.velocity):
+            message.velocity = _doubles(velocity)
+        if len(effort) or len(message.effort):
+            message.effort = _doubles(effort)
         return message
 
 

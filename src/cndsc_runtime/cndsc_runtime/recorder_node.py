@@ -1,9 +1,11 @@
 """Recorder node: every topic of the table into a rosbag2 MCAP bag, as serialized CDR.
 
-Subscriptions are ``raw=True`` (the callback gets the CDR bytes; nothing is deserialized)
-and write straight into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file, ros2msg
-schemas from the Jazzy typestore). A message's bag time is the wall-clock receive time,
-rosbag2's default; the simulation time stays in header.stamp. The bag is closed — its
+Subscriptions are ``raw=True`` (the callback gets the CDR bytes; nothing is deserialized).
+A callback only notes the message and its receive time; every 0.1 s the messages noted go
+into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file, ros2msg schemas from the Jazzy
+typestore) in the order received: written in one batch, the writer's code stays warm, which
+halves its cost per message in a busy graph. A message's bag time is the wall-clock receive
+time, rosbag2's default; the simulation time stays in header.stamp. The bag is closed — its
 metadata.yaml written — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
 Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 """
@@ -63,6 +65,7 @@ class RecorderNode(Node):
         self.writer.open()
         typestore = get_typestore(Stores.ROS2_JAZZY)
         self.recorded = {}
+        self.pending = []  # (connection, receive time [ns], CDR) not yet written
         for name in names:
             topic = table[name]
             connection = self.writer.add_connection(name, topic.type, typestore=typestore)
@@ -76,15 +79,23 @@ class RecorderNode(Node):
         self.health = DiagnosticsReporter(self)
 
     def _writer_for(self, name, connection):
-        write = self.writer.write
+        note = self.pending.append
         recorded = self.recorded
 
         def on_message(data):
-            write(connection, time.time_ns(), data)
+            note((connection, time.time_ns(), data))
             recorded[name] += 1
         return on_message
 
+    def write_pending(self):
+        """Write the messages noted since the last call, in the order received."""
+        write = self.writer.write
+        for connection, received_ns, data in self.pending:
+            write(connection, received_ns, data)
+        self.pending.clear()
+
     def on_report(self):
+        self.write_pending()
         status('recorded', recorded=self.recorded)
 
     def drain(self):
@@ -102,12 +113,13 @@ class RecorderNode(Node):
         return drained
 
     def diagnostics(self):
-        """/diagnostics: messages written to the bag per topic."""
+        """/diagnostics: messages recorded per topic (in the bag within 0.1 s)."""
         return DiagnosticStatus.OK, f'recording to {self.path}', dict(self.recorded)
 
     def close(self):
         """Write what is still queued, close the bag (writes metadata.yaml), report counts."""
         drained = self.drain()
+        self.write_pending()
         self.writer.close()
         status('counts', role='recorder', recorded=self.recorded, bag=str(self.path),
                drained_at_stop=drained)
