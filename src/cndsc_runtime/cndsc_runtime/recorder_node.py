@@ -1,12 +1,15 @@
 """Recorder node: every topic of the table into a rosbag2 MCAP bag, as serialized CDR.
 
 Subscriptions are ``raw=True`` (the callback gets the CDR bytes; nothing is deserialized).
-A callback only notes the message and its receive time; every 0.1 s the messages noted go
-into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file, ros2msg schemas from the Jazzy
-typestore) in the order received: written in one batch, the writer's code stays warm, which
-halves its cost per message in a busy graph. A message's bag time is the wall-clock receive
-time, rosbag2's default; the simulation time stays in header.stamp. The bag is closed — its
-metadata.yaml written — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
+A callback only notes the message and its receive time; every WRITE_BATCH messages (and
+every 0.1 s) those noted go into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file,
+ros2msg schemas from the Jazzy typestore) in the order received: written in a batch, the
+writer's code stays warm (3.3 instead of 4.9 µs per message in a composed graph), and a
+batch is short enough (~0.2 ms) not to hold up a real-time step there (one batch every
+0.1 s raised the composed real-time jitter p99 to 0.7-1.1 ms; 0.2-0.4 ms with 64). A
+message's bag time is the wall-clock receive time, rosbag2's default; the simulation time
+stays in header.stamp. The bag is closed — its metadata.yaml written, every noted message in
+it — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
 Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 """
 
@@ -34,6 +37,8 @@ from cndsc_runtime.node_support import (
     wall_timer,
 )
 
+#: Messages noted before they are written (about 10 lockstep steps).
+WRITE_BATCH = 64
 #: The message class of each type in the topic table.
 MESSAGE_CLASSES = {topics.JOINT_STATE: JointState, topics.CLOCK.type: Clock}
 
@@ -79,12 +84,14 @@ class RecorderNode(Node):
         self.health = DiagnosticsReporter(self)
 
     def _writer_for(self, name, connection):
-        note = self.pending.append
+        pending = self.pending
         recorded = self.recorded
 
         def on_message(data):
-            note((connection, time.time_ns(), data))
+            pending.append((connection, time.time_ns(), data))
             recorded[name] += 1
+            if len(pending) >= WRITE_BATCH:
+                self.write_pending()
         return on_message
 
     def write_pending(self):
