@@ -80,9 +80,6 @@ class ClockSchedule:
 class Stepper:
     """What both steppers share: x(t_k), step k, integration, the /clock schedule.
 
-    ``paced`` (class attribute) tells whether steps fall due on the wall clock, so that the
-    node's spin loop must poll the stepper (real time) instead of staying in the executor.
-
     Parameters
     ----------
     plant : cndsc_core.plants.StrictFeedbackPlant
@@ -108,6 +105,8 @@ class Stepper:
 
     #: Real-time statistics (None in lockstep).
     stats = None
+    #: Whether steps fall due on the wall clock (the spin loop then polls the node).
+    paced = False
 
     def __init__(self, plant, x0, period_ns, steps, substeps=1, clock_period_steps=1,
                  step_timeout=5.0, log=None, link=None):
@@ -211,8 +210,6 @@ class Stepper:
             Whether a new step is to be published now.
         """
         raise NotImplementedError
-
-    paced = False
 
     @property
     def ticking(self):
