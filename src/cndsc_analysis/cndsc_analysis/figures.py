@@ -10,6 +10,7 @@ figures have a panel per ``w_norm{i}`` / ``f_hat{i}`` some run publishes, and
 :func:`write_figures` skips a figure no run has data for, with a note.
 """
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -234,7 +235,10 @@ def plot_states_and_input(runs, path, labels=None):
         ax.set_ylabel(f'$x_{i}$')
     ax = axes[-1]
     magnitude = np.concatenate([np.abs(run.control['u']) for run in runs])
-    ax.set_yscale('symlog', linthresh=max(float(np.percentile(magnitude, 90)), 1e-6))
+    # Linear within the decade that holds 90 % of |u|: a power of ten, so that no decade tick
+    # falls inside the (short) linear band, where its label would overlap 0's.
+    typical = max(float(np.percentile(magnitude, 90)), 1e-6)
+    ax.set_yscale('symlog', linthresh=10.0 ** math.ceil(math.log10(typical)))
     ax.set_ylabel('u (symlog)')
     axes[0].set_title('States, commands $x_i^c$ (dashed) and control')
     for ax in axes:
