@@ -1,8 +1,8 @@
 """The graph's message code (cndsc_runtime.conversion) against rclpy's own serialization.
 
 Reference values come from rclpy: ``serialize_message`` / ``deserialize_message`` with the
-Jazzy typesupport (rmw_fastrtps_cpp's CDR), the same code the nodes published with before
-they refilled messages and read raw CDR.
+Jazzy typesupport (rmw_fastrtps_cpp's CDR), the code the nodes published and read with before
+they packed and read the CDR themselves.
 """
 
 import random
@@ -32,28 +32,33 @@ def random_joint_states(count, seed=1):
         yield (rng.randint(0, 10 ** 13), names, 'f' * rng.randint(0, 9), *arrays)
 
 
-def test_a_refilled_message_serializes_as_a_new_one():
+def test_packed_cdr_deserializes_as_the_message():
     for ns, names, frame_id, position, velocity, effort in random_joint_states(300):
         out = conversion.JointStateOut(names, frame_id)
-        out.fill(ns + 1, [1.0] * 7)  # what a previous step left must not remain
-        filled = out.fill(ns, np.array(position), tuple(velocity), effort)
+        out.fill(ns + 1, [1.0] * 7)  # another length before: its layout must not stay
+        data = out.fill(ns, np.array(position), tuple(velocity), effort)
         expected = conversion.joint_state(ns, names, position, velocity, effort, frame_id)
-        assert deserialize_message(serialize_message(filled), JointState) == expected
+        assert deserialize_message(data, JointState) == expected
+        # rclpy's own serialization: the same bytes but where CDR pads, which it leaves
+        # uninitialised (ours are zero), and sometimes 4-12 bytes more at the end
+        reference = serialize_message(expected)
+        assert len(data) <= len(reference)
+        assert all(ours == theirs or ours == 0 for ours, theirs in zip(data, reference))
+        assert conversion.joint_state_values(reference) == conversion.joint_state_values(data)
 
 
-def test_filled_values_keep_every_bit():
-    values = np.array([0.1, -1e-310, 2.0 ** 60 + 1.0, np.nextafter(1.0, 2.0)])
-    message = conversion.JointStateOut(['a', 'b', 'c', 'd']).fill(5, values)
-    back = deserialize_message(serialize_message(message), JointState)
+def test_packed_values_keep_every_bit():
+    values = np.array([0.1, -1e-310, 2.0 ** 60 + 1.0, np.nextafter(1.0, 2.0), -0.0])
+    data = conversion.JointStateOut(['a', 'b', 'c', 'd', 'e']).fill(5, values)
+    back = deserialize_message(data, JointState)
     assert np.array(back.position).tobytes() == values.tobytes()
     flags = conversion.JointStateOut(['dropped', 'arrived', 'source']).fill(5, (True, False, 7))
-    assert list(flags.position) == [1.0, 0.0, 7.0]
+    assert list(deserialize_message(flags, JointState).position) == [1.0, 0.0, 7.0]
 
 
-def test_a_refilled_clock_serializes_as_a_new_one():
-    out = conversion.ClockOut()
+def test_clock_cdr_deserializes_as_the_message():
     for ns in (0, 1, 999_999_999, 1_000_000_000, 123_456_789_012):
-        back = deserialize_message(serialize_message(out.fill(ns)), Clock)
+        back = deserialize_message(conversion.clock_cdr(ns), Clock)
         assert back == conversion.clock(ns)
         assert back.clock.sec * 10 ** 9 + back.clock.nanosec == ns
 

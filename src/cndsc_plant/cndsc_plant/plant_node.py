@@ -138,7 +138,6 @@ class PlantNode(Node):
         self.state_out = conversion.JointStateOut(state_names)
         self.measured_out = conversion.JointStateOut(state_names)
         self.truth_out = conversion.JointStateOut(conversion.truth_names(n))
-        self.clock_out = conversion.ClockOut()
         self.applied_out = conversion.JointStateOut(APPLIED_NAMES)
         self.link_out = conversion.JointStateOut(LINK_NAMES)
 
@@ -228,7 +227,7 @@ class PlantNode(Node):
             if stepper.link is not None:
                 self.state_pub.publish(self.state_out.fill(ns, x))
             if stepper.state_sent(now()):
-                self.clock_pub.publish(self.clock_out.fill(ns))
+                self.clock_pub.publish(conversion.clock_cdr(ns))
                 self.published[topics.CLOCK.name] += 1
             self.truth_pub.publish(self.truth_out.fill(ns, stepper.truth()))
             self.published[topics.STATE.name] += 1

@@ -1,19 +1,14 @@
 """Conversion between the graph's messages and plain numbers (the only message code).
 
 Times travel as integer nanoseconds (:mod:`cndsc_core.timebase`, which also reads them back
-out of a message: ``stamp_ns``, ``stamp_ns_from_cdr``); this module builds the messages and
-reads a serialized JointState's values.
-
-The nodes publish through :class:`JointStateOut` and :class:`ClockOut`: one message per
-publisher, refilled for every publish. ``Publisher.publish`` serializes the message before it
-returns, so refilling it for the next step cannot change what went out; this spares building
-a message, a header and a stamp per publish, and the values go in as ``array('d')``, which the
-message's setters take without checking element by element. The CDR is the same, byte for
-byte, as that of :func:`joint_state` (tests/test_conversion.py).
+out of a message: ``stamp_ns``, ``stamp_ns_from_cdr``). This module builds messages, and the
+serialized CDR the nodes publish on their per-step topics (:class:`JointStateOut`,
+:func:`clock_cdr`: little-endian plain CDR, as Fast DDS writes it; what rclpy deserializes
+from it equals the message :func:`joint_state` / :func:`clock` builds, tests/test_conversion.py),
+and reads a serialized JointState's values (:func:`joint_state_values`).
 """
 
 import struct
-from array import array
 
 from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
@@ -22,7 +17,7 @@ from sensor_msgs.msg import JointState
 from cndsc_core.checks import GraphFault
 from cndsc_core.timebase import NS_PER_S
 
-__all__ = ['stamp', 'joint_state', 'clock', 'JointStateOut', 'ClockOut',
+__all__ = ['stamp', 'joint_state', 'clock', 'JointStateOut', 'clock_cdr',
            'joint_state_values', 'received_joint_state', 'state_names', 'truth_names']
 
 
@@ -48,13 +43,14 @@ def clock(ns):
     return Clock(clock=stamp(ns))
 
 
-def _doubles(values):
-    """``values`` (a sequence of numbers or a 1-D ndarray) as ``array('d')``."""
-    return array('d', values.tolist() if hasattr(values, 'tolist') else values)
-
-
 class JointStateOut:
-    """The JointState of one publisher, with fixed names and frame_id, refilled per publish.
+    """The serialized JointState of one publisher, whose names and frame_id never change.
+
+    ``Publisher.publish`` takes the CDR bytes as they are (``publish_raw``), so a step's
+    message is packed in one ``struct`` call: the frame_id and names are serialized once, at
+    construction, and per publish only the stamp and the three arrays go in. That spares
+    building a Python message, converting it to C (every name a string to copy) and Fast DDS
+    serializing it again.
 
     Parameters
     ----------
@@ -65,37 +61,64 @@ class JointStateOut:
     """
 
     def __init__(self, names, frame_id=''):
-        self.message = joint_state(0, names, frame_id=frame_id)
-        self._stamp = self.message.header.stamp
+        body = bytearray(8)  # header.stamp, packed per message
+        _put_string(body, frame_id)
+        _pad(body, 4)
+        body += _UINT32.pack(len(names))
+        for name in names:
+            _put_string(body, name)
+        self._fixed = bytes(body[8:])
+        self._end_of_fixed = len(body)
+        self._formats = {}  # (len(position), len(velocity), len(effort)) -> struct.Struct
 
     def fill(self, ns, position=(), velocity=(), effort=()):
-        """The message stamped ``ns`` [ns] with these values (valid until the next fill)."""
-        self._stamp.sec, self._stamp.nanosec = divmod(ns, NS_PER_S)
-        message = self.message
-        if len(position) or len(message.position):  # an array empty before and now stays
-            message.position = _doubles(position)
-        if len(velocity) or len(message.velocity):
-            message.velocity = _doubles(velocity)
-        if len(effort) or len(message.effort):
-            message.effort = _doubles(effort)
-        return message
+        """The CDR of the message stamped ``ns`` [ns] with these values (numbers, or 1-D
+        ndarrays)."""
+        arrays = [values.tolist() if hasattr(values, 'tolist') else values
+                  for values in (position, velocity, effort)]
+        counts = tuple(map(len, arrays))
+        packer = self._formats.get(counts)
+        if packer is None:
+            packer = self._formats[counts] = self._packer(counts)
+        sec, nanosec = divmod(ns, NS_PER_S)
+        return packer.pack(_CDR_LE, sec, nanosec, self._fixed, counts[0], *arrays[0],
+                           counts[1], *arrays[1], counts[2], *arrays[2])
+
+    def _packer(self, counts):
+        """One struct for a whole message with arrays of these lengths (zero padding where
+        CDR aligns a count to 4 and the first double to 8, from the start of the body)."""
+        layout = ['<4s', 'i', 'I', f'{len(self._fixed)}s']
+        offset = self._end_of_fixed
+        for count in counts:
+            layout += [f'{-offset % 4}x', 'I']
+            offset += -offset % 4 + 4
+            if count:
+                layout += [f'{-offset % 8}x', f'{count}d']
+                offset += -offset % 8 + 8 * count
+        return struct.Struct(''.join(layout))
 
 
-class ClockOut:
-    """The rosgraph_msgs/Clock of one publisher, refilled per publish."""
+def clock_cdr(ns):
+    """The CDR of a rosgraph_msgs/Clock at ``ns`` [ns] (for ``Publisher.publish``)."""
+    return _CDR_LE + _STAMP.pack(*divmod(ns, NS_PER_S))
 
-    def __init__(self):
-        self.message = clock(0)
-        self._stamp = self.message.clock
 
-    def fill(self, ns):
-        """The message at ``ns`` [ns] (valid until the next fill)."""
-        self._stamp.sec, self._stamp.nanosec = divmod(ns, NS_PER_S)
-        return self.message
+def _put_string(body, text):
+    """Append a CDR string (aligned uint32 length with the NUL, the bytes, the NUL)."""
+    _pad(body, 4)
+    data = text.encode() + b'\0'
+    body += _UINT32.pack(len(data)) + data
+
+
+def _pad(body, size):
+    """Zero bytes up to the next multiple of ``size`` (``body`` is the CDR body)."""
+    body += bytes(-len(body) % size)
 
 
 _UINT32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
+#: The encapsulation header: plain CDR, little-endian, no options.
+_CDR_LE = b'\x00\x01\x00\x00'
 #: Where the CDR body starts: after the 4-byte encapsulation header; alignment counts from it.
 _BODY = 4
 

@@ -62,7 +62,6 @@ class SkeletonPlant(Node):
                                  lambda message: self.gate.announced(message.data), READY_QOS)
         self.state_out = conversion.JointStateOut(conversion.state_names(ORDER))
         self.truth_out = conversion.JointStateOut(conversion.truth_names(ORDER))
-        self.clock_out = conversion.ClockOut()
         self.watched = {pub.topic_name: pub for pub in (self.clock_pub, self.state_pub,
                                                           self.truth_pub)}
         self.gate = StartGate({name: expected_subscribers(topic, topics.ROLES) for name, topic
@@ -84,7 +83,7 @@ class SkeletonPlant(Node):
     def publish_step(self):
         ns = self.k * STEP_NS
         self.state_pub.publish(self.state_out.fill(ns, (0.1, 0.2, 0.3)))
-        self.clock_pub.publish(self.clock_out.fill(ns))
+        self.clock_pub.publish(conversion.clock_cdr(ns))
         self.truth_pub.publish(self.truth_out.fill(ns, (1.0,) * (2 * ORDER)))
 
     def on_control(self, _data):
