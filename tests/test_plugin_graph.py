@@ -91,6 +91,22 @@ def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
     assert read_run(tmp_path / 'run' / 'bag', required=('/plant/state',)).state.stamp_ns[0] == 0
 
 
+def test_a_diagnostic_that_turns_non_finite_stops_the_run_naming_it(tmp_path):
+    law = tmp_path / 'nan_law.py'
+    law.write_text('import math\n'
+                   'class NanLater:\n    def __init__(self, order):\n        pass\n'
+                   '    def step(self, t, x, y_r, dy_r, dt):\n'
+                   '        return 0.0, {"fine": 1.0, "gone": math.nan if t >= 0.05 else 0.0}\n')
+    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
+                             f'{law}:NanLater', '--duration', '1', '--out',
+                             str(tmp_path / 'run')], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 1, result.stderr
+    assert 'FAULT: gone is not finite at t = 0.050000 s' in result.stderr
+    run = read_run(tmp_path / 'run' / 'bag')
+    assert len(run.control) == 50  # every step before it was answered and recorded
+
+
 NODE = ROOT / 'examples' / 'surface_law_node.py'
 
 

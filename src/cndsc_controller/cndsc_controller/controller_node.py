@@ -142,9 +142,10 @@ class ControllerNode(Node):
         except ControllerError as error:
             raise GraphFault(str(error)) from None
         names = self.controller.diagnostic_names
-        bad = [name for name, value in zip(names, values) if not math.isfinite(value)]
-        if bad:
-            raise GraphFault(f'{bad[0]} is not finite at t = {t:.6f} s')
+        if not math.isfinite(sum(values)):  # a NaN or inf among them (or a sum that overflows)
+            bad = [name for name, value in zip(names, values) if not math.isfinite(value)]
+            if bad:
+                raise GraphFault(f'{bad[0]} is not finite at t = {t:.6f} s')
         if self.inject_delay:
             until = now() + self.inject_delay
             while now() < until:

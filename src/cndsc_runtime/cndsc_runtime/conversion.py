@@ -74,15 +74,19 @@ class JointStateOut:
     def fill(self, ns, position=(), velocity=(), effort=()):
         """The CDR of the message stamped ``ns`` [ns] with these values (numbers, or 1-D
         ndarrays)."""
-        arrays = [values.tolist() if hasattr(values, 'tolist') else values
-                  for values in (position, velocity, effort)]
-        counts = tuple(map(len, arrays))
+        if hasattr(position, 'tolist'):  # an ndarray: unpacked as floats, not numpy scalars
+            position = position.tolist()
+        if hasattr(velocity, 'tolist'):
+            velocity = velocity.tolist()
+        if hasattr(effort, 'tolist'):
+            effort = effort.tolist()
+        counts = (len(position), len(velocity), len(effort))
         packer = self._formats.get(counts)
         if packer is None:
             packer = self._formats[counts] = self._packer(counts)
         sec, nanosec = divmod(ns, NS_PER_S)
-        return packer.pack(_CDR_LE, sec, nanosec, self._fixed, counts[0], *arrays[0],
-                           counts[1], *arrays[1], counts[2], *arrays[2])
+        return packer.pack(_CDR_LE, sec, nanosec, self._fixed, counts[0], *position,
+                           counts[1], *velocity, counts[2], *effort)
 
     def _packer(self, counts):
         """One struct for a whole message with arrays of these lengths (zero padding where
