@@ -90,7 +90,8 @@ LISTENER = textwrap.dedent('''
 
     rclpy.init()
     node = rclpy.create_node('test_composed_listener')
-    qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    # Deep enough for a whole run: a listener slower than the graph still loses nothing.
+    qos = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
     got = {'/plant/state': [], '/control': []}
     def callback(name):
         def on_message(msg):
@@ -127,7 +128,9 @@ def test_a_subscriber_in_another_process_hears_the_composed_graph(tmp_path):
         assert listener.stdout.readline().strip() == 'listening'
         out = tmp_path / 'run'
         lease.release()
-        result = run(out, '--composed', '--domain-id', str(lease.domain_id), duration=4.0)
+        # 10 s of sim time: 2-3 s of wall time at the composed graph's 4 000 steps/s, so that
+        # the listener is matched for most of the run even when discovery is slow under load.
+        result = run(out, '--composed', '--domain-id', str(lease.domain_id), duration=10.0)
         assert result.returncode == 0, result.stderr
         heard, errors = listener.communicate(timeout=60)
     finally:
