@@ -22,8 +22,8 @@ from test_faults import (
     DIVERGENCE_CASES,
     Experiment,
     alive,
-    assert_consistent_step_counts,
     assert_contiguous,
+    assert_stopped_run_lost_nothing,
     params_file,
     published_counts,
 )
@@ -274,14 +274,7 @@ def test_signal_stops_the_container_and_loses_nothing(signum, ros_env, tmp_path)
     while alive(container) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not alive(container)
-    bag = read_run(out / 'bag')
-    assert_contiguous(bag)
-    assert_consistent_step_counts(bag)
-    assert len(bag.state) >= 1000
-    published = published_counts(out)
-    assert set(published) == {t.name for t in topics.RECORDED_TOPICS}, published
-    for topic, count in published.items():
-        assert bag.counts[topic] == count, (topic, count, bag.counts)
+    assert_stopped_run_lost_nothing(out)
 
 
 def test_the_skeleton_graph_runs_composed_and_separate(tmp_path):

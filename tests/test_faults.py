@@ -529,9 +529,14 @@ def test_signal_to_orchestrator_stops_everything(signum, ros_env, tmp_path, expe
     assert wait_gone(pids.values(), 1.0) is not None, \
         f'nodes left running: {[p for p in pids.values() if alive(p)]}'
     assert signal.Signals(signum).name in experiment.stderr()
-    bag = run_dir / 'bag'
-    assert (bag / 'metadata.yaml').is_file()
-    run = read_run(bag)
+    assert (run_dir / 'bag' / 'metadata.yaml').is_file()
+    assert_stopped_run_lost_nothing(run_dir)
+
+
+def assert_stopped_run_lost_nothing(run_dir):
+    """The bag of a run stopped by a signal after 1 000 steps or more: contiguous, consistent
+    step counts, and every topic recorded as often as its publisher published."""
+    run = read_run(Path(run_dir) / 'bag')
     assert_contiguous(run)
     assert_consistent_step_counts(run)
     assert len(run.state) >= 1000

@@ -75,15 +75,20 @@ def test_bad_specs_exit_2_before_anything_starts(tmp_path, spec, message):
     assert not out.exists()
 
 
-def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
-    law = tmp_path / 'broken_law.py'
-    law.write_text('class Broken:\n    def __init__(self, order):\n        pass\n'
+def run_law(tmp_path, name, step_body, imports=''):
+    """run_experiment.py (1 s, example 1) with a plugin class ``name`` whose step returns
+    ``step_body``; the finished process."""
+    law = tmp_path / f'{name.lower()}.py'
+    law.write_text(f'{imports}class {name}:\n    def __init__(self, order):\n        pass\n'
                    '    def step(self, t, x, y_r, dy_r, dt):\n'
-                   '        return (1.0, 2.0)\n')
-    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
-                             f'{law}:Broken', '--duration', '1', '--out',
-                             str(tmp_path / 'run')], capture_output=True, text=True,
-                            timeout=120)
+                   f'        return {step_body}\n')
+    return subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
+                           f'{law}:{name}', '--duration', '1', '--out', str(tmp_path / 'run')],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
+    result = run_law(tmp_path, 'Broken', '(1.0, 2.0)')
     assert result.returncode == 1, result.stderr
     assert 'broken stopped before the run completed' in result.stderr
     assert 'FAULT: broken: step must return u or (u, diagnostics mapping)' in result.stderr
@@ -92,15 +97,9 @@ def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
 
 
 def test_a_diagnostic_that_turns_non_finite_stops_the_run_naming_it(tmp_path):
-    law = tmp_path / 'nan_law.py'
-    law.write_text('import math\n'
-                   'class NanLater:\n    def __init__(self, order):\n        pass\n'
-                   '    def step(self, t, x, y_r, dy_r, dt):\n'
-                   '        return 0.0, {"fine": 1.0, "gone": math.nan if t >= 0.05 else 0.0}\n')
-    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
-                             f'{law}:NanLater', '--duration', '1', '--out',
-                             str(tmp_path / 'run')], capture_output=True, text=True,
-                            timeout=120)
+    result = run_law(tmp_path, 'NanLater',
+                     '0.0, {"fine": 1.0, "gone": math.nan if t >= 0.05 else 0.0}',
+                     imports='import math\n')
     assert result.returncode == 1, result.stderr
     assert 'FAULT: gone is not finite at t = 0.050000 s' in result.stderr
     run = read_run(tmp_path / 'run' / 'bag')
