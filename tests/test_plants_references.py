@@ -33,6 +33,35 @@ def test_dynamics_is_strict_feedback():
                     [f[0] + g[0] * x[1], f[1] + g[1] * x[2], f[2] + g[2] * u])
 
 
+def per_function_rates(plant, xs, u):
+    """(2)/(46) one f_i and g_i call at a time: the path a plant of callables takes."""
+    drives = xs[1:] + [u]
+    return [plant._f[i](*xs[:i + 1]) + plant._g[i](*xs[:i + 1]) * drives[i]
+            for i in range(plant.order)]
+
+
+@pytest.mark.parametrize('plant', [build_plant(1), build_plant(2), build_plant(3),
+                                   build_plant(3, g_factor=(1.5, 1.0, 0.5)),
+                                   StrictFeedbackPlant(['-x1 / 3', 2.5], ['1 + pi', 1])],
+                         ids=['example1', 'example2', 'example3', 'g_factor', 'numbers'])
+def test_fused_rates_and_truth_equal_the_functions_bit_for_bit(plant):
+    # Expression plants compile (2)/(46) and the truth into one function each
+    # (cndsc_core.plants._fused); they must not change a single bit.
+    assert plant._rate is not None and plant._truth is not None
+    rng = np.random.default_rng(7)
+    for xs, u in zip(rng.uniform(-3.0, 3.0, (200, plant.order)).tolist(),
+                     rng.uniform(-50.0, 50.0, 200).tolist()):
+        assert plant.derivative_list(xs, u) == per_function_rates(plant, xs, u)
+        assert plant.truth_list(xs) == plant.f(xs).tolist() + plant.g(xs).tolist()
+
+
+def test_a_plant_of_callables_keeps_the_per_function_path():
+    plant = StrictFeedbackPlant([lambda x1: -x1, 'x1 * x2'], ['1', lambda x1, x2: 2.0])
+    assert plant._rate is None and plant._truth is None
+    assert plant.derivative_list([1.0, 2.0], 3.0) == [-1.0 + 2.0, 2.0 + 6.0]
+    assert plant.truth_list([1.0, 2.0]) == [-1.0, 2.0, 1, 2.0]
+
+
 def test_callables_are_accepted():
     plant = StrictFeedbackPlant([lambda x1: -x1, lambda x1, x2: x1 * x2], [1.0, '2'])
     assert_allclose(plant.dynamics(0.0, np.array([1.0, 2.0]), 3.0), [-1 + 2, 2 + 6])

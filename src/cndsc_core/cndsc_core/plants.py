@@ -198,6 +198,7 @@ class StrictFeedbackPlant(KnownGains):
         points = _probe_points(self.order)
         for i, function in enumerate(self._f):
             _probe(f'{name}.f[{i}] (f_{i + 1})', function, i + 1, points)
+        self._rate, self._truth = _fused(self.f_definitions, self.g_definitions)
 
     def f(self, x):
         """Return [f_1(x̄_1), ..., f_n(x̄_n)] as a float array."""
@@ -210,6 +211,39 @@ class StrictFeedbackPlant(KnownGains):
 
     def derivative_list(self, xs, u):
         """(2)/(46) on Python floats: ``xs`` list of n floats, returns a list (fast path)."""
+        if self._rate is not None:
+            return self._rate(*xs, u)
         drives = xs[1:] + [u]
         return [fi(*xs[:i + 1]) + gi(*xs[:i + 1]) * drives[i]
                 for i, (fi, gi) in enumerate(zip(self._f, self._g))]
+
+    def truth_list(self, xs):
+        """[f_1(x̄_1), ..., f_n(x̄_n), g_1(x̄_1), ..., g_n(x̄_n)] at ``xs`` (list of n floats),
+        as Python numbers (fast path of the plant node's /plant/truth)."""
+        if self._truth is not None:
+            return self._truth(*xs)
+        return [fi(*xs[:i + 1]) for i, fi in enumerate(self._f)] + \
+            [gi(*xs[:i + 1]) for i, gi in enumerate(self._g)]
+
+
+def _fused(f, g):
+    """When every f_i and g_i is an expression: (2)/(46) and the truth as one compiled function
+    each, ``rate(x1, ..., xn, u)`` and ``truth(x1, ..., xn)``; else (None, None).
+
+    They evaluate every f_i + g_i · x_{i+1} exactly as the per-function path does, to the bit
+    (the same operations in the same order), in one call instead of 2n: RK4 evaluates the
+    rates four times a step."""
+    texts = [d.strip() if isinstance(d, str) else repr(float(d))
+             if isinstance(d, (int, float)) and not isinstance(d, bool) else None
+             for d in (*f, *g)]
+    if None in texts:
+        return None, None
+    order = len(f)
+    variables = [f'x{j}' for j in range(1, order + 1)]
+    drives = variables[1:] + ['u']
+    rates = ', '.join(f'({fi}) + ({gi}) * {drive}'
+                      for fi, gi, drive in zip(texts[:order], texts[order:], drives))
+    truth = ', '.join(f'({text})' for text in texts)
+    scope = {'__builtins__': {}, **EXPRESSION_FUNCTIONS, **_EXPRESSION_CONSTANTS}
+    return (eval(compile(f'lambda {", ".join(variables)}, u: [{rates}]', 'rate', 'eval'), scope),
+            eval(compile(f'lambda {", ".join(variables)}: [{truth}]', 'truth', 'eval'), scope))

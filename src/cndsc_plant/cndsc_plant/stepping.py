@@ -167,7 +167,7 @@ class Stepper:
     def truth(self):
         """[f_1..f_n, g_1..g_n] at x(t_k) (ground truth); a failure is divergence."""
         try:
-            return np.concatenate([self.plant.f(self.x), self.plant.g(self.x)])
+            return self.plant.truth_list(self.x.tolist())
         except (OverflowError, ValueError, ZeroDivisionError) as error:
             raise self.divergence(f'f_i, g_i not computable at step {self.k} '
                                   f'(x = {self.x.tolist()}): {error}') from None
