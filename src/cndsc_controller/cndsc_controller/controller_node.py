@@ -43,6 +43,7 @@ from cndsc_runtime.node_support import (
     wall_timer,
 )
 from cndsc_runtime.node_support import monotonic as now
+from cndsc_runtime.sim_clock import use_cdr_time_source
 
 
 class ControllerNode(Node):
@@ -50,6 +51,7 @@ class ControllerNode(Node):
 
     def __init__(self, **node_options):
         super().__init__('controller', **node_options)
+        use_cdr_time_source(self)
         text = declare(self, 'controller', self.get_name(), 'controller spec: a registered '
                        'name, PATH.py:CLASS or module:CLASS')
         try:

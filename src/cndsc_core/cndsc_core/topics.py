@@ -40,10 +40,11 @@ class Topic:
     content: str
 
 
-#: The reference has two /clock subscriptions: its own (on each /clock it publishes the
-#: references ahead) and its use_sim_time TimeSource's; the controller has the latter only.
+#: The reference's one /clock subscription serves its schedule (on each /clock it publishes
+#: the references ahead) and sets its use_sim_time clock; the controller's is its use_sim_time
+#: TimeSource's (cndsc_runtime.sim_clock).
 CLOCK = Topic('/clock', 'rosgraph_msgs/msg/Clock', 'plant',
-              ('reference', 'reference', 'controller', 'recorder'),
+              ('reference', 'controller', 'recorder'),
               'simulation time t_k')
 STATE = Topic('/plant/state', JOINT_STATE, 'plant', ('controller', 'recorder'),
               'name x1..xn, position = x(t_k)')

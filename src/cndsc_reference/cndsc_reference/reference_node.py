@@ -34,6 +34,7 @@ from cndsc_runtime.node_support import (
     run_node,
     status,
 )
+from cndsc_runtime.sim_clock import use_cdr_time_source
 
 #: Parameters of each reference kind (the others must not be set).
 KIND_PARAMETERS = {
@@ -48,6 +49,8 @@ class ReferenceNode(Node):
 
     def __init__(self, **node_options):
         super().__init__('reference', **node_options)
+        # its use_sim_time clock is set from the /clock it subscribes to for the schedule
+        self.clock_source = use_cdr_time_source(self, subscribe=False)
         kind = declare(self, 'kind', 'sine', 'reference signal', choices=list(REFERENCE_KINDS))
         values = {
             'amplitude': declare(self, 'amplitude', 1.0, 'amplitude A / step height'),
@@ -93,6 +96,7 @@ class ReferenceNode(Node):
 
     def on_clock(self, data):
         """On the /clock of step c: publish the references through step c + 2P."""
+        self.clock_source.set_from_cdr(data)
         burst = self.schedule.on_clock(stamp_ns_from_cdr(data))
         for ns, y_r, dy_r in burst:
             self.publisher.publish(self.reference_out.fill(ns, (y_r,), (dy_r,)))

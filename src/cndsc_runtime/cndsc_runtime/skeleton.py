@@ -33,6 +33,7 @@ from cndsc_runtime.node_support import (
     status,
     wall_timer,
 )
+from cndsc_runtime.sim_clock import use_cdr_time_source
 from cndsc_runtime.start_gate import StartGate
 
 __all__ = ['SkeletonPlant', 'SkeletonReference', 'SkeletonController', 'SkeletonRecorder',
@@ -103,6 +104,7 @@ class SkeletonReference(Node):
 
     def __init__(self, **node_options):
         super().__init__('reference', parameter_overrides=SIM_TIME, **node_options)
+        self.clock_source = use_cdr_time_source(self, subscribe=False)
         finish_parameters(self)
         self.publisher = self.create_publisher(JointState, topics.REFERENCE.name, DATA_QOS)
         self.create_subscription(Clock, topics.CLOCK.name, self.on_clock, DATA_QOS, raw=True)
@@ -111,6 +113,7 @@ class SkeletonReference(Node):
             (self.publisher, expected_subscribers(topics.REFERENCE, topics.ROLES))])
 
     def on_clock(self, data):
+        self.clock_source.set_from_cdr(data)
         self.publisher.publish(self.out.fill(stamp_ns_from_cdr(data), (0.0,), (1.0,)))
 
     def close(self):
@@ -122,6 +125,7 @@ class SkeletonController(Node):
 
     def __init__(self, **node_options):
         super().__init__('controller', parameter_overrides=SIM_TIME, **node_options)
+        use_cdr_time_source(self)
         finish_parameters(self)
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
