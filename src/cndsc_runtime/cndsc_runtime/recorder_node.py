@@ -2,11 +2,12 @@
 
 Subscriptions are ``raw=True`` (the callback gets the CDR bytes; nothing is deserialized).
 A callback only notes the message and its receive time; every WRITE_BATCH messages (and
-every 0.1 s) those noted go into ``rosbags.rosbag2.Writer`` (version 9, one .mcap file,
-ros2msg schemas from the Jazzy typestore) in the order received: written in a batch, the
-writer's code stays warm (3.3 instead of 4.9 µs per message in a composed graph), and a
-batch is short enough (~0.2 ms) not to hold up a real-time step there (one batch every
-0.1 s raised the composed real-time jitter p99 to 0.7-1.1 ms; 0.2-0.4 ms with 64). A
+every 0.1 s) those noted go into rosbags' rosbag2 writer (version 9, one .mcap file, ros2msg
+schemas from the Jazzy typestore) in the order received, in one
+:meth:`~cndsc_runtime.bag_writer.BatchWriter.write_batch` (~1 µs a message; the same bag as
+``Writer.write``'s ~3-5 µs), and a batch is short enough (~0.1 ms) not to hold up a
+real-time step in a composed graph (one batch every 0.1 s raised the composed real-time
+jitter p99 to 0.7-1.1 ms; 0.2-0.4 ms with 64). A
 message's bag time is the wall-clock receive time, rosbag2's default; the simulation time
 stays in header.stamp. The bag is closed — its metadata.yaml written, every noted message in
 it — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
@@ -18,13 +19,14 @@ from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
+from cndsc_runtime.bag_writer import BatchWriter
 from cndsc_runtime.node_support import (
     DATA_QOS,
     DiagnosticsReporter,
@@ -66,7 +68,7 @@ class RecorderNode(Node):
         if unknown:
             raise ParameterError(f'topics: {unknown[0]} is not in the topic table '
                                  f'({", ".join(table)})')
-        self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer = BatchWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         typestore = get_typestore(Stores.ROS2_JAZZY)
         self.recorded = {}
@@ -96,9 +98,7 @@ class RecorderNode(Node):
 
     def write_pending(self):
         """Write the messages noted since the last call, in the order received."""
-        write = self.writer.write
-        for connection, received_ns, data in self.pending:
-            write(connection, received_ns, data)
+        self.writer.write_batch(self.pending)
         self.pending.clear()
 
     def on_report(self):
