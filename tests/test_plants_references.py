@@ -42,24 +42,31 @@ def per_function_rates(plant, xs, u):
 
 @pytest.mark.parametrize('plant', [build_plant(1), build_plant(2), build_plant(3),
                                    build_plant(3, g_factor=(1.5, 1.0, 0.5)),
-                                   StrictFeedbackPlant(['-x1 / 3', 2.5], ['1 + pi', 1])],
-                         ids=['example1', 'example2', 'example3', 'g_factor', 'numbers'])
+                                   StrictFeedbackPlant(['-x1 / 3', 2.5], ['1 + pi', 1]),
+                                   StrictFeedbackPlant(['x1  # a comment', 'x2'],
+                                                       ['1', '2 # two'])],
+                         ids=['example1', 'example2', 'example3', 'g_factor', 'numbers',
+                              'comments'])
 def test_fused_rates_and_truth_equal_the_functions_bit_for_bit(plant):
-    # Expression plants compile (2)/(46) and the truth into one function each
-    # (cndsc_core.plants._fused); they must not change a single bit.
-    assert plant._rate is not None and plant._truth is not None
+    # Expression plants compile (2)/(46), the truth and the known gains into one function
+    # each (cndsc_core.plants._fused, _fused_gains); they must not change a single bit.
+    assert None not in (plant._rate, plant._truth, plant._gains)
     rng = np.random.default_rng(7)
     for xs, u in zip(rng.uniform(-3.0, 3.0, (200, plant.order)).tolist(),
                      rng.uniform(-50.0, 50.0, 200).tolist()):
         assert plant.derivative_list(xs, u) == per_function_rates(plant, xs, u)
         assert plant.truth_list(xs) == plant.f(xs).tolist() + plant.g(xs).tolist()
+        gains = plant.g_list(xs)
+        assert gains == [float(g(*xs[:i + 1])) for i, g in enumerate(plant._g)]
+        assert all(type(value) is float for value in gains)
 
 
 def test_a_plant_of_callables_keeps_the_per_function_path():
     plant = StrictFeedbackPlant([lambda x1: -x1, 'x1 * x2'], ['1', lambda x1, x2: 2.0])
-    assert plant._rate is None and plant._truth is None
+    assert plant._rate is None and plant._truth is None and plant._gains is None
     assert plant.derivative_list([1.0, 2.0], 3.0) == [-1.0 + 2.0, 2.0 + 6.0]
     assert plant.truth_list([1.0, 2.0]) == [-1.0, 2.0, 1, 2.0]
+    assert plant.g_list([1.0, 2.0]) == [1.0, 2.0]
 
 
 def test_callables_are_accepted():

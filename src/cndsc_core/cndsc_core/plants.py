@@ -153,6 +153,7 @@ class KnownGains:
         points = _probe_points(self.order)
         for i, function in enumerate(self._g):
             _probe(f'{name}.g[{i}] (g_{i + 1})', function, i + 1, points, nonzero=True)
+        self._gains = _fused_gains(self.g_definitions)
 
     def g(self, x):
         """Return [g_1(x̄_1), ..., g_n(x̄_n)] as a float array."""
@@ -162,6 +163,8 @@ class KnownGains:
     def g_list(self, x):
         """Return [g_1(x̄_1), ..., g_n(x̄_n)] as Python floats (fast path of the controller)."""
         xs = _as_list(x)
+        if self._gains is not None:
+            return self._gains(*xs)
         return [float(gi(*xs[:i + 1])) for i, gi in enumerate(self._g)]
 
 
@@ -233,17 +236,44 @@ def _fused(f, g):
     They evaluate every f_i + g_i · x_{i+1} exactly as the per-function path does, to the bit
     (the same operations in the same order), in one call instead of 2n: RK4 evaluates the
     rates four times a step."""
-    texts = [d.strip() if isinstance(d, str) else repr(float(d))
-             if isinstance(d, (int, float)) and not isinstance(d, bool) else None
-             for d in (*f, *g)]
-    if None in texts:
+    texts = _expression_texts((*f, *g))
+    if texts is None:
         return None, None
     order = len(f)
     variables = [f'x{j}' for j in range(1, order + 1)]
     drives = variables[1:] + ['u']
-    rates = ', '.join(f'({fi}) + ({gi}) * {drive}'
-                      for fi, gi, drive in zip(texts[:order], texts[order:], drives))
-    truth = ', '.join(f'({text})' for text in texts)
-    scope = {'__builtins__': {}, **EXPRESSION_FUNCTIONS, **_EXPRESSION_CONSTANTS}
-    return (eval(compile(f'lambda {", ".join(variables)}, u: [{rates}]', 'rate', 'eval'), scope),
-            eval(compile(f'lambda {", ".join(variables)}: [{truth}]', 'truth', 'eval'), scope))
+    rates = [f'({fi}) + ({gi}) * {drive}'
+             for fi, gi, drive in zip(texts[:order], texts[order:], drives)]
+    return (_compiled_list(variables + ['u'], rates),
+            _compiled_list(variables, [f'({text})' for text in texts]))
+
+
+def _fused_gains(g):
+    """``gains(x1, ..., xn)``: [g_1, ..., g_n] as floats in one call (as :meth:`KnownGains.g_list`
+    computes them), or None when a g_i is a callable."""
+    texts = _expression_texts(g)
+    if texts is None:
+        return None
+    return _compiled_list([f'x{j}' for j in range(1, len(g) + 1)],
+                          [f'_float({text})' for text in texts])
+
+
+def _expression_texts(definitions):
+    """Each definition as expression text (a number as its repr), normalised by the parser (no
+    comment can reach the fused source); None if any is a callable."""
+    texts = []
+    for definition in definitions:
+        if isinstance(definition, (int, float)) and not isinstance(definition, bool):
+            definition = repr(float(definition))
+        if not isinstance(definition, str):
+            return None
+        texts.append(ast.unparse(ast.parse(definition.strip(), mode='eval')))
+    return texts
+
+
+def _compiled_list(arguments, items):
+    """``lambda arguments: [items]``, compiled in the expressions' scope."""
+    scope = {'__builtins__': {}, '_float': float, **EXPRESSION_FUNCTIONS,
+             **_EXPRESSION_CONSTANTS}
+    source = f'lambda {", ".join(arguments)}: [{", ".join(items)}]'
+    return eval(compile(source, 'fused', 'eval'), scope)

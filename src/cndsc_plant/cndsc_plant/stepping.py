@@ -179,7 +179,7 @@ class Stepper:
         except (OverflowError, ValueError, ZeroDivisionError) as error:
             x = np.full(self.plant.order, np.nan)
             self.log(f'f_i or g_i failed integrating step {self.k}: {error}')
-        if not np.isfinite(x).all():
+        if not all(map(math.isfinite, x.tolist())):
             raise self.divergence(f'state diverged at step {self.k + 1} '
                                   f'(t = {(self.k + 1) * self.dt:.6f} s): x = '
                                   f'{self.x.tolist()} -> {x.tolist()} under u = {u}')
