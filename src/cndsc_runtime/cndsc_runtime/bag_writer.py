@@ -7,17 +7,31 @@ message record's header packed in one ``struct`` call, straight into the open ch
 keeps the same counts and times for metadata.yaml and the chunk index, in ~1 µs a message.
 It knows rosbags 0.11's MCAP writer (``requirements.txt`` pins it): for another storage or
 with compression it writes message by message through ``Writer.write``.
+Closing a chunk (1 MiB, ~7 000 messages) took rosbags 3 ms, two ``to_bytes`` calls per message
+for the chunk's message index: a 3 ms stall of a composed real-time graph every ~1.5 s.
+:class:`BatchMcapWriter` packs each channel's index in one ``struct`` call (~0.7 ms).
 ``tests/test_bag_writer.py`` checks that both give the same bag, byte for byte.
 """
 
 import struct
+from collections import defaultdict
+from io import BytesIO
+from itertools import chain
 
-from rosbags.rosbag2 import Writer
+from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionMode
 from rosbags.rosbag2.errors import WriterError
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import (
+    McapWriter,
+    PendingChunk,
+    write_record,
+    write_string,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
 
-__all__ = ['BatchWriter']
+__all__ = ['BatchWriter', 'BatchMcapWriter']
 
 #: A Message record up to its data (MCAP): opcode 0x05, record length, channel id, sequence
 #: (0, as rosbags writes it), log time, publish time.
@@ -28,8 +42,55 @@ _MESSAGE_FIELDS = 22
 _CHUNK_LIMIT = 2 ** 20
 
 
+class BatchMcapWriter(McapWriter):
+    """rosbags' MCAP storage writer with a faster :meth:`close_chunk` (the same bytes)."""
+
+    def close_chunk(self):
+        """Close the pending chunk: rosbags 0.11's ``McapWriter.close_chunk`` with every
+        channel's message index packed at once."""
+        chunk = self.chunk
+        rec = BytesIO()
+        write_uint64(rec, chunk.message_start_time)
+        write_uint64(rec, chunk.message_end_time)
+        write_uint64(rec, chunk.bio.tell())
+        write_uint32(rec, 0)
+        compressed = self.compressor(chunk.bio.getvalue())
+        write_string(rec, self.compression)
+        write_uint64(rec, len(compressed))
+        rec.write(compressed)
+        chunk_start = self.bio.tell()
+        write_record(self.bio, 0x06, rec)
+        chunk_end = self.bio.tell()
+        offsets = []
+        for channel, messages in chunk.msgs.items():  # the message index of each channel
+            offsets.append((channel, self.bio.tell()))
+            entries = 2 * len(messages)
+            rec = BytesIO(struct.pack(f'<HI{entries}Q', channel, 8 * entries,
+                                      *chain.from_iterable(messages)))
+            rec.seek(0, 2)
+            write_record(self.bio, 0x07, rec)
+        rec = BytesIO()
+        write_uint64(rec, chunk.message_start_time)
+        write_uint64(rec, chunk.message_end_time)
+        write_uint64(rec, chunk_start)
+        write_uint64(rec, chunk_end - chunk_start)
+        write_uint32(rec, len(offsets) * 10)
+        for channel, offset in offsets:
+            write_uint16(rec, channel)
+            write_uint64(rec, offset)
+        write_uint64(rec, self.bio.tell() - chunk_end)
+        write_string(rec, self.compression)
+        write_uint64(rec, len(compressed))
+        write_uint64(rec, chunk.bio.tell())
+        self.chunks.append(rec)
+        self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
 class BatchWriter(Writer):
-    """rosbags' ``Writer`` (see its documentation) with :meth:`write_batch`."""
+    """rosbags' ``Writer`` (see its documentation) with :meth:`write_batch`, on
+    :class:`BatchMcapWriter` for MCAP."""
+
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: BatchMcapWriter}
 
     def write_batch(self, messages):
         """Write ``(connection, timestamp [ns], data)`` of every message in ``messages``, in
@@ -42,7 +103,8 @@ class BatchWriter(Writer):
             message on is written).
         """
         storage = self.storage
-        if type(storage) is not McapWriter or self.compression_mode != CompressionMode.NONE:
+        if type(storage) is not BatchMcapWriter \
+                or self.compression_mode != CompressionMode.NONE:
             for connection, timestamp, data in messages:
                 self.write(connection, timestamp, data)
             return
