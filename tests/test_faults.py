@@ -215,12 +215,16 @@ def assert_consistent_step_counts(run, dead=()):
     and may have stopped anywhere: only the relations between the others are checked."""
     counts = run.counts
     k, clocks = counts['/plant/state'], counts['/clock']
+    heard = clocks  # the /clock messages the reference may have heard beyond the bag's
     if 'plant' in dead:  # it publishes state, /clock, truth: a kill may fall in between
         assert k - 1 <= clocks <= k and clocks - 1 <= counts['/plant/truth'] <= clocks, counts
+        # and within one publish: its last /clock may have reached the reference but not the
+        # recorder (Fast DDS writes to one reader after the other)
+        heard = clocks + 1
     else:
         assert clocks == counts['/plant/truth'] == k, counts
     if 'reference' not in dead:
-        assert clocks - 1 <= counts['/reference'] <= clocks + 2, counts
+        assert clocks - 1 <= counts['/reference'] <= heard + 2, counts
         assert counts['/control'] <= counts['/reference'], counts
     if 'dsc_pe' not in dead:
         assert counts['/control'] == counts['/controller/diagnostics'], counts
