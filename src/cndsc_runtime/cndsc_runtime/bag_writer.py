@@ -9,7 +9,7 @@ It knows rosbags 0.11's MCAP writer (``requirements.txt`` pins it): for another 
 with compression it writes message by message through ``Writer.write``.
 Closing a chunk (1 MiB, ~7 000 messages) took rosbags 3 ms, two ``to_bytes`` calls per message
 for the chunk's message index: a 3 ms stall of a composed real-time graph every ~1.5 s.
-:class:`BatchMcapWriter` packs each channel's index in one ``struct`` call (~0.7 ms).
+:class:`BatchMcapWriter` packs each channel's index in one ``struct`` call (1.6 ms).
 ``tests/test_bag_writer.py`` checks that both give the same bag, byte for byte.
 """
 
