@@ -14,7 +14,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from cndsc_core import topics
+from cndsc_core import cdr, topics
 from cndsc_core.checks import GraphFault
 from cndsc_runtime import conversion
 
@@ -84,3 +84,23 @@ def test_unreadable_cdr_is_refused():
         conversion.joint_state_values(big_endian)
     with pytest.raises(GraphFault, match='^/control: not a serialized JointState'):
         conversion.received_joint_state(data[:20], topics.CONTROL)
+
+
+def test_the_joint_state_layout_by_hand():
+    # frame_id 'ab', names x1 and x2, two positions, counted from the CDR body's start: the
+    # stamp at 0-7; frame_id's length 3 and 'ab\0' at 8-14, padding to 16; the name count
+    # at 16; 'x1' at 20-26 and 'x2' at 28-34, padding to 36; the position count at 36 and
+    # its values at 40-55 (aligned to 8); the velocity and effort counts at 56 and 60.
+    layout = cdr.joint_state_layout('ab', ['x1', 'x2'], (2, 0, 0))
+    assert layout.checks == ((8, b'\x03\0\0\0ab\0'), (16, b'\x02\0\0\0'),
+                             (20, b'\x03\0\0\0x1\0'), (28, b'\x03\0\0\0x2\0'),
+                             (36, b'\x02\0\0\0'), (56, b'\0\0\0\0'), (60, b'\0\0\0\0'))
+    assert layout.fields == {'position': (40, 2), 'velocity': (60, 0), 'effort': (64, 0)}
+    assert layout.end == 64
+    big = cdr.joint_state_layout('ab', ['x1', 'x2'], (2, 0, 0), '>')
+    assert big.checks[1] == (16, b'\0\0\0\x02') and big.fields == layout.fields
+    data = conversion.JointStateOut(['x1', 'x2'], 'ab').fill(5, (1.5, -2.0))
+    assert len(data) == cdr.BODY + layout.end
+    for offset, expected in layout.checks:
+        assert data[cdr.BODY + offset:cdr.BODY + offset + len(expected)] == expected
+    assert struct.unpack_from('<2d', data, cdr.BODY + 40) == (1.5, -2.0)

@@ -13,49 +13,21 @@ read at the offsets it implies. Every other payload is left to rosbags
 message. No rclpy import here.
 """
 
-import struct
-from dataclasses import dataclass
-
 import numpy as np
 
+from cndsc_core import cdr
+from cndsc_core.cdr import FIELDS
 from cndsc_core.timebase import NS_PER_S
 
-__all__ = ['FIELDS', 'Layout', 'joint_state_layout', 'clock_stamps', 'joint_states']
-
-#: The float64 sequences of a sensor_msgs/JointState, in CDR order.
-FIELDS = ('position', 'velocity', 'effort')
-
-
-@dataclass(frozen=True)
-class Layout:
-    """Where a JointState payload keeps its parts (offsets after the 4-byte encapsulation).
-
-    Attributes
-    ----------
-    checks : tuple of (int, bytes)
-        Bytes every payload of this layout holds at these offsets (length prefixes, strings
-        with their terminators); alignment padding is not among them.
-    fields : dict
-        Field name → ``(offset, count)`` of its float64 values.
-    end : int
-        Offset just past the last value.
-    """
-
-    checks: tuple
-    fields: dict
-    end: int
-
-
-def _align(pos, size):
-    return (pos + size - 1) & -size
-
+__all__ = ['FIELDS', 'joint_state_layout', 'clock_stamps', 'joint_states']
 
 def _byteorder(payload):
     return '<' if payload[1] == 1 else '>'
 
 
 def joint_state_layout(message, byteorder):
-    """The CDR layout of a JointState with ``message``'s frame_id, names and field lengths.
+    """The CDR layout (:class:`cndsc_core.cdr.Layout`) of a JointState with ``message``'s
+    frame_id, names and field lengths.
 
     Parameters
     ----------
@@ -67,36 +39,11 @@ def joint_state_layout(message, byteorder):
 
     Returns
     -------
-    Layout
+    cndsc_core.cdr.Layout
     """
-    u32 = struct.Struct(byteorder + 'I')
-    checks = []
-    pos = 8  # header.stamp: int32 sec, uint32 nanosec
-
-    def string(text):
-        nonlocal pos
-        pos = _align(pos, 4)
-        encoded = text.encode() + b'\0'
-        checks.append((pos, u32.pack(len(encoded)) + encoded))
-        pos += 4 + len(encoded)
-
-    string(message.header.frame_id)
-    pos = _align(pos, 4)
-    checks.append((pos, u32.pack(len(message.name))))
-    pos += 4
-    for name in message.name:
-        string(name)
-    fields = {}
-    for name in FIELDS:
-        count = len(getattr(message, name))
-        pos = _align(pos, 4)
-        checks.append((pos, u32.pack(count)))
-        pos += 4
-        if count:
-            pos = _align(pos, 8)
-        fields[name] = (pos, count)
-        pos += 8 * count
-    return Layout(tuple(checks), fields, pos)
+    return cdr.joint_state_layout(message.header.frame_id, message.name,
+                                  [len(getattr(message, field)) for field in FIELDS],
+                                  byteorder)
 
 
 def _like_first(payloads):
@@ -158,17 +105,17 @@ def joint_states(payloads, first):
     byteorder = _byteorder(payloads[0])
     layout = joint_state_layout(first, byteorder)
     rows, block = _like_first(payloads)
-    if 4 + layout.end > block.shape[1]:
+    if cdr.BODY + layout.end > block.shape[1]:
         rows, block = rows[:0], block[:0]
     keep = np.ones(len(rows), dtype=bool)
     for offset, expected in layout.checks:
-        start = 4 + offset
+        start = cdr.BODY + offset
         keep &= np.all(block[:, start:start + len(expected)]
                        == np.frombuffer(expected, np.uint8), axis=1)
     rows, block = rows[keep], block[keep]
     values = {}
     for name in FIELDS:
         offset, count = layout.fields[name]
-        start = 4 + offset
+        start = cdr.BODY + offset
         values[name] = block[:, start:start + 8 * count].copy().view(byteorder + 'f8')
     return rows, _stamps(block, byteorder), values

@@ -4,14 +4,12 @@ Times travel as integer nanoseconds, so every node derives the same stamp for st
 core computes in float seconds. No ROS import: nodes, bags and tools all use this module.
 """
 
-import struct
-
+from cndsc_core import cdr
 from cndsc_core.checks import ParameterError
 
 __all__ = ['NS_PER_S', 'period_ns', 'seconds', 'stamp_ns', 'stamp_ns_from_cdr']
 
 NS_PER_S = 1_000_000_000
-_STAMP = struct.Struct('<iI')
 
 
 def period_ns(rate_hz, parameter='rate'):
@@ -46,5 +44,5 @@ def stamp_ns_from_cdr(data):
     """
     if len(data) < 12 or data[1] != 1:
         raise ValueError('not a little-endian CDR message with a header')
-    sec, nanosec = _STAMP.unpack_from(data, 4)
+    sec, nanosec = cdr.STAMP.unpack_from(data, cdr.BODY)
     return sec * NS_PER_S + nanosec

@@ -14,6 +14,7 @@ from builtin_interfaces.msg import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from cndsc_core import cdr
 from cndsc_core.checks import GraphFault
 from cndsc_core.timebase import NS_PER_S
 
@@ -47,10 +48,10 @@ class JointStateOut:
     """The serialized JointState of one publisher, whose names and frame_id never change.
 
     ``Publisher.publish`` takes the CDR bytes as they are (``publish_raw``), so a step's
-    message is packed in one ``struct`` call: the frame_id and names are serialized once, at
-    construction, and per publish only the stamp and the three arrays go in. That spares
-    building a Python message, converting it to C (every name a string to copy) and Fast DDS
-    serializing it again.
+    message is packed in one ``struct`` call: the frame_id, names and counts are laid out once
+    per field lengths (:func:`cndsc_core.cdr.joint_state_layout`), and per publish only the
+    stamp and the values go in. That spares building a Python message, converting it to C
+    (every name a string to copy) and Fast DDS serializing it again.
 
     Parameters
     ----------
@@ -61,15 +62,9 @@ class JointStateOut:
     """
 
     def __init__(self, names, frame_id=''):
-        body = bytearray(8)  # header.stamp, packed per message
-        _put_string(body, frame_id)
-        _pad(body, 4)
-        body += _UINT32.pack(len(names))
-        for name in names:
-            _put_string(body, name)
-        self._fixed = bytes(body[8:])
-        self._end_of_fixed = len(body)
-        self._formats = {}  # (len(position), len(velocity), len(effort)) -> struct.Struct
+        self._names = tuple(names)
+        self._frame_id = frame_id
+        self._formats = {}  # (len(position), len(velocity), len(effort)) -> (Struct, bytes)
 
     def fill(self, ns, position=(), velocity=(), effort=()):
         """The CDR of the message stamped ``ns`` [ns] with these values (numbers, or 1-D
@@ -84,55 +79,39 @@ class JointStateOut:
         packer = self._formats.get(counts)
         if packer is None:
             packer = self._formats[counts] = self._packer(counts)
+        packed, (before_position, before_velocity, before_effort) = packer
         sec, nanosec = divmod(ns, NS_PER_S)
-        return packer.pack(_CDR_LE, sec, nanosec, self._fixed, counts[0], *position,
-                           counts[1], *velocity, counts[2], *effort)
+        return packed.pack(cdr.ENCAPSULATION_LE, sec, nanosec, before_position, *position,
+                           before_velocity, *velocity, before_effort, *effort)
 
     def _packer(self, counts):
-        """One struct for a whole message with arrays of these lengths (zero padding where
-        CDR aligns a count to 4 and the first double to 8, from the start of the body)."""
-        layout = ['<4s', 'i', 'I', f'{len(self._fixed)}s']
-        offset = self._end_of_fixed
-        for count in counts:
-            layout += [f'{-offset % 4}x', 'I']
-            offset += -offset % 4 + 4
-            if count:
-                layout += [f'{-offset % 8}x', f'{count}d']
-                offset += -offset % 8 + 8 * count
-        return struct.Struct(''.join(layout))
+        """One struct for a whole message with arrays of these lengths, and the constant bytes
+        before each array's values: strings, counts and zero padding."""
+        layout = cdr.joint_state_layout(self._frame_id, self._names, counts)
+        body = bytearray(layout.end)
+        for offset, expected in layout.checks:
+            body[offset:offset + len(expected)] = expected
+        formats, constants, start = ['<4siI'], [], cdr.STAMP.size
+        for field in cdr.FIELDS:
+            offset, count = layout.fields[field]
+            constants.append(bytes(body[start:offset]))
+            formats += [f'{offset - start}s', f'{count}d']
+            start = offset + 8 * count
+        return struct.Struct(''.join(formats)), tuple(constants)
 
 
 def clock_cdr(ns):
     """The CDR of a rosgraph_msgs/Clock at ``ns`` [ns] (for ``Publisher.publish``)."""
-    return _CDR_LE + _STAMP.pack(*divmod(ns, NS_PER_S))
-
-
-def _put_string(body, text):
-    """Append a CDR string (aligned uint32 length with the NUL, the bytes, the NUL)."""
-    _pad(body, 4)
-    data = text.encode() + b'\0'
-    body += _UINT32.pack(len(data)) + data
-
-
-def _pad(body, size):
-    """Zero bytes up to the next multiple of ``size`` (``body`` is the CDR body)."""
-    body += bytes(-len(body) % size)
-
-
-_UINT32 = struct.Struct('<I')
-_STAMP = struct.Struct('<iI')
-#: The encapsulation header: plain CDR, little-endian, no options.
-_CDR_LE = b'\x00\x01\x00\x00'
-#: Where the CDR body starts: after the 4-byte encapsulation header; alignment counts from it.
-_BODY = 4
+    return cdr.ENCAPSULATION_LE + cdr.STAMP.pack(*divmod(ns, NS_PER_S))
 
 
 def joint_state_values(data):
     """(stamp [ns], position, velocity, effort) of a serialized sensor_msgs/JointState.
 
     For a subscription with ``raw=True``: reads the little-endian CDR (XCDR1, as Fast DDS
-    writes it) directly instead of deserializing into a message (a third of the cost). The
-    names and frame_id are skipped; the three arrays come back as tuples of float.
+    writes it; :mod:`cndsc_core.cdr`) directly instead of deserializing into a message (a
+    third of the cost). The names and frame_id are skipped; the three arrays come back as
+    tuples of float.
 
     Raises
     ------
@@ -142,23 +121,24 @@ def joint_state_values(data):
     try:
         if data[1] != 1:
             raise ValueError('not a little-endian CDR message')
-        sec, nanosec = _STAMP.unpack_from(data, _BODY)
-        offset = _BODY + 8
-        offset += 4 + _UINT32.unpack_from(data, offset)[0]  # header.frame_id
-        offset = _aligned(offset, 4)
-        (count,) = _UINT32.unpack_from(data, offset)  # name[]
+        body = memoryview(data)[cdr.BODY:]
+        sec, nanosec = cdr.STAMP.unpack_from(body, 0)
+        offset = cdr.STAMP.size
+        offset += 4 + cdr.UINT32.unpack_from(body, offset)[0]  # header.frame_id
+        offset = cdr.aligned(offset, 4)
+        (count,) = cdr.UINT32.unpack_from(body, offset)  # name[]
         offset += 4
         for _ in range(count):
-            offset = _aligned(offset, 4)
-            offset += 4 + _UINT32.unpack_from(data, offset)[0]
+            offset = cdr.aligned(offset, 4)
+            offset += 4 + cdr.UINT32.unpack_from(body, offset)[0]
         arrays = []
-        for _ in range(3):  # position[], velocity[], effort[]
-            offset = _aligned(offset, 4)
-            (count,) = _UINT32.unpack_from(data, offset)
+        for _ in cdr.FIELDS:
+            offset = cdr.aligned(offset, 4)
+            (count,) = cdr.UINT32.unpack_from(body, offset)
             offset += 4
             if count:
-                offset = _aligned(offset, 8)
-                arrays.append(struct.unpack_from(f'<{count}d', data, offset))
+                offset = cdr.aligned(offset, 8)
+                arrays.append(struct.unpack_from(f'<{count}d', body, offset))
                 offset += 8 * count
             else:
                 arrays.append(())
@@ -174,11 +154,6 @@ def received_joint_state(data, topic):
         return joint_state_values(data)
     except ValueError as error:
         raise GraphFault(f'{topic.name}: {error}') from None
-
-
-def _aligned(offset, size):
-    """``offset`` moved up to a multiple of ``size`` from the start of the CDR body."""
-    return _BODY + -(-(offset - _BODY) // size) * size
 
 
 def state_names(order):
