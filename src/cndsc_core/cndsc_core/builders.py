@@ -8,15 +8,16 @@ import math
 
 import numpy as np
 
-from cndsc_core.checks import ParameterError
+from cndsc_core.checks import Declared, ParameterError
 from cndsc_core.controllers import Parameter
 from cndsc_core.dsc import CONTROLLER_KINDS, DscGains
 from cndsc_core.plants import EXAMPLES, KnownGains, StrictFeedbackPlant
 from cndsc_core.rbf import PAPER_GRID, grid_bank
-from cndsc_core.reference import make_reference
+from cndsc_core.reference import REFERENCE_KINDS, make_reference
 
-__all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'flatten_counts',
-           'split_counts', 'build_plant', 'build_controller', 'build_reference']
+__all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'PLANT_PARAMETERS',
+           'REFERENCE_PARAMETERS', 'KIND_PARAMETERS', 'flatten_counts', 'split_counts',
+           'build_plant', 'build_controller', 'build_reference']
 
 
 def flatten_counts(counts):
@@ -48,6 +49,40 @@ def split_counts(flat, order):
         counts.append(flat[start:start + i])
         start += i
     return counts
+
+
+#: The plant node's parameters that define the plant and its integration (plant_node.py
+#: declares them from here; the in-process stand-in checks them).
+PLANT_PARAMETERS = {
+    'example': Declared(1, 'paper example 1-3 (Section VI); 0 = use f, g', 0, 3),
+    'f': Declared([''], 'f_1..f_n as expressions in x1..xi (example 0 only)'),
+    'g': Declared([''], 'g_1..g_n as expressions in x1..xi (example 0 only)'),
+    'x0': Declared([0.0], 'initial state x(0), one value per state (a single value is used '
+                   'for every state)'),
+    'substeps': Declared(1, 'RK4 sub-steps per sample', 1, 1000),
+    'g_factor': Declared([1.0], 'model mismatch: factor on the true g_i, one value or one per '
+                         'state (the controller keeps its nominal g_i)'),
+}
+#: The reference node's parameters that define the signal (reference_node.py declares them
+#: from here): the kind, and every kind's own (:data:`KIND_PARAMETERS`).
+REFERENCE_PARAMETERS = {
+    'kind': Declared('sine', 'reference signal', choices=tuple(REFERENCE_KINDS)),
+    'amplitude': Declared(1.0, 'amplitude A / step height'),
+    'frequency': Declared(1.0, 'angular frequency ω [rad/s] (sine)', above=0, high=1e9),
+    'phase': Declared(0.0, 'phase [rad] (sine)'),
+    'offset': Declared(0.0, 'constant offset'),
+    'amplitudes': Declared([1.0, 0.5], 'A_j (sum_of_sines)'),
+    'frequencies': Declared([1.0, 2.0], 'ω_j [rad/s] (sum_of_sines)', above=0, high=1e9),
+    'phases': Declared([0.0, 0.0], 'φ_j [rad] (sum_of_sines)'),
+    'step_time': Declared(1.0, 'step time t0 [s] (filtered_step)', 0.0, 1e9),
+    'bandwidth': Declared(2.0, 'filter corner ω [rad/s] (filtered_step)', above=0, high=1e9),
+}
+#: The parameters of each reference kind (the reference refuses the others).
+KIND_PARAMETERS = {
+    'sine': ('amplitude', 'frequency', 'phase', 'offset'),
+    'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
+    'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
+}
 
 
 def build_plant(example=0, f=(), g=(), g_factor=(1.0,)):

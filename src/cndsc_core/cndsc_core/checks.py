@@ -1,11 +1,12 @@
 """Parameter checks shared by the core: every error names the parameter and the bad value."""
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ['ParameterError', 'GraphFault', 'positive_vector', 'finite_vector',
-           'positive_scalar', 'finite_scalar', 'declared_value']
+           'positive_scalar', 'finite_scalar', 'Declared', 'declared_value']
 
 
 class ParameterError(ValueError):
@@ -77,6 +78,32 @@ _KINDS = ((bool, 'a boolean'), (int, 'an integer'), (float, 'a number'), (str, '
 def _kind(value):
     return next((label for kind, label in _KINDS if isinstance(value, kind)),
                 type(value).__name__)
+
+
+@dataclass(frozen=True)
+class Declared:
+    """A node parameter as its node declares it, and as the in-process stand-in checks it.
+
+    Attributes
+    ----------
+    default : object
+        Its value when not given; fixes the ROS type.
+    description : str
+        What it is, with symbol and unit (the descriptor's description).
+    low, high : float, optional
+        Inclusive bounds of every element.
+    above : float, optional
+        Exclusive lower bound.
+    choices : tuple, optional
+        Allowed values of every element.
+    """
+
+    default: object
+    description: str
+    low: float = None
+    high: float = None
+    above: float = None
+    choices: tuple = None
 
 
 def declared_value(name, value, default, low=None, high=None, above=None, choices=None):

@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cndsc_core import topics
-from cndsc_core.builders import build_plant
+from cndsc_core.builders import PLANT_PARAMETERS, build_plant
 from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.simulate import sample_count
@@ -44,6 +44,7 @@ from cndsc_runtime.node_support import (
     DiagnosticsReporter,
     declare,
     declare_roles,
+    declare_table,
     expected_subscribers,
     finish_parameters,
     run_node,
@@ -90,16 +91,12 @@ class PlantNode(Node):
 
     def __init__(self, **node_options):
         super().__init__('plant', **node_options)
-        example = declare(self, 'example', 1, 'paper example 1-3 (Section VI); 0 = use f, g',
-                          0, 3)
-        f = declare(self, 'f', [''], 'f_1..f_n as expressions in x1..xi (example 0 only)')
-        g = declare(self, 'g', [''], 'g_1..g_n as expressions in x1..xi (example 0 only)')
-        x0 = declare(self, 'x0', [0.0], 'initial state x(0), one value per state '
-                     '(a single value is used for every state)')
+        defined = declare_table(self, PLANT_PARAMETERS)
+        example, f, g, x0 = (defined[name] for name in ('example', 'f', 'g', 'x0'))
         rate = declare(self, 'rate', 1000.0, 'step rate 1/dt [Hz]', 1.0, 1e6)
         duration = declare(self, 'duration', 20.0, 'simulated time [s]; N = duration·rate',
                            1e-6, 1e6)
-        substeps = declare(self, 'substeps', 1, 'RK4 sub-steps per sample', 1, 1000)
+        substeps = defined['substeps']
         step_timeout = declare(self, 'step_timeout', 5.0,
                                'wall time [s] to wait for /control of a step', 0.01, 3600.0)
         self.start_timeout = declare(self, 'start_timeout', 60.0,
@@ -113,8 +110,7 @@ class PlantNode(Node):
         external = declare(self, 'external_controller', False, 'the controller is not a cndsc '
                            'node: start once its /control publisher is matched, without its '
                            'ready announcement')
-        g_factor = declare(self, 'g_factor', [1.0], 'model mismatch: factor on the true g_i, '
-                           'one value or one per state (the controller keeps its nominal g_i)')
+        g_factor = defined['g_factor']
         disturbances = declare_disturbances(self)
         roles = declare_roles(self)
         finish_parameters(self)

@@ -16,9 +16,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from cndsc_core import topics
-from cndsc_core.builders import build_reference
+from cndsc_core.builders import KIND_PARAMETERS, REFERENCE_PARAMETERS, build_reference
 from cndsc_core.checks import ParameterError
-from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds, stamp_ns_from_cdr
 from cndsc_reference.schedule import ReferenceSchedule
@@ -29,19 +28,13 @@ from cndsc_runtime.node_support import (
     ReadyAnnouncer,
     declare,
     declare_roles,
+    declare_table,
     expected_subscribers,
     finish_parameters,
     run_node,
     status,
 )
 from cndsc_runtime.sim_clock import use_cdr_time_source
-
-#: Parameters of each reference kind (the others must not be set).
-KIND_PARAMETERS = {
-    'sine': ('amplitude', 'frequency', 'phase', 'offset'),
-    'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
-    'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
-}
 
 
 class ReferenceNode(Node):
@@ -51,23 +44,8 @@ class ReferenceNode(Node):
         super().__init__('reference', **node_options)
         # its use_sim_time clock is set from the /clock it subscribes to for the schedule
         self.clock_source = use_cdr_time_source(self, subscribe=False)
-        kind = declare(self, 'kind', 'sine', 'reference signal', choices=list(REFERENCE_KINDS))
-        values = {
-            'amplitude': declare(self, 'amplitude', 1.0, 'amplitude A / step height'),
-            'frequency': declare(self, 'frequency', 1.0, 'angular frequency ω [rad/s] (sine)',
-                                 above=0, high=1e9),
-            'phase': declare(self, 'phase', 0.0, 'phase [rad] (sine)'),
-            'offset': declare(self, 'offset', 0.0, 'constant offset'),
-            'amplitudes': declare(self, 'amplitudes', [1.0, 0.5], 'A_j (sum_of_sines)'),
-            'frequencies': declare(self, 'frequencies', [1.0, 2.0],
-                                   'ω_j [rad/s] (sum_of_sines)', above=0, high=1e9),
-            'phases': declare(self, 'phases', [0.0, 0.0], 'φ_j [rad] (sum_of_sines)'),
-            'step_time': declare(self, 'step_time', 1.0, 'step time t0 [s] (filtered_step)',
-                                 0.0, 1e9),
-            'bandwidth': declare(self, 'bandwidth', 2.0,
-                                 'filter corner ω [rad/s] (filtered_step)', above=0,
-                                 high=1e9),
-        }
+        values = declare_table(self, REFERENCE_PARAMETERS)
+        kind = values.pop('kind')
         rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
         duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
         clock_period = declare(self, 'clock_period_steps', 1, 'the plant publishes /clock '

@@ -29,7 +29,7 @@ from std_msgs.msg import String
 from cndsc_core import topics
 from cndsc_core.checks import GraphFault, ParameterError, declared_value
 
-__all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_roles',
+__all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_table', 'declare_roles',
            'finish_parameters', 'limit_time_left',
            'DiagnosticsReporter', 'ReadyAnnouncer', 'status', 'expected_subscribers',
            'wall_timer', 'run_node', 'run_nodes']
@@ -121,6 +121,14 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
     node.undeclare_parameter(name)
     node.declare_parameter(name, value, descriptor, ignore_override=True)
     return value
+
+
+def declare_table(node, declarations):
+    """:func:`declare` each parameter of ``declarations`` (name ->
+    :class:`cndsc_core.checks.Declared`); returns name -> value."""
+    return {name: declare(node, name, d.default, d.description, d.low, d.high,
+                          None if d.choices is None else list(d.choices), d.above)
+            for name, d in declarations.items()}
 
 
 def declare_roles(node):

@@ -33,14 +33,10 @@ from pathlib import Path
 import yaml
 
 from cndsc_core import registry
+from cndsc_core.builders import KIND_PARAMETERS, PLANT_PARAMETERS, REFERENCE_PARAMETERS
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES
-from cndsc_tools.inprocess import (
-    KIND_PARAMETERS,
-    PLANT_PARAMETERS,
-    REFERENCE_PARAMETERS,
-    build_loop,
-)
+from cndsc_tools.inprocess import build_loop
 from cndsc_tools.orchestration import ExperimentSpec
 from cndsc_tools.presets import write_params_file
 from cndsc_tools.supervision import ExperimentError

@@ -25,8 +25,15 @@ import numpy as np
 from cndsc_analysis.bag import Run, Stream
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import registry, topics
-from cndsc_core.builders import build_plant, build_reference, known_gains
-from cndsc_core.checks import ParameterError, declared_value, finite_vector
+from cndsc_core.builders import (
+    KIND_PARAMETERS,
+    PLANT_PARAMETERS,
+    REFERENCE_PARAMETERS,
+    build_plant,
+    build_reference,
+    known_gains,
+)
+from cndsc_core.checks import Declared, ParameterError, declared_value, finite_vector
 from cndsc_core.controllers import ControllerError
 from cndsc_core.simulate import LoopResult, simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
@@ -40,53 +47,10 @@ from cndsc_tools.presets import (
 )
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['Declared', 'PLANT_PARAMETERS', 'REFERENCE_PARAMETERS', 'KIND_PARAMETERS',
-           'InprocessRun', 'node_parameters', 'declared_values', 'build_loop',
+__all__ = ['InprocessRun', 'node_parameters', 'declared_values', 'build_loop',
            'run_inprocess', 'loop_run', 'loop_metrics']
 
 
-@dataclass(frozen=True)
-class Declared:
-    """A node parameter as its node declares it: default (which fixes the ROS type) and range.
-
-    Attributes
-    ----------
-    default : object
-    low, high : float, optional
-        Inclusive bounds of every element.
-    above : float, optional
-        Exclusive lower bound.
-    choices : tuple, optional
-        Allowed values of every element.
-    """
-
-    default: object
-    low: float = None
-    high: float = None
-    above: float = None
-    choices: tuple = None
-
-
-#: The plant node's declarations that shape the loop (plant_node.py).
-PLANT_PARAMETERS = {
-    'example': Declared(1, 0, 3), 'f': Declared(['']), 'g': Declared(['']),
-    'x0': Declared([0.0]), 'substeps': Declared(1, 1, 1000),
-    'g_factor': Declared([1.0]),  # model mismatch
-}
-#: The reference node's declarations that shape the signal (reference_node.py).
-REFERENCE_PARAMETERS = {
-    'kind': Declared('sine', choices=('sine', 'sum_of_sines', 'filtered_step')),
-    'amplitude': Declared(1.0), 'frequency': Declared(1.0, above=0, high=1e9),
-    'phase': Declared(0.0), 'offset': Declared(0.0), 'amplitudes': Declared([1.0, 0.5]),
-    'frequencies': Declared([1.0, 2.0], above=0, high=1e9), 'phases': Declared([0.0, 0.0]),
-    'step_time': Declared(1.0, 0.0, 1e9), 'bandwidth': Declared(2.0, above=0, high=1e9),
-}
-#: Parameters of each reference kind (the node refuses the others, reference_node.py).
-KIND_PARAMETERS = {
-    'sine': ('amplitude', 'frequency', 'phase', 'offset'),
-    'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
-    'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
-}
 #: Parameters a user may give each node that do not change the loop's numbers in lockstep
 #: (timing and scheduling): accepted by name, like the node accepts them. The names of the
 #: run's own sections (:func:`~cndsc_tools.orchestration.run_sections`) are accepted too.
@@ -190,7 +154,7 @@ def _controller(node, section, accepted, dt):
         resolved = registry.resolve(section['controller'])
     except ControllerError as error:
         raise ParameterError(f'controller: {error}') from None
-    declarations = {p.name: Declared(p.default, p.low, p.high, p.above)
+    declarations = {p.name: Declared(p.default, p.description, p.low, p.high, p.above)
                     for p in resolved.parameters}
     values = declared_values(node, section, declarations, accepted)
     order = section.get('order', 0)
