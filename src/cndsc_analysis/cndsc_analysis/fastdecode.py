@@ -21,6 +21,7 @@ from cndsc_core.timebase import NS_PER_S
 
 __all__ = ['FIELDS', 'joint_state_layout', 'clock_stamps', 'joint_states']
 
+
 def _byteorder(payload):
     return '<' if payload[1] == 1 else '>'
 

@@ -5,7 +5,7 @@ becomes a Python ``Clock`` message, then an ``rclpy.time.Time`` from it, before 
 clock is set. :class:`CdrTimeSource` is that TimeSource (the same topic, QoS, parameter
 handling and clocks) reading the stamp straight from the CDR bytes. A node that subscribes
 to /clock for its own work anyway (the reference, whose schedule runs on it) passes its
-messages on (:meth:`CdrTimeSource.set_from_cdr`) and the time source keeps no subscription
+stamps on (:meth:`CdrTimeSource.set_ns`) and the time source keeps no subscription
 of its own: one /clock delivery per node, not two.
 
 :func:`use_cdr_time_source` puts one in place of the node's own (``Node`` builds its
@@ -35,7 +35,7 @@ class CdrTimeSource(TimeSource):
         The node whose ``use_sim_time`` parameter switches ROS time on and off.
     subscribe : bool
         Whether it subscribes to /clock itself (with rclpy's QoS) while ROS time is active;
-        False: the node hands it every /clock it receives (:meth:`set_from_cdr`).
+        False: the node hands it the stamp of every /clock it receives (:meth:`set_ns`).
     """
 
     def __init__(self, node, subscribe=True):
@@ -52,7 +52,11 @@ class CdrTimeSource(TimeSource):
     def set_from_cdr(self, data):
         """Set every attached clock to the stamp of /clock's CDR ``data`` (as rclpy's
         ``clock_callback`` does with a message). ValueError if ``data`` is no Clock."""
-        time = Time(nanoseconds=stamp_ns_from_cdr(data), clock_type=ClockType.ROS_TIME)
+        self.set_ns(stamp_ns_from_cdr(data))
+
+    def set_ns(self, ns):
+        """Set every attached clock to ``ns`` [ns] of ROS time (a /clock its node read)."""
+        time = Time(nanoseconds=ns, clock_type=ClockType.ROS_TIME)
         self._last_time_set = time
         for clock in self._associated_clocks:
             clock.set_ros_time_override(time)

@@ -113,8 +113,9 @@ class SkeletonReference(Node):
             (self.publisher, expected_subscribers(topics.REFERENCE, topics.ROLES))])
 
     def on_clock(self, data):
-        self.clock_source.set_from_cdr(data)
-        self.publisher.publish(self.out.fill(stamp_ns_from_cdr(data), (0.0,), (1.0,)))
+        ns = stamp_ns_from_cdr(data)
+        self.clock_source.set_ns(ns)
+        self.publisher.publish(self.out.fill(ns, (0.0,), (1.0,)))
 
     def close(self):
         """Nothing to report at a stop."""
