@@ -24,7 +24,7 @@ from cndsc_controller.pairing import StepPairing
 from cndsc_core import registry, topics
 from cndsc_core.builders import known_gains
 from cndsc_core.checks import ParameterError
-from cndsc_core.controllers import ControllerError
+from cndsc_core.controllers import ControllerError, declarations
 from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
 from cndsc_core.rbf import CenterBoxWatch, center_box_line
 from cndsc_core.timebase import period_ns, seconds
@@ -36,6 +36,7 @@ from cndsc_runtime.node_support import (
     ReadyAnnouncer,
     declare,
     declare_roles,
+    declare_table,
     expected_subscribers,
     finish_parameters,
     run_node,
@@ -61,10 +62,7 @@ class ControllerNode(Node):
         self.kind = spec.name
         order_given = declare(self, 'order', 0, 'plant order n (0: from the known gains of a '
                               'DSC kind)', 0, 1000)
-        values = {parameter.name: declare(self, parameter.name, parameter.default,
-                                          parameter.description, low=parameter.low,
-                                          high=parameter.high, above=parameter.above)
-                  for parameter in spec.parameters}
+        values = declare_table(self, declarations(spec.parameters))
         rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
         self.step_timeout = declare(self, 'step_timeout', 5.0,
                                     'wall time [s] a state or reference may wait for its '

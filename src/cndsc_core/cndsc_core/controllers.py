@@ -26,9 +26,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from cndsc_core.checks import ParameterError, positive_scalar
+from cndsc_core.checks import Declared, ParameterError, positive_scalar
 
-__all__ = ['Parameter', 'ControllerError', 'DivergenceError', 'SampledController']
+__all__ = ['Parameter', 'declarations', 'ControllerError', 'DivergenceError',
+           'SampledController']
 
 
 class ControllerError(ValueError):
@@ -63,6 +64,13 @@ class Parameter:
     low: float = None
     high: float = None
     above: float = None
+
+
+def declarations(parameters):
+    """A controller's ``parameters`` (:class:`Parameter`) as its host declares and checks them:
+    name -> :class:`cndsc_core.checks.Declared`."""
+    return {p.name: Declared(p.default, p.description, p.low, p.high, p.above)
+            for p in parameters}
 
 
 class SampledController:

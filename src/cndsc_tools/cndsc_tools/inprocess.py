@@ -33,8 +33,8 @@ from cndsc_core.builders import (
     build_reference,
     known_gains,
 )
-from cndsc_core.checks import Declared, ParameterError, declared_value, finite_vector
-from cndsc_core.controllers import ControllerError
+from cndsc_core.checks import ParameterError, declared_value, finite_vector
+from cndsc_core.controllers import ControllerError, declarations
 from cndsc_core.simulate import LoopResult, simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.orchestration import run_sections
@@ -154,9 +154,7 @@ def _controller(node, section, accepted, dt):
         resolved = registry.resolve(section['controller'])
     except ControllerError as error:
         raise ParameterError(f'controller: {error}') from None
-    declarations = {p.name: Declared(p.default, p.description, p.low, p.high, p.above)
-                    for p in resolved.parameters}
-    values = declared_values(node, section, declarations, accepted)
+    values = declared_values(node, section, declarations(resolved.parameters), accepted)
     order = section.get('order', 0)
     if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
         order = known_gains(order or None, values['example'], values['g']).order
