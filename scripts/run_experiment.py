@@ -56,6 +56,10 @@ def parse_arguments(argv=None):
                         help='SCHED_FIFO priority 1-99 of the plant and controller, 0 = '
                         'normal scheduling (default 0; in realtime mode 80 where the OS '
                         'allows SCHED_FIFO, else 0, as summary.json says)')
+    parser.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
+                        help='step 0 also waits until N subscriptions outside the graph (a '
+                        'viewer, a recorder on another host) have matched /plant/state '
+                        '(default 0)')
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
@@ -80,6 +84,7 @@ def main(argv=None):
                           step_timeout=args.step_timeout,
                           clock_period_steps=args.clock_period_steps,
                           realtime_priority=args.realtime_priority,
+                          wait_for_subscribers=args.wait_for_subscribers,
                           controller_command=args.controller_command,
                           argv=command_line(sys.argv[1:] if argv is None else argv),
                           prefixes=tuple(args.prefix), peers=args.peers,

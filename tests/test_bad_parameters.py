@@ -83,6 +83,7 @@ PLANT = [
     case('plant', p('step_timeout:=inf'), 'step_timeout', 'inf'),
     case('plant', p('start_timeout:=-1.0'), 'start_timeout', '-1.0'),
     case('plant', p('clock_period_steps:=0'), 'clock_period_steps', '0'),
+    case('plant', p('wait_for_subscribers:=-1'), 'wait_for_subscribers', '-1'),
     case('plant', p('realtime_priority:=100'), 'realtime_priority', '100'),
     case('plant', p('graph_roles:=[plant, bogus]'), 'graph_roles', 'bogus'),
     case('plant', p('mode:=fast'), 'mode', 'fast', 'one of'),
@@ -371,6 +372,8 @@ def script_cases(tmp):
         ('step timeout nan', ['--step-timeout', 'nan'], 'step', 'nan', None, pe),
         ('clock period 0', ['--clock-period-steps', '0'], '--clock-period-steps', '0', None,
          pe),
+        ('outside subscribers', ['--wait-for-subscribers', '1001'], '--wait-for-subscribers',
+         '1001', None, pe),
         ('priority 100', ['--realtime-priority', '100'], '--realtime-priority', '100', None,
          pe),
     ]

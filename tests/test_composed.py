@@ -128,9 +128,10 @@ def test_a_subscriber_in_another_process_hears_the_composed_graph(tmp_path):
         assert listener.stdout.readline().strip() == 'listening'
         out = tmp_path / 'run'
         lease.release()
-        # 10 s of sim time: 2-3 s of wall time at the composed graph's 4 000 steps/s, so that
-        # the listener is matched for most of the run even when discovery is slow under load.
-        result = run(out, '--composed', '--domain-id', str(lease.domain_id), duration=10.0)
+        # The composed graph runs 2 s of sim time in well under a second: without
+        # --wait-for-subscribers a listener discovered late under load heard none of it.
+        result = run(out, '--composed', '--domain-id', str(lease.domain_id),
+                     '--wait-for-subscribers', '1', duration=2.0)
         assert result.returncode == 0, result.stderr
         heard, errors = listener.communicate(timeout=60)
     finally:
@@ -141,15 +142,32 @@ def test_a_subscriber_in_another_process_hears_the_composed_graph(tmp_path):
     assert listener.returncode in (0, -signal.SIGALRM), errors
     heard = json.loads(heard.strip().splitlines()[-1])
     recorded = read_run(out / 'bag')
+    assert json.loads((out / 'summary.json').read_text())['wait_for_subscribers'] == 1
     for name, stream, values in ((topics.STATE.name, recorded.state, 'position'),
                                  (topics.CONTROL.name, recorded.control, 'effort')):
         messages = heard[name]
-        # Discovery may match it some steps into the run (the plant waits for the graph's
-        # nodes only): from there on it hears every message, each equal to the recorded one.
-        assert len(messages) >= 100, (name, len(messages))
+        # /plant/state had the listener matched before step 0, and its writer keeps 20 000
+        # samples for a reader still matching it: every step. /control's writer (the
+        # controller's) is matched on its own, in the same discovery round: a suffix.
+        assert len(messages) == len(stream) if name == topics.STATE.name else (
+            len(messages) >= 100), (name, len(messages))
         first = (len(stream) - len(messages))
         assert [m[0] for m in messages] == list(stream.stamp_ns[first:]), name
         assert_array_equal([m[1:] for m in messages], getattr(stream, values)[first:])
+    assert len(recorded.state) == 2001
+
+
+def test_a_run_waits_for_its_outside_subscribers(tmp_path):
+    """Nobody outside listens: step 0 never comes, and the plant's start_timeout names the
+    topic that lacks its subscription."""
+    params = tmp_path / 'short_start.yaml'
+    params.write_text('plant:\n  ros__parameters:\n    start_timeout: 3.0\n')
+    result = run(tmp_path / 'run', '--composed', '--wait-for-subscribers', '1', '--params',
+                 str(params))
+    assert result.returncode == 1, result.stderr
+    assert ('graph not matched within start_timeout = 3.0 s; still waiting for: /plant/state '
+            '(2/3 matched; 1 of them from outside the graph: wait_for_subscribers)'
+            in result.stderr), result.stderr
 
 
 def test_an_external_controller_stays_its_own_process(tmp_path):

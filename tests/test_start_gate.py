@@ -63,6 +63,14 @@ def test_with_every_role_in_the_fault_names_the_unmatched_publishers():
         '/clock (3/4 matched), /plant/truth (0/1 matched)')
 
 
+def test_the_fault_says_where_a_count_comes_from():
+    gate = StartGate(NEEDED, (), 60.0, 100.0, {'/plant/state': '; 1 of them from outside'})
+    with pytest.raises(GraphFault) as fault:
+        gate.is_open(200.0, {**ALL_MATCHED, '/plant/state': 1})
+    assert str(fault.value).endswith('still waiting for: /plant/state (1/2 matched; 1 of them '
+                                     'from outside)')
+
+
 def test_matched_in_time_opens_even_past_the_timeout():
     """A gate that could open opens: the timeout only ends a wait that is still short."""
     assert plant_gate(roles=()).is_open(1000.0, ALL_MATCHED)

@@ -19,7 +19,7 @@ the applied control, latency, jitter and overruns (:mod:`cndsc_plant.timing`) go
 
 Either way the node is the graph's driver: it starts step 0 only when every other node has
 announced on /cndsc/ready that its publishers are matched and its own publishers have all
-their subscriptions.
+their subscriptions (/plant/state also ``wait_for_subscribers`` from outside the graph).
 """
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -107,6 +107,9 @@ class PlantNode(Node):
                               'the reference publishes the references ahead)', 1, 1000000)
         mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
                        'realtime (steps on the wall clock)', choices=list(STEPPERS))
+        watchers = declare(self, 'wait_for_subscribers', 0, 'step 0 also waits until this '
+                           'many subscriptions outside the graph (a viewer, a recorder on '
+                           'another host) have matched /plant/state', 0, 1000)
         external = declare(self, 'external_controller', False, 'the controller is not a cndsc '
                            'node: start once its /control publisher is matched, without its '
                            'ready announcement')
@@ -157,6 +160,7 @@ class PlantNode(Node):
         if link is not None:  # the controller reads /plant/measured instead (remapped)
             needed[topics.STATE.name] = expected_subscribers(
                 topics.STATE, [role for role in roles if role != 'controller'])
+        needed[topics.STATE.name] += watchers
         announcing = [role for role in roles if role != 'plant']
         self.external = external
         if external:  # an external controller is seen on the ROS graph, not on /cndsc/ready
@@ -164,7 +168,9 @@ class PlantNode(Node):
             needed[topics.CLOCK.name] = expected_subscribers(  # it need not be on sim time
                 topics.CLOCK, [role for role in roles if role != 'controller'])
             announcing = [role for role in announcing if role != 'controller']
-        self.gate = StartGate(needed, announcing, self.start_timeout, now())
+        notes = {topics.STATE.name: f'; {watchers} of them from outside the graph: '
+                 f'wait_for_subscribers'} if watchers else {}
+        self.gate = StartGate(needed, announcing, self.start_timeout, now(), notes)
         self.progress = Progress()
         self.published = {pub.topic_name: 0 for pub in self.watched}
         self.finished = False

@@ -26,10 +26,13 @@ class StartGate:
         ``start_timeout`` [s].
     created_at : float
         Wall time [s] (steady clock) from which the timeout runs.
+    notes : dict, optional
+        Topic name → what the fault adds to its count (where the needed count comes from).
     """
 
-    def __init__(self, needed, roles, timeout, created_at):
+    def __init__(self, needed, roles, timeout, created_at, notes=None):
         self.needed = dict(needed)
+        self.notes = dict(notes or {})
         self.waiting_for = set(roles)
         self.timeout = timeout
         self.created_at = created_at
@@ -41,7 +44,7 @@ class StartGate:
     def is_open(self, t, matched):
         """Whether step 0 may start at wall time ``t``, given ``matched`` (topic name →
         matched subscriptions now). Raises GraphFault once the timeout is over."""
-        short = [f'{name} ({matched.get(name, 0)}/{count} matched)'
+        short = [f'{name} ({matched.get(name, 0)}/{count} matched{self.notes.get(name, "")})'
                  for name, count in self.needed.items() if matched.get(name, 0) < count]
         if not short and not self.waiting_for:
             return True

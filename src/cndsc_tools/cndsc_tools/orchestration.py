@@ -78,6 +78,7 @@ MODES = ('lockstep', 'realtime')
 RUN_OPTIONS = {
     'rate': '--rate', 'duration': '--duration', 'mode': '--mode',
     'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
+    'wait_for_subscribers': '--wait-for-subscribers',
     'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
     'controller': '--controller', 'order': "nothing (the plant's order)",
     'external_controller': '--controller-command',
@@ -97,6 +98,8 @@ REALTIME_PRIORITY = 80
 #: The nodes' ranges of ``rate`` [Hz] and ``step_timeout`` [s] (their parameter declarations).
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1e6
 MIN_STEP_TIMEOUT_S, MAX_STEP_TIMEOUT_S = 0.01, 3600.0
+#: The plant's range of ``wait_for_subscribers`` (its parameter declaration).
+MAX_WAIT_FOR_SUBSCRIBERS = 1000
 #: The child's name (and log) of a controller given as a command.
 EXTERNAL_CONTROLLER = 'external_controller'
 #: The environment a ROS tool needs to see a run's graph (printed at start).
@@ -184,6 +187,9 @@ class ExperimentSpec:
         Wall seconds a node waits for a message of the current step.
     clock_period_steps, realtime_priority : int or None
         ``--clock-period-steps``, ``--realtime-priority`` (None: the mode's default).
+    wait_for_subscribers : int
+        Subscriptions outside the graph that must match /plant/state before step 0
+        (``--wait-for-subscribers``: a viewer or a recorder elsewhere sees every step).
     controller_command : str or None
         Run this command as the controller role instead of ``controller``.
     sibling_controllers : tuple of str
@@ -226,6 +232,7 @@ class ExperimentSpec:
     step_timeout: float = 5.0
     clock_period_steps: int = None
     realtime_priority: int = None
+    wait_for_subscribers: int = 0
     controller_command: str = None
     sibling_controllers: tuple = ()
     argv: tuple = None
@@ -323,6 +330,11 @@ class ExperimentSpec:
                                       f'SCHED_FIFO, which this user may not use ({refused}); '
                                       'run as root or with CAP_SYS_NICE or an rtprio limit '
                                       '(ulimit -r), or pass 0', 2)
+        if not (isinstance(self.wait_for_subscribers, int)
+                and 0 <= self.wait_for_subscribers <= MAX_WAIT_FOR_SUBSCRIBERS):
+            raise ExperimentError(f'--wait-for-subscribers: must be a whole number from 0 to '
+                                  f'{MAX_WAIT_FOR_SUBSCRIBERS} (got {self.wait_for_subscribers})',
+                                  2)
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
 
@@ -410,6 +422,7 @@ def run_sections(spec, bag_dir, priority):
         'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
                   'step_timeout': float(spec.step_timeout),
                   'external_controller': spec.controller_command is not None,
+                  'wait_for_subscribers': spec.wait_for_subscribers,
                   **disturbances.parameters()},
         'reference': {**run, **clock, 'duration': float(spec.duration)},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
@@ -606,6 +619,7 @@ def run_experiment(spec, progress=sys.stderr):
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,
+                   wait_for_subscribers=spec.wait_for_subscribers,
                    realtime_priority_reason=priority_reason, composed=spec.composed,
                    disturbances=disturbance_summary(disturbances, realisation),
                    network=spec.network().summary())
