@@ -153,7 +153,8 @@ class KnownGains:
         points = _probe_points(self.order)
         for i, function in enumerate(self._g):
             _probe(f'{name}.g[{i}] (g_{i + 1})', function, i + 1, points, nonzero=True)
-        self._gains = _fused_gains(self.g_definitions)
+        self._g_texts = _expression_texts(self.g_definitions)  # None: a g_i is a callable
+        self._gains = _fused_gains(self._g_texts)
 
     def g(self, x):
         """Return [g_1(x̄_1), ..., g_n(x̄_n)] as a float array."""
@@ -201,7 +202,8 @@ class StrictFeedbackPlant(KnownGains):
         points = _probe_points(self.order)
         for i, function in enumerate(self._f):
             _probe(f'{name}.f[{i}] (f_{i + 1})', function, i + 1, points)
-        self._rate, self._truth = _fused(self.f_definitions, self.g_definitions)
+        self._rate, self._truth = _fused(_expression_texts(self.f_definitions),
+                                         self._g_texts)
 
     def f(self, x):
         """Return [f_1(x̄_1), ..., f_n(x̄_n)] as a float array."""
@@ -230,16 +232,16 @@ class StrictFeedbackPlant(KnownGains):
 
 
 def _fused(f, g):
-    """When every f_i and g_i is an expression: (2)/(46) and the truth as one compiled function
-    each, ``rate(x1, ..., xn, u)`` and ``truth(x1, ..., xn)``; else (None, None).
+    """From the expression texts of f and g (:func:`_expression_texts`; None where one is a
+    callable): (2)/(46) and the truth as one compiled function each,
+    ``rate(x1, ..., xn, u)`` and ``truth(x1, ..., xn)``; else (None, None).
 
     They evaluate every f_i + g_i · x_{i+1} exactly as the per-function path does, to the bit
     (the same operations in the same order), in one call instead of 2n: RK4 evaluates the
     rates four times a step."""
-    texts = _expression_texts((*f, *g))
-    if texts is None:
+    if f is None or g is None:
         return None, None
-    order = len(f)
+    texts, order = f + g, len(f)
     variables = [f'x{j}' for j in range(1, order + 1)]
     drives = variables[1:] + ['u']
     rates = [f'({fi}) + ({gi}) * {drive}'
@@ -250,12 +252,11 @@ def _fused(f, g):
 
 def _fused_gains(g):
     """``gains(x1, ..., xn)``: [g_1, ..., g_n] as floats in one call (as :meth:`KnownGains.g_list`
-    computes them), or None when a g_i is a callable."""
-    texts = _expression_texts(g)
-    if texts is None:
+    computes them) from their expression texts, or None when a g_i is a callable (``g`` None)."""
+    if g is None:
         return None
     return _compiled_list([f'x{j}' for j in range(1, len(g) + 1)],
-                          [f'_float({text})' for text in texts])
+                          [f'_float({text})' for text in g])
 
 
 def _expression_texts(definitions):
