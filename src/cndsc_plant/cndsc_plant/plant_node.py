@@ -169,7 +169,7 @@ class PlantNode(Node):
                 topics.CLOCK, [role for role in roles if role != 'controller'])
             announcing = [role for role in announcing if role != 'controller']
         notes = {topics.STATE.name: f'; {watchers} of them from outside the graph: '
-                 f'wait_for_subscribers'} if watchers else {}
+                 'wait_for_subscribers'} if watchers else {}
         self.gate = StartGate(needed, announcing, self.start_timeout, now(), notes)
         self.progress = Progress()
         self.published = {pub.topic_name: 0 for pub in self.watched}

@@ -74,10 +74,9 @@ class ReferenceNode(Node):
 
     def on_clock(self, data):
         """On the /clock of step c: publish the references through step c + 2P."""
-        ns = stamp_ns_from_cdr(data)
-        self.clock_source.set_ns(ns)
-        burst = self.schedule.on_clock(ns)
-        for ns, y_r, dy_r in burst:
+        clock_ns = stamp_ns_from_cdr(data)
+        self.clock_source.set_ns(clock_ns)
+        for ns, y_r, dy_r in self.schedule.on_clock(clock_ns):
             self.publisher.publish(self.reference_out.fill(ns, (y_r,), (dy_r,)))
             self.published += 1
 
