@@ -27,6 +27,7 @@ from test_faults import (
     params_file,
     published_counts,
 )
+from test_plugin_graph import write_law
 
 from cndsc_analysis.bag import RunReader, read_run
 from cndsc_core import registry, topics
@@ -242,16 +243,14 @@ def test_divergence_in_the_container(tmp_path):
 
 
 LAWS = {
-    'raises': '        raise ValueError("no law today")\n',
-    'breaks_the_protocol': '        return (1.0, 2.0)\n',
+    'raises': 'raise ValueError("no law today")',
+    'breaks_the_protocol': 'return (1.0, 2.0)',
 }
 
 
 @pytest.mark.parametrize('law', sorted(LAWS))
 def test_a_failing_plugin_in_the_container_fails_as_in_its_own_process(law, tmp_path):
-    path = tmp_path / 'broken_law.py'
-    path.write_text('class Broken:\n    def __init__(self, order):\n        pass\n'
-                    '    def step(self, t, x, y_r, dy_r, dt):\n' + LAWS[law])
+    path = write_law(tmp_path, 'Broken', LAWS[law])
     errors = {}
     for layout in ('separate', 'composed'):
         out = tmp_path / layout

@@ -75,20 +75,27 @@ def test_bad_specs_exit_2_before_anything_starts(tmp_path, spec, message):
     assert not out.exists()
 
 
-def run_law(tmp_path, name, step_body, imports=''):
-    """run_experiment.py (1 s, example 1) with a plugin class ``name`` whose step returns
-    ``step_body``; the finished process."""
-    law = tmp_path / f'{name.lower()}.py'
+def write_law(directory, name, step_body, imports=''):
+    """A plugin file with class ``name`` whose step runs the statement ``step_body``; its
+    path."""
+    law = directory / f'{name.lower()}.py'
     law.write_text(f'{imports}class {name}:\n    def __init__(self, order):\n        pass\n'
                    '    def step(self, t, x, y_r, dy_r, dt):\n'
-                   f'        return {step_body}\n')
+                   f'        {step_body}\n')
+    return law
+
+
+def run_law(tmp_path, name, step_body, imports=''):
+    """run_experiment.py (1 s, example 1) with the plugin of :func:`write_law`; the finished
+    process."""
+    law = write_law(tmp_path, name, step_body, imports)
     return subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
                            f'{law}:{name}', '--duration', '1', '--out', str(tmp_path / 'run')],
                           capture_output=True, text=True, timeout=120)
 
 
 def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
-    result = run_law(tmp_path, 'Broken', '(1.0, 2.0)')
+    result = run_law(tmp_path, 'Broken', 'return (1.0, 2.0)')
     assert result.returncode == 1, result.stderr
     assert 'broken stopped before the run completed' in result.stderr
     assert 'FAULT: broken: step must return u or (u, diagnostics mapping)' in result.stderr
@@ -98,7 +105,7 @@ def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
 
 def test_a_diagnostic_that_turns_non_finite_stops_the_run_naming_it(tmp_path):
     result = run_law(tmp_path, 'NanLater',
-                     '0.0, {"fine": 1.0, "gone": math.nan if t >= 0.05 else 0.0}',
+                     'return 0.0, {"fine": 1.0, "gone": math.nan if t >= 0.05 else 0.0}',
                      imports='import math\n')
     assert result.returncode == 1, result.stderr
     assert 'FAULT: gone is not finite at t = 0.050000 s' in result.stderr
