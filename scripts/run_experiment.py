@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from cndsc_core.rbf import center_box_line
+from cndsc_core.timebase import CONTROL_TIMEOUT_STEPS
 from cndsc_tools.cli import (
     COMPOSED_HELP,
     add_disturbance_options,
@@ -60,6 +61,10 @@ def parse_arguments(argv=None):
                         help='step 0 also waits until N subscriptions outside the graph (a '
                         'viewer, a recorder on another host) have matched /plant/state '
                         '(default 0)')
+    parser.add_argument('--control-timeout-steps', type=int, default=CONTROL_TIMEOUT_STEPS,
+                        metavar='N', help='real time: stop the run (exit 1) when the control '
+                        'applied at a tick is older than N periods, 0 = no watchdog '
+                        f'(default {CONTROL_TIMEOUT_STEPS})')
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
@@ -85,6 +90,7 @@ def main(argv=None):
                           clock_period_steps=args.clock_period_steps,
                           realtime_priority=args.realtime_priority,
                           wait_for_subscribers=args.wait_for_subscribers,
+                          control_timeout_steps=args.control_timeout_steps,
                           controller_command=args.controller_command,
                           argv=command_line(sys.argv[1:] if argv is None else argv),
                           prefixes=tuple(args.prefix), peers=args.peers,

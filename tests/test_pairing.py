@@ -134,3 +134,43 @@ def test_timeout_names_the_missing_partner_with_a_fake_clock():
     assert pairing.overdue(10.65) is None
     assert pairing.overdue(10.75) == ('/plant/state', step_ns(2))
     pairing.check_timeout(10.65)  # nothing overdue yet: no fault
+
+
+def test_realtime_newest_answers_a_queued_burst_once_and_skips_the_rest():
+    # 50 states and references queued while the controller computed: only the newest
+    # complete step is answered, the 49 before it are skipped (held), later references wait.
+    pairing = realtime()
+    first = pairing.add_reference(0, [0.0], [0.0], wall=0.0, pair=False)
+    assert first is None and pairing.add_state(0, [0.0, 0.0], wall=0.0, pair=False) is None
+    assert pairing.newest().ns == 0
+    for k in range(1, 51):
+        pairing.add_reference(step_ns(k), [0.01 * k], [0.0], wall=0.1, pair=False)
+        pairing.add_state(step_ns(k), [k, -k], wall=0.1, pair=False)
+    for k in range(51, 61):
+        pairing.add_reference(step_ns(k), [0.01 * k], [0.0], wall=0.1, pair=False)
+    pair = pairing.newest()
+    assert pair.ns == step_ns(50) and pair.skipped == 49
+    assert pair.sample == Sample(seconds(step_ns(50)), [50, -50], 0.5, 0.0)
+    assert pair.held == Sample(0.0, [0.0, 0.0], 0.0, 0.0)
+    assert pairing.newest() is None  # nothing complete is left
+    assert pairing.states == {} and sorted(pairing.references) == [step_ns(k)
+                                                                   for k in range(51, 61)]
+    assert (pairing.answered_steps, pairing.skipped_steps, pairing.last_step) == (2, 49, 50)
+    assert pairing.answered_steps + pairing.skipped_steps == pairing.last_step + 1
+
+
+def test_realtime_a_half_older_than_the_last_answer_is_dropped_on_arrival():
+    pairing = realtime()
+    answer(pairing, 0)
+    answer(pairing, 3)
+    assert pairing.add_state(step_ns(2), [2.0, 2.0], wall=0.0) is None
+    assert pairing.add_reference(step_ns(3), [0.0], [0.0], wall=0.0) is None
+    assert pairing.states == {} and pairing.references == {}
+    assert pairing.overdue(1e9) is None  # a dropped half never times out
+
+
+def test_lockstep_answered_and_skipped_add_up_to_the_last_step():
+    pairing = lockstep()
+    for k in range(4):
+        answer(pairing, k)
+    assert (pairing.answered_steps, pairing.skipped_steps, pairing.last_step) == (4, 0, 3)

@@ -8,7 +8,15 @@ from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import rk4_step, simulate_sampled
 from cndsc_core.timebase import seconds
-from cndsc_plant.stepping import ClockSchedule, LockstepStepper, PlantFault, RealtimeStepper
+from cndsc_plant.stepping import (
+    ClockSchedule,
+    DivergenceFault,
+    LockstepStepper,
+    PlantFault,
+    RealtimeStepper,
+    StaleControlFault,
+    StepTimeoutFault,
+)
 
 PERIOD_NS = 1_000_000  # 1 kHz
 DT = seconds(PERIOD_NS)
@@ -271,3 +279,47 @@ def test_only_the_realtime_stepper_keeps_timing():
     real.control(0, [0.0], 0.0002)
     assert real.live_timing()['latency_max_us'] == pytest.approx(200.0)
     assert not lock.ticking and lock.advance(100.0) is False
+
+
+def test_realtime_watchdog_stops_at_the_first_control_older_than_the_limit():
+    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
+    plant_stepper.start(0.0)
+    plant_stepper.state_sent(0.0)
+    plant_stepper.control(0, [0.0], 10.0)  # the clock starts at 10 s
+    assert plant_stepper.advance(10.001)  # step 0 fresh
+    plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
+    assert plant_stepper.advance(10.002)  # step 1 fresh; then the controller falls silent
+    assert plant_stepper.advance(10.0045)  # steps 2..3 with u_1: 1 and 2 periods old
+    with pytest.raises(StaleControlFault) as fault:
+        plant_stepper.advance(10.0075)  # step 4: 3 periods old is allowed, step 5 is not
+    assert plant_stepper.k == 5  # steps up to 4 were integrated, 5 was not
+    assert str(fault.value) == (
+        'stale control: step 5 (t = 0.005000 s) would apply the control of step 1, 4 periods '
+        'old > control_timeout_steps = 3; last fresh step 1 (t = 0.001000 s); real-time '
+        f'statistics so far: {plant_stepper.stats.brief()}')
+    assert plant_stepper.stats.brief().startswith('6 steps, fresh 33.3 %')
+    assert StaleControlFault.kind == 'stale_control' and issubclass(StaleControlFault,
+                                                                     PlantFault)
+
+
+def test_realtime_watchdog_off_and_lockstep_never_stop_on_age():
+    off = stepper(RealtimeStepper, steps=50, control_timeout_steps=0)
+    off.start(0.0)
+    off.state_sent(0.0)
+    off.control(0, [0.0], 0.0)
+    assert off.advance(0.04) and off.k == 40  # 39 periods old at the end: no watchdog
+    lock = stepper(LockstepStepper, control_timeout_steps=1)
+    lock.start(0.0)
+    for k in range(5):
+        lock.control(k * PERIOD_NS, [0.0], 100.0 * k)
+    assert lock.k == 5
+
+
+def test_fault_kinds():
+    assert (DivergenceFault.kind, StepTimeoutFault.kind, PlantFault.kind) == (
+        'divergence', 'step_timeout', 'fault')
+    timed_out = stepper(LockstepStepper, step_timeout=0.5)
+    timed_out.start(0.0)
+    timed_out.state_sent(0.0)
+    with pytest.raises(StepTimeoutFault):
+        timed_out.check_timeout(0.6)

@@ -9,7 +9,9 @@ node after the controller, so a ``--params`` file's section for it is ``<name>:`
 For every step it pairs /plant/state and /reference of the same stamp t_k (ROS-free, in
 :mod:`cndsc_controller.pairing`), calls the controller's ``step`` (:mod:`cndsc_core.controllers`),
 and publishes /control (stamp t_k, effort [u_k]) and /controller/diagnostics (stamp t_k,
-names per signal, frame_id = kind).
+names per signal, frame_id = kind). In real time it answers the newest sample only: before
+answering, a callback takes every message still pending in both subscriptions, so a backlog
+is skipped (held, counted) instead of answered late one by one.
 A state or reference left without its partner for ``step_timeout``, stamps off the
 lockstep grid, or a diverging law stop the run (exit 1).
 """
@@ -45,6 +47,12 @@ from cndsc_runtime.node_support import (
 )
 from cndsc_runtime.node_support import monotonic as now
 from cndsc_runtime.sim_clock import use_cdr_time_source
+
+
+class ControlDiverged(GraphFault):
+    """The law's states are no longer finite."""
+
+    kind = 'divergence'
 
 
 class ControllerNode(Node):
@@ -99,10 +107,10 @@ class ControllerNode(Node):
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
                                                      DATA_QOS)
         # raw: the values are read straight from the CDR (conversion.joint_state_values)
-        self.create_subscription(JointState, topics.STATE.name, self.on_state, DATA_QOS,
-                                 raw=True)
-        self.create_subscription(JointState, topics.REFERENCE.name, self.on_reference,
-                                 DATA_QOS, raw=True)
+        self.state_sub = self.create_subscription(JointState, topics.STATE.name,
+                                                  self.on_state, DATA_QOS, raw=True)
+        self.reference_sub = self.create_subscription(JointState, topics.REFERENCE.name,
+                                                      self.on_reference, DATA_QOS, raw=True)
         self.control_out = conversion.JointStateOut(['u'])
         self.diagnostics_out = None  # the names are known after the first step
         self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
@@ -118,11 +126,32 @@ class ControllerNode(Node):
 
     def on_state(self, data):
         ns, position, _, _ = conversion.received_joint_state(data, topics.STATE)
-        self.answer(self.pairing.add_state(ns, position, now()))
+        if not self.realtime:
+            self.answer(self.pairing.add_state(ns, position, now()))
+            return
+        self.pairing.add_state(ns, position, now(), pair=False)
+        self.answer_newest()
 
     def on_reference(self, data):
         ns, position, velocity, _ = conversion.received_joint_state(data, topics.REFERENCE)
-        self.answer(self.pairing.add_reference(ns, position, velocity, now()))
+        if not self.realtime:
+            self.answer(self.pairing.add_reference(ns, position, velocity, now()))
+            return
+        self.pairing.add_reference(ns, position, velocity, now(), pair=False)
+        self.answer_newest()
+
+    def answer_newest(self):
+        """Real time: take every half still pending in the two subscriptions (the executor
+        would otherwise hand them over one callback at a time, each answered late), then
+        answer the newest complete step only."""
+        wall = now()
+        for data in take_pending(self.state_sub):
+            ns, position, _, _ = conversion.received_joint_state(data, topics.STATE)
+            self.pairing.add_state(ns, position, wall, pair=False)
+        for data in take_pending(self.reference_sub):
+            ns, position, velocity, _ = conversion.received_joint_state(data, topics.REFERENCE)
+            self.pairing.add_reference(ns, position, velocity, wall, pair=False)
+        self.answer(self.pairing.newest())
 
     def answer(self, pair):
         """Compute and publish u of a step whose state and reference are both in."""
@@ -138,7 +167,7 @@ class ControllerNode(Node):
             if self.box is not None:
                 self.box.update(x)
         except DivergenceError as error:
-            raise GraphFault(f'control diverged at t = {t:.6f} s: {error}') from None
+            raise ControlDiverged(f'control diverged at t = {t:.6f} s: {error}') from None
         except ControllerError as error:
             raise GraphFault(str(error)) from None
         names = self.controller.diagnostic_names
@@ -164,8 +193,8 @@ class ControllerNode(Node):
     def diagnostics(self):
         """/diagnostics: steps answered and held; a warning once the states left the RBF
         center box."""
-        values = {'controller': self.kind, 'answered_steps': self.published[
-            topics.CONTROL.name], 'held_steps': self.pairing.skipped_steps}
+        values = {'controller': self.kind, 'answered_steps': self.pairing.answered_steps,
+                  'held_steps': self.pairing.skipped_steps}
         box = {} if self.box is None else self.box.report()
         if box:
             values['center_box'] = center_box_line(box)
@@ -179,7 +208,21 @@ class ControllerNode(Node):
             self.get_logger().warning(f'states left the RBF center box: '
                                       f'{center_box_line(box)}')
         status('counts', role='controller', published=self.published,
-               held_steps=self.pairing.skipped_steps, center_box=box)
+               held_steps=self.pairing.skipped_steps,
+               answered_steps=self.pairing.answered_steps,
+               last_answered_step=self.pairing.last_step, center_box=box)
+
+
+def take_pending(subscription):
+    """Every raw message waiting in ``subscription``'s reader, oldest first (taken as the
+    executor takes them; the executor then finds nothing for their events)."""
+    taken = []
+    with subscription.handle:
+        while True:
+            message = subscription.handle.take_message(subscription.msg_type, True)
+            if message is None:
+                return taken
+            taken.append(message[0])
 
 
 def main(args=None):

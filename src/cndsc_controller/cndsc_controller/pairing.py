@@ -6,9 +6,11 @@ as soon as both halves are in:
 
 * lockstep: its stamp must lie on the step grid and follow the previously answered stamp
   by exactly one period, otherwise the run stops;
-* real time: answering it drops every older unanswered half (the plant has moved on), and
-  the steps between the previously answered stamp and this one count as skipped, for the
-  controller to integrate with the last sample held;
+* real time: only the newest complete step is answered (:meth:`StepPairing.newest`, after
+  the node has taken every half pending in its subscriptions); answering it drops every
+  older unanswered half (the plant has moved on), and the steps between the previously
+  answered stamp and this one count as skipped, for the controller to integrate with the
+  last sample held. A half older than the last answered step is dropped on arrival;
 * lockstep over a link that drops states (``state_drops``): a step may follow the previous
   one by several periods, the steps between are held as in real time, and a reference
   whose state never comes is dropped with them.
@@ -23,12 +25,21 @@ from cndsc_core import topics
 from cndsc_core.checks import GraphFault
 from cndsc_core.timebase import seconds
 
-__all__ = ['PairingFault', 'Sample', 'Pair', 'StepPairing']
+__all__ = ['PairingFault', 'PartnerTimeoutFault', 'Sample', 'Pair', 'StepPairing']
 
 
 class PairingFault(GraphFault):
     """The run must stop: a message of the wrong shape, a stamp off the lockstep grid, or a
     half whose partner did not come in time."""
+
+    #: The fault's kind in the node's 'fault' status line (cndsc_runtime.node_support).
+    kind = 'fault'
+
+
+class PartnerTimeoutFault(PairingFault):
+    """A half waited longer than step_timeout for its partner."""
+
+    kind = 'step_timeout'
 
 
 class Sample(NamedTuple):
@@ -100,37 +111,59 @@ class StepPairing:
         self.last_ns = None
         self.last_sample = None
         self.skipped_steps = 0
+        self.answered_steps = 0
 
-    def add_state(self, ns, x, wall):
+    def add_state(self, ns: int, x, wall: float, pair: bool = True) -> 'Pair | None':
         """Take x(t_k) stamped ``ns`` [ns], received at ``wall`` [s].
+
+        Parameters
+        ----------
+        pair : bool
+            Answer its step if its reference is in too (False: only keep it, for
+            :meth:`newest`).
 
         Returns
         -------
         Pair or None
-            The step, if its reference is in too.
+            The step, if its reference is in too (and ``pair``).
         """
         if len(x) != self.order:
             raise PairingFault(f'{topics.STATE.name} has {len(x)} values, the '
                                f'controller is for n = {self.order}')
+        if self._moot(ns):
+            return None
         self.states[ns] = (wall, list(x))
-        return self._pair(ns)
+        return self._pair(ns) if pair else None
 
-    def add_reference(self, ns, position, velocity, wall):
+    def add_reference(self, ns: int, position, velocity, wall: float,
+                      pair: bool = True) -> 'Pair | None':
         """Take ``position`` = [y_r] and ``velocity`` = [dy_r/dt] stamped ``ns`` [ns],
-        received at ``wall`` [s].
+        received at ``wall`` [s] (``pair`` as in :meth:`add_state`).
 
         Returns
         -------
         Pair or None
-            The step, if its state is in too.
+            The step, if its state is in too (and ``pair``).
         """
         if len(position) != 1 or len(velocity) != 1:
             raise PairingFault(f'{topics.REFERENCE.name} must carry position [y_r] and '
                                'velocity [dy_r/dt]')
         if self.state_drops and self.last_ns is not None and ns <= self.last_ns:
             return None  # its state was dropped: a later step is answered already
+        if self._moot(ns):
+            return None
         self.references[ns] = (wall, position[0], velocity[0])
-        return self._pair(ns)
+        return self._pair(ns) if pair else None
+
+    def _moot(self, ns):
+        """Real time: a half at or before the last answered step will never be answered."""
+        return self.realtime and self.last_ns is not None and ns <= self.last_ns
+
+    def newest(self) -> 'Pair | None':
+        """Real time: answer the newest step whose two halves are in, dropping every older
+        half and counting the steps between as skipped; None if no step is complete."""
+        complete = self.states.keys() & self.references.keys()
+        return self._pair(max(complete)) if complete else None
 
     def _pair(self, ns):
         if ns not in self.states or ns not in self.references:
@@ -151,7 +184,14 @@ class StepPairing:
         self.last_ns = ns
         self.last_sample = Sample(seconds(ns), x, y_r, dy_r)
         self.skipped_steps += skipped
+        self.answered_steps += 1
         return Pair(ns, self.last_sample, skipped, held)
+
+    @property
+    def last_step(self) -> int:
+        """k of the last answered step (-1 before any); answered_steps + skipped_steps is
+        last_step + 1 in every mode."""
+        return -1 if self.last_ns is None else self.last_ns // self.period_ns
 
     def _check_grid(self, ns, gaps=False):
         """Lockstep: the stamp is on the grid and one period after the last answered (with
@@ -197,5 +237,5 @@ class StepPairing:
         late = self.overdue(wall)
         if late is not None:
             missing, ns = late
-            raise PairingFault(f'no {missing} for t = {seconds(ns):.6f} s '
+            raise PartnerTimeoutFault(f'no {missing} for t = {seconds(ns):.6f} s '
                                f'within step_timeout = {self.step_timeout} s')

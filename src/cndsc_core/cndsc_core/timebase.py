@@ -7,9 +7,17 @@ core computes in float seconds. No ROS import: nodes, bags and tools all use thi
 from cndsc_core import cdr
 from cndsc_core.checks import ParameterError
 
-__all__ = ['NS_PER_S', 'period_ns', 'seconds', 'stamp_ns', 'stamp_ns_from_cdr']
+__all__ = ['NS_PER_S', 'CONTROL_TIMEOUT_STEPS', 'MAX_CONTROL_TIMEOUT_STEPS', 'period_ns',
+           'seconds', 'stamp_ns', 'stamp_ns_from_cdr']
 
 NS_PER_S = 1_000_000_000
+
+#: Default real-time watchdog [periods] (the plant's control_timeout_steps): DSC-PE on
+#: example 1 in the in-process loop tracks under a constant control delay of up to 16 ms and
+#: diverges from 17 ms; 10 periods (10 ms at 1 kHz) stops a starved loop before that.
+CONTROL_TIMEOUT_STEPS = 10
+#: The plant's range of control_timeout_steps.
+MAX_CONTROL_TIMEOUT_STEPS = 1_000_000
 
 
 def period_ns(rate_hz, parameter='rate'):

@@ -33,8 +33,13 @@ from cndsc_core.builders import PLANT_PARAMETERS, build_plant
 from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.simulate import sample_count
-from cndsc_core.timebase import period_ns, seconds
-from cndsc_plant.stepping import STEPPERS
+from cndsc_core.timebase import (
+    CONTROL_TIMEOUT_STEPS,
+    MAX_CONTROL_TIMEOUT_STEPS,
+    period_ns,
+    seconds,
+)
+from cndsc_plant.stepping import STEPPERS, StaleControlFault
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -107,6 +112,10 @@ class PlantNode(Node):
                               'the reference publishes the references ahead)', 1, 1000000)
         mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
                        'realtime (steps on the wall clock)', choices=list(STEPPERS))
+        control_timeout = declare(self, 'control_timeout_steps', CONTROL_TIMEOUT_STEPS,
+                                  'real time: stop the run when the control applied at a tick '
+                                  'is older than this many periods (0: no watchdog)', 0,
+                                  MAX_CONTROL_TIMEOUT_STEPS)
         watchers = declare(self, 'wait_for_subscribers', 0, 'step 0 also waits until this '
                            'many subscriptions outside the graph (a viewer, a recorder on '
                            'another host) have matched /plant/state', 0, 1000)
@@ -131,7 +140,7 @@ class PlantNode(Node):
                 if disturbances.active else None)
         self.stepper = STEPPERS[mode](
             plant, x, period, steps, substeps, clock_every, step_timeout,
-            log=self.get_logger().error, link=link)
+            log=self.get_logger().error, link=link, control_timeout_steps=control_timeout)
         self.paced = self.stepper.paced  # real time: run_nodes calls poll()
         state_names = conversion.state_names(n)
         self.state_out = conversion.JointStateOut(state_names)
@@ -270,7 +279,11 @@ class PlantNode(Node):
         if not stepper.ticking:
             return SPIN_SLICE_S
         t = now()
-        advanced = stepper.advance(t)
+        try:
+            advanced = stepper.advance(t)
+        except StaleControlFault as fault:
+            raise StaleControlFault(f'{fault}; {topics.CONTROL.name} from '
+                                    f'{self.control_publishers()}') from None
         if stepper.link_records:
             self.publish_link_records()
         if advanced:
@@ -281,6 +294,12 @@ class PlantNode(Node):
             self.report_progress(t)
             t = now()
         return stepper.wait_s(t)
+
+    def control_publishers(self):
+        """The nodes publishing /control, by name (for a fault line)."""
+        names = sorted({info.node_name for info in
+                        self.get_publishers_info_by_topic(topics.CONTROL.name)})
+        return ', '.join(names) or 'no publisher'
 
     def on_control(self, data):
         """Hand u to the stepper; publish the step it makes (or finish)."""

@@ -9,7 +9,9 @@ stepper when (:meth:`Stepper.state_sent`), which answers whether /clock goes out
   non-finite u or a /control after the last step is a fault.
 * :class:`RealtimeStepper`: the clock starts when u_0 arrives; tick k is due at
   started_at + k·dt on the monotonic clock, and a tick integrates every step due by then
-  with the newest control received, statistics in :class:`cndsc_plant.timing.RealtimeStats`.
+  with the newest control received, statistics in :class:`cndsc_plant.timing.RealtimeStats`;
+  a watchdog stops the run when the control applied is older than ``control_timeout_steps``
+  periods (:class:`StaleControlFault`).
 
 Wall times are monotonic seconds given by the caller.
 """
@@ -24,12 +26,34 @@ from cndsc_core.simulate import rk4_step
 from cndsc_core.timebase import seconds
 from cndsc_plant.timing import RealtimeStats
 
-__all__ = ['PlantFault', 'LinkRecord', 'ClockSchedule', 'Stepper', 'LockstepStepper',
+__all__ = ['PlantFault', 'DivergenceFault', 'StepTimeoutFault', 'StaleControlFault',
+           'LinkRecord', 'ClockSchedule', 'Stepper', 'LockstepStepper',
            'RealtimeStepper', 'STEPPERS']
 
 
 class PlantFault(GraphFault):
     """The run must stop: a wrong /control, a missing one, or a diverged state."""
+
+    #: The fault's kind in the node's 'fault' status line (cndsc_runtime.node_support).
+    kind = 'fault'
+
+
+class DivergenceFault(PlantFault):
+    """The state (or f_i, g_i at it) is no longer finite."""
+
+    kind = 'divergence'
+
+
+class StepTimeoutFault(PlantFault):
+    """No /control came within step_timeout."""
+
+    kind = 'step_timeout'
+
+
+class StaleControlFault(PlantFault):
+    """Real time: the control applied at a tick is older than control_timeout_steps."""
+
+    kind = 'stale_control'
 
 
 class LinkRecord(NamedTuple):
@@ -101,6 +125,9 @@ class Stepper:
         With disturbances: what the controller receives (:meth:`deliver`) and the input
         applied; each step's record (:class:`LinkRecord`) is kept in :attr:`link_records`
         for the node to publish.
+    control_timeout_steps : int
+        Real time: the largest age [periods] of the control applied at a tick before the
+        run stops (0: no watchdog); lockstep ignores it.
     """
 
     #: Real-time statistics (None in lockstep).
@@ -109,8 +136,9 @@ class Stepper:
     paced = False
 
     def __init__(self, plant, x0, period_ns, steps, substeps=1, clock_period_steps=1,
-                 step_timeout=5.0, log=None, link=None):
+                 step_timeout=5.0, log=None, link=None, control_timeout_steps=0):
         self.plant = plant
+        self.control_timeout_steps = control_timeout_steps
         self.x = x0
         self.period_ns = period_ns
         self.dt = seconds(period_ns)
@@ -188,7 +216,7 @@ class Stepper:
 
     def divergence(self, message):
         """The fault for a diverged run."""
-        return PlantFault(message)
+        return DivergenceFault(message)
 
     @property
     def awaiting_control(self):
@@ -198,7 +226,7 @@ class Stepper:
     def check_timeout(self, wall):
         """Raise PlantFault if x(t_k) has waited longer than step_timeout at ``wall`` [s]."""
         if wall - self.sent_at > self.step_timeout:
-            raise PlantFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
+            raise StepTimeoutFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
                              f'within step_timeout = {self.step_timeout} s')
 
     def control(self, ns, effort, wall):
@@ -285,7 +313,8 @@ class RealtimeStepper(Stepper):
 
     def divergence(self, message):
         """The fault for a diverged run, with the real-time statistics so far."""
-        return PlantFault(f'{message}; real-time statistics so far: {self.stats.summary()}')
+        return DivergenceFault(f'{message}; real-time statistics so far: '
+                               f'{self.stats.summary()}')
 
     @property
     def awaiting_control(self):
@@ -331,6 +360,7 @@ class RealtimeStepper(Stepper):
                 u = self.applied_input(None)
                 control_k = self.link.held_from
             self.stats.step_applied(self.k, control_k)
+            self.watch(control_k)
             self.integrate(u)
             if self.link is not None and self.k < due:  # a skipped step still is measured
                 self.link.deliver(self.k, self.x)
@@ -338,6 +368,22 @@ class RealtimeStepper(Stepper):
         if self.k == self.steps:
             self.done = True
         return True
+
+    def watch(self, control_k):
+        """The watchdog: raise StaleControlFault if the control applied over step k (that of
+        step ``control_k``) is more than control_timeout_steps periods old."""
+        limit = self.control_timeout_steps
+        age = self.k + 1 if control_k is None else self.k - control_k
+        if not limit or age <= limit:
+            return
+        last = self.stats.last_fresh
+        fresh = ('none yet' if last is None
+                 else f'{last} (t = {last * self.dt:.6f} s)')
+        raise StaleControlFault(
+            f'stale control: step {self.k} (t = {self.k * self.dt:.6f} s) would apply the '
+            f'control of step {control_k}, {age} periods old > '
+            f'control_timeout_steps = {limit}; last fresh step {fresh}; real-time '
+            f'statistics so far: {self.stats.brief()}')
 
     def wait_s(self, wall):
         return max(0.0, self.started_at + (self.k + 1) * self.dt - wall)

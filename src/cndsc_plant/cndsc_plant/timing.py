@@ -37,6 +37,7 @@ class RealtimeStats:
         self.fresh = 0
         self.stale = 0
         self.overruns = 0
+        self.last_fresh = None  # k of the last step applied with its own control
         self._ticks = []
         self._live_from = (0, 0)  # (latency index, tick index) where the live window starts
 
@@ -59,6 +60,7 @@ class RealtimeStats:
         """Step k was integrated with the control stamped t_{control_k} (None: no control)."""
         if control_k == k:
             self.fresh += 1
+            self.last_fresh = k
         else:
             self.stale += 1
 
@@ -82,6 +84,13 @@ class RealtimeStats:
         latency_from, tick_from = self._live_from
         self._live_from = (len(self.latencies), max(len(self._ticks) - 1, 0))
         return self._summary(self.latencies[latency_from:], self._ticks[tick_from:])
+
+    def brief(self):
+        """The run's statistics so far in one short line (for a fault line)."""
+        s = self.summary()
+        return (f"{s['steps']} steps, fresh {100 * s['fresh_control_ratio']:.1f} %, "
+                f"latency p50 {s['latency_p50_us']:.0f} us, p99 {s['latency_p99_us']:.0f} us, "
+                f"max {s['latency_max_us']:.0f} us, overruns {s['overruns']}")
 
     def _summary(self, latencies, ticks):
         latencies = np.asarray(latencies) * 1e6

@@ -340,7 +340,7 @@ def run_nodes(nodes, args=None):
         rclpy.logging.get_logger(label).error(f'bad parameter: {error}')
         code = 2
     except GraphFault as error:
-        label = _report_failure(built, error)
+        label = _report_failure(built, error, fault=True)
         rclpy.logging.get_logger(label).error(f'FAULT: {error}')
         code = 1
     except Exception as error:  # a bug, e.g. a plugin's: its traceback, and whose it is
@@ -418,15 +418,21 @@ def _shared_executor(nodes):
     return kinds.pop()
 
 
-def _report_failure(nodes, error):
+def _report_failure(nodes, error, fault=False):
     """The class name of the node ``error`` came from (innermost frame of its traceback whose
     ``self`` is one of ``nodes``; else the first node); with several nodes in the process,
-    also announced in a 'failed' status naming it (a node's own process needs none)."""
+    also announced in a 'failed' status naming it (a node's own process needs none). A
+    ``fault`` (a GraphFault) is announced in a 'fault' status: its kind (the class attribute
+    ``kind`` of the fault, e.g. 'divergence', 'stale_control', 'step_timeout'; 'fault' when it
+    has none), the node's name and the fault line."""
     culprit = nodes[0]
     for frame, _line in traceback.walk_tb(error.__traceback__):
         owner = frame.f_locals.get('self')
         if any(owner is node for node in nodes):
             culprit = owner
+    if fault:
+        status('fault', kind=getattr(error, 'kind', 'fault'), node=culprit.get_name(),
+               message=str(error))
     if len(nodes) > 1:
         status('failed', node=culprit.get_name())
     return type(culprit).__name__

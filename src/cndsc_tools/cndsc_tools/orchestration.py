@@ -30,7 +30,12 @@ from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances
 from cndsc_core.plants import EXAMPLES
 from cndsc_core.registry import controller_names, resolve
 from cndsc_core.simulate import sample_count
-from cndsc_core.timebase import period_ns, seconds
+from cndsc_core.timebase import (
+    CONTROL_TIMEOUT_STEPS,
+    MAX_CONTROL_TIMEOUT_STEPS,
+    period_ns,
+    seconds,
+)
 from cndsc_tools.hosts import Network
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
 from cndsc_tools.presets import (
@@ -79,6 +84,7 @@ RUN_OPTIONS = {
     'rate': '--rate', 'duration': '--duration', 'mode': '--mode',
     'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
     'wait_for_subscribers': '--wait-for-subscribers',
+    'control_timeout_steps': '--control-timeout-steps',
     'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
     'controller': '--controller', 'order': "nothing (the plant's order)",
     'external_controller': '--controller-command',
@@ -187,6 +193,9 @@ class ExperimentSpec:
         Wall seconds a node waits for a message of the current step.
     clock_period_steps, realtime_priority : int or None
         ``--clock-period-steps``, ``--realtime-priority`` (None: the mode's default).
+    control_timeout_steps : int
+        Real time: the plant stops the run when the control applied at a tick is older than
+        this many periods (``--control-timeout-steps``; 0: no watchdog).
     wait_for_subscribers : int
         Subscriptions outside the graph that must match /plant/state before step 0
         (``--wait-for-subscribers``: a viewer or a recorder elsewhere sees every step).
@@ -233,6 +242,7 @@ class ExperimentSpec:
     clock_period_steps: int = None
     realtime_priority: int = None
     wait_for_subscribers: int = 0
+    control_timeout_steps: int = CONTROL_TIMEOUT_STEPS
     controller_command: str = None
     sibling_controllers: tuple = ()
     argv: tuple = None
@@ -335,6 +345,12 @@ class ExperimentSpec:
             raise ExperimentError(f'--wait-for-subscribers: must be a whole number from 0 to '
                                   f'{MAX_WAIT_FOR_SUBSCRIBERS} (got {self.wait_for_subscribers})',
                                   2)
+        if not (isinstance(self.control_timeout_steps, int)
+                and not isinstance(self.control_timeout_steps, bool)
+                and 0 <= self.control_timeout_steps <= MAX_CONTROL_TIMEOUT_STEPS):
+            raise ExperimentError(f'--control-timeout-steps: must be a whole number from 0 (no '
+                                  f'watchdog) to {MAX_CONTROL_TIMEOUT_STEPS} (got '
+                                  f'{self.control_timeout_steps})', 2)
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
 
@@ -423,6 +439,7 @@ def run_sections(spec, bag_dir, priority):
                   'step_timeout': float(spec.step_timeout),
                   'external_controller': spec.controller_command is not None,
                   'wait_for_subscribers': spec.wait_for_subscribers,
+                  'control_timeout_steps': spec.control_timeout_steps,
                   **disturbances.parameters()},
         'reference': {**run, **clock, 'duration': float(spec.duration)},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
@@ -620,6 +637,8 @@ def run_experiment(spec, progress=sys.stderr):
                    domain_id=lease.domain_id, bag=str(bag_dir),
                    clock_period_steps=spec.clock_period, realtime_priority=priority,
                    wait_for_subscribers=spec.wait_for_subscribers,
+                   control_timeout_steps=(spec.control_timeout_steps
+                                          if spec.mode == 'realtime' else None),
                    realtime_priority_reason=priority_reason, composed=spec.composed,
                    disturbances=disturbance_summary(disturbances, realisation),
                    network=spec.network().summary())

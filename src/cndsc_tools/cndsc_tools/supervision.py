@@ -503,8 +503,10 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     wall = done['wall_time']
     realtime_stats = done.get('realtime', {})
     if realtime_stats and controller is not None and 'controller' in controller.counts:
-        realtime_stats['controller_held_steps'] = controller.counts['controller'].get(
-            'held_steps', 0)
+        counts = controller.counts['controller']
+        realtime_stats.update(controller_held_steps=counts.get('held_steps', 0),
+                              controller_answered_steps=counts.get('answered_steps'),
+                              controller_last_answered_step=counts.get('last_answered_step'))
     center_box = (controller.counts.get('controller', {}).get('center_box', {})
                   if controller else {})
     return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
