@@ -43,6 +43,7 @@ from cndsc_runtime.node_support import (
     finish_parameters,
     run_node,
     status,
+    take_pending,
     wall_timer,
 )
 from cndsc_runtime.node_support import monotonic as now
@@ -211,18 +212,6 @@ class ControllerNode(Node):
                held_steps=self.pairing.skipped_steps,
                answered_steps=self.pairing.answered_steps,
                last_answered_step=self.pairing.last_step, center_box=box)
-
-
-def take_pending(subscription):
-    """Every raw message waiting in ``subscription``'s reader, oldest first (taken as the
-    executor takes them; the executor then finds nothing for their events)."""
-    taken = []
-    with subscription.handle:
-        while True:
-            message = subscription.handle.take_message(subscription.msg_type, True)
-            if message is None:
-                return taken
-            taken.append(message[0])
 
 
 def main(args=None):

@@ -28,11 +28,12 @@ from std_msgs.msg import String
 
 from cndsc_core import topics
 from cndsc_core.checks import GraphFault, ParameterError, declared_value
+from cndsc_runtime.scheduling import thread_report, use_realtime_priority
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_table', 'declare_roles',
            'finish_parameters', 'limit_time_left',
            'DiagnosticsReporter', 'ReadyAnnouncer', 'status', 'expected_subscribers',
-           'wall_timer', 'run_node', 'run_nodes']
+           'wall_timer', 'take_pending', 'run_node', 'run_nodes']
 
 #: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
 #: The depth bounds how far a slow reader (the recorder, under load) may fall behind before
@@ -166,25 +167,22 @@ def finish_parameters(node, unused=()):
                    if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters', *unused}})
 
 
-def use_realtime_priority(priority):
-    """Put every thread of this process (DDS's included; later ones inherit it) on
-    SCHED_FIFO at ``priority``; 0 leaves the normal scheduler. Raises ParameterError when
-    the OS refuses (no root, CAP_SYS_NICE or ``ulimit -r``)."""
-    if not priority:
-        return
-    try:
-        for thread_id in os.listdir('/proc/self/task'):
-            os.sched_setscheduler(int(thread_id), os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as error:
-        raise ParameterError(
-            f'realtime_priority: {priority} needs SCHED_FIFO, which this process may not use '
-            f'({error.strerror}); run as root or with CAP_SYS_NICE or an rtprio limit '
-            f'(ulimit -r), or set 0') from None
-
-
 def status(event, **fields):
     """Print one machine-readable status line for the orchestrator (stdout, flushed)."""
     print('CNDSC ' + json.dumps({'event': event, **fields}), flush=True)
+
+
+def take_pending(subscription):
+    """Every raw message waiting in ``subscription``'s reader, oldest first, taken as the
+    executor takes them (rclpy's Executor; the executor then finds nothing for their
+    events)."""
+    taken = []
+    with subscription.handle:
+        while True:
+            message = subscription.handle.take_message(subscription.msg_type, True)
+            if message is None:
+                return taken
+            taken.append(message[0])
 
 
 def expected_subscribers(topic, roles):
@@ -348,6 +346,9 @@ def run_nodes(nodes, args=None):
         raise
     finally:
         hurried = signal.SIGTERM in stop
+        # What the kernel gave each thread (DDS's included), for summary.json.
+        status('scheduling', nodes=[node.get_name() for node in built],
+               threads=thread_report())
         if not hurried:
             _await_acknowledged(built)
         for node in built:

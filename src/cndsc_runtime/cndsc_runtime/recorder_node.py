@@ -36,6 +36,7 @@ from cndsc_runtime.node_support import (
     finish_parameters,
     run_node,
     status,
+    take_pending,
     wall_timer,
 )
 
@@ -110,12 +111,8 @@ class RecorderNode(Node):
         spin between callbacks, possibly with messages received but not yet handed over)."""
         drained = 0
         for subscription in self.subscriptions:
-            while True:
-                with subscription.handle:  # the executor's own take (rclpy Executor)
-                    taken = subscription.handle.take_message(subscription.msg_type, True)
-                if taken is None:
-                    break
-                subscription.callback(taken[0])
+            for data in take_pending(subscription):
+                subscription.callback(data)
                 drained += 1
         return drained
 

@@ -137,6 +137,7 @@ class Child:
         self.tail = collections.deque(maxlen=12)
         #: Role -> that node's 'counts' event (what it published or recorded).
         self.counts = {}
+        self.scheduling = None  # the process's last "scheduling" status
         #: The name of the node that reported a fault or a bad parameter ('failed' event).
         self.failed_node = None
         self._log = open(self.log_path, 'w', buffering=1)
@@ -171,6 +172,8 @@ class Child:
         """Keep ``event`` if it is a node's 'counts' (under that node's role)."""
         if event['event'] == 'counts':
             self.counts[event.get('role', self.roles[0])] = event
+        elif event['event'] == 'scheduling':
+            self.scheduling = event
 
     def last_words(self):
         """What the child printed last: its own error line(s) if it printed any (rclpy's
@@ -510,6 +513,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     center_box = (controller.counts.get('controller', {}).get('center_box', {})
                   if controller else {})
     return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
+            'scheduling': scheduling_summary(children),
             'steps': steps,
             'wall_time_s': wall,
             'steps_per_s': steps / wall if wall else 0.0,
@@ -517,6 +521,23 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
             'topics': {name: {'published': published.get(name),
                               'recorded': recorded.get(name, 0)}
                        for name in expected}}
+
+
+def scheduling_summary(children):
+    """summary.json's ``scheduling``: per process, its nodes and its threads counted by
+    policy and priority as the kernel reported them at the stop (e.g. ``{'SCHED_FIFO 80':
+    12, 'SCHED_OTHER 0': 1}``); a process that reported none (an external one) is left out."""
+    report = {}
+    for child in children:
+        event = child.scheduling
+        if event is None:
+            continue
+        policies = {}
+        for thread in event['threads']:
+            key = f"{thread['policy']} {thread['priority']}"
+            policies[key] = policies.get(key, 0) + 1
+        report[child.name] = {'nodes': event['nodes'], 'threads': policies}
+    return report
 
 
 def run_graph(commands, env, log_dir, bag_dir, run):
