@@ -1,0 +1,110 @@
+"""Real time on a loaded machine: the run degrades (skips, holds, or is stopped by the
+watchdog with its line) and never diverges; the watchdog stops a frozen controller.
+
+These start real node graphs over DDS. They assert what happened, never how fast.
+"""
+
+import os
+import signal
+
+import numpy as np
+import pytest
+from test_faults import Experiment, alive
+
+from cndsc_analysis.bag import read_run
+from cndsc_core.timebase import period_ns
+from cndsc_tools.load_harness import Load, fault_of_run
+from cndsc_tools.orchestration import ExperimentSpec, fifo_refused, run_experiment
+from cndsc_tools.supervision import ExperimentError
+
+pytestmark = pytest.mark.graph
+
+RATE_HZ = 500.0
+DURATION_S = 3.0
+STEPS = int(RATE_HZ * DURATION_S)
+
+
+def assert_realtime_bag(bag):
+    """The bag opens; each stream's stamps rise on the step grid (real time skips steps)
+    and its values are finite. Returns the run."""
+    run = read_run(bag)
+    for name in ('state', 'truth', 'control', 'diagnostics'):
+        stream = getattr(run, name)
+        assert len(stream) > 0, name
+        assert np.all(np.diff(stream.stamp_ns) > 0), f'{stream.topic} stamps do not rise'
+        assert np.all(stream.stamp_ns % period_ns(RATE_HZ) == 0), stream.topic
+        for values in (stream.position, stream.velocity, stream.effort):
+            assert np.all(np.isfinite(values)), f'{stream.topic} holds non-finite values'
+    return run
+
+
+@pytest.mark.parametrize('composed', [False, True], ids=['separate', 'composed'])
+def test_realtime_beside_two_busy_loops_completes_or_is_stopped_never_diverges(
+        composed, ros_env, tmp_path):
+    out = tmp_path / 'run'
+    spec = ExperimentSpec(example=1, controller='dsc_pe', duration=DURATION_S, rate=RATE_HZ,
+                          mode='realtime', out=out, composed=composed)
+    with Load('busy2'), open(os.devnull, 'w') as quiet:
+        try:
+            summary = run_experiment(spec, progress=quiet)
+        except ExperimentError as error:
+            fault = fault_of_run(out)
+            assert fault is not None, f'the run failed without a fault line: {error}'
+            # The watchdog's stop is the one way a loaded run may end early.
+            assert fault['kind'] == 'stale_control', fault
+            assert fault['message'].startswith('stale control: step ')
+            assert 'control_timeout_steps = 10' in fault['message']
+            assert error.exit_code == 1
+            assert_realtime_bag(out / 'bag')
+            return
+    assert summary['steps'] == STEPS
+    # The plant applied a control at every step; fresh and stale add up to them.
+    assert summary['stale_steps'] == round((1 - summary['fresh_control_ratio']) * STEPS)
+    # The controller answered or skipped (held) every step up to the last it answered.
+    last = summary['controller_last_answered_step']
+    assert 0 < last <= STEPS
+    assert summary['controller_answered_steps'] + summary['controller_held_steps'] == last + 1
+    assert summary['controller_answered_steps'] == summary['topics']['/control']['published']
+    if not fifo_refused(80):  # every thread of the critical path, DDS's included
+        for name in ('composed',) if composed else ('plant', 'dsc_pe'):
+            assert list(summary['scheduling'][name]['threads']) == ['SCHED_FIFO 80'], \
+                summary['scheduling']
+
+
+def test_the_watchdog_stops_a_run_whose_controller_is_frozen(ros_env, tmp_path):
+    out = tmp_path / 'frozen'
+    experiment = Experiment(out, ros_env, '--mode', 'realtime', '--rate', str(RATE_HZ),
+                            duration=60.0)
+    frozen = None
+    try:
+        pids = experiment.find_children()
+        experiment.wait_for_bag(1 << 20)  # one MCAP chunk: the loop is running
+        frozen = pids['dsc_pe']
+        os.kill(frozen, signal.SIGSTOP)
+        code = experiment.wait(120)
+    finally:
+        if frozen is not None and alive(frozen):
+            os.kill(frozen, signal.SIGCONT)
+        if experiment.process.poll() is None:
+            experiment.kill_everything()
+    stderr = experiment.stderr()
+    assert code == 1, stderr
+    fault = fault_of_run(out)
+    assert fault is not None and fault['kind'] == 'stale_control', stderr
+    assert fault['node'] == 'plant'
+    assert fault['message'].endswith('; /control from dsc_pe'), fault['message']
+    assert 'periods old > control_timeout_steps = 10; last fresh step ' in fault['message']
+    assert 'stale control: step ' in stderr and '/control from dsc_pe' in stderr
+    run = assert_realtime_bag(out / 'bag')
+    assert len(run.state) < 60 * RATE_HZ  # stopped, not run to its end
+
+
+def test_a_bad_control_timeout_is_refused_naming_the_option(tmp_path):
+    spec = ExperimentSpec(example=1, controller='dsc_pe', duration=1.0, mode='realtime',
+                          out=tmp_path / 'bad', control_timeout_steps=-1)
+    with pytest.raises(ExperimentError) as error:
+        spec.check()
+    assert error.value.exit_code == 2
+    assert str(error.value) == ('--control-timeout-steps: must be a whole number from 0 (no '
+                                'watchdog) to 1000000 (got -1)')
+    assert not (tmp_path / 'bad').exists()
