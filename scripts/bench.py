@@ -20,7 +20,6 @@ import os
 import platform
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -35,6 +34,8 @@ from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.registry import resolve
 from cndsc_core.simulate import simulate_sampled
+from cndsc_tools.inprocess import run_inprocess
+from cndsc_tools.load_harness import LOADS, harness_rows, harness_table, wakeup_floor
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.pingpong import run_pingpong
 from cndsc_tools.supervision import ExperimentError
@@ -105,40 +106,14 @@ def bench_analysis(run_dir, scratch):
             f'analyze_run_dir (all of it) {total:.2f} s (target < 5 s)')
 
 
-def wakeup_floor(priority, wakeups=5000, period_s=0.001):
-    """The platform's own noise: how late a lone thread wakes for absolute 1 ms deadlines
-    (SCHED_FIFO ``priority`` where permitted). Each step of the graph's critical path waits
-    for three or four such wake-ups; a step is stale when their lateness eats the slack.
-    Returns the row of the table, or why it could not be measured."""
-    def measure():
-        if priority:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            except OSError as error:
-                result.append(error.strerror)
-                return
-        late = np.empty(wakeups)
-        start = time.monotonic()
-        for k in range(wakeups):
-            deadline = start + (k + 1) * period_s
-            remaining = deadline - time.monotonic()
-            if remaining > 0:
-                time.sleep(remaining)
-            late[k] = time.monotonic() - deadline
-        result.append(late * 1e6)
-
-    result = []
-    thread = threading.Thread(target=measure)  # its own scheduling policy, not the script's
-    thread.start()
-    thread.join()
-    late = result[0]
-    if isinstance(late, str):
-        return f'| SCHED_FIFO {priority} | not measured: {late} | |'
-
-    return (f'| {"SCHED_FIFO " + str(priority) if priority else "normal scheduling"} | '
-            f'p50 {np.percentile(late, 50):.0f} µs, p99 {np.percentile(late, 99):.0f} µs, '
-            f'p99.9 {np.percentile(late, 99.9):.0f} µs, max {late.max():.0f} µs | '
-            f'{100 * np.mean(late > 300):.2f} % / {100 * np.mean(late > 500):.2f} % |')
+def floor_row(priority):
+    """The platform's own noise, a row of the table: how late a lone thread wakes for
+    absolute 1 ms deadlines (SCHED_FIFO ``priority`` where permitted;
+    :func:`cndsc_tools.load_harness.wakeup_floor`)."""
+    floor = wakeup_floor(priority, 0.001, 5000)
+    return (f'| {floor["scheduling"]} | p50 {floor["p50_us"]:.0f} µs, p99 '
+            f'{floor["p99_us"]:.0f} µs, max {floor["max_us"]:.0f} µs | '
+            f'{100 * floor["late_fraction"]:.2f} % |')
 
 
 #: (mode, rate, /clock period P, SCHED_FIFO priority of plant and controller); None = the
@@ -243,6 +218,8 @@ def main(argv=None):
     parser.add_argument('--duration', type=float, default=10.0,
                         help='sim time of the graph runs [s]')
     parser.add_argument('--round-trips', type=int, default=5000, help='ping-pong count')
+    parser.add_argument('--load-runs', type=int, default=5,
+                        help='real-time runs per (load, layout, rate) of the load harness')
     args = parser.parse_args(argv)
     print(f'Machine: {machine()}\n')
 
@@ -308,12 +285,21 @@ def main(argv=None):
         print(realtime_table(Path(scratch), args.duration, quiet))
         print('\nThe platform\'s floor: lateness of a lone thread waking for 1 ms deadlines '
               '(5 000 wake-ups, no graph running)\n')
-        print('| scheduling | lateness | late by > 300 µs / > 500 µs |\n|---|---|---|')
+        print('| scheduling | lateness | late by > half a period (500 µs) |\n|---|---|---|')
         for priority in (0, 80):
-            print(wakeup_floor(priority))
+            print(floor_row(priority))
 
         print()
         print(composed_section(Path(scratch), args.duration, 2, quiet))
+
+        print('\n## Real time under load (cndsc_tools.load_harness; example 1, DSC-PE)\n')
+        rates = (1000.0, 500.0)
+        lockstep_rms = {rate: run_inprocess(ExperimentSpec(
+            example=1, controller='dsc_pe', duration=args.duration, rate=rate,
+            out=Path(scratch) / 'unused')).metrics['rms_e1'] for rate in rates}
+        rows = harness_rows(LOADS, ('separate', 'composed'), rates, args.load_runs,
+                            args.duration, Path(scratch) / 'load')
+        print(harness_table(rows, lockstep_rms))
 
         print('\n## Analysis of a 20 s, 1 kHz bag\n')
         out = Path(scratch) / 'analysis_run'
