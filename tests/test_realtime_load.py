@@ -4,8 +4,10 @@ watchdog with its line) and never diverges; the watchdog stops a frozen controll
 These start real node graphs over DDS. They assert what happened, never how fast.
 """
 
+import json
 import os
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from test_faults import Experiment, alive
 
 from cndsc_analysis.bag import read_run
 from cndsc_core.timebase import period_ns
+from cndsc_runtime.node_support import DATA_QOS
 from cndsc_tools.load_harness import Load, fault_of_run
 from cndsc_tools.orchestration import ExperimentSpec, fifo_refused, run_experiment
 from cndsc_tools.supervision import ExperimentError
@@ -108,3 +111,47 @@ def test_a_bad_control_timeout_is_refused_naming_the_option(tmp_path):
     assert str(error.value) == ('--control-timeout-steps: must be a whole number from 0 (no '
                                 'watchdog) to 1000000 (got -1)')
     assert not (tmp_path / 'bad').exists()
+
+
+@pytest.mark.perf
+def test_a_recorder_left_behind_is_a_counted_loss(ros_env, tmp_path):
+    """Long (tens of seconds; the bench tier): the recorder is SIGSTOPped for more steps than
+    the topics' KEEP_LAST history holds; the run ends with exit 1 and the counted loss."""
+    out = tmp_path / 'behind'
+    experiment = Experiment(out, ros_env, duration=60.0)
+    stopped = None
+    try:
+        pids = experiment.find_children()
+        experiment.wait_for_bag(1 << 20)
+        stopped = pids['recorder']
+        os.kill(stopped, signal.SIGSTOP)
+        wait_for_step(experiment, DATA_QOS.depth + 5000)  # the history has rolled over
+        os.kill(stopped, signal.SIGCONT)
+        stopped = None
+        code = experiment.wait(300)
+    finally:
+        if stopped is not None and alive(stopped):
+            os.kill(stopped, signal.SIGCONT)
+        if experiment.process.poll() is None:
+            experiment.kill_everything()
+    stderr = experiment.stderr()
+    assert code == 1, stderr
+    assert 'recorded counts differ from published counts on ' in stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    for name, counts in summary['topics'].items():
+        assert counts['published'] == 60001, (name, counts)
+        assert counts['recorded'] < counts['published'], (name, counts)
+
+
+def wait_for_step(experiment, step, timeout=600.0):
+    """Block until the orchestrator's progress line reports ``step`` (its stderr)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert experiment.process.poll() is None, f'the run ended: {experiment.stderr()}'
+        lines = experiment.stderr().replace('\r', '\n').split('\n')
+        reached = [int(line.split()[1].split('/')[0]) for line in lines
+                   if line.startswith('step ') and '/' in line.split()[1]]
+        if reached and reached[-1] >= step:
+            return reached[-1]
+        time.sleep(0.2)  # polls the file for the event; not a synchronisation by itself
+    raise AssertionError(f'step {step} not reached in {timeout} s: {experiment.stderr()}')
