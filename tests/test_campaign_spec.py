@@ -88,7 +88,7 @@ def bad(base=None, grid=None, **top):
     (bad(base={'plant.x1': [1.0]}), 'spec: base.plant.x1: not a parameter of the plant node'),
     (bad(base={'plant.rate': 10}), 'spec: base.plant.rate: set by the run; use the key rate'),
     (bad(base={'noise_std': -0.1}), 'spec: base.noise_std = -0.1: --noise-std: '),
-    (bad(base={'rate': 100}), 'spec: base.rate = 100: dsc_pe: rate: dt = 0.01 s'),
+    (bad(base={'rate': 100}), 'spec: base.rate = 100: dsc_pe: rate: 100.0 Hz gives dt = 0.01 s'),
     (bad(base={'reference.step_time': 2.0}), 'spec: base.reference.step_time = 2.0: '
                                              'reference: step_time: not a parameter of '
                                              "reference kind 'sine'"),

@@ -22,11 +22,11 @@ from sensor_msgs.msg import JointState
 
 from cndsc_controller.pairing import StepPairing
 from cndsc_core import registry, topics
-from cndsc_core.builders import known_gains
 from cndsc_core.checks import ParameterError
-from cndsc_core.controllers import ControllerError, declarations
-from cndsc_core.dsc import MAX_DT_OVER_ALPHA, DivergenceError
+from cndsc_core.controllers import ControllerError
+from cndsc_core.dsc import DivergenceError
 from cndsc_core.rbf import CenterBoxWatch, center_box_line
+from cndsc_core.schema import CONTROLLER_NODE, table
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -34,7 +34,6 @@ from cndsc_runtime.node_support import (
     DiagnosticsReporter,
     GraphFault,
     ReadyAnnouncer,
-    declare,
     declare_roles,
     declare_table,
     expected_subscribers,
@@ -53,47 +52,23 @@ class ControllerNode(Node):
     def __init__(self, **node_options):
         super().__init__('controller', **node_options)
         use_cdr_time_source(self)
-        text = declare(self, 'controller', self.get_name(), 'controller spec: a registered '
-                       'name, PATH.py:CLASS or module:CLASS')
+        own = dict(CONTROLLER_NODE)  # the spec first: it says which parameters follow
+        text = declare_table(self, {'controller': own.pop('controller')},
+                             controller=self.get_name())['controller']
         try:
             spec = registry.resolve(text)
         except ControllerError as error:
             raise ParameterError(f'controller: {error}') from None
         self.kind = spec.name
-        order_given = declare(self, 'order', 0, 'plant order n (0: from the known gains of a '
-                              'DSC kind)', 0, 1000)
-        values = declare_table(self, declarations(spec.parameters))
-        rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
-        self.step_timeout = declare(self, 'step_timeout', 5.0,
-                                    'wall time [s] a state or reference may wait for its '
-                                    'partner', 0.01, 3600.0)
-        self.realtime = declare(self, 'mode', 'lockstep', 'lockstep (every step answered in '
-                                'order) or realtime (answer the newest state)',
-                                choices=['lockstep', 'realtime']) == 'realtime'
-        state_drops = declare(self, 'state_drops', False, 'the link drops states (set by the '
-                              'run): in lockstep a step without one is held, as in real time')
-        self.inject_delay = declare(self, 'inject_delay_s', 0.0, 'test knob: busy-wait this '
-                                    'long [s] before publishing each /control', 0.0, 10.0)
+        p = declare_table(self, own)
+        values = declare_table(self, table(*spec.parameters))
+        self.step_timeout, self.inject_delay = p['step_timeout'], p['inject_delay_s']
+        self.realtime = p['mode'] == 'realtime'
         roles = declare_roles(self)
         finish_parameters(self)
-        order = order_given
-        if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
-            order = known_gains(order_given or None, values['example'], values['g']).order
-        if order < 1:
-            raise ParameterError(f'order: {spec.name} needs the plant order n (got 0)')
-        try:
-            self.controller = registry.create(spec, order, **values)
-        except ControllerError as error:
-            raise ParameterError(f'controller: {error}') from None
-        self.period_ns = period_ns(rate)
+        self.controller, order = registry.host(spec, p['order'], values, p['rate'])
+        self.period_ns = period_ns(p['rate'])
         self.dt = seconds(self.period_ns)
-        if self.dt > self.controller.max_dt:
-            why = (f'the command filters need dt <= {MAX_DT_OVER_ALPHA} × min(alpha) = '
-                   if 'alpha' in values else f'{spec.name} accepts dt <= ')
-            raise ParameterError(
-                f'rate: {rate} Hz gives dt = {self.dt} s, but {why}{self.controller.max_dt} s, '
-                f'i.e. rate >= {1.0 / self.controller.max_dt:g} Hz'
-                + (' (or larger alpha)' if 'alpha' in values else ''))
 
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
@@ -106,7 +81,7 @@ class ControllerNode(Node):
         self.control_out = conversion.JointStateOut(['u'])
         self.diagnostics_out = None  # the names are known after the first step
         self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
-                                   self.realtime, state_drops)
+                                   self.realtime, p['state_drops'])
         box = getattr(self.controller.law, 'center_box', None)
         self.box = None if box is None else CenterBoxWatch(*box)
         self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}

@@ -1,23 +1,25 @@
 """Build plant, reference and controller from flat parameters, as nodes and scripts give them.
 
 One place turns the parameter names of the ROS nodes (and of the in-process tools) into
-core objects, so that the node graph and the in-process loop build identical objects.
+core objects, with the checks across parameters, so that the node graph and the in-process
+loop build identical objects and refuse the same values with the same words. The parameters
+themselves are declared in :mod:`cndsc_core.schema`.
 """
 
 import math
 
 import numpy as np
 
-from cndsc_core.checks import Declared, ParameterError
-from cndsc_core.controllers import Parameter
+from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.dsc import CONTROLLER_KINDS, DscGains
 from cndsc_core.plants import EXAMPLES, KnownGains, StrictFeedbackPlant
 from cndsc_core.rbf import PAPER_GRID, grid_bank
-from cndsc_core.reference import REFERENCE_KINDS, make_reference
+from cndsc_core.reference import make_reference
+from cndsc_core.schema import KIND_PARAMETERS, REFERENCE_PARAMETERS, Parameter
 
-__all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'PLANT_PARAMETERS',
-           'REFERENCE_PARAMETERS', 'KIND_PARAMETERS', 'flatten_counts', 'split_counts',
-           'build_plant', 'build_controller', 'build_reference']
+__all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'flatten_counts',
+           'split_counts', 'build_plant', 'plant_from_parameters', 'build_controller',
+           'build_reference', 'reference_from_parameters', 'unused_reference_parameters']
 
 
 def flatten_counts(counts):
@@ -51,40 +53,6 @@ def split_counts(flat, order):
     return counts
 
 
-#: The plant node's parameters that define the plant and its integration (plant_node.py
-#: declares them from here; the in-process stand-in checks them).
-PLANT_PARAMETERS = {
-    'example': Declared(1, 'paper example 1-3 (Section VI); 0 = use f, g', 0, 3),
-    'f': Declared([''], 'f_1..f_n as expressions in x1..xi (example 0 only)'),
-    'g': Declared([''], 'g_1..g_n as expressions in x1..xi (example 0 only)'),
-    'x0': Declared([0.0], 'initial state x(0), one value per state (a single value is used '
-                   'for every state)'),
-    'substeps': Declared(1, 'RK4 sub-steps per sample', 1, 1000),
-    'g_factor': Declared([1.0], 'model mismatch: factor on the true g_i, one value or one per '
-                         'state (the controller keeps its nominal g_i)'),
-}
-#: The reference node's parameters that define the signal (reference_node.py declares them
-#: from here): the kind, and every kind's own (:data:`KIND_PARAMETERS`).
-REFERENCE_PARAMETERS = {
-    'kind': Declared('sine', 'reference signal', choices=tuple(REFERENCE_KINDS)),
-    'amplitude': Declared(1.0, 'amplitude A / step height'),
-    'frequency': Declared(1.0, 'angular frequency ω [rad/s] (sine)', above=0, high=1e9),
-    'phase': Declared(0.0, 'phase [rad] (sine)'),
-    'offset': Declared(0.0, 'constant offset'),
-    'amplitudes': Declared([1.0, 0.5], 'A_j (sum_of_sines)'),
-    'frequencies': Declared([1.0, 2.0], 'ω_j [rad/s] (sum_of_sines)', above=0, high=1e9),
-    'phases': Declared([0.0, 0.0], 'φ_j [rad] (sum_of_sines)'),
-    'step_time': Declared(1.0, 'step time t0 [s] (filtered_step)', 0.0, 1e9),
-    'bandwidth': Declared(2.0, 'filter corner ω [rad/s] (filtered_step)', above=0, high=1e9),
-}
-#: The parameters of each reference kind (the reference refuses the others).
-KIND_PARAMETERS = {
-    'sine': ('amplitude', 'frequency', 'phase', 'offset'),
-    'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
-    'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
-}
-
-
 def build_plant(example=0, f=(), g=(), g_factor=(1.0,)):
     """The paper's example 1-3, or (example = 0) the plant of expression lists f and g.
 
@@ -110,6 +78,20 @@ def build_plant(example=0, f=(), g=(), g_factor=(1.0,)):
             raise ParameterError('g_factor: applies to g given as expressions only')
         g = [gi if c == 1.0 else f'{c!r} * ({gi})' for c, gi in zip(factors, g)]
     return StrictFeedbackPlant(f, g, name=name)
+
+
+def plant_from_parameters(values):
+    """The plant and x(0) of the plant node's ``values`` (name -> value of
+    :data:`cndsc_core.schema.PLANT_PARAMETERS`, checked): the example or f and g (not both),
+    and x0 of one value or one per state. Raises ParameterError naming the parameter."""
+    example, f, g, x0 = (values[name] for name in ('example', 'f', 'g', 'x0'))
+    if example == 0 and (f == [''] or g == ['']):
+        raise ParameterError('f: example 0 needs the expressions f and g of the plant')
+    if example != 0 and (f != [''] or g != ['']):
+        raise ParameterError(f'f: f and g are given by example {example}; set example: 0 '
+                             'to define your own plant')
+    plant = build_plant(example, f, g, values['g_factor'])
+    return plant, finite_vector('x0', x0[0] if len(x0) == 1 else x0, plant.order)
 
 
 #: Parameters DSC-CLASSIC does not have.
@@ -222,3 +204,22 @@ BUILTIN_CONTROLLERS = {kind: _factory(kind) for kind in CONTROLLER_KINDS}
 def build_reference(kind='sine', **parameters):
     """A reference signal (see :func:`cndsc_core.reference.make_reference`)."""
     return make_reference(kind, **parameters)
+
+
+def unused_reference_parameters(kind):
+    """The reference parameters that a reference of ``kind`` does not use."""
+    return [name for name in REFERENCE_PARAMETERS
+            if name != 'kind' and name not in KIND_PARAMETERS[kind]]
+
+
+def reference_from_parameters(values, given=()):
+    """The reference signal of the reference node's ``values`` (name -> value of
+    :data:`cndsc_core.schema.REFERENCE_PARAMETERS`, checked); a parameter of another kind
+    among the names ``given`` explicitly is refused (ParameterError)."""
+    kind = values['kind']
+    own = KIND_PARAMETERS[kind]
+    for name in unused_reference_parameters(kind):
+        if name in given:
+            raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} (it '
+                                 f'takes {", ".join(own)})')
+    return build_reference(kind, **{name: values[name] for name in own})

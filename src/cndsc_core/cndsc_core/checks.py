@@ -1,12 +1,11 @@
 """Parameter checks shared by the core: every error names the parameter and the bad value."""
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ['ParameterError', 'GraphFault', 'positive_vector', 'finite_vector',
-           'positive_scalar', 'finite_scalar', 'Declared', 'declared_value']
+           'positive_scalar', 'finite_scalar', 'declared_value']
 
 
 class ParameterError(ValueError):
@@ -80,35 +79,10 @@ def _kind(value):
                 type(value).__name__)
 
 
-@dataclass(frozen=True)
-class Declared:
-    """A node parameter as its node declares it, and as the in-process stand-in checks it.
-
-    Attributes
-    ----------
-    default : object
-        Its value when not given; fixes the ROS type.
-    description : str
-        What it is, with symbol and unit (the descriptor's description).
-    low, high : float, optional
-        Inclusive bounds of every element.
-    above : float, optional
-        Exclusive lower bound.
-    choices : tuple, optional
-        Allowed values of every element.
-    """
-
-    default: object
-    description: str
-    low: float = None
-    high: float = None
-    above: float = None
-    choices: tuple = None
-
-
 def declared_value(name, value, default, low=None, high=None, above=None, choices=None):
-    """A node parameter's given ``value`` checked against its declaration, the one rule of
-    the nodes (``cndsc_runtime.node_support.declare``) and of the in-process stand-in.
+    """A parameter's given ``value`` checked against its declaration
+    (:class:`cndsc_core.schema.Parameter`), the one rule of the nodes
+    (``cndsc_runtime.node_support.declare``) and of the in-process stand-in.
 
     It must have the type of ``default`` (a single value or a list, every element the type
     of the default's), except that an integer is accepted, as a float, where a float is

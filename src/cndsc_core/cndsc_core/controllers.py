@@ -10,8 +10,9 @@ A controller is any object with
 and, optionally, with sensible defaults:
 
 - ``name`` (default: the class name), the label in bags and reports;
-- ``PARAMETERS``, a sequence of :class:`Parameter` (default: none), the parameters a host
-  declares for it; a class is built as ``Class(order=n, **values)``;
+- ``PARAMETERS``, a sequence of :class:`Parameter` (:mod:`cndsc_core.schema`'s, importable
+  from here; default: none), the parameters a host declares for it; a class is built as
+  ``Class(order=n, **values)``;
 - ``max_dt`` [s] (default: no limit), the largest sample period it accepts;
 - ``hold(t, x, y_r, dy_r, steps, dt)`` (default: ``steps`` calls of ``step`` with the outputs
   dropped), to advance over samples that never came (real time: steps the plant skipped);
@@ -24,12 +25,11 @@ the node handle every controller alike. No ROS import.
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 
-from cndsc_core.checks import Declared, ParameterError, positive_scalar
+from cndsc_core.checks import ParameterError, positive_scalar
+from cndsc_core.schema import Parameter
 
-__all__ = ['Parameter', 'declarations', 'ControllerError', 'DivergenceError',
-           'SampledController']
+__all__ = ['Parameter', 'ControllerError', 'DivergenceError', 'SampledController']
 
 
 class ControllerError(ValueError):
@@ -38,39 +38,6 @@ class ControllerError(ValueError):
 
 class DivergenceError(ArithmeticError):
     """A signal became NaN or infinite; the message names the signal and the time."""
-
-
-@dataclass(frozen=True)
-class Parameter:
-    """One declared parameter of a controller.
-
-    Attributes
-    ----------
-    name : str
-        Parameter name (in the controller's ``--params`` section).
-    default : bool, int, float, str or list of them
-        Its value when not given; the type a host declares it with.
-    description : str
-        What it is, with symbol and unit.
-    low, high : float, optional
-        Inclusive bounds of every value.
-    above : float, optional
-        Exclusive lower bound of every value (a rule "> 0").
-    """
-
-    name: str
-    default: object
-    description: str
-    low: float = None
-    high: float = None
-    above: float = None
-
-
-def declarations(parameters):
-    """A controller's ``parameters`` (:class:`Parameter`) as its host declares and checks them:
-    name -> :class:`cndsc_core.checks.Declared`."""
-    return {p.name: Declared(p.default, p.description, p.low, p.high, p.above)
-            for p in parameters}
 
 
 class SampledController:

@@ -30,14 +30,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cndsc_core.checks import ParameterError, finite_scalar
+from cndsc_core.schema import DISTURBANCE_PARAMETERS
 
 __all__ = ['PARAMETER_NAMES', 'INPUT_KINDS', 'InputDisturbance', 'parse_input_disturbance',
            'Disturbances', 'Realisation', 'Link']
 
 #: The plant node's disturbance parameters, as :meth:`Disturbances.from_parameters` takes
 #: them (the run options of the same names set them).
-PARAMETER_NAMES = ('noise_std', 'input_disturbance', 'delay_steps', 'control_delay_steps',
-                   'drop_prob', 'control_drop_prob', 'seed')
+PARAMETER_NAMES = tuple(DISTURBANCE_PARAMETERS)
 #: Each input disturbance kind: its keys, and which of them must be given.
 INPUT_KINDS = {
     'step': {'keys': ('amplitude', 'time'), 'required': ('amplitude', 'time')},

@@ -25,12 +25,14 @@ from collections.abc import Mapping
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from cndsc_core.builders import BUILTIN_CONTROLLERS
+from cndsc_core.builders import BUILTIN_CONTROLLERS, known_gains
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError, Parameter, SampledController
+from cndsc_core.dsc import MAX_DT_OVER_ALPHA
+from cndsc_core.timebase import period_ns, seconds
 
 __all__ = ['ENTRY_POINT_GROUP', 'ControllerSpec', 'controller_names', 'declared_parameters',
-           'resolve', 'create']
+           'resolve', 'create', 'host']
 
 #: The entry-point group in which installed packages register controllers.
 ENTRY_POINT_GROUP = 'cndsc.controllers'
@@ -222,3 +224,39 @@ def create(spec, order, **values):
         raise ControllerError(f'{resolved.spec}: construction failed: '
                               f'{type(error).__name__}: {error}') from None
     return SampledController(law, resolved.name)
+
+
+def host(spec, order, values, rate):
+    """The controller a host (the controller node, the in-process loop) runs: ``spec``
+    built with its checked parameter ``values`` for the plant order, at ``rate`` [Hz].
+
+    The order is ``order``, or (0) that of the known gains of a law that has ``example``
+    and ``g``; the sample period dt = 1/rate must be within the controller's ``max_dt``.
+
+    Returns
+    -------
+    (SampledController, int)
+        The controller and the plant order n.
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter (``controller``, ``order``, ``rate`` or one of ``values``).
+    """
+    if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
+        order = known_gains(order or None, values['example'], values['g']).order
+    if order < 1:
+        raise ParameterError(f'order: {spec.name} needs the plant order n (got 0)')
+    try:
+        controller = create(spec, order, **values)
+    except ControllerError as error:
+        raise ParameterError(f'controller: {error}') from None
+    dt = seconds(period_ns(rate))
+    if dt > controller.max_dt:
+        why = (f'the command filters need dt <= {MAX_DT_OVER_ALPHA} × min(alpha) = '
+               if 'alpha' in values else f'{spec.name} accepts dt <= ')
+        raise ParameterError(
+            f'rate: {rate} Hz gives dt = {dt} s, but {why}{controller.max_dt} s, '
+            f'i.e. rate >= {1.0 / controller.max_dt:g} Hz'
+            + (' (or larger alpha)' if 'alpha' in values else ''))
+    return controller, order

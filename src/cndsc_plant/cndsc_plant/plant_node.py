@@ -29,9 +29,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cndsc_core import topics
-from cndsc_core.builders import PLANT_PARAMETERS, build_plant
-from cndsc_core.checks import ParameterError, finite_vector
+from cndsc_core.builders import plant_from_parameters
 from cndsc_core.disturbances import Disturbances, Link
+from cndsc_core.schema import DISTURBANCE_PARAMETERS, PLANT_NODE
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_plant.stepping import STEPPERS
@@ -42,7 +42,6 @@ from cndsc_runtime.node_support import (
     READY_QOS,
     SPIN_SLICE_S,
     DiagnosticsReporter,
-    declare,
     declare_roles,
     declare_table,
     expected_subscribers,
@@ -63,68 +62,23 @@ LINK_NAMES = ('state_dropped', 'control_arrived', 'state_source_step')
 EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher (the external controller)'
 
 
-def declare_disturbances(node):
-    """Declare the disturbance parameters (:mod:`cndsc_core.disturbances`); returns the
-    checked :class:`Disturbances` (ParameterError naming the bad parameter)."""
-    return Disturbances.from_parameters(
-        noise_std=declare(node, 'noise_std', [0.0], 'measurement noise σ on what the '
-                          'controller receives, one value or one per state', low=0.0),
-        input_disturbance=declare(node, 'input_disturbance', [''], 'input disturbances added '
-                                  'to u, summed: step:amplitude=A,time=T, sine:amplitude=A,'
-                                  'frequency=W, noise:std=S[,cutoff=F], impulse:amplitude=A,'
-                                  'time=T (empty: none)'),
-        delay_steps=declare(node, 'delay_steps', 0, 'delay of the state, plant → controller '
-                            '[steps]', 0, 1000000),
-        control_delay_steps=declare(node, 'control_delay_steps', 0, 'delay of the control, '
-                                    'controller → plant [steps]', 0, 1000000),
-        drop_prob=declare(node, 'drop_prob', 0.0, 'probability that a step\'s state is '
-                          'dropped (the controller holds its last one), in [0, 1)', 0.0),
-        control_drop_prob=declare(node, 'control_drop_prob', 0.0, 'probability that a '
-                                  'step\'s control is dropped (the plant holds its last u), '
-                                  'in [0, 1)', 0.0),
-        seed=declare(node, 'seed', 0, 'seed of every random draw of the disturbances', 0,
-                     2**62))
-
-
 class PlantNode(Node):
     """The plant of the graph (role 'plant'); see the module docstring."""
 
     def __init__(self, **node_options):
         super().__init__('plant', **node_options)
-        defined = declare_table(self, PLANT_PARAMETERS)
-        example, f, g, x0 = (defined[name] for name in ('example', 'f', 'g', 'x0'))
-        rate = declare(self, 'rate', 1000.0, 'step rate 1/dt [Hz]', 1.0, 1e6)
-        duration = declare(self, 'duration', 20.0, 'simulated time [s]; N = duration·rate',
-                           1e-6, 1e6)
-        substeps = defined['substeps']
-        step_timeout = declare(self, 'step_timeout', 5.0,
-                               'wall time [s] to wait for /control of a step', 0.01, 3600.0)
-        self.start_timeout = declare(self, 'start_timeout', 60.0,
-                                     'wall time [s] to wait for the graph to be matched',
-                                     0.1, 3600.0)
-        clock_every = declare(self, 'clock_period_steps', 1,
-                              'publish /clock every this many steps (P; on each /clock '
-                              'the reference publishes the references ahead)', 1, 1000000)
-        mode = declare(self, 'mode', 'lockstep', 'lockstep (waits for each /control) or '
-                       'realtime (steps on the wall clock)', choices=list(STEPPERS))
-        watchers = declare(self, 'wait_for_subscribers', 0, 'step 0 also waits until this '
-                           'many subscriptions outside the graph (a viewer, a recorder on '
-                           'another host) have matched /plant/state', 0, 1000)
-        external = declare(self, 'external_controller', False, 'the controller is not a cndsc '
-                           'node: start once its /control publisher is matched, without its '
-                           'ready announcement')
-        g_factor = defined['g_factor']
-        disturbances = declare_disturbances(self)
+        p = declare_table(self, PLANT_NODE)
+        rate, duration, substeps, mode = (p[name] for name in ('rate', 'duration', 'substeps',
+                                                                'mode'))
+        step_timeout, clock_every = p['step_timeout'], p['clock_period_steps']
+        self.start_timeout = p['start_timeout']
+        watchers, external = p['wait_for_subscribers'], p['external_controller']
+        disturbances = Disturbances.from_parameters(
+            **{name: p[name] for name in DISTURBANCE_PARAMETERS})
         roles = declare_roles(self)
         finish_parameters(self)
-        if example == 0 and (f == [''] or g == ['']):
-            raise ParameterError('f: example 0 needs the expressions f and g of the plant')
-        if example != 0 and (f != [''] or g != ['']):
-            raise ParameterError(f'f: f and g are given by example {example}; set example: 0 '
-                                 'to define your own plant')
-        plant = build_plant(example, f, g, g_factor)
+        plant, x = plant_from_parameters(p)
         n = plant.order
-        x = finite_vector('x0', x0[0] if len(x0) == 1 else x0, n)
         period = period_ns(rate)
         steps = sample_count(duration, seconds(period))
         link = (Link(disturbances.realise(n, steps, seconds(period)))

@@ -16,8 +16,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from cndsc_core import topics
-from cndsc_core.builders import KIND_PARAMETERS, REFERENCE_PARAMETERS, build_reference
-from cndsc_core.checks import ParameterError
+from cndsc_core.builders import reference_from_parameters, unused_reference_parameters
+from cndsc_core.schema import REFERENCE_NODE
 from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds, stamp_ns_from_cdr
 from cndsc_reference.schedule import ReferenceSchedule
@@ -26,7 +26,6 @@ from cndsc_runtime.node_support import (
     DATA_QOS,
     DiagnosticsReporter,
     ReadyAnnouncer,
-    declare,
     declare_roles,
     declare_table,
     expected_subscribers,
@@ -44,23 +43,12 @@ class ReferenceNode(Node):
         super().__init__('reference', **node_options)
         # its use_sim_time clock is set from the /clock it subscribes to for the schedule
         self.clock_source = use_cdr_time_source(self, subscribe=False)
-        values = declare_table(self, REFERENCE_PARAMETERS)
-        kind = values.pop('kind')
-        rate = declare(self, 'rate', 1000.0, 'step rate of the plant [Hz]', 1.0, 1e6)
-        duration = declare(self, 'duration', 20.0, 'simulated time [s]', 1e-6, 1e6)
-        clock_period = declare(self, 'clock_period_steps', 1, 'the plant publishes /clock '
-                               'every this many steps (P; must equal the plant\'s)', 1, 1000000)
-        lockstep = declare(self, 'mode', 'lockstep', 'lockstep or realtime (in real time '
-                           'the plant may skip steps, and with them a /clock)',
-                           choices=['lockstep', 'realtime']) == 'lockstep'
+        p = declare_table(self, REFERENCE_NODE)
+        rate, duration, clock_period = p['rate'], p['duration'], p['clock_period_steps']
+        lockstep = p['mode'] == 'lockstep'
         roles = declare_roles(self)
-        finish_parameters(self, unused=[name for name in values
-                                        if name not in KIND_PARAMETERS[kind]])
-        for name in values:
-            if name in self._parameter_overrides and name not in KIND_PARAMETERS[kind]:
-                raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} '
-                                     f'(it takes {", ".join(KIND_PARAMETERS[kind])})')
-        signal = build_reference(kind, **{p: values[p] for p in KIND_PARAMETERS[kind]})
+        finish_parameters(self, unused=unused_reference_parameters(p['kind']))
+        signal = reference_from_parameters(p, given=self._parameter_overrides)
         period = period_ns(rate)
         steps = sample_count(duration, seconds(period))
         self.schedule = ReferenceSchedule(signal, period, steps, clock_period, lockstep)

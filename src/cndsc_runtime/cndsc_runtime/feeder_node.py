@@ -15,13 +15,14 @@ from cndsc_analysis.bag import BagError
 from cndsc_analysis.feed import load_feed
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
+from cndsc_core.schema import FEEDER_NODE
 from cndsc_core.timebase import seconds, stamp_ns_from_cdr
 from cndsc_runtime.node_support import (
     DATA_QOS,
     READY_QOS,
     GraphFault,
-    declare,
     declare_roles,
+    declare_table,
     expected_subscribers,
     finish_parameters,
     monotonic,
@@ -37,12 +38,9 @@ class FeederNode(Node):
 
     def __init__(self):
         super().__init__('feeder')
-        source = declare(self, 'source', '', 'recorded bag directory whose inputs to feed')
-        self.step_timeout = declare(self, 'step_timeout', 5.0,
-                                    'wall time [s] to wait for /control of a step', 0.01, 3600.0)
-        self.start_timeout = declare(self, 'start_timeout', 30.0,
-                                     'wall time [s] to wait for the graph to be matched',
-                                     0.1, 3600.0)
+        p = declare_table(self, FEEDER_NODE)
+        source, self.step_timeout = p['source'], p['step_timeout']
+        self.start_timeout = p['start_timeout']
         roles = declare_roles(self)
         finish_parameters(self)
         if not source:

@@ -26,8 +26,9 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from std_msgs.msg import String
 
-from cndsc_core import topics
+from cndsc_core import schema, topics
 from cndsc_core.checks import GraphFault, ParameterError, declared_value
+from cndsc_core.schema import EVERY_NODE
 
 __all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_table', 'declare_roles',
            'finish_parameters', 'limit_time_left',
@@ -81,7 +82,7 @@ PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES
 RCLError = _rclpy.RCLError
 
 #: Parameters every rclpy node declares by itself.
-IMPLICIT_PARAMETERS = {'use_sim_time', 'start_type_description_service'}
+IMPLICIT_PARAMETERS = set(schema.IMPLICIT_PARAMETERS)
 
 
 def declare(node, name, default, description, low=None, high=None, choices=None,
@@ -123,19 +124,18 @@ def declare(node, name, default, description, low=None, high=None, choices=None,
     return value
 
 
-def declare_table(node, declarations):
-    """:func:`declare` each parameter of ``declarations`` (name ->
-    :class:`cndsc_core.checks.Declared`); returns name -> value."""
-    return {name: declare(node, name, d.default, d.description, d.low, d.high,
-                          None if d.choices is None else list(d.choices), d.above)
-            for name, d in declarations.items()}
+def declare_table(node, parameters, **defaults):
+    """:func:`declare` each parameter of ``parameters`` (name ->
+    :class:`cndsc_core.schema.Parameter`), in order, with the ``defaults`` given here by name
+    instead of the table's; returns name -> value."""
+    return {name: declare(node, name, defaults.get(name, p.default), p.description, p.low,
+                          p.high, None if p.choices is None else list(p.choices), p.above)
+            for name, p in parameters.items()}
 
 
 def declare_roles(node):
     """The ``graph_roles`` parameter: which roles the run has (sets the matches to wait for)."""
-    return declare(node, 'graph_roles', list(topics.ROLES),
-                   'roles present in the graph (sets the subscriptions to wait for)',
-                   choices=list(topics.ROLES))
+    return declare_table(node, {'graph_roles': EVERY_NODE['graph_roles']})['graph_roles']
 
 
 def _short(error):
@@ -148,13 +148,8 @@ def finish_parameters(node, unused=()):
     no declaration used (but those of ``/**`` sections, ``wildcard_parameters``, meant for
     other nodes), and report the node's effective parameters to the orchestrator (all it
     declared but ``unused``: those its configuration ignores, e.g. another reference kind's)."""
-    declare(node, 'executor', 'events', 'rclpy executor: events (EventsExecutor, fastest '
-            'here) or single (SingleThreadedExecutor)', choices=list(EXECUTORS))
-    declare(node, 'realtime_priority', 0, 'SCHED_FIFO priority of all the node\'s threads '
-            '(1-99; 0 = the normal time-sharing scheduler)', 0, 99)
-    wildcards = declare(node, 'wildcard_parameters', [''], 'names set in /** sections of '
-                        'the parameter files (set by the run): a node that does not declare '
-                        'one ignores it')
+    wildcards = declare_table(node, {name: p for name, p in EVERY_NODE.items()
+                                     if name != 'graph_roles'})['wildcard_parameters']
     declared = set(node._parameters)  # rclpy keeps no public list of unused overrides
     unknown = sorted(set(node._parameter_overrides) - declared - set(wildcards))
     if unknown:

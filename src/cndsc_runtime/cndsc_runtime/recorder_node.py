@@ -26,13 +26,14 @@ from sensor_msgs.msg import JointState
 
 from cndsc_core import topics
 from cndsc_core.checks import ParameterError
+from cndsc_core.schema import RECORDER_NODE
 from cndsc_runtime.bag_writer import BatchWriter
 from cndsc_runtime.node_support import (
     DATA_QOS,
     DiagnosticsReporter,
     ReadyAnnouncer,
-    declare,
     declare_roles,
+    declare_table,
     finish_parameters,
     run_node,
     status,
@@ -50,9 +51,8 @@ class RecorderNode(Node):
 
     def __init__(self, **node_options):
         super().__init__('recorder', **node_options)
-        output = declare(self, 'output', '', 'bag directory to create (must not exist)')
-        names = declare(self, 'topics', [t.name for t in topics.RECORDED_TOPICS],
-                        'topics to record (from the topic table)')
+        p = declare_table(self, RECORDER_NODE)
+        output, names = p['output'], p['topics']
         declare_roles(self)
         finish_parameters(self)
         if not output:

@@ -33,9 +33,14 @@ from pathlib import Path
 import yaml
 
 from cndsc_core import registry
-from cndsc_core.builders import KIND_PARAMETERS, PLANT_PARAMETERS, REFERENCE_PARAMETERS
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES
+from cndsc_core.schema import (
+    KIND_PARAMETERS,
+    PLANT_PARAMETERS,
+    REFERENCE_PARAMETERS,
+    RUN_PARAMETERS,
+)
 from cndsc_tools.inprocess import build_loop
 from cndsc_tools.orchestration import ExperimentSpec
 from cndsc_tools.presets import write_params_file
@@ -58,12 +63,22 @@ NODE_PREFIXES = ('plant', 'reference', 'controller')
 SET_BY_THE_RUN = {'rate': 'rate', 'duration': 'duration', 'kind': 'reference',
                   'controller': 'controller'}
 REQUIRED = ('example', 'controller', 'duration')
-#: What each basic run option's value must be.
-OPTION_TYPES = {'example': (int, 'a whole number'), 'controller': (str, 'a controller spec'),
-                'duration': ((int, float), 'a number [s]'), 'rate': ((int, float),
-                                                                    'a number [Hz]'),
-                'reference': (str, 'a reference preset name'),
-                'step_timeout': ((int, float), 'a number [s]')}
+
+
+def _typed(parameter, what):
+    """The Python types a key of ``parameter``'s must have (a float's: any number), and
+    ``what`` it is."""
+    kind = type(parameter.default)
+    return ((int, float) if kind is float else kind), what
+
+
+#: What each basic run option's value must be (the types of the node parameters they set).
+OPTION_TYPES = {'example': _typed(PLANT_PARAMETERS['example'], 'a whole number'),
+                'controller': (str, 'a controller spec'),
+                'duration': _typed(RUN_PARAMETERS['duration'], 'a number [s]'),
+                'rate': _typed(RUN_PARAMETERS['rate'], 'a number [Hz]'),
+                'reference': _typed(REFERENCE_PARAMETERS['kind'], 'a reference preset name'),
+                'step_timeout': _typed(RUN_PARAMETERS['step_timeout'], 'a number [s]')}
 
 
 class SpecError(ValueError):

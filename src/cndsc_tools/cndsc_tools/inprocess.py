@@ -25,16 +25,10 @@ import numpy as np
 from cndsc_analysis.bag import Run, Stream
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import registry, topics
-from cndsc_core.builders import (
-    KIND_PARAMETERS,
-    PLANT_PARAMETERS,
-    REFERENCE_PARAMETERS,
-    build_plant,
-    build_reference,
-    known_gains,
-)
-from cndsc_core.checks import ParameterError, declared_value, finite_vector
-from cndsc_core.controllers import ControllerError, declarations
+from cndsc_core.builders import plant_from_parameters, reference_from_parameters
+from cndsc_core.checks import ParameterError
+from cndsc_core.controllers import ControllerError
+from cndsc_core.schema import IMPLICIT_PARAMETERS, node_table
 from cndsc_core.simulate import LoopResult, simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.orchestration import run_sections
@@ -49,16 +43,6 @@ from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['InprocessRun', 'node_parameters', 'declared_values', 'build_loop',
            'run_inprocess', 'loop_run', 'loop_metrics']
-
-
-#: Parameters a user may give each node that do not change the loop's numbers in lockstep
-#: (timing and scheduling): accepted by name, like the node accepts them. The names of the
-#: run's own sections (:func:`~cndsc_tools.orchestration.run_sections`) are accepted too.
-TIMING_PARAMETERS = {
-    'plant': ('start_timeout', 'executor', 'use_sim_time'),
-    'reference': ('executor', 'use_sim_time'),
-    'controller': ('inject_delay_s', 'executor', 'use_sim_time'),
-}
 
 
 @dataclass
@@ -102,70 +86,58 @@ def node_parameters(spec):
     return merged
 
 
-def _checked(name, value, declared):
-    """``value`` checked as the nodes check it (:func:`cndsc_core.checks.declared_value`)."""
-    return declared_value(name, value, declared.default, declared.low, declared.high,
-                          declared.above, declared.choices)
-
-
-def declared_values(node, section, declarations, accepted):
+def declared_values(node, section, declarations, accepted=()):
     """The values a node holds: each declared parameter from ``section`` (else its default),
-    checked; a name neither declared nor ``accepted`` is an error, as at the node's start-up.
+    checked (:meth:`cndsc_core.schema.Parameter.check`); a name neither declared nor
+    ``accepted`` is an error, as at the node's start-up.
+
+    Parameters
+    ----------
+    node : str
+        The node's name (in the message).
+    section : dict
+        name -> value given.
+    declarations : dict
+        name -> :class:`cndsc_core.schema.Parameter`, every parameter the node declares.
+    accepted : sequence of str
+        Names the node takes without declaring them (rclpy's own, ``/**`` names).
 
     Returns
     -------
     dict
         name -> value of every declared parameter.
     """
-    known = set(declarations) | set(accepted)
+    known = set(declarations) | set(IMPLICIT_PARAMETERS) | set(accepted)
     unknown = sorted(set(section) - known)
     if unknown:
         raise ParameterError(f'{unknown[0]}: unknown parameter of node {node}; known: '
                              f'{", ".join(sorted(known))}')
-    return {name: _checked(name, section.get(name, declared.default), declared)
-            for name, declared in declarations.items()}
+    return {name: parameter.check(section.get(name, parameter.default))
+            for name, parameter in declarations.items()}
 
 
 def _plant(section, accepted):
-    p = declared_values('plant', section, PLANT_PARAMETERS, accepted)
-    if p['example'] == 0 and (p['f'] == [''] or p['g'] == ['']):
-        raise ParameterError('f: example 0 needs the expressions f and g of the plant')
-    if p['example'] != 0 and (p['f'] != [''] or p['g'] != ['']):
-        raise ParameterError(f'f: f and g are given by example {p["example"]}; set example: '
-                             '0 to define your own plant')
-    mismatch = {'g_factor': p['g_factor']} if 'g_factor' in p else {}
-    plant = build_plant(p['example'], p['f'], p['g'], **mismatch)
-    x0 = p['x0']
-    return plant, finite_vector('x0', x0[0] if len(x0) == 1 else x0, plant.order), p['substeps']
+    p = declared_values('plant', section, node_table('plant'), accepted)
+    plant, x0 = plant_from_parameters(p)
+    return plant, x0, p['substeps']
 
 
 def _reference(section, accepted):
-    p = declared_values('reference', section, REFERENCE_PARAMETERS, accepted)
-    kind = p['kind']
-    for name in REFERENCE_PARAMETERS:
-        if name in section and name != 'kind' and name not in KIND_PARAMETERS[kind]:
-            raise ParameterError(f'{name}: not a parameter of reference kind {kind!r} (it '
-                                 f'takes {", ".join(KIND_PARAMETERS[kind])})')
-    return build_reference(kind, **{name: p[name] for name in KIND_PARAMETERS[kind]})
+    p = declared_values('reference', section, node_table('reference'), accepted)
+    return reference_from_parameters(p, given=section)
 
 
-def _controller(node, section, accepted, dt):
+def _controller(node, section, accepted):
     try:
         resolved = registry.resolve(section['controller'])
     except ControllerError as error:
         raise ParameterError(f'controller: {error}') from None
-    values = declared_values(node, section, declarations(resolved.parameters), accepted)
-    order = section.get('order', 0)
-    if 'example' in values and 'g' in values:  # a law that knows the plant's g_i
-        order = known_gains(order or None, values['example'], values['g']).order
-    try:
-        controller = registry.create(resolved, order, **values)
-    except ControllerError as error:
-        raise ParameterError(f'controller: {error}') from None
-    if dt > controller.max_dt:
-        raise ParameterError(f'rate: dt = {dt} s, but {resolved.name} accepts dt <= '
-                             f'{controller.max_dt} s, i.e. rate >= {1.0 / controller.max_dt:g}'
-                             ' Hz')
+    declarations = node_table('controller', resolved.parameters)
+    declarations['controller'] = declarations['controller'].but(default=node)
+    values = declared_values(node, section, declarations, accepted)
+    own = {p.name for p in resolved.parameters}
+    controller, _ = registry.host(resolved, values['order'],
+                                  {name: values[name] for name in own}, values['rate'])
     return controller
 
 
@@ -185,18 +157,15 @@ def build_loop(spec):
         Exit 2, one line naming the node and the parameter, for what a node would refuse.
     """
     parameters = node_parameters(spec)
-    run = run_sections(spec, Path(spec.out) / 'bag', 0)
     dt = seconds(period_ns(spec.rate))
     node = spec.controller_name
     built = {'dt': dt, 'parameters': parameters}
     builders = (
         ('plant', lambda s, a: dict(zip(('plant', 'x0', 'substeps'), _plant(s, a)))),
         ('reference', lambda s, a: {'reference': _reference(s, a)}),
-        (node, lambda s, a: {'controller': _controller(node, s, a, dt)}))
+        (node, lambda s, a: {'controller': _controller(node, s, a)}))
+    accepted = wildcard_names(spec.params)
     for name, build in builders:
-        role = name if name in ('plant', 'reference') else 'controller'
-        accepted = [*TIMING_PARAMETERS[role], *run.get(name, ()),
-                    *wildcard_names(spec.params)]
         try:
             built.update(build(parameters.get(name, {}), accepted))
         except ParameterError as error:
