@@ -23,6 +23,7 @@ from pathlib import Path
 
 from cndsc_analysis.metrics import kind_label, short_label
 from cndsc_analysis.reports import AB_KINDS
+from cndsc_core.plants import EXAMPLES
 from cndsc_tools.cli import COMPOSED_HELP, ArgumentParser, UsageError, add_disturbance_options
 from cndsc_tools.comparison import REFERENCES, check_comparison, run_comparison
 from cndsc_tools.supervision import ExperimentError
@@ -35,7 +36,7 @@ def parse_arguments(argv=None):
     parser = ArgumentParser(prog=PROG, description=__doc__.split('\n\n')[0],
                      epilog='Example: ab_compare.py --example 1 --out runs/demo --overwrite')
     group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument('--example', type=int, choices=[1, 2, 3],
+    group.add_argument('--example', type=int, choices=sorted(EXAMPLES),
                        help="the paper's example (plant and known g_i)")
     group.add_argument('--all', action='store_true', help='all three examples, one report')
     parser.add_argument('--controllers', nargs='+', default=list(AB_KINDS), metavar='SPEC',
@@ -61,7 +62,7 @@ def parse_arguments(argv=None):
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     args = parser.parse_args(argv)
-    args.examples = [1, 2, 3] if args.all else [args.example]
+    args.examples = sorted(EXAMPLES) if args.all else [args.example]
     return args
 
 

@@ -20,6 +20,7 @@ import math
 import sys
 from pathlib import Path
 
+from cndsc_core.plants import EXAMPLES
 from cndsc_tools.cli import ArgumentParser, UsageError
 from cndsc_tools.reevaluation import (
     ReevaluationSpec,
@@ -42,7 +43,7 @@ def parse_arguments(argv=None):
                         help='controller to re-evaluate: dsc_pe, dsc_classic, an installed '
                              "plugin's name, PATH.py:CLASS or module:CLASS")
     parser.add_argument('--out', type=Path, required=True, help='output directory to create')
-    parser.add_argument('--example', type=int, choices=[1, 2, 3],
+    parser.add_argument('--example', type=int, choices=sorted(EXAMPLES),
                         help="the paper's example whose controller preset and known g_i to use "
                              '(default: from summary.json next to the bag)')
     parser.add_argument('--params', type=Path, nargs='+', default=[], metavar='FILE.yaml',

@@ -11,7 +11,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from cndsc_core.plants import EXAMPLES
 from cndsc_core.rbf import center_box_line
+from cndsc_core.schema import MODES, REFERENCE_PARAMETERS, RUN_PARAMETERS
 from cndsc_tools.cli import (
     COMPOSED_HELP,
     add_disturbance_options,
@@ -25,7 +27,7 @@ from cndsc_tools.supervision import ExperimentError
 def parse_arguments(argv=None):
     """The interface.md arguments (plus a few extensions)."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--example', type=int, required=True, choices=[1, 2, 3],
+    parser.add_argument('--example', type=int, required=True, choices=sorted(EXAMPLES),
                         help="the paper's example (plant and known g_i)")
     which = parser.add_mutually_exclusive_group(required=True)
     which.add_argument('--controller', metavar='SPEC',
@@ -36,12 +38,12 @@ def parse_arguments(argv=None):
                             'speaks the topic contract, in the run\'s ROS domain)')
     parser.add_argument('--duration', type=float, required=True, help='simulated time [s]')
     parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (1000)')
-    parser.add_argument('--mode', default='lockstep', choices=['lockstep', 'realtime'],
+    parser.add_argument('--mode', default=RUN_PARAMETERS['mode'].default, choices=MODES,
                         help='lockstep (deterministic, on sim time) or realtime')
     parser.add_argument('--params', type=Path, nargs='+', default=[], metavar='FILE.yaml',
                         help='ROS parameter files applied after the presets')
-    parser.add_argument('--reference', default='sine',
-                        choices=['sine', 'sum_of_sines', 'filtered_step'],
+    parser.add_argument('--reference', default=REFERENCE_PARAMETERS['kind'].default,
+                        choices=REFERENCE_PARAMETERS['kind'].choices,
                         help='reference preset (sine: the paper\'s y_r = sin t)')
     parser.add_argument('--out', type=Path, required=True, help='run directory to create')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing --out')

@@ -20,6 +20,7 @@ from cndsc_analysis.metrics import compute_metrics, kind_label
 from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_checks, write_json
 from cndsc_core.controllers import ControllerError
 from cndsc_core.registry import resolve
+from cndsc_core.schema import REFERENCE_PARAMETERS
 from cndsc_tools.cli import command_line, disturbance_fields
 from cndsc_tools.orchestration import (
     ExperimentSpec,
@@ -38,7 +39,8 @@ __all__ = ['MARKER', 'REFERENCES', 'check_comparison', 'controller_names', 'spec
 PROG = 'ab_compare.py'
 #: Marks a directory this tool wrote (``--overwrite`` replaces only such directories).
 MARKER = '.ab_compare'
-REFERENCES = ('sine', 'sum_of_sines', 'filtered_step')
+#: The reference presets (the reference kinds).
+REFERENCES = REFERENCE_PARAMETERS['kind'].choices
 #: The name given to an external controller command (it names its run directory).
 COMMAND_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics
-from cndsc_core import topics
+from cndsc_core import schema, topics
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances
@@ -72,7 +72,7 @@ COMPOSED_ORDER = ('plant', 'reference', 'controller', 'recorder')
 ROLES = list(topics.ROLES)
 #: Metrics of the bag that go into summary.json.
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
-MODES = ('lockstep', 'realtime')
+MODES = schema.MODES
 #: The option that sets each node parameter the run itself sets (its params file comes
 #: last, so a user's value in --params would be overridden silently: it is refused).
 RUN_OPTIONS = {
@@ -96,10 +96,14 @@ REALTIME_CLOCK_PERIOD_STEPS = 10
 #: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 #: The nodes' ranges of ``rate`` [Hz] and ``step_timeout`` [s] (their parameter declarations).
-MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1e6
-MIN_STEP_TIMEOUT_S, MAX_STEP_TIMEOUT_S = 0.01, 3600.0
+MIN_RATE_HZ = schema.RUN_PARAMETERS['rate'].low
+MAX_RATE_HZ = schema.RUN_PARAMETERS['rate'].high
+MIN_STEP_TIMEOUT_S = schema.RUN_PARAMETERS['step_timeout'].low
+MAX_STEP_TIMEOUT_S = schema.RUN_PARAMETERS['step_timeout'].high
 #: The plant's range of ``wait_for_subscribers`` (its parameter declaration).
-MAX_WAIT_FOR_SUBSCRIBERS = 1000
+MAX_WAIT_FOR_SUBSCRIBERS = schema.PLANT_NODE['wait_for_subscribers'].high
+#: The nodes' range of ``realtime_priority``.
+MAX_REALTIME_PRIORITY = schema.RUN_PARAMETERS['realtime_priority'].high
 #: The child's name (and log) of a controller given as a command.
 EXTERNAL_CONTROLLER = 'external_controller'
 #: The environment a ROS tool needs to see a run's graph (printed at start).
@@ -320,9 +324,9 @@ class ExperimentSpec:
                                   f'step count {self.steps} (got {self.clock_period_steps})', 2)
         if self.realtime_priority is not None:
             if not (isinstance(self.realtime_priority, int) and 0 <= self.realtime_priority
-                    <= 99):
+                    <= MAX_REALTIME_PRIORITY):
                 raise ExperimentError(f'--realtime-priority: must be 0 (normal scheduling) or '
-                                      f'a SCHED_FIFO priority 1-99 (got '
+                                      f'a SCHED_FIFO priority 1-{MAX_REALTIME_PRIORITY} (got '
                                       f'{self.realtime_priority})', 2)
             refused = fifo_refused(self.realtime_priority)
             if refused:
