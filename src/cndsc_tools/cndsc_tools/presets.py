@@ -6,8 +6,13 @@ from pathlib import Path
 
 import yaml
 
+from cndsc_core.builders import COMPOSITE_ONLY, DEFAULT_CONTROLLER_PARAMETERS
+from cndsc_core.dsc import CONTROLLER_KINDS
+from cndsc_core.plants import EXAMPLES
+
 __all__ = ['PresetError', 'WILDCARD', 'preset_path', 'example_presets', 'check_params_file',
-           'wildcard_names', 'write_normalised_copy', 'write_params_file']
+           'wildcard_names', 'write_normalised_copy', 'write_params_file',
+           'example_preset_text', 'write_example_presets']
 
 
 class PresetError(ValueError):
@@ -119,3 +124,61 @@ def write_params_file(path, sections):
     """Write ``{node: {parameter: value}}`` as ROS parameter YAML that rcl can parse."""
     data = {node: {'ros__parameters': parameters} for node, parameters in sections.items()}
     Path(path).write_text(yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))
+
+
+#: The presets of a paper example, written once: the example number is their only input
+#: (``{example}``), the law's values are the paper's (``DEFAULT_CONTROLLER_PARAMETERS``).
+#: rcl reads no templates, so ``config/example<N>.yaml`` are written from here
+#: (:func:`write_example_presets`) and a test holds them to it.
+EXAMPLE_PRESET_HEADERS = {
+    'cndsc_plant': '# Paper example {example} (Section VI): plant of the table in '
+                   'docs/design/equations.md, x(0) = 0.\n',
+    'cndsc_controller': '# Paper example {example} (Section VI): k_i = 20, γ_i = 10, '
+                        'δ_i = 0.001, α_2 = α_3 = 0.005;\n'
+                        '# DSC-PE: β_i = 5, γ_zi = 1. Centers on [-1,1] x [-3,3] x [-5,5]: '
+                        '21, 7x7, 7x7x3 nodes.\n'
+                        '# The known gains g_i come from the example number (Remark 9).\n',
+}
+
+
+def _example_sections(package, example):
+    """``{node: {name: value}}`` of an example's preset of ``package``."""
+    n = len(EXAMPLES[example]['g'])
+    if package == 'cndsc_plant':
+        return {'plant': {'example': example, 'x0': [0.0] * n, 'substeps': 1}}
+    lengths = {'alpha': n - 1}  # α_2..α_n; every other one-value list: one per state
+    law = {name: value * lengths.get(name, n) if isinstance(value, list) and len(value) == 1
+           else value for name, value in DEFAULT_CONTROLLER_PARAMETERS.items()}
+    return {kind: {'example': example, **{name: value for name, value in law.items()
+                                          if kind == 'dsc_pe' or name not in COMPOSITE_ONLY}}
+            for kind in CONTROLLER_KINDS}
+
+
+def _yaml_value(value):
+    return '[' + ', '.join(map(repr, value)) + ']' if isinstance(value, list) else repr(value)
+
+
+def example_preset_text(package, example):
+    """The text of ``share/<package>/config/example<example>.yaml`` (plant or controller)."""
+    lines = [EXAMPLE_PRESET_HEADERS[package].format(example=example)]
+    for node, values in _example_sections(package, example).items():
+        lines.append(f'{node}:\n  ros__parameters:\n')
+        lines += [f'    {name}: {_yaml_value(value)}\n' for name, value in values.items()]
+    return ''.join(lines)
+
+
+def write_example_presets(src):
+    """Write every example's plant and controller presets under ``src`` (the packages'
+    sources); returns the paths written."""
+    written = []
+    for package in EXAMPLE_PRESET_HEADERS:
+        for example in sorted(EXAMPLES):
+            path = Path(src) / package / 'config' / f'example{example}.yaml'
+            path.write_text(example_preset_text(package, example))
+            written.append(path)
+    return written
+
+
+if __name__ == '__main__':
+    for written in write_example_presets(sys.argv[1] if len(sys.argv) > 1 else 'src'):
+        print(written)
