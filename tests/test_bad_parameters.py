@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cndsc_core import registry
+from cndsc_core import registry, schema
 
 pytestmark = pytest.mark.graph
 
@@ -100,6 +100,8 @@ PLANT = [
     case('plant', p('seed:=-1'), 'seed', '-1'),
     case('plant', p('example:=1.5'), 'example', '1.5', 'must be an integer'),
     case('plant', p("x0:=['a']"), 'x0[0]', 'a', 'must be a number'),
+    case('plant', p('wildcard_parameters:=[1, 2]'), 'wildcard_parameters[0]', '1',
+         'must be a string'),
 ]
 
 REFERENCE = [
@@ -130,6 +132,8 @@ REFERENCE = [
     case('reference', p('mode:=fast'), 'mode', 'fast', 'one of'),
     case('reference', p('executor:=threads'), 'executor', 'threads', 'one of'),
     case('reference', p('gain:=1.0'), 'gain', 'gain', 'known'),
+    case('reference', p('wildcard_parameters:=[true]'), 'wildcard_parameters[0]', 'True',
+         'must be a string'),
 ]
 
 
@@ -176,6 +180,8 @@ def controller_cases(node):
         case(node, p('controller:=missing.py:Law'), 'controller', 'missing.py', 'no such'),
         case(node, p('order:=2'), ('example', 'order'), 'n = 2', 'known gains'),
         case(node, p('order:=-1'), 'order', '-1'),
+        case(node, p('wildcard_parameters:=[1.5]'), 'wildcard_parameters[0]', '1.5',
+             'must be a string'),
     ]
     if node == 'dsc_classic':
         # Same node shell as DSC-PE (controller_node.py): a sample of the table, plus the
@@ -210,6 +216,8 @@ def recorder_cases(tmp):
         case('recorder', p(f'output:={bag}', 'realtime_priority:=100'), 'realtime_priority',
              '100'),
         case('recorder', p(f'output:={bag}', 'gain:=1.0'), 'gain', 'gain', 'known'),
+        case('recorder', p(f'output:={bag}', 'wildcard_parameters:=[7]'),
+             'wildcard_parameters[0]', '7', 'must be a string'),
     ]
 
 
@@ -285,26 +293,20 @@ def test_recorder_rejects_bad_parameters(ros_env, tmp_path):
     assert not (tmp_path / 'missing').exists()
 
 
-def test_every_declared_parameter_has_a_bad_case():
-    """The tables above cover every parameter the nodes declare (read from the sources)."""
-    declared = {}
-    sources = {'plant': 'cndsc_plant/cndsc_plant/plant_node.py',
-               'reference': 'cndsc_reference/cndsc_reference/reference_node.py',
-               'dsc_pe': 'cndsc_controller/cndsc_controller/controller_node.py',
-               'recorder': 'cndsc_runtime/cndsc_runtime/recorder_node.py'}
-    for node, relative in sources.items():
-        text = (ROOT / 'src' / relative).read_text()
-        names = set(re.findall(r"declare\(self, '(\w+)'", text))
-        if node == 'dsc_pe':  # the law's own parameters, as the registry declares them
-            names |= {parameter.name for parameter in registry.resolve('dsc_pe').parameters}
-        declared[node] = names | {'executor'}
-    covered = {'plant': PLANT, 'reference': REFERENCE, 'dsc_pe': controller_cases('dsc_pe')}
+def test_every_declared_parameter_has_a_bad_case(tmp_path):
+    """The tables above cover every parameter the nodes declare (read from the schema)."""
+    declared = {node: set(schema.node_table(node)) for node in ('plant', 'reference',
+                                                                 'recorder')}
+    # the controller node's own, and the law's parameters as the registry declares them
+    declared['dsc_pe'] = set(schema.node_table(
+        'controller', registry.resolve('dsc_pe').parameters))
+    covered = {'plant': PLANT, 'reference': REFERENCE, 'dsc_pe': controller_cases('dsc_pe'),
+               'recorder': recorder_cases(tmp_path)}
     uncovered = []
     for node, cases in covered.items():
-        touched = {a.split(':=')[0] for c in cases for a in c['params']}
+        touched = {a.split(':=')[0] for c in cases for a in c['params']} | {
+            name for c in cases if not c['params'] for name in c['names']}  # 'required'
         uncovered += [f'{node}.{name}' for name in sorted(declared[node] - touched)]
-    recorder_touched = {'output', 'topics', 'graph_roles', 'executor'}
-    uncovered += [f'recorder.{n}' for n in sorted(declared['recorder'] - recorder_touched)]
     assert not uncovered, f'parameters without a bad-value case: {", ".join(uncovered)}'
 
 
