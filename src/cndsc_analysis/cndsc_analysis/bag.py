@@ -19,9 +19,12 @@ Example
 >>> run.diagnostics.frame_id, run.counts['/control']              # doctest: +SKIP
 """
 
+import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from types import TracebackType
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -42,6 +45,9 @@ REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS
                         if tp.name not in OPTIONAL_TOPICS)
 #: Topic types :meth:`RunReader.streams` decodes into a :class:`Stream`.
 STREAM_TYPES = (topics.JOINT_STATE, topics.CLOCK.type)
+
+#: A bag or run directory as the readers take it.
+PathLike = str | os.PathLike[str]
 
 
 class BagError(Exception):
@@ -100,41 +106,41 @@ class Stream:
     msgtype: str
     stamp_ns: np.ndarray
     recv_ns: np.ndarray
-    names: tuple = ()
+    names: tuple[str, ...] = ()
     position: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     effort: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
-    frame_ids: tuple = ()
+    frame_ids: tuple[str, ...] = ()
     source: str = ''
 
-    def __len__(self):
+    def __len__(self) -> int:
         return int(self.stamp_ns.shape[0])
 
     @property
-    def t(self):
+    def t(self) -> np.ndarray:
         """Simulation time of each message in s (float64)."""
         return seconds(self.stamp_ns)
 
     @property
-    def recv_t(self):
+    def recv_t(self) -> np.ndarray:
         """Bag (receive) time of each message in s since the stream's first message."""
         if len(self) == 0:
             return np.zeros(0)
         return seconds(self.recv_ns - self.recv_ns[0])
 
     @property
-    def frame_id(self):
+    def frame_id(self) -> str:
         """The stream's ``header.frame_id`` (its first one; '' if none)."""
         return self.frame_ids[0] if self.frame_ids else ''
 
-    def _index(self, name):
+    def _index(self, name: str) -> int:
         try:
             return self.names.index(name)
         except ValueError:
             raise BagError(f'{self.source}: {self.topic} has no value named {name!r} '
                            f'(names: {", ".join(self.names) or "none"})') from None
 
-    def value(self, name, field='position'):
+    def value(self, name: str, field: str = 'position') -> np.ndarray:
         """Column ``name`` of ``field`` ('position', 'velocity' or 'effort').
 
         Raises
@@ -149,7 +155,7 @@ class Stream:
                            f'(wanted {name!r})')
         return array[:, j]
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> np.ndarray:
         """Column ``name`` of the first populated field: position, else effort, else velocity."""
         for fld in ('position', 'effort', 'velocity'):
             if getattr(self, fld).shape[1] == len(self.names) and self.names:
@@ -157,18 +163,19 @@ class Stream:
         self._index(name)
         raise BagError(f'{self.source}: {self.topic} carries no values (wanted {name!r})')
 
-    def __contains__(self, name):
+    def __contains__(self, name: object) -> bool:
         return name in self.names
 
-    def columns(self, prefix):
+    def columns(self, prefix: str) -> list[str]:
         """Names ``prefix1, prefix2, ...`` present on this stream, in index order."""
-        out, i = [], 1
+        out: list[str] = []
+        i = 1
         while f'{prefix}{i}' in self.names:
             out.append(f'{prefix}{i}')
             i += 1
         return out
 
-    def indices(self, prefix):
+    def indices(self, prefix: str) -> list[int]:
         """The i of every name ``prefix{i}`` on this stream (any i ≥ 1, gaps allowed), sorted."""
         return sorted(int(rest) for rest in (name.removeprefix(prefix) for name in self.names
                                              if name.startswith(prefix))
@@ -188,46 +195,46 @@ class Run:
     """
 
     path: Path
-    streams: dict
+    streams: dict[str, Stream]
 
-    def _get(self, topic):
+    def _get(self, topic: topics.Topic) -> Stream:
         try:
             return self.streams[topic.name]
         except KeyError:
             raise BagError(f'{self.path}: no messages on {topic.name}') from None
 
     @property
-    def clock(self):
+    def clock(self) -> Stream:
         """/clock stream (``stamp_ns`` = the clock value)."""
         return self._get(topics.CLOCK)
 
     @property
-    def state(self):
+    def state(self) -> Stream:
         """/plant/state stream (``x1..xn``)."""
         return self._get(topics.STATE)
 
     @property
-    def truth(self):
+    def truth(self) -> Stream:
         """/plant/truth stream (``f1..fn, g1..gn``)."""
         return self._get(topics.TRUTH)
 
     @property
-    def reference(self):
+    def reference(self) -> Stream:
         """/reference stream (``yr``; position y_r, velocity dy_r/dt)."""
         return self._get(topics.REFERENCE)
 
     @property
-    def reference_rate(self):
+    def reference_rate(self) -> np.ndarray:
         """dy_r/dt of each /reference message (its velocity)."""
         return self.reference.value('yr', 'velocity')
 
     @property
-    def control(self):
+    def control(self) -> Stream:
         """/control stream (``u`` in effort)."""
         return self._get(topics.CONTROL)
 
     @property
-    def diagnostics(self):
+    def diagnostics(self) -> Stream:
         """/controller/diagnostics stream (frame_id = controller name).
 
         Optional (:data:`OPTIONAL_TOPICS`): a run without diagnostics messages gives an empty
@@ -241,40 +248,40 @@ class Run:
         return stream
 
     @property
-    def disturbed(self):
+    def disturbed(self) -> bool:
         """Whether the run had disturbances on (its bag holds /plant/link)."""
         return topics.LINK.name in self.streams
 
     @property
-    def measured(self):
+    def measured(self) -> Stream:
         """/plant/measured stream (``x1..xn``): what the controller received (runs with
         disturbances; delivered steps only)."""
         return self._get(topics.MEASURED)
 
     @property
-    def applied(self):
+    def applied(self) -> Stream:
         """/plant/applied stream (``u_applied``, ``d`` in effort; runs with disturbances)."""
         return self._get(topics.APPLIED)
 
     @property
-    def link(self):
+    def link(self) -> Stream:
         """/plant/link stream (``state_dropped``, ``control_arrived`` as 0/1 and
         ``state_source_step`` in position; runs with disturbances)."""
         return self._get(topics.LINK)
 
     @property
-    def controller(self):
+    def controller(self) -> str:
         """Controller name from the diagnostics frame_id ('dsc_pe', 'pd_law', ...; '' if
         the run has no diagnostics)."""
         return self.diagnostics.frame_id
 
     @property
-    def order(self):
+    def order(self) -> int:
         """Plant order n (number of ``x`` labels on /plant/state)."""
         return len(self.state.columns('x'))
 
     @property
-    def counts(self):
+    def counts(self) -> dict[str, int]:
         """Topic name → number of messages."""
         return {name: len(stream) for name, stream in self.streams.items()}
 
@@ -282,7 +289,7 @@ class Run:
 # --------------------------------------------------------------------------- reading
 
 
-def _resolve(path):
+def _resolve(path: PathLike) -> tuple[Path, Path]:
     """``(bag_dir, mcap_file)`` of a rosbag2 directory or a run directory holding ``bag/``."""
     path = Path(path)
     if not path.exists():
@@ -331,15 +338,16 @@ class RunReader:
         Missing or empty directory, no ``metadata.yaml``, not exactly one ``.mcap``.
     """
 
-    def __init__(self, path):
+    def __init__(self, path: PathLike) -> None:
         self.path, self.mcap = _resolve(path)
-        self.types, self.counts = {}, {}
-        self._reader = None
+        self.types: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        self._reader: Any = None  # rosbags' AnyReader while open
 
-    def _unreadable(self, exc):
+    def _unreadable(self, exc: Exception) -> BagError:
         return BagError(f'{self.mcap}: cannot read the bag ({str(exc) or type(exc).__name__})')
 
-    def open(self):
+    def open(self) -> 'RunReader':
         """Open the bag; returns ``self``.
 
         Raises
@@ -363,24 +371,25 @@ class RunReader:
         self.counts = {name: info.msgcount for name, info in reader.topics.items()}
         return self
 
-    def close(self):
+    def close(self) -> None:
         """Close the bag (a no-op if it is not open)."""
         reader, self._reader = self._reader, None
         if reader is not None:
             reader.close()
 
-    def __enter__(self):
+    def __enter__(self) -> 'RunReader':
         return self.open()
 
-    def __exit__(self, *exc_info):
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 traceback: TracebackType | None) -> None:
         self.close()
 
-    def _open_reader(self):
+    def _open_reader(self) -> Any:
         if self._reader is None:
             raise BagError(f'{self.mcap}: the reader is not open (use it in a with block)')
         return self._reader
 
-    def raw(self, topic_names=None):
+    def raw(self, topic_names: Iterable[str] | None = None) -> Iterator[RawMessage]:
         """The bag's messages as stored, in bag-time order.
 
         Parameters
@@ -416,7 +425,7 @@ class RunReader:
                                f'{self.counts[topic]} messages on {topic}, the file holds '
                                f'{count}')
 
-    def deserialize(self, data, msgtype):
+    def deserialize(self, data: bytes, msgtype: str) -> Any:
         """One message decoded by rosbags (its typestore for this bag).
 
         Raises
@@ -430,7 +439,8 @@ class RunReader:
         except Exception as exc:
             raise BagError(f'{self.mcap}: not a valid {msgtype} ({exc})') from None
 
-    def _decode(self, topic, msgtype, payloads, k):
+    def _decode(self, topic: str, msgtype: str, payloads: list[bytes],
+                k: int | np.integer) -> Any:
         reader = self._open_reader()
         try:
             return reader.deserialize(payloads[k], msgtype)
@@ -438,7 +448,8 @@ class RunReader:
             raise BagError(f'{self.mcap}: {topic}: message {k} is not a valid {msgtype} '
                            f'({exc})') from None
 
-    def streams(self, topic_names=None, fast=True):
+    def streams(self, topic_names: Iterable[str] | None = None,
+                fast: bool = True) -> dict[str, Stream]:
         """Every JointState and Clock topic of the bag (or those in ``topic_names``), decoded.
 
         Parameters
@@ -463,17 +474,18 @@ class RunReader:
         wanted = None if topic_names is None else set(topic_names)
         selected = [name for name, msgtype in self.types.items() if msgtype in STREAM_TYPES
                     and (wanted is None or name in wanted)]
-        received = {name: ([], []) for name in selected}
+        received: dict[str, tuple[list[int], list[bytes]]] = {name: ([], [])
+                                                               for name in selected}
         for record in self.raw(selected):
             entry = received[record.topic]
             entry[0].append(record.recv_ns)
             entry[1].append(record.data)
         streams = {}
-        for topic, (recv, payloads) in received.items():
+        for topic, (recv_list, payloads) in received.items():
             if not payloads:
                 continue
             msgtype = self.types[topic]
-            recv = np.asarray(recv, dtype=np.int64)
+            recv = np.asarray(recv_list, dtype=np.int64)
             if msgtype == topics.CLOCK.type:
                 stamps = self._clock_stamps(topic, msgtype, payloads, fast)
                 streams[topic] = Stream(topic, msgtype, stamps, recv, source=str(self.mcap))
@@ -485,7 +497,8 @@ class RunReader:
                                         values['effort'], frame_ids, str(self.mcap))
         return streams
 
-    def _clock_stamps(self, topic, msgtype, payloads, fast):
+    def _clock_stamps(self, topic: str, msgtype: str, payloads: list[bytes],
+                      fast: bool) -> np.ndarray:
         stamps = np.empty(len(payloads), dtype=np.int64)
         left = np.ones(len(payloads), dtype=bool)
         stamps[0] = stamp_ns(self._decode(topic, msgtype, payloads, 0).clock)
@@ -497,7 +510,9 @@ class RunReader:
             stamps[k] = stamp_ns(self._decode(topic, msgtype, payloads, k).clock)
         return stamps
 
-    def _joint_states(self, topic, msgtype, payloads, fast):
+    def _joint_states(self, topic: str, msgtype: str, payloads: list[bytes], fast: bool
+                      ) -> tuple[np.ndarray, tuple[str, ...], dict[str, np.ndarray],
+                                 tuple[str, ...]]:
         """Stamps, names, values (field → array) and frame_ids of one JointState topic."""
         where = f'{self.mcap}: {topic}'
         first = self._decode(topic, msgtype, payloads, 0)
@@ -532,7 +547,7 @@ class RunReader:
                 frame_ids.append(message.header.frame_id)
         return stamps, names, values, tuple(frame_ids)
 
-    def run(self, required=REQUIRED_TOPICS, fast=True):
+    def run(self, required: Iterable[str] = REQUIRED_TOPICS, fast: bool = True) -> Run:
         """The bag as a checked :class:`Run`.
 
         Parameters
@@ -574,7 +589,7 @@ class RunReader:
         return Run(self.path, streams)
 
 
-def read_run(path, required=REQUIRED_TOPICS):
+def read_run(path: PathLike, required: Iterable[str] = REQUIRED_TOPICS) -> Run:
     """Read a run's bag into a :class:`Run` (``RunReader(path)``, opened once).
 
     Parameters

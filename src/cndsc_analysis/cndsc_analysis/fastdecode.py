@@ -13,6 +13,8 @@ read at the offsets it implies. Every other payload is left to rosbags
 message. No rclpy import here.
 """
 
+from typing import Any
+
 import numpy as np
 
 from cndsc_core import cdr
@@ -22,11 +24,11 @@ from cndsc_core.timebase import NS_PER_S
 __all__ = ['FIELDS', 'joint_state_layout', 'clock_stamps', 'joint_states']
 
 
-def _byteorder(payload):
+def _byteorder(payload: bytes) -> str:
     return '<' if payload[1] == 1 else '>'
 
 
-def joint_state_layout(message, byteorder):
+def joint_state_layout(message: Any, byteorder: str) -> cdr.Layout:
     """The CDR layout (:class:`cndsc_core.cdr.Layout`) of a JointState with ``message``'s
     frame_id, names and field lengths.
 
@@ -47,7 +49,7 @@ def joint_state_layout(message, byteorder):
                                   byteorder)
 
 
-def _like_first(payloads):
+def _like_first(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the payloads with the first one's length and encapsulation, and their
     bytes as a 2-D uint8 block (one row each)."""
     first = payloads[0]
@@ -59,13 +61,13 @@ def _like_first(payloads):
     return rows[same], block[same]
 
 
-def _stamps(block, byteorder):
+def _stamps(block: np.ndarray, byteorder: str) -> np.ndarray:
     sec = block[:, 4:8].copy().view(byteorder + 'i4')[:, 0].astype(np.int64)
     nanosec = block[:, 8:12].copy().view(byteorder + 'u4')[:, 0].astype(np.int64)
     return sec * NS_PER_S + nanosec
 
 
-def clock_stamps(payloads):
+def clock_stamps(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     """Stamps of the rosgraph_msgs/Clock payloads laid out like the first one.
 
     Parameters
@@ -84,7 +86,8 @@ def clock_stamps(payloads):
     return rows, _stamps(block, _byteorder(payloads[0]))
 
 
-def joint_states(payloads, first):
+def joint_states(payloads: list[bytes], first: Any
+                 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     """Stamps and values of the JointState payloads laid out like the first one.
 
     Parameters

@@ -5,8 +5,9 @@ serialized /reference and /plant/state of that stamp, on one evenly spaced grid.
 """
 
 from dataclasses import dataclass
+from pathlib import Path
 
-from cndsc_analysis.bag import BagError, RunReader
+from cndsc_analysis.bag import BagError, PathLike, RunReader
 from cndsc_core import topics
 from cndsc_core.timebase import NS_PER_S, period_ns, seconds, stamp_ns_from_cdr
 
@@ -29,19 +30,19 @@ class Feed:
         dt [ns].
     """
 
-    bag_dir: object
-    stamps: list
-    state: list
-    reference: list
+    bag_dir: Path
+    stamps: list[int]
+    state: list[bytes]
+    reference: list[bytes]
     period_ns: int
 
     @property
-    def rate(self):
+    def rate(self) -> float:
         """1 / dt [Hz]."""
         return NS_PER_S / self.period_ns
 
 
-def load_feed(path):
+def load_feed(path: PathLike) -> Feed:
     """Read and check the inputs a lockstep controller needs from a recorded bag.
 
     Raises

@@ -11,11 +11,13 @@ figures have a panel per ``w_norm{i}`` / ``f_hat{i}`` some run publishes, and
 """
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from cndsc_analysis.bag import BagError, Run
+from cndsc_analysis.bag import BagError, PathLike, Run, Stream
 from cndsc_analysis.metrics import estimate_errors, kind_label, tracking_error
 
 __all__ = ['FIGURES', 'run_label', 'weight_norm_indices', 'estimate_indices', 'plot_tracking',
@@ -26,10 +28,13 @@ __all__ = ['FIGURES', 'run_label', 'weight_norm_indices', 'estimate_indices', 'p
 FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png',
            'states_and_input.png')
 
+#: One run, or several to overlay.
+Runs = Run | Iterable[Run]
+
 _COLORS = ('tab:blue', 'tab:red', 'tab:green', 'tab:purple', 'tab:orange', 'tab:brown')
 
 
-def _runs(runs):
+def _runs(runs: Runs) -> list[Run]:
     if isinstance(runs, Run):
         return [runs]
     runs = list(runs)
@@ -38,29 +43,30 @@ def _runs(runs):
     return runs
 
 
-def run_label(run, unknown='unknown controller'):
+def run_label(run: Run, unknown: str = 'unknown controller') -> str:
     """Display label of a run: 'DSC-PE' / 'DSC-CLASSIC' for a built-in kind, else the
     controller's own name (diagnostics frame_id); ``unknown`` if it has none."""
     return kind_label(run.controller, unknown)
 
 
-def weight_norm_indices(runs):
+def weight_norm_indices(runs: Runs) -> list[int]:
     """The i (sorted) for which some run publishes the ``w_norm{i}`` diagnostic."""
     return sorted({i for run in _runs(runs) for i in run.diagnostics.indices('w_norm')})
 
 
-def estimate_indices(runs):
+def estimate_indices(runs: Runs) -> list[int]:
     """The i (sorted) for which some run has ``f_hat{i}`` and the plant's ``f{i}``."""
     return sorted({i for run in _runs(runs) for i in estimate_errors(run)})
 
 
-def _labels(runs, labels=None):
+def _labels(runs: list[Run], labels: Iterable[str] | None = None) -> list[str]:
     if labels is not None:
         labels = list(labels)
         if len(labels) != len(runs):
             raise ValueError(f'{len(labels)} labels for {len(runs)} runs')
         return labels
-    out, seen = [], {}
+    out: list[str] = []
+    seen: dict[str, int] = {}
     for run in runs:
         label = run_label(run)
         seen[label] = seen.get(label, 0) + 1
@@ -68,7 +74,7 @@ def _labels(runs, labels=None):
     return out
 
 
-def _figure(rows, height=2.6):
+def _figure(rows: int, height: float = 2.6) -> tuple[Any, np.ndarray]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -81,13 +87,13 @@ def _figure(rows, height=2.6):
     return fig, axes
 
 
-def _save(fig, path):
+def _save(fig: Any, path: PathLike) -> Path:
     path = Path(path)
     fig.savefig(path, format='png')
     return path
 
 
-def plot_tracking(runs, path, labels=None):
+def plot_tracking(runs: Runs, path: PathLike, labels: Iterable[str] | None = None) -> Path:
     """Tracking figure: y vs y_r (top) and the tracking error e1 (bottom).
 
     The error panel's y range is fitted to t ≥ 1 s when the start-up transient is much larger
@@ -134,7 +140,8 @@ def plot_tracking(runs, path, labels=None):
     return _save(fig, path)
 
 
-def plot_weight_norms(runs, path, labels=None):
+def plot_weight_norms(runs: Runs, path: PathLike,
+                      labels: Iterable[str] | None = None) -> Path:
     """NN weight norms ‖ŵ_i‖ over time, one subplot per i some run publishes (runs overlaid).
 
     Raises
@@ -162,7 +169,8 @@ def plot_weight_norms(runs, path, labels=None):
     return _save(fig, path)
 
 
-def plot_function_estimates(runs, path, labels=None):
+def plot_function_estimates(runs: Runs, path: PathLike,
+                            labels: Iterable[str] | None = None) -> Path:
     """f_i (plant truth) vs f̂_i (estimate) over time, one subplot per i some run publishes.
 
     Raises
@@ -193,7 +201,7 @@ def plot_function_estimates(runs, path, labels=None):
     return _save(fig, path)
 
 
-def _commands(run, i):
+def _commands(run: Run, i: int) -> tuple[np.ndarray, np.ndarray] | None:
     """(t, x_i^c) of a run whose controller reports e_i = x_i − x_i^c (the DSC surfaces
     (18), (28), i >= 2), on the stamps both streams have; None otherwise."""
     name = f'e{i}'
@@ -206,7 +214,8 @@ def _commands(run, i):
     return common * 1e-9, x - diagnostics[name][at_diag]
 
 
-def plot_states_and_input(runs, path, labels=None):
+def plot_states_and_input(runs: Runs, path: PathLike,
+                          labels: Iterable[str] | None = None) -> Path:
     """x_1 with y_r, each x_i (i >= 2) with its command x_i^c where the controller reports
     one (x_i − e_i), and u(t); one colour per run.
 
@@ -246,7 +255,8 @@ def plot_states_and_input(runs, path, labels=None):
     return _save(fig, path)
 
 
-def write_figures(runs, out_dir, labels=None, prefix='', notes=None):
+def write_figures(runs: Runs, out_dir: PathLike, labels: Iterable[str] | None = None,
+                  prefix: str = '', notes: list[str] | None = None) -> list[Path]:
     """Draw the figures of :data:`FIGURES` the runs have data for into ``out_dir``.
 
     The tracking and the states-and-input figures are always drawn; the weight-norm figure
@@ -275,7 +285,7 @@ def write_figures(runs, out_dir, labels=None, prefix='', notes=None):
         FIGURES[1]: None if weight_norm_indices(runs) else 'w_norm',
         FIGURES[2]: None if estimate_indices(runs) else 'f_hat',
     }
-    written = []
+    written: list[Path] = []
     plots = (plot_tracking, plot_weight_norms, plot_function_estimates, plot_states_and_input)
     for plot, name in zip(plots, FIGURES, strict=True):
         if skipped.get(name):
@@ -287,7 +297,8 @@ def write_figures(runs, out_dir, labels=None, prefix='', notes=None):
     return written
 
 
-def plot_reevaluation(original, reevaluated, path, truth=None):
+def plot_reevaluation(original: Run, reevaluated: Run, path: PathLike,
+                      truth: Stream | None = None) -> Path:
     """u (top) and f̂_i (one panel per i, with f_i if ``truth``), original vs re-evaluated.
 
     Parameters

@@ -17,11 +17,14 @@ Any controller: a metric that needs a diagnostic the controller does not publish
 """
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from cndsc_analysis.bag import BagError
+from cndsc_analysis.bag import BagError, Run
 from cndsc_core.simulate import tracking_metrics
 
 __all__ = ['KIND_LABELS', 'Metric', 'METRICS', 'kind_label', 'controller_label',
@@ -34,7 +37,7 @@ __all__ = ['KIND_LABELS', 'Metric', 'METRICS', 'kind_label', 'controller_label',
 KIND_LABELS = {'dsc_pe': 'DSC-PE', 'dsc_classic': 'DSC-CLASSIC'}
 
 
-def kind_label(kind, unknown='?'):
+def kind_label(kind: str | None, unknown: str = '?') -> str:
     """Display name of a controller: 'DSC-PE' for a built-in kind, else the name itself.
 
     Parameters
@@ -44,10 +47,11 @@ def kind_label(kind, unknown='?'):
     unknown : str
         Shown when ``kind`` is empty or None.
     """
-    return KIND_LABELS.get(kind, kind or unknown)
+    return KIND_LABELS.get(kind or '', kind or unknown)
 
 
-def controller_label(metrics, summary=None, unknown='?'):
+def controller_label(metrics: dict[str, Any], summary: dict[str, Any] | None = None,
+                     unknown: str = '?') -> str:
     """Display name of the controller of a metrics dict.
 
     The name is ``metrics['controller']`` (the diagnostics frame_id), else the
@@ -71,7 +75,7 @@ def controller_label(metrics, summary=None, unknown='?'):
     return kind_label(kind, unknown)
 
 
-def short_label(label):
+def short_label(label: str) -> str:
     """A label for ratio headings: 'DSC-PE' → 'PE', any other label unchanged."""
     return label.removeprefix('DSC-')
 
@@ -100,11 +104,11 @@ class Metric:
     ratio: bool = True
 
     @property
-    def per_network(self):
+    def per_network(self) -> bool:
         """True if the metric has one value per network i = 1..n."""
         return '{i}' in self.title
 
-    def rows(self, order):
+    def rows(self, order: int) -> list[tuple[str, str]]:
         """``(key, heading)`` of each row for a plant of order ``order``."""
         unit = f' [{self.unit}]' if self.unit else ''
         if self.per_network:
@@ -128,7 +132,7 @@ METRICS = (
 )
 
 
-def metric_rows(metrics):
+def metric_rows(metrics: Sequence[dict[str, Any]]) -> list[tuple[str, str, Metric]]:
     """The table's rows present in any of ``metrics``, in order.
 
     Parameters
@@ -146,7 +150,7 @@ def metric_rows(metrics):
             for key, heading in metric.rows(order) if any(key in m for m in metrics)]
 
 
-def format_value(value):
+def format_value(value: object) -> str:
     """A metric for a table: 6 significant digits, '–' for missing."""
     if value is None:
         return '–'
@@ -159,11 +163,12 @@ def format_value(value):
     return f'{value:.5e}'
 
 
-def _escape(text):
+def _escape(text: str) -> str:
     return text.replace('|', '\\|')
 
 
-def notes_markdown(metrics, labels=None):
+def notes_markdown(metrics: dict[str, Any] | Iterable[dict[str, Any]],
+                   labels: Sequence[str] | None = None) -> str:
     """The metrics' notes (what was left out and why) as a Markdown list, '' if none.
 
     Parameters
@@ -187,7 +192,10 @@ def notes_markdown(metrics, labels=None):
     return 'Notes:\n\n' + '\n'.join(lines) + '\n' if lines else ''
 
 
-def metrics_markdown(metrics, labels=None, extra=None, notes=True):
+def metrics_markdown(metrics: dict[str, Any] | Iterable[dict[str, Any]],
+                     labels: Sequence[str] | None = None,
+                     extra: tuple[str, dict[str, str]] | None = None,
+                     notes: bool = True) -> str:
     """The metric table as Markdown: one row per metric, one column per run.
 
     A row is shown if any run has the metric; a run without it shows '–'. With ``notes``
@@ -224,17 +232,17 @@ def metrics_markdown(metrics, labels=None, extra=None, notes=True):
     return text + '\n' + listed if listed else text
 
 
-def rms(x):
+def rms(x: np.ndarray) -> float | None:
     """Root mean square of ``x``; None if it is empty."""
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
 
 
-def max_abs(x):
+def max_abs(x: np.ndarray) -> float | None:
     """max |x|; None if it is empty."""
     return float(np.max(np.abs(x))) if len(x) else None
 
 
-def match_stamps(a_ns, b_ns):
+def match_stamps(a_ns: ArrayLike, b_ns: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Indices ``(ia, ib)`` of the stamps common to two streams, in time order.
 
     Parameters
@@ -251,7 +259,7 @@ def match_stamps(a_ns, b_ns):
     return ia, ib
 
 
-def tracking_error(run):
+def tracking_error(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Plant-side tracking error: ``(t, y, y_r, e1)`` at the stamps state and reference share.
 
     Raises
@@ -268,11 +276,11 @@ def tracking_error(run):
     return state.t[ia], y, yr, y - yr
 
 
-def _e1_stamps(run):
+def _e1_stamps(run: Run) -> np.ndarray:
     return run.state.stamp_ns[match_stamps(run.state.stamp_ns, run.reference.stamp_ns)[0]]
 
 
-def estimate_errors(run):
+def estimate_errors(run: Run) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per i: ``(t, f_i, f̂_i)`` with /plant/truth and diagnostics matched by stamp.
 
     Returns
@@ -282,20 +290,20 @@ def estimate_errors(run):
     """
     truth, diag = run.truth, run.diagnostics
     ia, ib = match_stamps(truth.stamp_ns, diag.stamp_ns)
-    out = {}
+    out: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for i in diag.indices('f_hat'):
         if f'f{i}' in truth and len(ia):
             out[i] = (truth.t[ia], truth[f'f{i}'][ia], diag[f'f_hat{i}'][ib])
     return out
 
 
-def _trapezoid(y, t):
+def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
     if len(t) < 2:
         return 0.0
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
-def _omit(m, metric, reasons, note):
+def _omit(m: dict[str, Any], metric: Metric, reasons: dict[str, str], note: str) -> None:
     """Leave keys of ``metric`` out of ``m``: ``reasons`` (key → reason) go to ``omitted``,
     one line (the keys' headings and ``note``) to ``notes``."""
     if not reasons:
@@ -305,7 +313,7 @@ def _omit(m, metric, reasons, note):
     m['notes'].append(f'{", ".join(headings.get(k, k) for k in reasons)}: left out ({note})')
 
 
-def compute_metrics(run):
+def compute_metrics(run: Run) -> dict[str, Any]:
     """The run's metrics as a flat JSON-ready dict.
 
     Keys: ``controller`` (diagnostics frame_id, '' if none), ``order``, ``samples``,
@@ -326,7 +334,7 @@ def compute_metrics(run):
     t0, t1 = float(t[0]), float(t[-1])
     half = t >= t0 + 0.5 * (t1 - t0)
     tracking = tracking_metrics(t, e1)
-    m = {
+    m: dict[str, Any] = {
         'controller': run.controller,
         'order': run.order,
         'samples': len(t),

@@ -20,8 +20,10 @@ Example
 2711
 """
 
+import os
 import shutil
 from pathlib import Path
+from typing import IO, Any, BinaryIO, cast
 
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Schema
@@ -38,14 +40,14 @@ class _Forward:
     """A file seen as a pure stream (read only, no seek), so the reader cannot rely on the
     summary at the end that a killed writer never wrote."""
 
-    def __init__(self, handle):
+    def __init__(self, handle: BinaryIO) -> None:
         self._handle = handle
 
-    def read(self, size=-1):
+    def read(self, size: int = -1) -> bytes:
         return self._handle.read(size)
 
 
-def scan_mcap(path):
+def scan_mcap(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Read an MCAP file front to back and keep what is complete.
 
     Parameters
@@ -61,10 +63,14 @@ def scan_mcap(path):
         reached), ``stopped`` (why reading stopped: '' if complete) and ``size`` (bytes).
     """
     path = Path(path)
-    schemas, channels, messages = {}, {}, []
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[tuple[int, int, bytes]] = []
     complete, stopped = False, ''
     with open(path, 'rb') as handle:
-        reader = StreamReader(_Forward(handle), validate_crcs=True)
+        # The reader reads any object with read(); a _Forward is one, and not a RawIOBase,
+        # which the reader would wrap in a BufferedReader.
+        reader = StreamReader(cast(IO[bytes], _Forward(handle)), validate_crcs=True)
         try:
             for record in reader.records:
                 if isinstance(record, Message):
@@ -86,7 +92,7 @@ def scan_mcap(path):
             'complete': complete, 'stopped': stopped, 'size': path.stat().st_size}
 
 
-def _qos(channel):
+def _qos(channel: Channel) -> Any:
     text = channel.metadata.get('offered_qos_profiles', '')
     if not text.strip() or text.strip() == '[]':
         return ()
@@ -97,7 +103,7 @@ def _qos(channel):
         return ()
 
 
-def recover_bag(bag_dir, keep_damaged=True):
+def recover_bag(bag_dir: str | os.PathLike[str], keep_damaged: bool = True) -> dict[str, Any]:
     """Make ``bag_dir`` (left by a recorder that died) a complete rosbag2 bag again.
 
     Parameters
@@ -144,11 +150,11 @@ def recover_bag(bag_dir, keep_damaged=True):
         shutil.rmtree(work)
     work.mkdir()
     target = work / bag_dir.name
-    counts = {}
+    counts: dict[str, int] = {}
     try:
         writer = Writer(target, version=9, storage_plugin=StoragePlugin.MCAP)
         writer.open()
-        connections = {}
+        connections: dict[int, Any] = {}
         for channel_id, channel in sorted(scan['channels'].items()):
             schema = scan['schemas'].get(channel.schema_id)
             if schema is None:
@@ -172,7 +178,7 @@ def recover_bag(bag_dir, keep_damaged=True):
             counts[connection.topic] += 1
         writer.close()
         new_files = sorted(target.iterdir())
-        damaged = bag_dir.parent / f'{bag_dir.name}.damaged.mcap'
+        damaged: Path | None = bag_dir.parent / f'{bag_dir.name}.damaged.mcap'
         if keep_damaged:
             shutil.move(str(original), str(damaged))
         else:

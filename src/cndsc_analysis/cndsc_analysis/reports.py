@@ -15,10 +15,13 @@ number formats come from the one metric table, :data:`cndsc_analysis.metrics.MET
 import json
 import math
 import os
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from cndsc_analysis.bag import Run, Stream
 from cndsc_analysis.metrics import (
     controller_label,
     format_value,
@@ -33,6 +36,9 @@ from cndsc_analysis.metrics import (
 )
 from cndsc_core.rbf import center_box_line
 
+#: A metrics dict of :func:`cndsc_analysis.metrics.compute_metrics`.
+Metrics = dict[str, Any]
+
 __all__ = ['run_context_markdown', 'AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios',
            'format_value', 'ab_table', 'disturbance_realisation', 'input_checks',
            'ab_report_markdown', 'write_json', 'reevaluation_comparison',
@@ -44,7 +50,7 @@ AB_KINDS = ('dsc_pe', 'dsc_classic')
 RUN_COLOURS = ('blue', 'red', 'green', 'purple', 'orange', 'brown')
 
 
-def ratio(numerator, denominator):
+def ratio(numerator: object, denominator: object) -> float | None:
     """``numerator / denominator``, or None if either is missing, not finite, or the
     denominator is 0."""
     if not isinstance(numerator, (int, float)) or not isinstance(denominator, (int, float)):
@@ -56,7 +62,7 @@ def ratio(numerator, denominator):
     return float(numerator) / float(denominator)
 
 
-def metric_ratios(numerator, denominator):
+def metric_ratios(numerator: Metrics, denominator: Metrics) -> dict[str, float | None]:
     """Per row of the metric table, ``numerator[key] / denominator[key]`` (None if undefined).
 
     Parameters
@@ -75,7 +81,7 @@ def metric_ratios(numerator, denominator):
             if metric.ratio}
 
 
-def comparison_ratios(metrics):
+def comparison_ratios(metrics: dict[str, Metrics]) -> dict[str, dict[str, float | None]]:
     """Ratios of the first run's metrics to each other run's: name → :func:`metric_ratios`.
 
     Parameters
@@ -92,7 +98,9 @@ def comparison_ratios(metrics):
     return {name: metric_ratios(first, other) for name, other in others}
 
 
-def ab_table(first, *others, ratios=None, labels=None):
+def ab_table(first: Metrics, *others: Metrics,
+             ratios: dict[str, float | None] | list[dict[str, float | None]] | None = None,
+             labels: Sequence[str] | None = None) -> str:
     """Markdown table: metric | DSC-PE | DSC-CLASSIC | ... | PE / CLASSIC | ..., then the
     runs' notes.
 
@@ -128,13 +136,13 @@ def ab_table(first, *others, ratios=None, labels=None):
     return text + '\n' + listed if listed else text
 
 
-def _run_labels(runs):
+def _run_labels(runs: Iterable[str]) -> dict[str, str]:
     """Label of each run entry of an A/B example, by key: the key is the controller's name in
     the comparison (a resolved spec's name, or the name given to an external command)."""
     return {key: kind_label(key) for key in runs}
 
 
-def disturbance_realisation(run):
+def disturbance_realisation(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What the disturbances drew in a run with them: d_k, the dropped-state flags, and the
     measurement noise (each delivered sample minus the true state it was measured from).
 
@@ -151,7 +159,7 @@ def disturbance_realisation(run):
     return run.applied.value('d', 'effort'), link.value('state_dropped') > 0.5, noise
 
 
-def _same_disturbances(run_a, run_b):
+def _same_disturbances(run_a: Run, run_b: Run) -> bool | None:
     """Whether two runs met the same disturbance realisation (None: neither had any)."""
     if not (run_a.disturbed or run_b.disturbed):
         return None
@@ -168,7 +176,7 @@ def _same_disturbances(run_a, run_b):
     return bool(np.allclose(noise_a, noise_b, rtol=0.0, atol=8 * np.finfo(float).eps * scale))
 
 
-def _pair_checks(run_a, run_b):
+def _pair_checks(run_a: Run, run_b: Run) -> dict[str, Any]:
     ra, rb = run_a.reference, run_b.reference
     ia, ib = match_stamps(ra.stamp_ns, rb.stamp_ns)
     diff = 0.0
@@ -186,7 +194,8 @@ def _pair_checks(run_a, run_b):
     }
 
 
-def input_checks(first, *others, names=None):
+def input_checks(first: Run, *others: Run, names: Iterable[str] | None = None
+                 ) -> dict[str, Any]:
     """Evidence that the runs had the same plant and reference: each run's streams against
     the first's.
 
@@ -214,7 +223,7 @@ def input_checks(first, *others, names=None):
     pairs = {name: _pair_checks(first, run) for name, run in zip(names[1:], others, strict=True)}
     diffs = [p['reference_max_abs_diff'] for p in pairs.values()]
     flags = ('reference_stamps_identical', 'initial_state_identical', 'initial_truth_identical')
-    result = {flag: all(p[flag] for p in pairs.values()) for flag in flags}
+    result: dict[str, Any] = {flag: all(p[flag] for p in pairs.values()) for flag in flags}
     same = [p['disturbance_identical'] for p in pairs.values()]
     result['disturbance_identical'] = None if all(v is None for v in same) else all(same)
     result['reference_max_abs_diff'] = None if None in diffs else max(diffs)
@@ -223,11 +232,11 @@ def input_checks(first, *others, names=None):
     return result
 
 
-def _relative(path, start):
+def _relative(path: str | os.PathLike[str], start: str | os.PathLike[str]) -> str:
     return os.path.relpath(Path(path), Path(start)).replace(os.sep, '/')
 
 
-def _example_ratios(ex):
+def _example_ratios(ex: dict[str, Any]) -> list[dict[str, Any]] | None:
     """``ratios`` of an example, as one dict per run after the first, in column order.
 
     Accepts the per-controller shape (name → :func:`metric_ratios`) and, for two runs, one
@@ -241,7 +250,7 @@ def _example_ratios(ex):
     return [ratios.get(name, {}) for name in others]
 
 
-def _same(checks):
+def _same(checks: dict[str, Any]) -> tuple[str, str]:
     """The report's 'same /reference' and 'same x(0)' cells for one set of checks."""
     same_ref = ('yes' if checks['reference_stamps_identical']
                 and checks['reference_max_abs_diff'] == 0 else
@@ -249,12 +258,12 @@ def _same(checks):
     return same_ref, 'yes' if checks['initial_state_identical'] else 'no'
 
 
-def _colours(names):
+def _colours(names: Iterable[str]) -> str:
     return ', '.join(f'{name} {RUN_COLOURS[k % len(RUN_COLOURS)]}'
                      for k, name in enumerate(names))
 
 
-def run_context_markdown(summary):
+def run_context_markdown(summary: dict[str, Any] | None) -> str:
     """What a run's summary.json says of the conditions it ran under, for its metrics.md:
     the plant, the disturbance settings, a warning when the states left the RBF center box
     ('' without a summary)."""
@@ -279,7 +288,7 @@ def run_context_markdown(summary):
     return '\n\n'.join(lines) + '\n\n'
 
 
-def _center_box_warnings(ex):
+def _center_box_warnings(ex: dict[str, Any]) -> list[str]:
     """Report lines for each run whose states left its RBF center box (summary.json)."""
     lines = [f'- **Warning**: {kind_label(kind)}: the states left the RBF center box, where f̂ '
              f'cannot follow: {center_box_line(run["summary"]["center_box"])}.'
@@ -287,7 +296,7 @@ def _center_box_warnings(ex):
     return lines + [''] if lines else []
 
 
-def ab_report_markdown(data, out_dir):
+def ab_report_markdown(data: dict[str, Any], out_dir: str | os.PathLike[str]) -> str:
     """The comparison report (``report.md``) from the ``metrics.json`` data of
     ``ab_compare.py``.
 
@@ -397,7 +406,7 @@ def ab_report_markdown(data, out_dir):
     return '\n'.join(lines)
 
 
-def write_json(path, data):
+def write_json(path: str | os.PathLike[str], data: Any) -> Path:
     """Write ``data`` as indented JSON (via a temporary file, then renamed)."""
     path = Path(path)
     temporary = path.with_name(path.name + '.tmp')
@@ -409,7 +418,8 @@ def write_json(path, data):
 # --------------------------------------------------------------------------- re-evaluation
 
 
-def reevaluation_comparison(original, reevaluated, truth=None):
+def reevaluation_comparison(original: Run, reevaluated: Run,
+                            truth: Stream | None = None) -> dict[str, Any]:
     """Compare a re-evaluated controller's outputs with the original run's.
 
     Parameters
@@ -436,7 +446,7 @@ def reevaluation_comparison(original, reevaluated, truth=None):
     uo, un = original.control, reevaluated.control
     io, inew = match_stamps(uo.stamp_ns, un.stamp_ns)
     du = un['u'][inew] - uo['u'][io]
-    result = {
+    result: dict[str, Any] = {
         'original_controller': original.controller,
         'reevaluated_controller': reevaluated.controller,
         'steps_original': len(uo),
@@ -453,7 +463,8 @@ def reevaluation_comparison(original, reevaluated, truth=None):
     names = {'original': kind_label(original.controller),
              'reevaluated': kind_label(reevaluated.controller)}
     jo, jn = match_stamps(do.stamp_ns, dn.stamp_ns)
-    notes = result['notes'] = []
+    notes: list[str] = []
+    result['notes'] = notes
     for i in sorted(set(do.indices('f_hat')) | set(dn.indices('f_hat'))):
         name = f'f_hat{i}'
         if name not in do or name not in dn:
@@ -462,8 +473,9 @@ def reevaluation_comparison(original, reevaluated, truth=None):
             notes.append(f'f̂{i} left out: the {lacking.replace("ree", "re-e")} controller '
                          f'({names[lacking]}) publishes no {name}')
             continue
-        entry = {'rms_diff': rms(dn[name][jn] - do[name][jo]),
-                 'max_abs_diff': max_abs(dn[name][jn] - do[name][jo])}
+        entry: dict[str, float | None] = {
+            'rms_diff': rms(dn[name][jn] - do[name][jo]),
+            'max_abs_diff': max_abs(dn[name][jn] - do[name][jo])}
         if truth is not None and f'f{i}' in truth:
             for label, diag in (('original', do), ('reevaluated', dn)):
                 ta, tb = match_stamps(truth.stamp_ns, diag.stamp_ns)
@@ -486,7 +498,7 @@ def reevaluation_comparison(original, reevaluated, truth=None):
     return result
 
 
-def reevaluation_markdown(comparison, info):
+def reevaluation_markdown(comparison: dict[str, Any], info: dict[str, Any]) -> str:
     """``comparison.md`` of ``reevaluate.py``.
 
     Parameters

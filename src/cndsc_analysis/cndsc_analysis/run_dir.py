@@ -10,8 +10,9 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
-from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.bag import BagError, PathLike, read_run
 from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics, controller_label, metrics_markdown
 from cndsc_analysis.reports import run_context_markdown
@@ -19,7 +20,7 @@ from cndsc_analysis.reports import run_context_markdown
 __all__ = ['load_summary', 'analyze_run_dir']
 
 
-def load_summary(run_dir):
+def load_summary(run_dir: PathLike) -> dict[str, Any] | None:
     """``run_dir/summary.json`` as a dict, None if absent; BagError if unreadable."""
     path = Path(run_dir) / 'summary.json'
     if not path.exists():
@@ -33,7 +34,7 @@ def load_summary(run_dir):
     return data
 
 
-def _install(tmp, out_dir):
+def _install(tmp: Path, out_dir: PathLike) -> None:
     """Move the finished files of ``tmp`` into ``out_dir`` (created if needed)."""
     out_dir = Path(out_dir)
     if not out_dir.exists():
@@ -44,7 +45,7 @@ def _install(tmp, out_dir):
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def analyze_run_dir(run_dir, out_dir):
+def analyze_run_dir(run_dir: PathLike, out_dir: PathLike) -> dict[str, Any]:
     """Metrics (``metrics.json``, ``metrics.md``) and figures of one run directory.
 
     Everything is computed and drawn in a temporary directory next to ``out_dir`` and moved

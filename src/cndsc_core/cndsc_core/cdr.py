@@ -13,6 +13,7 @@ were; the nodes write zeros).
 """
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 __all__ = ['ENCAPSULATION_LE', 'BODY', 'STAMP', 'UINT32', 'FIELDS', 'Layout', 'aligned',
@@ -30,7 +31,7 @@ UINT32 = struct.Struct('<I')
 FIELDS = ('position', 'velocity', 'effort')
 
 
-def aligned(offset, size):
+def aligned(offset: int, size: int) -> int:
     """``offset`` (from the body's start) moved up to a multiple of ``size``."""
     return -(-offset // size) * size
 
@@ -50,12 +51,13 @@ class Layout:
         Offset just past the last value.
     """
 
-    checks: tuple
-    fields: dict
+    checks: tuple[tuple[int, bytes], ...]
+    fields: dict[str, tuple[int, int]]
     end: int
 
 
-def joint_state_layout(frame_id, names, counts, byteorder='<'):
+def joint_state_layout(frame_id: str, names: Sequence[str], counts: Sequence[int],
+                       byteorder: str = '<') -> Layout:
     """The layout of a JointState with this frame_id, these names and field lengths.
 
     Parameters
@@ -77,7 +79,7 @@ def joint_state_layout(frame_id, names, counts, byteorder='<'):
     checks = []
     position = STAMP.size
 
-    def string(text):
+    def string(text: str) -> None:
         nonlocal position
         position = aligned(position, 4)
         encoded = text.encode() + b'\0'

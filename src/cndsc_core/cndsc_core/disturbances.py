@@ -25,7 +25,9 @@ No ROS import.
 """
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +41,7 @@ __all__ = ['PARAMETER_NAMES', 'INPUT_KINDS', 'InputDisturbance', 'parse_input_di
 PARAMETER_NAMES = ('noise_std', 'input_disturbance', 'delay_steps', 'control_delay_steps',
                    'drop_prob', 'control_drop_prob', 'seed')
 #: Each input disturbance kind: its keys, and which of them must be given.
-INPUT_KINDS = {
+INPUT_KINDS: dict[str, dict[str, tuple[str, ...]]] = {
     'step': {'keys': ('amplitude', 'time'), 'required': ('amplitude', 'time')},
     'sine': {'keys': ('amplitude', 'frequency', 'phase'), 'required': ('amplitude',
                                                                        'frequency')},
@@ -61,14 +63,14 @@ class InputDisturbance:
     """
 
     kind: str
-    values: dict = field(default_factory=dict)
+    values: dict[str, float] = field(default_factory=dict)
 
-    def spec(self):
+    def spec(self) -> str:
         """The spec string, e.g. 'step:amplitude=0.5,time=5'."""
         return self.kind + ':' + ','.join(f'{k}={v:g}' for k, v in self.values.items())
 
 
-def parse_input_disturbance(text, name='input_disturbance'):
+def parse_input_disturbance(text: object, name: str = 'input_disturbance') -> InputDisturbance:
     """An :class:`InputDisturbance` from ``KIND:key=value,...``; ParameterError naming
     ``name`` and what is wrong otherwise."""
     kind, _, rest = str(text).partition(':')
@@ -77,7 +79,7 @@ def parse_input_disturbance(text, name='input_disturbance'):
         raise ParameterError(f'{name}: unknown kind {kind!r} in {text!r} (known: '
                              f'{", ".join(INPUT_KINDS)}; e.g. step:amplitude=0.5,time=5)')
     allowed = INPUT_KINDS[kind]
-    values = {}
+    values: dict[str, float] = {}
     for item in filter(None, (part.strip() for part in rest.split(','))):
         key, equals, value = item.partition('=')
         key = key.strip()
@@ -117,8 +119,8 @@ class Disturbances:
         Seed >= 0 of every random draw.
     """
 
-    noise_std: tuple = (0.0,)
-    input: tuple = ()
+    noise_std: tuple[float, ...] = (0.0,)
+    input: tuple[InputDisturbance, ...] = ()
     delay_steps: int = 0
     control_delay_steps: int = 0
     drop_prob: float = 0.0
@@ -126,8 +128,10 @@ class Disturbances:
     seed: int = 0
 
     @classmethod
-    def from_parameters(cls, noise_std=(0.0,), input_disturbance=(), delay_steps=0,
-                        control_delay_steps=0, drop_prob=0.0, control_drop_prob=0.0, seed=0):
+    def from_parameters(cls, noise_std: Sequence[float] = (0.0,),
+                        input_disturbance: Sequence[str] = (), delay_steps: int = 0,
+                        control_delay_steps: int = 0, drop_prob: float = 0.0,
+                        control_drop_prob: float = 0.0, seed: int = 0) -> 'Disturbances':
         """Checked settings from the plant node's parameters (ParameterError names the bad
         one); an empty string in ``input_disturbance`` stands for none."""
         std = [finite_scalar(f'noise_std[{i}]', s) for i, s in enumerate(noise_std)]
@@ -142,20 +146,20 @@ class Disturbances:
                             ('control_delay_steps', control_delay_steps), ('seed', seed)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ParameterError(f'{name}: must be a whole number >= 0 (got {value!r})')
-        for name, value in (('drop_prob', drop_prob), ('control_drop_prob', control_drop_prob)):
-            p = finite_scalar(name, value)
+        for name, given in (('drop_prob', drop_prob), ('control_drop_prob', control_drop_prob)):
+            p = finite_scalar(name, given)
             if not 0.0 <= p < 1.0:
                 raise ParameterError(f'{name}: must be in [0, 1) (got {p})')
         return cls(tuple(std), specs, delay_steps, control_delay_steps, float(drop_prob),
                    float(control_drop_prob), seed)
 
     @property
-    def active(self):
+    def active(self) -> bool:
         """Whether any model is on (then the plant publishes what the controller receives)."""
         return bool(any(self.noise_std) or self.input or self.delay_steps
                     or self.control_delay_steps or self.drop_prob or self.control_drop_prob)
 
-    def parameters(self):
+    def parameters(self) -> dict[str, Any]:
         """The plant node's parameters of these settings (the inverse of
         :meth:`from_parameters`)."""
         return {'noise_std': [float(s) for s in self.noise_std],
@@ -165,7 +169,7 @@ class Disturbances:
                 'drop_prob': self.drop_prob, 'control_drop_prob': self.control_drop_prob,
                 'seed': self.seed}
 
-    def realise(self, order, steps, dt):
+    def realise(self, order: int, steps: int, dt: float) -> 'Realisation':
         """The draws of a run of N = ``steps`` steps of ``dt`` [s] on a plant of order n."""
         return Realisation(self, order, steps, dt)
 
@@ -184,7 +188,7 @@ class Realisation:
         False (the controller needs a first sample).
     """
 
-    def __init__(self, settings, order, steps, dt):
+    def __init__(self, settings: Disturbances, order: int, steps: int, dt: float) -> None:
         self.settings = settings
         std = np.asarray(settings.noise_std, dtype=float)
         if std.size not in (1, order):
@@ -202,7 +206,8 @@ class Realisation:
         self.control_dropped = control_rng.random(steps + 1) < settings.control_drop_prob
 
 
-def _input_signal(disturbance, t, dt, rng):
+def _input_signal(disturbance: InputDisturbance, t: np.ndarray, dt: float,
+                  rng: np.random.Generator) -> np.ndarray:
     """d_k of one input disturbance at the sample times ``t``."""
     v = disturbance.values
     if disturbance.kind == 'step':
@@ -234,17 +239,18 @@ class Link:
     realisation : Realisation
     """
 
-    def __init__(self, realisation):
+    def __init__(self, realisation: Realisation) -> None:
         self.realisation = realisation
         settings = realisation.settings
         self.delay = settings.delay_steps
         self.control_delay = settings.control_delay_steps
-        self.measured = {}  # step -> the noisy sample measured then
-        self.sent = {}  # step -> the control sent then, until it arrives or is superseded
+        self.measured: dict[int, np.ndarray] = {}  # step -> the noisy sample measured then
+        # step -> the control sent then, until it arrives or is superseded
+        self.sent: dict[int, float] = {}
         self.held = 0.0
-        self.held_from = None  # step whose control is held
+        self.held_from: int | None = None  # step whose control is held
 
-    def deliver(self, k, x):
+    def deliver(self, k: int, x: Sequence[float] | np.ndarray) -> np.ndarray | None:
         """The sample the controller receives at step k (x = x(t_k)), or None (dropped).
         Called once per step, k increasing.
 
@@ -259,11 +265,11 @@ class Link:
             return None
         return self.measured[source]
 
-    def receive(self, j, u):
+    def receive(self, j: int, u: float) -> None:
         """The controller sent ``u`` for step j (it arrives at j + control_delay_steps)."""
         self.sent[j] = float(u)
 
-    def apply(self, k):
+    def apply(self, k: int) -> tuple[float, float, int | None]:
         """The input applied over [t_k, t_{k+1}): the newest control that has arrived by step
         k (sent at j <= k − control_delay_steps, not dropped at its arrival j + delay), held.
 

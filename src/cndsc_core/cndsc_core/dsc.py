@@ -25,12 +25,20 @@ gives the same right-hand side to a continuous-time integrator.
 """
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from cndsc_core.checks import ParameterError, positive_scalar, positive_vector
 from cndsc_core.controllers import DivergenceError
+from cndsc_core.rbf import RbfBank
+
+#: ``gains_of_state(xs) -> [g_1(x̄_1), ..., g_n(x̄_n)]`` on Python floats.
+GainsOfState = Callable[[list[float]], list[float]]
+#: What a weight update adds to the law: the per-network drive of θ_i, dz/dt, dx̂/dt and the
+#: extra diagnostics.
+TrackingDrive = tuple[np.ndarray, list[float], list[float], list[float]]
 
 __all__ = ['DscGains', 'DivergenceError', 'ControllerState', 'DscController',
            'DscPe', 'DscClassic', 'CONTROLLER_KINDS', 'max_sample_period']
@@ -61,15 +69,16 @@ class DscGains:
         Prediction-error weights γ_zi > 0 (DSC-PE only).
     """
 
+    # Given as a float or a sequence, held as an array: __post_init__ broadcasts and checks.
     order: int
-    k: np.ndarray = 20.0
-    gamma: np.ndarray = 10.0
-    delta: np.ndarray = 0.001
-    alpha: np.ndarray = 0.005
-    beta: np.ndarray = 5.0
-    gamma_z: np.ndarray = 1.0
+    k: np.ndarray = 20.0  # type: ignore[assignment]
+    gamma: np.ndarray = 10.0  # type: ignore[assignment]
+    delta: np.ndarray = 0.001  # type: ignore[assignment]
+    alpha: np.ndarray = 0.005  # type: ignore[assignment]
+    beta: np.ndarray = 5.0  # type: ignore[assignment]
+    gamma_z: np.ndarray = 1.0  # type: ignore[assignment]
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if isinstance(self.order, bool) or not isinstance(self.order, (int, np.integer)) \
                 or self.order < 2:
             raise ParameterError(f'order: must be an integer >= 2 (got {self.order!r})')
@@ -79,7 +88,7 @@ class DscGains:
         object.__setattr__(self, 'alpha', positive_vector('alpha', self.alpha, n - 1))
 
 
-def max_sample_period(gains):
+def max_sample_period(gains: DscGains) -> float:
     """Largest dt [s] the sampled controller accepts: MAX_DT_OVER_ALPHA × min α."""
     return MAX_DT_OVER_ALPHA * float(np.min(gains.alpha))
 
@@ -100,17 +109,17 @@ class ControllerState:
         Stacked NN weights ŵ_1..ŵ_n.
     """
 
-    x_c: list
-    z: list
-    x_hat: list
+    x_c: list[float]
+    z: list[float]
+    x_hat: list[float]
     w: np.ndarray
 
-    def pack(self):
+    def pack(self) -> np.ndarray:
         """All states as one flat vector [x_c, z, x_hat, w]."""
         return np.concatenate([self.x_c, self.z, self.x_hat, self.w])
 
     @classmethod
-    def unpack(cls, vector, order):
+    def unpack(cls, vector: np.ndarray, order: int) -> 'ControllerState':
         """Inverse of :meth:`pack`."""
         n = order
         return cls(vector[:n].tolist(), vector[n:2 * n].tolist(),
@@ -131,11 +140,11 @@ class DscController:
         Design constants; ``gains.order`` must equal ``bank.order``.
     """
 
-    kind = None
-    name = None
+    kind: str | None = None
+    name: str | None = None
     composite = False
 
-    def __init__(self, gains_of_state, bank, gains):
+    def __init__(self, gains_of_state: GainsOfState, bank: RbfBank, gains: DscGains) -> None:
         if gains.order != bank.order:
             raise ParameterError(
                 f'order: gains are for n = {gains.order} but the networks for n = {bank.order}')
@@ -150,29 +159,31 @@ class DscController:
         self._gamma_node = gains.gamma[bank.node_network]
         self._gamma_delta_node = (gains.gamma * gains.delta)[bank.node_network]
         self.max_dt = max_sample_period(gains)
-        self.state = None
+        self.state: ControllerState | None = None
         self.diagnostic_names = tuple(self._diagnostic_names())
 
     @property
-    def center_box(self):
+    def center_box(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) per state: where the networks have centers (RbfBank.center_box)."""
         return self.bank.center_box
 
-    def _diagnostic_names(self):
+    def _diagnostic_names(self) -> list[str]:
         n = range(1, self.order + 1)
         names = [f'e{i}' for i in n] + [f'f_hat{i}' for i in n] + [f'w_norm{i}' for i in n]
         if self.composite:
             names += [f'{s}{i}' for s in ('nu', 'z', 'z_nn', 'x_hat') for i in n]
         return names
 
-    def initial_state(self, x):
+    def initial_state(self, x: Sequence[float] | np.ndarray) -> ControllerState:
         """States at the first measurement: x^c(0) = x^d(0) (set in :meth:`rates`), x̂(0) = x(0),
         z(0) = 0, ŵ(0) = 0."""
         n = self.order
         return ControllerState(x_c=[0.0] * n, z=[0.0] * n, x_hat=[float(v) for v in x],
                                w=np.zeros(self.bank.total_size))
 
-    def rates(self, state, x, y_r, dy_r, initialise=False):
+    def rates(self, state: ControllerState, x: Sequence[float] | np.ndarray, y_r: float,
+              dy_r: float,
+              initialise: bool = False) -> tuple[float, ControllerState, list[float]]:
         """Evaluate the law at one instant.
 
         Parameters
@@ -231,11 +242,14 @@ class DscController:
         diagnostics = e + f_hat + w_norm + extra
         return u, ControllerState(dx_c, dz, dx_hat, dw), diagnostics
 
-    def _tracking_drive(self, state, xs, u, g, e, x_c, x_d, f_hat):
+    def _tracking_drive(self, state: ControllerState, xs: list[float], u: float, g: list[float],
+                        e: list[float], x_c: list[float], x_d: list[float],
+                        f_hat: list[float]) -> TrackingDrive:
         """Per-network signal multiplying θ_i in the weight update; see subclasses."""
         raise NotImplementedError
 
-    def step(self, t, x, y_r, dy_r, dt):
+    def step(self, t: float, x: Sequence[float] | np.ndarray, y_r: float, dy_r: float,
+             dt: float) -> tuple[float, dict[str, float]]:
         """One sample: u and diagnostics at t_k, then advance the states to t_k + dt (Euler).
 
         Parameters
@@ -259,7 +273,8 @@ class DscController:
         u, values = self.step_values(t, x, y_r, dy_r, dt)
         return u, dict(zip(self.diagnostic_names, values))
 
-    def step_values(self, t, x, y_r, dy_r, dt):
+    def step_values(self, t: float, x: Sequence[float] | np.ndarray, y_r: float, dy_r: float,
+                    dt: float) -> tuple[float, list[float]]:
         """As :meth:`step`, with the diagnostics as a list in :attr:`diagnostic_names` order."""
         if not 0.0 < dt <= self.max_dt:
             positive_scalar('dt', dt)
@@ -267,7 +282,7 @@ class DscController:
                 f'dt: must be <= {MAX_DT_OVER_ALPHA} × min(alpha) = {self.max_dt} s for the '
                 f'command filters (got {dt})')
         initialise = self.state is None
-        if initialise:
+        if self.state is None:
             self.state = self.initial_state(x)
         state = self.state
         u, rate, diagnostics = self.rates(state, x, y_r, dy_r, initialise=initialise)
@@ -279,7 +294,8 @@ class DscController:
         state.w = state.w + dt * rate.w
         return u, diagnostics
 
-    def hold(self, t, x, y_r, dy_r, steps, dt):
+    def hold(self, t: float, x: Sequence[float] | np.ndarray, y_r: float, dy_r: float,
+             steps: int, dt: float) -> None:
         """Advance the states over ``steps`` samples of period ``dt`` with the sample
         (x, y_r, dy_r) of time ``t`` held (zero-order hold); the outputs are dropped.
 
@@ -295,7 +311,9 @@ class DscPe(DscController):
     kind = name = 'dsc_pe'
     composite = True
 
-    def _tracking_drive(self, state, xs, u, g, e, x_c, x_d, f_hat):
+    def _tracking_drive(self, state: ControllerState, xs: list[float], u: float, g: list[float],
+                        e: list[float], x_c: list[float], x_d: list[float],
+                        f_hat: list[float]) -> TrackingDrive:
         n = self.order
         k, z = self._k, state.z
         dz = [0.0] * n
@@ -320,10 +338,12 @@ class DscClassic(DscController):
 
     kind = name = 'dsc_classic'
 
-    def _tracking_drive(self, state, xs, u, g, e, x_c, x_d, f_hat):
+    def _tracking_drive(self, state: ControllerState, xs: list[float], u: float, g: list[float],
+                        e: list[float], x_c: list[float], x_d: list[float],
+                        f_hat: list[float]) -> TrackingDrive:
         n = self.order
         return np.array(e), [0.0] * n, [0.0] * n, []
 
 
 #: Controller classes by kind name.
-CONTROLLER_KINDS = {DscPe.kind: DscPe, DscClassic.kind: DscClassic}
+CONTROLLER_KINDS: dict[str, type[DscController]] = {DscPe.kind: DscPe, DscClassic.kind: DscClassic}

@@ -20,6 +20,8 @@ error naming the function.
 import ast
 import inspect
 import math
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -27,8 +29,15 @@ from cndsc_core.checks import ParameterError
 
 __all__ = ['EXPRESSION_FUNCTIONS', 'EXAMPLES', 'KnownGains', 'StrictFeedbackPlant']
 
+#: One f_i or g_i: an expression string in x1..xi, a number, or a callable of x1..xi.
+Definition = str | float | Callable[..., float]
+#: A compiled f_i or g_i: ``function(x1, ..., xi) -> float``.
+ScalarFunction = Callable[..., float]
+#: A fused function of :func:`_fused` or :func:`_fused_gains`: Python floats in, a list out.
+ListFunction = Callable[..., list[float]]
+
 #: Functions an expression may call (scalar, from :mod:`math`).
-EXPRESSION_FUNCTIONS = {
+EXPRESSION_FUNCTIONS: dict[str, Callable[..., Any]] = {
     name: getattr(math, name)
     for name in ('sin', 'cos', 'tan', 'exp', 'log', 'sqrt', 'tanh', 'sinh', 'cosh', 'atan')
 }
@@ -36,7 +45,7 @@ EXPRESSION_FUNCTIONS['abs'] = abs
 _EXPRESSION_CONSTANTS = {'pi': math.pi}
 
 #: The paper's three examples (Section VI), as expression strings.
-EXAMPLES = {
+EXAMPLES: dict[int, dict[str, tuple[str, ...]]] = {
     1: {
         'f': ('x1**3', 'x1**2 + x2**2', '0'),
         'g': ('1', '1', '1'),
@@ -56,7 +65,7 @@ _ALLOWED_NODES = (ast.Expression, ast.BinOp, ast.UnaryOp, ast.Call, ast.Name, as
                   ast.UAdd)
 
 
-def _compile_expression(label, text, order):
+def _compile_expression(label: str, text: object, order: int) -> ScalarFunction:
     """Compile expression ``text`` in x1..x<order> into ``f(x1, ..., x<order>)``."""
     if not isinstance(text, str) or not text.strip():
         raise ParameterError(f'{label}: must be a non-empty expression string (got {text!r})')
@@ -82,11 +91,13 @@ def _compile_expression(label, text, order):
                 or node.keywords):
             raise ParameterError(f'{label}: only the listed functions may be called in {text!r}')
     source = f'lambda {", ".join(variables)}: {text.strip()}'
-    scope = {'__builtins__': {}, **EXPRESSION_FUNCTIONS, **_EXPRESSION_CONSTANTS}
-    return eval(compile(source, label, 'eval'), scope)
+    scope: dict[str, Any] = {'__builtins__': {}, **EXPRESSION_FUNCTIONS,
+                             **_EXPRESSION_CONSTANTS}
+    function: ScalarFunction = eval(compile(source, label, 'eval'), scope)
+    return function
 
 
-def _as_function(label, definition, order):
+def _as_function(label: str, definition: object, order: int) -> ScalarFunction:
     if isinstance(definition, str):
         return _compile_expression(label, definition, order)
     if isinstance(definition, (int, float)) and not isinstance(definition, bool):
@@ -105,16 +116,17 @@ def _as_function(label, definition, order):
     return definition
 
 
-def _as_list(x):
+def _as_list(x: Sequence[float] | np.ndarray) -> list[float]:
     return x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
 
 
-def _probe_points(order):
+def _probe_points(order: int) -> list[np.ndarray]:
     rng = np.random.default_rng(0)
     return [np.zeros(order), np.full(order, 0.5)] + list(rng.uniform(-1.0, 1.0, (3, order)))
 
 
-def _probe(label, function, order, points, nonzero=False):
+def _probe(label: str, function: ScalarFunction, order: int, points: Iterable[np.ndarray],
+           nonzero: bool = False) -> None:
     """Evaluate ``function`` at probe points; reject failures, non-finite values, zero gains."""
     for point in points:
         where = f'x={point.round(3).tolist()}'
@@ -141,7 +153,7 @@ class KnownGains:
         Label used in messages.
     """
 
-    def __init__(self, g, name='plant'):
+    def __init__(self, g: str | Sequence[Definition], name: str = 'plant') -> None:
         g = [g] if isinstance(g, str) else list(g)
         if len(g) < 2:
             raise ParameterError(f'{name}.g: order n = len(g) must be >= 2 (got {len(g)})')
@@ -156,12 +168,12 @@ class KnownGains:
         self._g_texts = _expression_texts(self.g_definitions)  # None: a g_i is a callable
         self._gains = _fused_gains(self._g_texts)
 
-    def g(self, x):
+    def g(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Return [g_1(x̄_1), ..., g_n(x̄_n)] as a float array."""
         xs = _as_list(x)
         return np.array([gi(*xs[:i + 1]) for i, gi in enumerate(self._g)], dtype=float)
 
-    def g_list(self, x):
+    def g_list(self, x: Sequence[float] | np.ndarray) -> list[float]:
         """Return [g_1(x̄_1), ..., g_n(x̄_n)] as Python floats (fast path of the controller)."""
         xs = _as_list(x)
         if self._gains is not None:
@@ -187,7 +199,8 @@ class StrictFeedbackPlant(KnownGains):
         If n < 2, the lengths differ, or any definition is malformed (see module doc).
     """
 
-    def __init__(self, f, g, name='plant'):
+    def __init__(self, f: str | Sequence[Definition], g: str | Sequence[Definition],
+                 name: str = 'plant') -> None:
         f = [f] if isinstance(f, str) else list(f)
         if len(f) < 2:
             raise ParameterError(f'{name}.f: order n = len(f) must be >= 2 (got {len(f)})')
@@ -205,16 +218,16 @@ class StrictFeedbackPlant(KnownGains):
         self._rate, self._truth = _fused(_expression_texts(self.f_definitions),
                                          self._g_texts)
 
-    def f(self, x):
+    def f(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Return [f_1(x̄_1), ..., f_n(x̄_n)] as a float array."""
         xs = _as_list(x)
         return np.array([fi(*xs[:i + 1]) for i, fi in enumerate(self._f)], dtype=float)
 
-    def dynamics(self, t, x, u):
+    def dynamics(self, t: float, x: Sequence[float] | np.ndarray, u: float) -> np.ndarray:
         """Right-hand side of (2)/(46): dx/dt at state ``x`` (n,) under input ``u`` (scalar)."""
         return np.array(self.derivative_list(_as_list(x), float(u)))
 
-    def derivative_list(self, xs, u):
+    def derivative_list(self, xs: list[float], u: float) -> list[float]:
         """(2)/(46) on Python floats: ``xs`` list of n floats, returns a list (fast path)."""
         if self._rate is not None:
             return self._rate(*xs, u)
@@ -222,7 +235,7 @@ class StrictFeedbackPlant(KnownGains):
         return [fi(*xs[:i + 1]) + gi(*xs[:i + 1]) * drives[i]
                 for i, (fi, gi) in enumerate(zip(self._f, self._g))]
 
-    def truth_list(self, xs):
+    def truth_list(self, xs: list[float]) -> list[float]:
         """[f_1(x̄_1), ..., f_n(x̄_n), g_1(x̄_1), ..., g_n(x̄_n)] at ``xs`` (list of n floats),
         as Python numbers (fast path of the plant node's /plant/truth)."""
         if self._truth is not None:
@@ -231,7 +244,8 @@ class StrictFeedbackPlant(KnownGains):
             [gi(*xs[:i + 1]) for i, gi in enumerate(self._g)]
 
 
-def _fused(f, g):
+def _fused(f: list[str] | None,
+           g: list[str] | None) -> tuple[ListFunction | None, ListFunction | None]:
     """From the expression texts of f and g (:func:`_expression_texts`; None where one is a
     callable): (2)/(46) and the truth as one compiled function each,
     ``rate(x1, ..., xn, u)`` and ``truth(x1, ..., xn)``; else (None, None).
@@ -250,7 +264,7 @@ def _fused(f, g):
             _compiled_list(variables, [f'({text})' for text in texts]))
 
 
-def _fused_gains(g):
+def _fused_gains(g: list[str] | None) -> ListFunction | None:
     """``gains(x1, ..., xn)``: [g_1, ..., g_n] as floats in one call (as :meth:`KnownGains.g_list`
     computes them) from their expression texts, or None when a g_i is a callable (``g`` None)."""
     if g is None:
@@ -259,7 +273,7 @@ def _fused_gains(g):
                           [f'_float({text})' for text in g])
 
 
-def _expression_texts(definitions):
+def _expression_texts(definitions: Iterable[object]) -> list[str] | None:
     """Each definition as expression text (a number as its repr), normalised by the parser (no
     comment can reach the fused source); None if any is a callable."""
     texts = []
@@ -272,9 +286,10 @@ def _expression_texts(definitions):
     return texts
 
 
-def _compiled_list(arguments, items):
+def _compiled_list(arguments: list[str], items: list[str]) -> ListFunction:
     """``lambda arguments: [items]``, compiled in the expressions' scope."""
-    scope = {'__builtins__': {}, '_float': float, **EXPRESSION_FUNCTIONS,
-             **_EXPRESSION_CONSTANTS}
+    scope: dict[str, Any] = {'__builtins__': {}, '_float': float, **EXPRESSION_FUNCTIONS,
+                             **_EXPRESSION_CONSTANTS}
     source = f'lambda {", ".join(arguments)}: [{", ".join(items)}]'
-    return eval(compile(source, 'fused', 'eval'), scope)
+    function: ListFunction = eval(compile(source, 'fused', 'eval'), scope)
+    return function

@@ -11,8 +11,11 @@ controller (network i on x̄_i) so that all activations are one vectorised evalu
 """
 
 import math
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
 
@@ -34,36 +37,37 @@ class RbfNetwork:
         Label used in error messages.
     """
 
-    def __init__(self, lower, upper, counts, sigma_scale=1.0, name='network'):
-        lower = finite_vector(f'{name}.lower', lower)
-        upper = finite_vector(f'{name}.upper', upper, lower.size)
-        counts = list(counts)
-        if len(counts) != lower.size:
+    def __init__(self, lower: ArrayLike, upper: ArrayLike, counts: Iterable[int],
+                 sigma_scale: float = 1.0, name: str = 'network') -> None:
+        low = finite_vector(f'{name}.lower', lower)
+        high = finite_vector(f'{name}.upper', upper, low.size)
+        sizes = list(counts)
+        if len(sizes) != low.size:
             raise ParameterError(
-                f'{name}.counts: needs {lower.size} counts, one per axis (got {counts!r})')
-        for a, count in enumerate(counts):
+                f'{name}.counts: needs {low.size} counts, one per axis (got {sizes!r})')
+        for a, count in enumerate(sizes):
             if isinstance(count, bool) or not float(count).is_integer() or count < 1:
                 raise ParameterError(
                     f'{name}.counts[{a}]: must be an integer >= 1 (got {count!r})')
-        counts = [int(c) for c in counts]
-        if max(counts) < 2:
+        sizes = [int(c) for c in sizes]
+        if max(sizes) < 2:
             raise ParameterError(
                 f'{name}.counts: at least one axis needs >= 2 centers to define σ '
-                f'(got {counts})')
+                f'(got {sizes})')
         spacings = []
-        for a, count in enumerate(counts):
+        for a, count in enumerate(sizes):
             if count >= 2:
-                if not upper[a] > lower[a]:
+                if not high[a] > low[a]:
                     raise ParameterError(
-                        f'{name}.upper[{a}]: must be > lower[{a}] = {lower[a]} '
-                        f'(got {upper[a]})')
-                spacings.append((upper[a] - lower[a]) / (count - 1))
+                        f'{name}.upper[{a}]: must be > lower[{a}] = {low[a]} '
+                        f'(got {high[a]})')
+                spacings.append((high[a] - low[a]) / (count - 1))
         self.sigma_scale = positive_scalar(f'{name}.sigma_scale', sigma_scale)
-        self.dim = lower.size
-        self.counts = tuple(counts)
+        self.dim = low.size
+        self.counts = tuple(sizes)
         self.sigma = self.sigma_scale * min(spacings)
         axes = [np.linspace(lo, hi, c) if c >= 2 else np.array([(lo + hi) / 2.0])
-                for lo, hi, c in zip(lower, upper, counts)]
+                for lo, hi, c in zip(low, high, sizes)]
         grid = np.meshgrid(*axes, indexing='ij')
         #: Centers ξ_j, shape (N, M); the last axis varies fastest.
         self.centers = np.stack([axis.ravel() for axis in grid], axis=1)
@@ -71,11 +75,11 @@ class RbfNetwork:
         self.normalisation = (math.sqrt(2.0 * math.pi) * self.sigma) ** (-self.dim)
 
     @property
-    def size(self):
+    def size(self) -> int:
         """Number of nodes N."""
         return self.centers.shape[0]
 
-    def activations(self, x):
+    def activations(self, x: ArrayLike) -> np.ndarray:
         """θ(X) of (4) for one input ``x`` (M,), all N nodes at once; returns shape (N,)."""
         diff = self.centers - np.asarray(x, dtype=float)
         return self.normalisation * np.exp(
@@ -91,7 +95,7 @@ class RbfBank:
         Network i (0-based) must have input dimension i + 1.
     """
 
-    def __init__(self, networks):
+    def __init__(self, networks: Iterable[RbfNetwork]) -> None:
         networks = list(networks)
         order = len(networks)
         for i, network in enumerate(networks):
@@ -121,37 +125,38 @@ class RbfBank:
         self._linear = np.hstack([-2.0 * neg[:, None] * centers, neg[:, None] * mask])
 
     @property
-    def total_size(self):
+    def total_size(self) -> int:
         """Total number of nodes over all networks."""
         return int(sum(self.sizes))
 
-    def activations(self, x):
+    def activations(self, x: np.ndarray) -> np.ndarray:
         """θ_i(x̄_i) of (4) for i = 1..n, concatenated; ``x`` shape (n,), returns (N_total,)."""
         return np.exp(self._offset + self._linear @ np.concatenate([x, x * x]))
 
     @property
-    def center_box(self):
+    def center_box(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper), shape (n,) each: the box of state space the centers cover, per
         state x_j over every network that takes it."""
         last = self.networks[-1].centers  # network n takes x1..xn
         return last.min(axis=0), last.max(axis=0)
 
-    def per_network_sum(self, values):
+    def per_network_sum(self, values: np.ndarray) -> np.ndarray:
         """Sum ``values`` (N_total,) over the nodes of each network; returns (n,)."""
         return np.add.reduceat(values, self.starts)
 
-    def split(self, values):
+    def split(self, values: np.ndarray) -> list[np.ndarray]:
         """Split a stacked (N_total,) array into the n per-network arrays."""
         return np.split(values, self.starts[1:])
 
 
 #: Section VI's grid: centers evenly spaced over [-1,1] × [-3,3] × [-5,5]; network 1 has
 #: 21 nodes on x1, network 2 has 7 × 7 = 49 on (x1, x2), network 3 7 × 7 × 3 = 147.
-PAPER_GRID = {'lower': (-1.0, -3.0, -5.0), 'upper': (1.0, 3.0, 5.0),
+PAPER_GRID: dict[str, Any] = {'lower': (-1.0, -3.0, -5.0), 'upper': (1.0, 3.0, 5.0),
               'counts': ((21,), (7, 7), (7, 7, 3))}
 
 
-def grid_bank(lower, upper, counts, sigma_scale=1.0):
+def grid_bank(lower: Sequence[float], upper: Sequence[float], counts: Sequence[Sequence[int]],
+              sigma_scale: float = 1.0) -> RbfBank:
     """Build the n networks of a controller on one state-space box.
 
     Parameters
@@ -182,7 +187,7 @@ class CenterBoxWatch:
         The box (:attr:`RbfBank.center_box`).
     """
 
-    def __init__(self, lower, upper):
+    def __init__(self, lower: ArrayLike, upper: ArrayLike) -> None:
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
         self.steps = 0
@@ -191,19 +196,19 @@ class CenterBoxWatch:
         self.extreme = np.full(self.lower.size, np.nan)  # the state value there
         self._bounds = list(zip(self.lower.tolist(), self.upper.tolist()))
 
-    def update(self, x):
+    def update(self, x: Sequence[float] | np.ndarray) -> None:
         """Count one step at state ``x`` (n,)."""
         self.steps += 1
         if all(low <= v <= high for (low, high), v in zip(self._bounds, x)):
             return  # inside the box (the usual case, checked on floats): nothing changes
-        x = np.asarray(x, dtype=float)
-        beyond = np.maximum(self.lower - x, x - self.upper)
+        state = np.asarray(x, dtype=float)
+        beyond = np.maximum(self.lower - state, state - self.upper)
         self.outside += beyond > 0
         farther = beyond > self.excursion
         self.excursion[farther] = beyond[farther]
-        self.extreme[farther] = x[farther]
+        self.extreme[farther] = state[farther]
 
-    def report(self):
+    def report(self) -> dict[str, dict[str, Any]]:
         """Per state that left the box (name 'x{j}'): the fraction of steps outside, the
         largest excursion beyond it, the state value there and the box; {} if none left."""
         return {f'x{j + 1}': {'fraction_outside': float(self.outside[j] / self.steps),
@@ -213,7 +218,7 @@ class CenterBoxWatch:
                 for j in np.flatnonzero(self.outside)}
 
 
-def center_box_line(report):
+def center_box_line(report: dict[str, dict[str, Any]]) -> str:
     """One line of a :meth:`CenterBoxWatch.report`: 'x3 outside 42.0 % of the steps, ...'."""
     return '; '.join(f'{name} outside {100 * r["fraction_outside"]:.1f} % of the steps, '
                      f'at most {r["largest_excursion"]:.3g} beyond (reached {r["value"]:.4g}, '

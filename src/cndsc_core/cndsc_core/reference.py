@@ -6,8 +6,11 @@ parameters, as ROS parameters and presets give them.
 """
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cndsc_core.checks import (
     ParameterError,
@@ -17,7 +20,11 @@ from cndsc_core.checks import (
     positive_vector,
 )
 
-__all__ = ['Sine', 'SumOfSines', 'FilteredStep', 'REFERENCE_KINDS', 'make_reference']
+__all__ = ['Reference', 'Sine', 'SumOfSines', 'FilteredStep', 'REFERENCE_KINDS',
+           'make_reference']
+
+#: A reference signal: ``signal(t) -> (y_r, dy_r)``, t in seconds.
+Reference = Callable[[float], tuple[float, float]]
 
 
 class Sine:
@@ -35,13 +42,14 @@ class Sine:
         Constant offset (units of y).
     """
 
-    def __init__(self, amplitude=1.0, frequency=1.0, phase=0.0, offset=0.0):
+    def __init__(self, amplitude: float = 1.0, frequency: float = 1.0, phase: float = 0.0,
+                 offset: float = 0.0) -> None:
         self.amplitude = finite_scalar('reference.amplitude', amplitude)
         self.frequency = positive_scalar('reference.frequency', frequency)
         self.phase = finite_scalar('reference.phase', phase)
         self.offset = finite_scalar('reference.offset', offset)
 
-    def __call__(self, t):
+    def __call__(self, t: float) -> tuple[float, float]:
         angle = self.frequency * t + self.phase
         return (self.offset + self.amplitude * math.sin(angle),
                 self.amplitude * self.frequency * math.cos(angle))
@@ -62,7 +70,8 @@ class SumOfSines:
         Constant offset.
     """
 
-    def __init__(self, amplitudes=(1.0, 0.5), frequencies=(1.0, 2.0), phases=None, offset=0.0):
+    def __init__(self, amplitudes: ArrayLike = (1.0, 0.5), frequencies: ArrayLike = (1.0, 2.0),
+                 phases: ArrayLike | None = None, offset: float = 0.0) -> None:
         self.amplitudes = finite_vector('reference.amplitudes', amplitudes)
         count = self.amplitudes.size
         self.frequencies = positive_vector('reference.frequencies', frequencies, count)
@@ -70,7 +79,7 @@ class SumOfSines:
                                     np.zeros(count) if phases is None else phases, count)
         self.offset = finite_scalar('reference.offset', offset)
 
-    def __call__(self, t):
+    def __call__(self, t: float) -> tuple[float, float]:
         angles = self.frequencies * t + self.phases
         return (self.offset + float(self.amplitudes @ np.sin(angles)),
                 float((self.amplitudes * self.frequencies) @ np.cos(angles)))
@@ -95,7 +104,8 @@ class FilteredStep:
         Value before the step.
     """
 
-    def __init__(self, amplitude=0.5, step_time=1.0, bandwidth=2.0, offset=0.0):
+    def __init__(self, amplitude: float = 0.5, step_time: float = 1.0, bandwidth: float = 2.0,
+                 offset: float = 0.0) -> None:
         self.amplitude = finite_scalar('reference.amplitude', amplitude)
         self.step_time = finite_scalar('reference.step_time', step_time)
         if self.step_time < 0:
@@ -103,7 +113,7 @@ class FilteredStep:
         self.bandwidth = positive_scalar('reference.bandwidth', bandwidth)
         self.offset = finite_scalar('reference.offset', offset)
 
-    def __call__(self, t):
+    def __call__(self, t: float) -> tuple[float, float]:
         tau = t - self.step_time
         if tau <= 0.0:
             return self.offset, 0.0
@@ -114,10 +124,11 @@ class FilteredStep:
 
 
 #: Reference kinds by name, as the ``kind`` parameter of the reference node gives them.
-REFERENCE_KINDS = {'sine': Sine, 'sum_of_sines': SumOfSines, 'filtered_step': FilteredStep}
+REFERENCE_KINDS: dict[str, type[Sine | SumOfSines | FilteredStep]] = {
+    'sine': Sine, 'sum_of_sines': SumOfSines, 'filtered_step': FilteredStep}
 
 
-def make_reference(kind='sine', **parameters):
+def make_reference(kind: str = 'sine', **parameters: Any) -> Sine | SumOfSines | FilteredStep:
     """Build a reference signal by kind name.
 
     Parameters

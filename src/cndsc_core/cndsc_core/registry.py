@@ -21,9 +21,11 @@ import importlib.util
 import inspect
 import re
 import sys
-from collections.abc import Mapping
-from importlib.metadata import entry_points
+from collections.abc import Callable, Mapping
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 from cndsc_core.builders import BUILTIN_CONTROLLERS
 from cndsc_core.checks import ParameterError
@@ -53,7 +55,7 @@ class ControllerSpec:
         What the factory takes besides ``order``.
     """
 
-    def __init__(self, spec, name, factory):
+    def __init__(self, spec: str, name: str, factory: Callable[..., Any]) -> None:
         self.spec, self.factory = spec, factory
         self.parameters = declared_parameters(spec, factory)
         self.name = name
@@ -61,12 +63,12 @@ class ControllerSpec:
             raise ControllerError(f'{spec}: {self.name!r} is not a valid node name (letters, '
                                   'digits and _, a letter first)')
 
-    def defaults(self):
+    def defaults(self) -> dict[str, Any]:
         """``{name: default}`` of every declared parameter."""
         return {p.name: p.default for p in self.parameters}
 
 
-def _as_parameter(spec, entry):
+def _as_parameter(spec: str, entry: object) -> Parameter:
     if isinstance(entry, Parameter):
         return entry
     if isinstance(entry, Mapping):
@@ -78,12 +80,12 @@ def _as_parameter(spec, entry):
                           f'(name, default[, description[, bounds]]) (got {entry!r})')
 
 
-def _plain(value):
+def _plain(value: Any) -> Any:
     """A default as a ROS parameter can hold it: tuples become lists."""
     return list(value) if isinstance(value, tuple) else value
 
 
-def declared_parameters(spec, factory):
+def declared_parameters(spec: str, factory: Callable[..., Any]) -> tuple[Parameter, ...]:
     """The factory's ``PARAMETERS``; without them, the keyword arguments (with defaults) of
     its signature after ``order``."""
     explicit = getattr(factory, 'PARAMETERS', None)
@@ -102,29 +104,29 @@ def declared_parameters(spec, factory):
                  and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
 
 
-def _installed():
+def _installed() -> dict[str, EntryPoint]:
     return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
-def controller_names():
+def controller_names() -> list[str]:
     """Every registered name: the built-in kinds, then installed plugins."""
     return list(BUILTIN_CONTROLLERS) + sorted(set(_installed()) - set(BUILTIN_CONTROLLERS))
 
 
-def _snake(name):
+def _snake(name: str) -> str:
     return re.sub(r'(?<!^)(?=[A-Z])', '_', name).lower()
 
 
-def _named(spec, factory):
+def _named(spec: str, factory: Callable[..., Any]) -> str:
     return getattr(factory, 'name', None) or _snake(getattr(factory, '__name__', 'controller'))
 
 
 #: Modules of PATH.py specs already run, by (resolved path, content digest): a spec resolved
 #: again (a comparison resolves each several times) reuses its module unless the file changed.
-_FILE_MODULES = {}
+_FILE_MODULES: dict[tuple[str, str], ModuleType] = {}
 
 
-def _load_file(spec, path, attribute):
+def _load_file(spec: str, path: str, attribute: str) -> Callable[..., Any]:
     file = Path(path)
     if not file.is_file():
         raise ControllerError(f'{spec}: no such file {file}')
@@ -133,6 +135,8 @@ def _load_file(spec, path, attribute):
     if module is None:
         module_name = f'cndsc_controller_file_{abs(hash(key))}'
         loader_spec = importlib.util.spec_from_file_location(module_name, file)
+        # A path ending in .py always gets a spec with a source loader.
+        assert loader_spec is not None and loader_spec.loader is not None
         module = importlib.util.module_from_spec(loader_spec)
         sys.modules[module_name] = module
         try:
@@ -145,7 +149,7 @@ def _load_file(spec, path, attribute):
     return _attribute(spec, module, attribute)
 
 
-def _load_module(spec, module_name, attribute):
+def _load_module(spec: str, module_name: str, attribute: str) -> Callable[..., Any]:
     try:
         module = importlib.import_module(module_name)
     except ImportError as error:
@@ -153,7 +157,7 @@ def _load_module(spec, module_name, attribute):
     return _attribute(spec, module, attribute)
 
 
-def _attribute(spec, module, attribute):
+def _attribute(spec: str, module: ModuleType, attribute: str) -> Callable[..., Any]:
     factory = getattr(module, attribute, None)
     if factory is None:
         raise ControllerError(f'{spec}: no {attribute} in {module.__name__}')
@@ -164,7 +168,7 @@ def _attribute(spec, module, attribute):
     return factory
 
 
-def resolve(spec):
+def resolve(spec: object) -> ControllerSpec:
     """The :class:`ControllerSpec` of ``spec``; ControllerError (one line) if it cannot be."""
     if not isinstance(spec, str) or not spec:
         raise ControllerError(f'controller spec must be a non-empty string (got {spec!r})')
@@ -192,7 +196,7 @@ def resolve(spec):
     return ControllerSpec(spec, _named(spec, factory), factory)
 
 
-def create(spec, order, **values):
+def create(spec: str | ControllerSpec, order: int, **values: Any) -> SampledController:
     """A fresh :class:`SampledController` of ``spec`` for a plant of order n.
 
     Parameters

@@ -10,15 +10,20 @@ scipy's ``solve_ivp`` (RK45, the ODE45 equivalent the paper used): the reference
 sampled loop is checked against.
 """
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
 from cndsc_core.controllers import SampledController
-from cndsc_core.disturbances import Link
-from cndsc_core.dsc import ControllerState
+from cndsc_core.disturbances import Disturbances, Link
+from cndsc_core.dsc import ControllerState, DscController
+from cndsc_core.plants import StrictFeedbackPlant
+from cndsc_core.reference import Reference
 
 __all__ = ['LoopResult', 'rk4_step', 'sample_count', 'simulate_sampled',
            'simulate_continuous', 'tracking_metrics']
@@ -54,18 +59,18 @@ class LoopResult:
     u: np.ndarray
     y_r: np.ndarray
     dy_r: np.ndarray
-    f: np.ndarray = None
-    g: np.ndarray = None
-    diagnostics: dict = field(default_factory=dict)
-    link: dict = None
+    f: np.ndarray | None = None
+    g: np.ndarray | None = None
+    diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
+    link: dict[str, np.ndarray] | None = None
 
     @property
-    def e1(self):
+    def e1(self) -> np.ndarray:
         """Tracking error y - y_r."""
         return self.x[:, 0] - self.y_r
 
 
-def sample_count(duration, dt):
+def sample_count(duration: float, dt: float) -> int:
     """N = duration / dt, which must be an integer number of steps."""
     duration = positive_scalar('duration', duration)
     dt = positive_scalar('dt', dt)
@@ -76,7 +81,8 @@ def sample_count(duration, dt):
     return steps
 
 
-def rk4_step(plant, t, x, u, dt, substeps=1):
+def rk4_step(plant: StrictFeedbackPlant, t: float, x: Sequence[float] | np.ndarray, u: float,
+             dt: float, substeps: int = 1) -> np.ndarray:
     """Integrate the plant from t to t + dt with u held (classic RK4, ``substeps`` steps).
 
     Works on Python floats (n is small; numpy's per-call cost would dominate).
@@ -95,8 +101,9 @@ def rk4_step(plant, t, x, u, dt, substeps=1):
     return np.array(xs)
 
 
-def simulate_sampled(plant, controller, reference, duration, dt, x0=None, substeps=1,
-                     disturbances=None):
+def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Reference,
+                     duration: float, dt: float, x0: ArrayLike | None = None,
+                     substeps: int = 1, disturbances: Disturbances | None = None) -> LoopResult:
     """Run the sampled closed loop for k = 0..N, N = duration / dt.
 
     Parameters
@@ -134,14 +141,17 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
     gs = np.empty((steps + 1, n))
     if not isinstance(controller, SampledController):
         controller = SampledController(controller)
-    link = None
+    link: Link | None = None
     if disturbances is not None and disturbances.active:
         link = Link(disturbances.realise(n, steps, dt))
         record = {'measured': np.full((steps + 1, n), np.nan), 'u_applied': np.empty(steps + 1),
                   'd': np.empty(steps + 1), 'state_dropped': np.zeros(steps + 1, bool),
                   'control_arrived': np.zeros(steps + 1, bool)}
-    diagnostics = None
-    held, holding = None, 0  # the last sample answered; dropped samples since
+    diagnostics: np.ndarray | None = None
+    held: tuple[Any, ...] = ()  # the last sample answered (t, x, y_r, dy_r)
+    holding = 0  # dropped samples since
+    u: float | None
+    values: Sequence[float] | float  # the step's diagnostics, NaN when it was dropped
     for k in range(steps + 1):
         t_k = t[k]
         y_r, dy_r = reference(t_k)
@@ -156,7 +166,8 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
             u, values = controller.step(t_k, sample, y_r, dy_r, dt)
             held = (t_k, sample, y_r, dy_r)
         if diagnostics is None:  # the names are known after the first step
-            diagnostics = np.empty((steps + 1, len(values)))
+            # Step 0 is never dropped: its values are the diagnostics.
+            diagnostics = np.empty((steps + 1, len(values)))  # type: ignore[arg-type]
         applied = u
         if link is not None:
             if u is not None:
@@ -171,14 +182,18 @@ def simulate_sampled(plant, controller, reference, duration, dt, x0=None, subste
             values
         fs[k], gs[k] = plant.f(x), plant.g(x)
         if k < steps:
-            x = rk4_step(plant, t_k, x, applied, dt, substeps)
+            # Without a link every sample is delivered, so u is a number.
+            x = rk4_step(plant, t_k, x, applied, dt, substeps)  # type: ignore[arg-type]
+    assert diagnostics is not None  # the loop ran at least step 0
     return LoopResult(t, xs, us, refs[:, 0], refs[:, 1], fs, gs,
                       dict(zip(controller.diagnostic_names, diagnostics.T)),
                       None if link is None else record)
 
 
-def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,
-                        rtol=1e-7, atol=1e-9, max_step=np.inf):
+def simulate_continuous(plant: StrictFeedbackPlant, controller: DscController,
+                        reference: Reference, duration: float, t_eval: ArrayLike,
+                        x0: ArrayLike | None = None, rtol: float = 1e-7, atol: float = 1e-9,
+                        max_step: float = np.inf) -> LoopResult:
     """Integrate plant and controller as one continuous-time ODE (RK45).
 
     Parameters
@@ -206,7 +221,7 @@ def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,
     controller.rates(state, x, y_r, dy_r, initialise=True)
     y0 = np.concatenate([x, state.pack()])
 
-    def closed_loop(t, y):
+    def closed_loop(t: float, y: np.ndarray) -> np.ndarray:
         y_r, dy_r = reference(t)
         u, rate, _ = controller.rates(ControllerState.unpack(y[n:], n), y[:n], y_r, dy_r)
         return np.concatenate([plant.dynamics(t, y[:n], u), rate.pack()])
@@ -222,7 +237,7 @@ def simulate_continuous(plant, controller, reference, duration, t_eval, x0=None,
     return LoopResult(solution.t, solution.y[:n].T, us, refs[:, 0], refs[:, 1])
 
 
-def tracking_metrics(t, e1):
+def tracking_metrics(t: ArrayLike, e1: ArrayLike) -> dict[str, float | None]:
     """RMS e1 and max |e1| after 1 s: the headline numbers of every table.
 
     The one definition of the two: :func:`cndsc_analysis.metrics.compute_metrics` calls it

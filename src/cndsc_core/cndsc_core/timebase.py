@@ -4,8 +4,13 @@ Times travel as integer nanoseconds, so every node derives the same stamp for st
 core computes in float seconds. No ROS import: nodes, bags and tools all use this module.
 """
 
+from typing import TYPE_CHECKING, Any, overload
+
 from cndsc_core import cdr
 from cndsc_core.checks import ParameterError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ['NS_PER_S', 'CONTROL_TIMEOUT_STEPS', 'MAX_CONTROL_TIMEOUT_STEPS', 'period_ns',
            'seconds', 'stamp_ns', 'stamp_ns_from_cdr']
@@ -20,7 +25,7 @@ CONTROL_TIMEOUT_STEPS = 10
 MAX_CONTROL_TIMEOUT_STEPS = 1_000_000
 
 
-def period_ns(rate_hz, parameter='rate'):
+def period_ns(rate_hz: float, parameter: str = 'rate') -> int:
     """Sample period in integer ns; the rate must divide one second into whole ns."""
     if not rate_hz > 0:
         raise ParameterError(f'{parameter}: must be > 0 Hz (got {rate_hz})')
@@ -32,18 +37,26 @@ def period_ns(rate_hz, parameter='rate'):
     return int(round(period))
 
 
-def seconds(ns):
-    """Float seconds of integer nanoseconds (the core's time)."""
+@overload
+def seconds(ns: int) -> float: ...
+
+
+@overload
+def seconds(ns: 'np.ndarray') -> 'np.ndarray': ...
+
+
+def seconds(ns: 'int | np.ndarray') -> 'float | np.ndarray':
+    """Float seconds of integer nanoseconds (the core's time), of one or of an array."""
     return ns * 1e-9
 
 
-def stamp_ns(time):
+def stamp_ns(time: Any) -> int:
     """Integer nanoseconds of a builtin_interfaces/Time: anything with ``sec`` and
     ``nanosec`` (an rclpy message or a decoded bag message)."""
     return time.sec * NS_PER_S + time.nanosec
 
 
-def stamp_ns_from_cdr(data):
+def stamp_ns_from_cdr(data: bytes | memoryview) -> int:
     """The first time [ns] of a serialized message that begins with a builtin_interfaces/Time:
     the header.stamp of a message with a std_msgs/Header, or a rosgraph_msgs/Clock.
 

@@ -83,13 +83,13 @@ RECORDED_TOPICS = (CLOCK, STATE, TRUTH, REFERENCE, CONTROL, DIAGNOSTICS)
 DISTURBANCE_TOPICS = (MEASURED, APPLIED, LINK)
 
 
-def recorded_topics(disturbed=False):
+def recorded_topics(disturbed: bool = False) -> tuple[Topic, ...]:
     """The topics the recorder writes: :data:`RECORDED_TOPICS`, and with disturbances on
     :data:`DISTURBANCE_TOPICS` after them."""
     return RECORDED_TOPICS + (DISTURBANCE_TOPICS if disturbed else ())
 
 
-def topic_by_name(name):
+def topic_by_name(name: str) -> Topic:
     """The :class:`Topic` of a recorded topic name; KeyError if it is not in the table."""
     for topic in RECORDED_TOPICS + DISTURBANCE_TOPICS:
         if topic.name == name:
