@@ -26,8 +26,13 @@ $(STAMP): $(VENV)/.requirements $(PACKAGE_SOURCES)
 
 setup: $(STAMP)
 
+# ruff over the tree; mypy over the packages mypy.ini lists; pylint's duplicate-code check
+# (.pylintrc) over the packages' modules, the clone check of src/ (each package's setup.py is
+# the ament_python template, alike by design, and is left out).
 lint: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
+	$(VENV)/bin/pylint $(foreach p,$(PACKAGES),src/$(p)/$(p))
 
 test: setup lint
 	$(PY) -m pytest -q tests
