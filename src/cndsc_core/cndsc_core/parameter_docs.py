@@ -7,7 +7,9 @@ the page against :func:`blocks`. No ROS import.
 
 import re
 import sys
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 from cndsc_core import schema
 from cndsc_core.builders import BUILTIN_CONTROLLERS
@@ -23,20 +25,20 @@ _NODES = {'plant': 'plant', 'reference': 'reference', 'controller': 'controller'
           'feeder': 'feeder', 'recorder': 'recorder'}
 
 
-def _type(default):
+def _type(default: Any) -> str:
     listed = isinstance(default, (list, tuple))
     model = default[0] if listed and default else default
     name = next((label for kind, label in _TYPES if isinstance(model, kind)), 'string')
     return f'{name}[]' if listed else name
 
 
-def _number(value):
+def _number(value: object) -> str:
     if isinstance(value, float) and value.is_integer() and abs(value) < 1e7:
         return repr(value)
     return f'{value:g}' if isinstance(value, float) else str(value)
 
 
-def _value(value):
+def _value(value: object) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
@@ -46,7 +48,7 @@ def _value(value):
     return _number(value)
 
 
-def _allowed(parameter):
+def _allowed(parameter: schema.Parameter) -> str:
     rules = []
     if parameter.choices:
         rules.append('one of ' + ', '.join(map(str, parameter.choices)))
@@ -63,7 +65,7 @@ def _allowed(parameter):
     return '; '.join(rules) or '—'
 
 
-def render(parameters, nodes=None):
+def render(parameters: Iterable[schema.Parameter], nodes: dict | None = None) -> str:
     """A markdown table of ``parameters`` (:class:`~cndsc_core.schema.Parameter`), with a
     column of the nodes that declare each when ``nodes`` (name -> text) is given."""
     head = ['parameter', 'type', 'default', 'allowed', 'description']
@@ -79,7 +81,7 @@ def render(parameters, nodes=None):
     return '\n'.join(lines) + '\n'
 
 
-def _own(node, *apart):
+def _own(node: str, *apart: dict) -> str:
     """The node's rows: its entries that are not a run-level entry as it stands, nor in the
     tables ``apart``."""
     table = schema.NODE_TABLES[node]
@@ -91,7 +93,7 @@ def _own(node, *apart):
     return render(own) + note + 'the parameters every node declares.\n'
 
 
-def blocks():
+def blocks() -> dict:
     """name -> text of every generated block of docs/parameters.md."""
     every = set(schema.EVERY_NODE)
     declared_by = {}
@@ -111,12 +113,12 @@ def blocks():
     }
 
 
-def documented_blocks(text):
+def documented_blocks(text: str) -> dict:
     """name -> text of the generated blocks found in a page's ``text``."""
     return {match.group(1): match.group(2) for match in BLOCK.finditer(text)}
 
 
-def rewrite(text):
+def rewrite(text: str) -> str:
     """``text`` with every generated block written anew from the schema."""
     made = blocks()
     return BLOCK.sub(lambda m: f'<!-- schema: {m.group(1)} -->\n{made[m.group(1)]}'

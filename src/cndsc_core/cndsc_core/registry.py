@@ -230,7 +230,8 @@ def create(spec: str | ControllerSpec, order: int, **values: Any) -> SampledCont
     return SampledController(law, resolved.name)
 
 
-def host(spec, order, values, rate):
+def host(spec: Any, order: int, values: Mapping[str, Any],
+         rate: float) -> tuple[SampledController, int]:
     """The controller a host (the controller node, the in-process loop) runs: ``spec``
     built with its checked parameter ``values`` for the plant order, at ``rate`` [Hz].
 

@@ -9,7 +9,9 @@ Adding a node parameter is one :class:`Parameter` line in its node's table, plus
 No ROS import.
 """
 
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from typing import Any
 
 from cndsc_core import topics
 from cndsc_core.checks import declared_value
@@ -46,23 +48,23 @@ class Parameter:
     name: str
     default: object
     description: str
-    low: float = None
-    high: float = None
-    above: float = None
-    choices: tuple = None
+    low: float | None = None
+    high: float | None = None
+    above: float | None = None
+    choices: tuple | None = None
 
-    def check(self, value):
+    def check(self, value: object) -> object:
         """``value`` checked as the nodes check it (:func:`cndsc_core.checks.declared_value`);
         returns it (floats where meant), raises ParameterError naming the parameter."""
         return declared_value(self.name, value, self.default, self.low, self.high,
                               self.above, self.choices)
 
-    def but(self, **changes):
+    def but(self, **changes: Any) -> 'Parameter':
         """This parameter with some fields changed (e.g. another default)."""
         return replace(self, **changes)
 
 
-def table(*parameters):
+def table(*parameters: Parameter) -> dict:
     """name -> :class:`Parameter`, in the order given (a name given twice is an error)."""
     named = {}
     for parameter in parameters:
@@ -72,7 +74,7 @@ def table(*parameters):
     return named
 
 
-def pick(parameters, *names):
+def pick(parameters: dict, *names: str) -> list:
     """The entries ``names`` of the table ``parameters``, as a list in that order."""
     return [parameters[name] for name in names]
 
@@ -215,7 +217,7 @@ NODE_TABLES = {'plant': PLANT_NODE, 'reference': REFERENCE_NODE, 'controller': C
                'feeder': FEEDER_NODE, 'recorder': RECORDER_NODE}
 
 
-def node_table(node, controller_parameters=()):
+def node_table(node: str, controller_parameters: Iterable[Parameter] = ()) -> dict:
     """Every parameter the node of role ``node`` declares: its table, a controller's own
     ``controller_parameters`` (:class:`Parameter`, the controller node only), then
     :data:`EVERY_NODE`."""
