@@ -12,8 +12,16 @@ message's bag time is the wall-clock receive time, rosbag2's default; the simula
 stays in header.stamp. The bag is closed — its metadata.yaml written, every noted message in
 it — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
 Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
+
+A write the OS refuses (ENOSPC: a full disk) is a fault: one line naming the bag file, what it
+keeps and the error, a 'fault' status event (kind ``disk_full``, or ``fault`` for another
+error), exit 1. The bag keeps its chunks up to the last whole one (see
+:mod:`cndsc_runtime.bag_writer`) and is closed with what it holds; its counts then say what
+is in it, and ``lost`` what was received but not written. A refusal at the close itself
+(the summary or metadata.yaml) is reported the same way.
 """
 
+import errno
 import time
 from pathlib import Path
 
@@ -25,7 +33,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from cndsc_core import topics
-from cndsc_core.checks import ParameterError
+from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.schema import RECORDER_NODE
 from cndsc_runtime.bag_writer import BatchWriter
 from cndsc_runtime.node_support import (
@@ -43,6 +51,8 @@ from cndsc_runtime.node_support import (
 
 #: Messages noted before they are written (about 10 lockstep steps).
 WRITE_BATCH = 64
+#: errno values of a full disk (its quota included): fault kind 'disk_full'.
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 #: The message class of each type in the topic table.
 MESSAGE_CLASSES = {topics.JOINT_STATE: JointState, topics.CLOCK.type: Clock}
 
@@ -82,6 +92,8 @@ class RecorderNode(Node):
                                      self._writer_for(name, connection), DATA_QOS,
                                      raw=True)
         self.path = path
+        #: The one fault line of a write the OS refused ('' while every write succeeded).
+        self.write_fault = ''
         self.ready = ReadyAnnouncer(self, 'recorder', [])
         self.report = wall_timer(self, 0.1, self.on_report)
         self.health = DiagnosticsReporter(self)
@@ -98,9 +110,37 @@ class RecorderNode(Node):
         return on_message
 
     def write_pending(self):
-        """Write the messages noted since the last call, in the order received."""
-        self.writer.write_batch(self.pending)
-        self.pending.clear()
+        """Write the messages noted since the last call, in the order received; after a
+        refused write they are dropped (counted lost at the close).
+
+        Raises
+        ------
+        GraphFault
+            The OS refused the write (see the module docstring).
+        """
+        if self.write_fault:
+            self.pending.clear()
+            return
+        try:
+            self.writer.write_batch(self.pending)
+        except OSError as error:
+            raise GraphFault(self.refused(error)) from None
+        finally:
+            self.pending.clear()
+
+    def refused(self, error):
+        """Note the OS's refusal ``error`` (once): its line, and the 'fault' event."""
+        if not self.write_fault:
+            kept = self.writer.kept()
+            state = kept.get(topics.STATE.name)
+            self.write_fault = (
+                f'{error.strerror or error} writing {self.path / f"{self.path.name}.mcap"}: '
+                f'the bag keeps {sum(kept.values())} of the {sum(self.recorded.values())} '
+                f'messages received'
+                + ('' if state is None else f' ({state} of {topics.STATE.name})'))
+            status('fault', kind='disk_full' if error.errno in DISK_FULL else 'fault',
+                   node=self.get_name(), message=self.write_fault)
+        return self.write_fault
 
     def on_report(self):
         self.write_pending()
@@ -121,12 +161,26 @@ class RecorderNode(Node):
         return DiagnosticStatus.OK, f'recording to {self.path}', dict(self.recorded)
 
     def close(self):
-        """Write what is still queued, close the bag (writes metadata.yaml), report counts."""
-        drained = self.drain()
-        self.write_pending()
-        self.writer.close()
-        status('counts', role='recorder', recorded=self.recorded, bag=str(self.path),
-               drained_at_stop=drained)
+        """Write what is still queued, close the bag (writes metadata.yaml), report counts:
+        after a refused write, what the bag holds and what was ``lost``."""
+        try:
+            drained = self.drain()
+            self.write_pending()
+        except GraphFault:  # the line and the event are out; the bag is closed below
+            drained = 0
+        try:
+            self.writer.close()
+        except OSError as error:
+            self.get_logger().error(f'FAULT: {self.refused(error)}; the bag has no summary '
+                                    f'and no metadata.yaml')
+        if self.writer.failure is not None and not self.write_fault:
+            self.get_logger().error(f'FAULT: {self.refused(self.writer.failure)}')
+        recorded, lost = self.recorded, {}
+        if self.write_fault:
+            recorded = {name: self.writer.kept().get(name, 0) for name in self.recorded}
+            lost = {name: n - recorded[name] for name, n in self.recorded.items()}
+        status('counts', role='recorder', recorded=recorded, bag=str(self.path),
+               drained_at_stop=drained, **({'lost': lost} if self.write_fault else {}))
 
 
 def main(args=None):
