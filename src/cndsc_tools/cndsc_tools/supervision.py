@@ -5,6 +5,9 @@ re-evaluation, benchmarks). No rclpy here. Each child gets the run's own ROS_DOM
 and localhost-only discovery, its own session (Ctrl-C reaches only the supervisor) and
 SIGTERM should the supervisor die; it reports by ``CNDSC {json}`` lines on stdout
 (:func:`cndsc_runtime.node_support.status`), which arrive on one shared event queue.
+A run that fails says what ended it in :attr:`ExperimentError.fault` and what was known by
+then (counts, the step reached) in :attr:`ExperimentError.known`. A child's log that can no
+longer be written (a full disk) is given up, never the supervision.
 """
 
 import collections
@@ -25,10 +28,10 @@ from pathlib import Path
 from cndsc_analysis.recovery import RecoveryError, recover_bag
 from cndsc_core import topics
 
-__all__ = ['STOP_GRACE_S', 'ExperimentError', 'DomainLease', 'ros_environment', 'Child',
-           'stop_together', 'stop_all', 'await_recorded', 'published_counts', 'failure',
-           'next_event', 'stopped_cleanly', 'salvage_bag', 'Interrupted', 'interruptible',
-           'report_progress', 'supervise', 'run_graph']
+__all__ = ['STOP_GRACE_S', 'FAULT_KINDS', 'ExperimentError', 'DomainLease', 'ros_environment',
+           'Child', 'stop_together', 'stop_all', 'await_recorded', 'published_counts',
+           'failure', 'next_event', 'stopped_cleanly', 'salvage_bag', 'Interrupted',
+           'interruptible', 'report_progress', 'supervise', 'known_so_far', 'run_graph']
 
 #: Wall time [s] from SIGINT until SIGTERM (then SIGKILL after 2 s more) at a normal stop.
 STOP_GRACE_S = 5.0
@@ -55,12 +58,38 @@ HURRIED_CATCH_UP_S = 0.3
 STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
 
 
-class ExperimentError(RuntimeError):
-    """The run could not start or did not complete; ``exit_code`` is the script's."""
+#: summary.json's ``fault.kind``: those a node reports in its 'fault' event before it exits
+#: 1 (divergence, stale_control, step_timeout, disk_full, fault), and those the supervisor
+#: derives when no event came: a node that exited 1 without one (fault), one killed or
+#: gone otherwise (node_died), counts that do not add up (count_mismatch), a stop asked by
+#: SIGINT / SIGTERM (interrupted).
+FAULT_KINDS = ('divergence', 'stale_control', 'step_timeout', 'disk_full', 'fault',
+               'node_died', 'count_mismatch', 'interrupted')
 
-    def __init__(self, message, exit_code=1):
+
+class ExperimentError(RuntimeError):
+    """The run could not start or did not complete; ``exit_code`` is the script's.
+
+    Parameters
+    ----------
+    message : str
+        What the user reads (the script prints it after its name).
+    exit_code : int
+        1 a fault, 2 bad arguments or parameters, 128 + N signal N.
+    fault : dict, optional
+        What ended a run whose nodes had started: ``message`` (the one fault line, a node's
+        own when it printed one), ``node`` (its name, None if no node's), ``kind`` (one of
+        :data:`FAULT_KINDS`).
+    """
+
+    def __init__(self, message, exit_code=1, fault=None):
         super().__init__(message)
         self.exit_code = exit_code
+        self.fault = fault
+        #: What the supervisor knew when the run ended (set by :func:`run_graph`):
+        #: ``published`` and ``recorded`` (topic → count, those reported), ``step`` (the
+        #: driver's last reported step, None before any), ``log_errors`` (logs given up).
+        self.known = {}
 
 
 class DomainLease:
@@ -140,6 +169,10 @@ class Child:
         self.scheduling = None  # the process's last "scheduling" status
         #: The name of the node that reported a fault or a bad parameter ('failed' event).
         self.failed_node = None
+        #: The first 'fault' event of its nodes (what ended it: kind, node, message).
+        self.fault = None
+        #: Why its log was given up ('' while it is written).
+        self.log_error = ''
         self._log = open(self.log_path, 'w', buffering=1)
         self.process = subprocess.Popen(command, env=env, stdin=subprocess.PIPE
                                         if self.stop_by_stdin else subprocess.DEVNULL,
@@ -152,7 +185,7 @@ class Child:
 
     def _read(self, stream, events):
         for line in stream:
-            self._log.write(line)
+            self._keep(line)
             if line.startswith('CNDSC '):
                 try:
                     event = json.loads(line[6:])
@@ -160,9 +193,27 @@ class Child:
                     continue
                 if event.get('event') == 'failed':
                     self.failed_node = event.get('node')
+                elif event.get('event') == 'fault' and self.fault is None:
+                    self.fault = event
                 events.put((self, event))
             elif line.strip():
                 self.tail.append(line.rstrip())
+
+    def _keep(self, line):
+        """Write ``line`` to the log; a log that cannot be written (ENOSPC, EIO) is given up,
+        its reason kept in :attr:`log_error`: the events still arrive, the tail is kept."""
+        log = self._log
+        if log is None:
+            return
+        try:
+            log.write(line)
+        except (OSError, ValueError) as error:  # ValueError: the other stream's closed it
+            if self._log is None:
+                return
+            self._log = None
+            self.log_error = f'{self.log_path}: {getattr(error, "strerror", None) or error}'
+            with contextlib.suppress(OSError, ValueError):
+                log.close()
 
     def plays(self, role):
         """Whether one of this process's nodes has ``role``."""
@@ -175,11 +226,28 @@ class Child:
         elif event['event'] == 'scheduling':
             self.scheduling = event
 
+    def own_errors(self):
+        """The node's own one-line errors among the last lines it printed."""
+        return [found.group(1) for found in map(_OWN_ERROR.match, self.tail) if found]
+
     def last_words(self):
         """What the child printed last: its own error line(s) if it printed any (rclpy's
         callback dump around them is left in the log), else the tail of its output."""
-        own = [found.group(1) for found in map(_OWN_ERROR.match, self.tail) if found]
-        return '\n'.join(own or self.tail) or '(nothing printed)'
+        return '\n'.join(self.own_errors() or self.tail) or '(nothing printed)'
+
+    def fault_record(self):
+        """summary.json's ``fault`` for this child's end: its own 'fault' event's kind and
+        node if it sent one, else the kind its exit code says ('fault' for 1, the code of a
+        node's own fault; 'node_died' for a signal or any other code); the message is its
+        own error line, else the event's text, else the last line it printed."""
+        event = self.fault or {}
+        code = self.process.returncode
+        own = self.own_errors()
+        message = (own[-1] if own else event.get('message')
+                   or (self.tail[-1] if self.tail else f'{self.name} exited with code {code}'))
+        return {'message': message, 'node': event.get('node') or self.failed_node or self.name,
+                'kind': event.get('kind') or ('fault' if code == 1 else 'node_died'),
+                'node_exit_code': code}
 
     def send(self, sig):
         """Signal the node: directly, or behind a prefix as the signal's name on its stdin
@@ -207,7 +275,12 @@ class Child:
                 self.process.stdin.close()
         for thread in self._threads:
             thread.join(2.0)
-        self._log.close()
+        log, self._log = self._log, None
+        if log is not None:
+            try:
+                log.close()
+            except OSError as error:  # its last buffered line did not fit
+                self.log_error = self.log_error or f'{self.log_path}: {error.strerror}'
         return code
 
 
@@ -238,10 +311,12 @@ def stop_together(children, grace=STOP_GRACE_S, hurry=False):
 
 
 def salvage_bag(children, bag_dir):
-    """If the recorder died, its bag has no metadata.yaml and no MCAP summary: recover the
-    complete messages (cndsc_analysis.recovery) and say how much was kept."""
+    """If the recorder died (or could not write its bag's summary), its bag has no
+    metadata.yaml and no MCAP summary: recover the complete messages
+    (cndsc_analysis.recovery) and say how much was kept."""
     recorder = next((c for c in children if c.plays('recorder')), None)
-    if recorder is None or recorder.process.returncode in (0, 2) or not bag_dir.is_dir() \
+    if recorder is None or (recorder.process.returncode in (0, 2) and recorder.fault is None) \
+            or not bag_dir.is_dir() \
             or (bag_dir / 'metadata.yaml').exists() or not any(bag_dir.glob('*.mcap')):
         return ''
     try:
@@ -322,18 +397,23 @@ def failure(child, children, events, what):
     return ExperimentError(f'{child.failed_node or child.name} {what} (exit code '
                            f'{child.process.returncode}); its last words:\n'
                            f'{child.last_words()}{stuck}',
-                           2 if bad_parameter else 1)
+                           2 if bad_parameter else 1,
+                           None if bad_parameter else child.fault_record())
 
 
 def next_event(events, children):
-    """The next status event, or None after 0.1 s; a child that has exited is a failure."""
+    """The next status event, or None after 0.1 s; a child that has exited is a failure.
+    A 'counts' event is kept by its child (a node reports it on its way out, also after a
+    fault, before its process has gone)."""
     for child in children:
         if child.process.poll() is not None:
             raise failure(child, children, events, 'stopped before the run completed')
     try:
-        return events.get(timeout=0.1)[1]
+        child, event = events.get(timeout=0.1)
     except queue.Empty:
         return None
+    child.took(event)
+    return event
 
 
 def stopped_cleanly(child, code, stream):
@@ -406,7 +486,7 @@ def await_parameters(children, events, parameters, timeout=2.0):
 
 
 def supervise(children, events, expected, progress, steps, duration, realtime=False,
-              on_started=None):
+              on_started=None, known=None):
     """Wait until the driving node (role 'plant') reports 'done', then stop in order: the
     graph together once the recorder has what it published, the recorder last.
 
@@ -430,6 +510,10 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     on_started : callable, optional
         ``on_started(parameters)`` when the driver starts step 0, with the 'parameters'
         events of every cndsc node (node name → event); it may raise ExperimentError.
+    known : dict, optional
+        Filled as the run goes, for the summary of a run that fails: ``node_parameters``
+        (as returned), ``step`` (the driver's last reported step), ``recorded`` (the
+        recorder's last counts).
 
     Returns
     -------
@@ -443,6 +527,8 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     recorder = next(c for c in children if c.plays('recorder'))
     started_at = done = None
     recorded, parameters = {}, {}
+    known = {} if known is None else known
+    known.update(node_parameters=parameters, step=None, recorded=recorded)
     last_progress = 0.0
     while done is None:
         event = next_event(events, children)
@@ -453,17 +539,20 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
             parameters[event['node']] = event
         elif kind == 'started':
             started_at = time.monotonic()
+            known['step'] = 0
             if on_started is not None:
                 on_started(await_parameters(children, events, parameters))
-        elif kind == 'progress' and time.monotonic() - last_progress > (
-                0.2 if progress.isatty() else 5.0):
-            last_progress = time.monotonic()
-            report_progress(progress, event['step'], steps, event['sim_time'],
-                            event['wall_time'])
+        elif kind == 'progress':
+            known['step'] = event['step']
+            if time.monotonic() - last_progress > (0.2 if progress.isatty() else 5.0):
+                last_progress = time.monotonic()
+                report_progress(progress, event['step'], steps, event['sim_time'],
+                                event['wall_time'])
         elif kind == 'recorded':
-            recorded = event['recorded']
+            recorded = known['recorded'] = event['recorded']
         elif kind == 'done':
             done = event
+    known['step'] = steps
     report_progress(progress, steps, steps, duration, done['wall_time'])
     if progress.isatty():
         progress.write('\n')
@@ -479,7 +568,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         event = next_event(events, children)
         if event is not None and event['event'] == 'recorded':
             unchanged = unchanged + 1 if event['recorded'] == recorded else 0
-            recorded = event['recorded']
+            recorded = known['recorded'] = event['recorded']
     graph = [c for c in children if not c.plays('recorder')]
     for child, code in zip(graph, stop_together(graph)):
         if not stopped_cleanly(child, code, progress):
@@ -490,12 +579,17 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     while not events.empty():
         child, event = events.get()
         child.took(event)
+    if recorder.fault is not None:  # it stopped as asked, but could not write all it held
+        fault = recorder.fault_record()
+        raise ExperimentError(f'{recorder.name} failed while closing the bag: '
+                              f'{fault["message"]}', 1, fault)
     for child in children:
         silent = [role for role in child.roles if role not in child.counts]
         if silent and not child.external:
-            raise ExperimentError(f'{child.name} stopped without reporting its counts'
-                                  + (f' ({", ".join(silent)})' if len(child.roles) > 1 else ''),
-                                  1)
+            message = (f'{child.name} stopped without reporting its counts'
+                       + (f' ({", ".join(silent)})' if len(child.roles) > 1 else ''))
+            raise ExperimentError(message, 1, {'message': message, 'node': child.name,
+                                               'kind': 'fault'})
     published = published_counts(children)
     controller = next((c for c in children if c.plays('controller')), None)
     if controller is not None and controller.external and not realtime:
@@ -540,6 +634,22 @@ def scheduling_summary(children):
     return report
 
 
+def known_so_far(children, events):
+    """After every child has stopped: the counts they reported (each 'counts' event still
+    queued is taken) and the logs given up, for :attr:`ExperimentError.known`."""
+    recorded = None
+    while not events.empty():
+        child, event = events.get()
+        child.took(event)
+        if event['event'] == 'recorded' and child.plays('recorder'):
+            recorded = event['recorded']
+    recorder = next((c for c in children if c.plays('recorder')), None)
+    if recorder is not None and 'recorder' in recorder.counts:
+        recorded = recorder.counts['recorder'].get('recorded', recorded)
+    return {'published': published_counts(children), 'recorded': recorded,
+            'log_errors': [c.log_error for c in children if c.log_error]}
+
+
 def run_graph(commands, env, log_dir, bag_dir, run):
     """Start ``commands`` as children, call ``run(children, events)`` and return its result;
     on any way out every child is stopped (in order, hurried after a death).
@@ -575,15 +685,20 @@ def run_graph(commands, env, log_dir, bag_dir, run):
     except Interrupted as interrupted:
         stop_all(children, events)
         name = signal.Signals(interrupted.signum).name
-        raise ExperimentError(f'interrupted by {name}: nodes stopped, bag closed in '
-                              f'{bag_dir}{salvage_bag(children, bag_dir)}',
-                              128 + interrupted.signum) from None
+        message = f'interrupted by {name}: nodes stopped, bag closed in {bag_dir}'
+        failed = ExperimentError(message + salvage_bag(children, bag_dir),
+                                 128 + interrupted.signum,
+                                 {'message': message, 'node': None, 'kind': 'interrupted'})
+        failed.known = known_so_far(children, events)
+        raise failed from None
     except ExperimentError as error:
         stop_all(children, events)
         if error.exit_code == 2:
             raise
-        raise ExperimentError(str(error) + salvage_bag(children, bag_dir),
-                              error.exit_code) from None
+        failed = ExperimentError(str(error) + salvage_bag(children, bag_dir),
+                                 error.exit_code, error.fault)
+        failed.known = known_so_far(children, events)
+        raise failed from None
     except BaseException:
         stop_all(children, events, hurry=True)
         raise
