@@ -37,14 +37,16 @@ from cndsc_tools.campaign_results import metric_columns
 from cndsc_tools.inprocess import run_inprocess
 
 __all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
-           'graph_slot', 'run_on_graph', 'graph_task', 'execute', 'run_campaign_points']
+           'graph_slot', 'run_on_graph', 'graph_status', 'graph_task', 'execute',
+           'run_campaign_points']
 
 BACKENDS = ('inprocess', 'graph')
 #: Lock files of the graph slots of a machine.
 SLOT_FILE = 'cndsc-campaign-graph-slot-{}.lock'
 #: How long a client waits for a scheduler to answer.
 CONNECT_TIMEOUT = '5s'
-#: Words of an error line that mean the run diverged rather than failed.
+#: Words of an error line that mean the run diverged rather than failed: read only when the
+#: run's summary.json names no specific fault kind (see :func:`graph_status`).
 DIVERGED_WORDS = ('diverged', 'not finite')
 
 
@@ -155,6 +157,20 @@ def run_on_graph(point, run_dir, slots, composed=False):
     return done.returncode, (lines[-1] if lines else ''), spec
 
 
+def graph_status(run_dir, line):
+    """'diverged' or 'failed', for a graph run that exited non-zero: by the fault kind in
+    its summary.json ('divergence' is diverged, any other specific kind failed); by the words
+    of its error ``line`` only where no specific kind is known (no summary.json, or the
+    generic 'fault' of a node that reported no kind)."""
+    try:
+        kind = json.loads((Path(run_dir) / 'summary.json').read_text())['fault']['kind']
+    except (OSError, ValueError, KeyError, TypeError):
+        kind = None
+    if kind not in (None, 'fault'):
+        return 'diverged' if kind == 'divergence' else 'failed'
+    return 'diverged' if any(word in line for word in DIVERGED_WORDS) else 'failed'
+
+
 def graph_task(point, run_dir, slots, composed=False):
     """Run ``point`` on the node graph; return its row (metrics read back from the bag)."""
     start = time.perf_counter()
@@ -166,8 +182,7 @@ def graph_task(point, run_dir, slots, composed=False):
         except BagError as error:
             row.update(status='failed', error=str(error))
     else:
-        diverged = any(word in line for word in DIVERGED_WORDS)
-        row.update(status='diverged' if diverged else 'failed',
+        row.update(status=graph_status(run_dir, line),
                    error=f'exit {code}: {line}' if line else f'exit {code}')
     row['wall_time_s'] = time.perf_counter() - start
     return row

@@ -9,8 +9,13 @@ The stop sequence loses nothing: after the plant's last step the orchestrator wa
 the recorder has every message the graph published, then stops plant, reference and
 controller, and the recorder last, and finally compares published and recorded counts
 per topic.
+
+Every run whose nodes started leaves ``summary.json``: ``status`` 'completed', 'failed' or
+'interrupted', and for the latter two the ``fault`` that ended it and what was known by then
+(docs/graph.md, "summary.json").
 """
 
+import contextlib
 import json
 import math
 import re
@@ -57,7 +62,7 @@ from cndsc_tools.supervision import (
 )
 
 __all__ = ['check_time_grid', 'check_step_timeout', 'ExperimentSpec', 'NODE_MODULES',
-           'run_experiment', 'expected_counts']
+           'run_experiment', 'expected_counts', 'failed_summary']
 
 #: Python module of each role's node; the controller node is named after its controller.
 NODE_MODULES = {
@@ -559,6 +564,71 @@ def summary_metrics(bag_dir):
     return {name: metrics[name] for name in SUMMARY_METRICS}
 
 
+def partial_metrics(bag_dir):
+    """:func:`summary_metrics` of what the bag of a failed run holds; each None, with
+    ``metrics_error`` saying why, when it holds too little or cannot be read."""
+    try:
+        metrics = compute_metrics(read_run(bag_dir))
+    except (BagError, ValueError, IndexError, KeyError, OSError) as error:  # e.g. no states
+        return {**dict.fromkeys(SUMMARY_METRICS), 'metrics_error': f'{bag_dir}: '
+                f'{str(error).splitlines()[0] if str(error) else type(error).__name__}'}
+    return {name: metrics[name] for name in SUMMARY_METRICS}
+
+
+def write_summary(out, summary):
+    """Write ``out/summary.json`` whole (a temporary file renamed) or not at all; on a full
+    disk its compact form is tried. Returns '' when written, else why not (one line)."""
+    temporary = out / 'summary.json.tmp'
+    for indent in (2, None):
+        try:
+            temporary.write_text(json.dumps(summary, indent=indent) + '\n')
+            temporary.replace(out / 'summary.json')
+            return ''
+        except OSError as error:
+            reason = f'{out / "summary.json"} not written: {error.strerror or error}'
+            with contextlib.suppress(OSError):
+                temporary.unlink()
+    return reason
+
+
+def plant_fields(plant):
+    """summary.json's plant fields from the plant's effective parameters."""
+    return dict(plant=plant_label(plant),
+                **({'plant_f': plant['f'], 'plant_g': plant['g']}
+                   if plant_label(plant) == 'custom' else {}),
+                plant_g_factor=plant.get('g_factor'))
+
+
+def failed_summary(error, known, expected, steps):
+    """The fields a failed or interrupted run's summary.json has beyond the run's settings:
+    ``status``, ``fault`` (the error's, with ``step``: the driver's last reported step),
+    ``exit_code``, ``steps``, ``steps_reached`` and the ``topics`` counts known so far.
+
+    Parameters
+    ----------
+    error : ExperimentError
+        As :func:`~cndsc_tools.supervision.run_graph` raised it (its ``fault``, ``known``).
+    known : dict
+        What :func:`~cndsc_tools.supervision.supervise` filled in (``step``, ``recorded``).
+    expected : dict
+        Topic → messages of a complete run (the topics listed).
+    steps : int
+        N of a complete run.
+    """
+    fault = dict(error.fault or {'message': str(error).splitlines()[0], 'node': None,
+                                 'kind': 'fault'})
+    fault['step'] = known.get('step')
+    published = error.known.get('published', {})
+    recorded = error.known.get('recorded') or known.get('recorded') or {}
+    return {'status': 'interrupted' if fault['kind'] == 'interrupted' else 'failed',
+            'fault': fault, 'exit_code': error.exit_code, 'steps': steps,
+            'steps_reached': known.get('step'),
+            'topics': {name: {'published': published.get(name),
+                              'recorded': recorded.get(name, 0)} for name in expected},
+            **({'log_errors': error.known['log_errors']}
+               if error.known.get('log_errors') else {})}
+
+
 def run_experiment(spec, progress=sys.stderr):
     """Run one experiment; return the summary dict (also written to ``out/summary.json``).
 
@@ -576,18 +646,21 @@ def run_experiment(spec, progress=sys.stderr):
     """
     spec.check()
     created = not Path(spec.out).exists()
-    out = fresh_output_dir(spec.out)  # its marker is run_params.yaml, written below
-    (out / 'logs').mkdir()
-    bag_dir = out / 'bag'
-    run_params = out / RUN_MARKER
+    bag_dir = Path(spec.out) / 'bag'
     priority, priority_reason = spec.priority()
     sections = run_sections(spec, bag_dir, priority)
-    write_params_file(run_params, sections)
     try:
+        out = fresh_output_dir(spec.out)  # its marker is run_params.yaml, written below
+        (out / 'logs').mkdir()
+        run_params = out / RUN_MARKER
+        write_params_file(run_params, sections)
         commands = _commands(spec, run_params, prepare_params_files(spec, out))
     except PresetError as error:
-        shutil.rmtree(out)
+        shutil.rmtree(spec.out)
         raise ExperimentError(str(error), 2) from None
+    except OSError as error:  # e.g. a full disk before any node started
+        raise ExperimentError(f'--out: {error.filename or spec.out}: cannot write the run '
+                              f'directory: {error.strerror or error}', 1) from None
 
     disturbances = spec.disturbances
     realisation = (disturbances.realise(spec.plant_order(), spec.steps,
@@ -597,9 +670,11 @@ def run_experiment(spec, progress=sys.stderr):
     if spec.controller_command is not None:  # its diagnostics are optional
         del expected[topics.DIAGNOSTICS.name]
 
+    known = {}
+
     def supervise_run(children, events):
         return supervise(children, events, expected, progress, spec.steps, spec.duration,
-                         spec.mode == 'realtime', on_started=check_wildcards)
+                         spec.mode == 'realtime', on_started=check_wildcards, known=known)
 
     def check_wildcards(parameters):
         """A /** entry that no node declares is a typo: unknown names stay errors."""
@@ -624,16 +699,20 @@ def run_experiment(spec, progress=sys.stderr):
             if error.exit_code == 2:
                 raise ExperimentError(with_origin(str(error), spec.params,
                                                   spec.controller_name), 2) from None
-            raise
-    node_parameters = summary.pop('node_parameters')
-    plant = node_parameters.get('plant', {}).get('values', {})
-    summary.update(plant=plant_label(plant),
-                   **({'plant_f': plant['f'], 'plant_g': plant['g']}
-                      if plant_label(plant) == 'custom' else {}),
-                   plant_g_factor=plant.get('g_factor'),
-                   provenance=provenance(out, spec.argv, spec.params, node_parameters,
-                                         {node: set(values) for node, values
-                                          in sections.items()}))
+            summary = failed_summary(error, known, expected, spec.steps)
+            summary.update(partial_metrics(bag_dir))
+            failed = error
+        else:
+            summary = {'status': 'completed', **summary}
+            failed = None
+        node_parameters = summary.pop('node_parameters', known.get('node_parameters', {}))
+    try:
+        run_provenance = provenance(out, spec.argv, spec.params, node_parameters,
+                                    {node: set(values) for node, values in sections.items()})
+    except OSError as error:  # effective_params.yaml did not fit: the rest is still said
+        run_provenance = {'command': spec.argv, 'error': f'{error.filename}: {error.strerror}'}
+    summary.update(**plant_fields(node_parameters.get('plant', {}).get('values', {})),
+                   provenance=run_provenance)
     summary.update(example=spec.example, controller=spec.controller_name,
                    controller_spec=spec.controller, controller_command=spec.controller_command,
                    mode=spec.mode,
@@ -646,16 +725,23 @@ def run_experiment(spec, progress=sys.stderr):
                    realtime_priority_reason=priority_reason, composed=spec.composed,
                    disturbances=disturbance_summary(disturbances, realisation),
                    network=spec.network().summary())
+    if failed is not None:
+        unwritten = write_summary(out, summary)
+        raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),
+                              failed.exit_code, summary['fault'])
     summary.update(summary_metrics(bag_dir))
-    temporary = out / 'summary.json.tmp'
-    temporary.write_text(json.dumps(summary, indent=2) + '\n')
-    temporary.replace(out / 'summary.json')
     # What an external controller published is known only where the plant vouches for it.
     unknown = (spec.controller_command is not None and spec.mode == 'realtime')
     mismatched = [name for name, c in summary['topics'].items()
                   if c['published'] != c['recorded']
                   and not (unknown and name == topics.CONTROL.name)]
+    message = (f'recorded counts differ from published counts on {", ".join(mismatched)} '
+               f'(see {out / "summary.json"})')
     if mismatched:
-        raise ExperimentError(f'recorded counts differ from published counts on '
-                              f'{", ".join(mismatched)} (see {out / "summary.json"})', 1)
+        summary.update(status='failed', exit_code=1, fault={
+            'message': message, 'node': None, 'kind': 'count_mismatch',
+            'step': summary['steps']})
+    unwritten = write_summary(out, summary)
+    if mismatched or unwritten:
+        raise ExperimentError(message if mismatched else unwritten, 1, summary.get('fault'))
     return summary
