@@ -29,6 +29,7 @@ from cndsc_analysis.bag import read_run
 from cndsc_core.checks import GraphFault
 from cndsc_runtime import bag_writer
 from cndsc_runtime.bag_writer import SUMMARY_RESERVE, BatchWriter
+from cndsc_runtime.recorder_node import RecorderNode, WriteRefused
 from cndsc_tools import supervision
 from cndsc_tools.campaign_run import graph_status
 from cndsc_tools.orchestration import expected_counts, failed_summary, write_summary
@@ -113,12 +114,12 @@ class FakeRecorder(types.SimpleNamespace):
     """What RecorderNode's write path uses of the node, around a real BatchWriter."""
 
     def __init__(self, path):
-        from cndsc_runtime.recorder_node import RecorderNode
         writer, connections = open_writer(path)
         errors = []
         logger = types.SimpleNamespace(error=errors.append)
         super().__init__(writer=writer, connections=connections, pending=[], path=path,
                          recorded={topic: 0 for topic, _kind in TOPICS}, write_fault='',
+                         closing=False,
                          errors=errors, get_logger=lambda: logger,
                          get_name=lambda: 'recorder', drain=lambda: 0)
         for name in ('write_pending', 'refused', 'close'):
@@ -138,22 +139,24 @@ def test_the_recorder_on_a_full_disk_says_it_in_one_line_and_closes_its_bag(
     SmallDisk(monkeypatch, DISK_BYTES)
     recorder = FakeRecorder(tmp_path / 'bag')
     batch = messages(12000)
-    with pytest.raises(GraphFault) as fault:
+    with pytest.raises(WriteRefused) as fault:
         for index, stamp, data in batch:
             recorder.note(index, stamp, data)
             if len(recorder.pending) >= 64:
                 recorder.write_pending()
     line = str(fault.value)
+    assert isinstance(fault.value, GraphFault) and fault.value.kind == 'disk_full'
     assert '\n' not in line
     assert line.startswith(f'{os.strerror(errno.ENOSPC)} writing {tmp_path / "bag" / "bag.mcap"}')
     kept = sum(recorder.writer.kept().values())
     assert f'the bag keeps {kept} of the {sum(recorder.recorded.values())} messages' in line
     recorder.note(0, batch[-1][1], batch[-1][2])  # arrives after the fault
     recorder.close()
-    assert recorder.errors == []  # the close itself was not refused: nothing more to say
+    # The fault's line and 'fault' status line are run_nodes' (the fault left a callback);
+    # the close, which wrote what it held, has nothing more to say.
+    assert recorder.errors == []
     events = status_events(capsys.readouterr().out)
-    assert [e for e in events if e['event'] == 'fault'] == [
-        {'event': 'fault', 'kind': 'disk_full', 'node': 'recorder', 'message': line}]
+    assert [e for e in events if e['event'] == 'fault'] == []
     counts = next(e for e in events if e['event'] == 'counts')
     in_bag = {}
     for topic, _stamp, _data in read_back(tmp_path / 'bag'):
@@ -161,6 +164,26 @@ def test_the_recorder_on_a_full_disk_says_it_in_one_line_and_closes_its_bag(
     assert {t: n for t, n in counts['recorded'].items() if n} == in_bag
     assert {t: counts['recorded'][t] + counts['lost'][t] for t in counts['lost']} == \
         recorder.recorded
+
+
+def test_a_refusal_at_the_recorders_close_is_reported_by_the_recorder(tmp_path, monkeypatch,
+                                                                      capsys):
+    recorder = FakeRecorder(tmp_path / 'bag')
+    for index, stamp, data in messages(300):  # less than a chunk: written at the close
+        recorder.note(index, stamp, data)
+    recorder.write_pending()
+    SmallDisk(monkeypatch, (tmp_path / 'bag' / 'bag.mcap').stat().st_size + 20_000)
+    recorder.close()
+    line = (f'{os.strerror(errno.ENOSPC)} writing {tmp_path / "bag" / "bag.mcap"}: the bag '
+            f'keeps 0 of the 300 messages received')
+    assert recorder.errors[0].startswith(f'FAULT: {line}') and len(recorder.errors) == 1
+    events = status_events(capsys.readouterr().out)
+    fault = [e for e in events if e['event'] == 'fault']
+    assert fault == [{'event': 'fault', 'kind': 'disk_full', 'node': 'recorder',
+                      'message': recorder.errors[0][len('FAULT: '):]}]
+    counts = next(e for e in events if e['event'] == 'counts')
+    assert sum(counts['recorded'].values()) == 0 and sum(counts['lost'].values()) == 300
+    assert read_back(tmp_path / 'bag') == []  # closed: it opens, and holds nothing
 
 
 # --------------------------------------------------------------------------- summary.json
@@ -326,7 +349,8 @@ def test_run_graph_carries_the_fault_and_what_was_known(tmp_path):
     assert error.fault == {'message': '[RecorderNode]: FAULT: No space left on device '
                            'writing bag', 'node': 'recorder', 'kind': 'disk_full',
                            'node_exit_code': 1}
-    assert error.known == {'published': {}, 'recorded': None, 'log_errors': []}
+    assert error.known == {'published': {}, 'recorded': None, 'scheduling': {},
+                           'log_errors': []}
 
 
 # --------------------------------------------------------------------------- real graphs
@@ -351,41 +375,44 @@ def error_lines(stderr):
 
 @pytest.mark.graph
 def test_a_failed_run_leaves_summary_json_with_its_fault(ros_env, tmp_path):
-    """A controller that busy-waits 0.5 s on its first state, a step timeout of 0.1 s: the
-    plant stops the run at step 0, and summary.json says so."""
+    """A controller that busy-waits 5 s on its first state, a step timeout of 0.05 s: the
+    plant stops the run at step 0, and summary.json says so. The controller, still in its
+    busy-wait (where SIGTERM only sets a flag), is killed by the hurried stop: it never gets
+    to a step timeout of its own."""
     params = params_file(tmp_path / 'slow.yaml',
-                         {'dsc_pe': {'ros__parameters': {'inject_delay_s': 0.5}}})
+                         {'dsc_pe': {'ros__parameters': {'inject_delay_s': 5.0}}})
     run_dir = tmp_path / 'run'
     code, stderr = run_script(run_dir, ros_env, 1.0, '--params', str(params),
-                              '--step-timeout', '0.1')
+                              '--step-timeout', '0.05')
     assert code == 1, stderr
     assert not [line for line in stderr.splitlines() if NOISE.search(line)], stderr
     lines = error_lines(stderr)
     assert lines[0] == ('run_experiment.py: plant stopped before the run completed (exit '
                         'code 1); its last words:'), stderr
-    assert len(lines) == 2, stderr
+    assert len(lines) == 3 and lines[2].startswith('dsc_pe did not stop in time after '
+                                                   'SIGTERM'), stderr
     own = lines[1]
     assert re.fullmatch(r'\[PlantNode\]: FAULT: no /control for step 0 .* within '
-                        r'step_timeout = 0.1 s', own), stderr
+                        r'step_timeout = 0.05 s', own), stderr
     summary = json.loads((run_dir / 'summary.json').read_text())
-    plant_events = [json.loads(line[6:]) for line in
-                    (run_dir / 'logs' / 'plant.log').read_text().splitlines()
-                    if line.startswith('CNDSC ') and '"fault"' in line]
-    # The plant's own 'fault' event names the kind; without one the exit code says 'fault'.
-    kind = plant_events[0]['kind'] if plant_events else 'fault'
     assert summary['status'] == 'failed' and summary['exit_code'] == 1
-    assert summary['fault'] == {'message': own, 'node': 'plant', 'kind': kind,
+    assert summary['fault'] == {'message': own, 'node': 'plant', 'kind': 'step_timeout',
                                 'node_exit_code': 1, 'step': 0}
     assert summary['provenance']['command'].endswith(f'--out {run_dir} --params {params} '
-                                                     '--step-timeout 0.1')
+                                                     '--step-timeout 0.05')
     assert (run_dir / 'effective_params.yaml').is_file()
     assert (summary['mode'], summary['rate_hz'], summary['controller']) == (
         'lockstep', 1000.0, 'dsc_pe')
     assert summary['plant'] == 'example 1'
-    run = read_run(run_dir / 'bag')
-    assert {name: c['recorded'] for name, c in summary['topics'].items()} == run.counts
-    assert summary['topics']['/reference']['published'] == run.counts['/reference']
-    assert set(summary) >= {'rms_e1', 'max_abs_u', 'iae_e1'}
+    in_bag = dict.fromkeys(summary['topics'], 0)
+    for topic, _stamp, _data in read_back(run_dir / 'bag'):
+        in_bag[topic] += 1
+    assert {name: c['recorded'] for name, c in summary['topics'].items()} == in_bag
+    assert in_bag['/plant/state'] == 1 and in_bag['/control'] == 0
+    assert summary['topics']['/reference']['published'] == in_bag['/reference']
+    # The bag holds no /control: no metrics, and why.
+    assert summary['rms_e1'] is None and summary['max_abs_u'] is None
+    assert summary['metrics_error'].endswith('missing required topics: /control')
 
 
 TINY_DISK = '600k'

@@ -13,12 +13,13 @@ stays in header.stamp. The bag is closed — its metadata.yaml written, every no
 it — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
 Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 
-A write the OS refuses (ENOSPC: a full disk) is a fault: one line naming the bag file, what it
-keeps and the error, a 'fault' status event (kind ``disk_full``, or ``fault`` for another
-error), exit 1. The bag keeps its chunks up to the last whole one (see
+A write the OS refuses (ENOSPC: a full disk) is a fault (:class:`WriteRefused`, kind
+``disk_full``, or ``fault`` for another error): one line naming the bag file, what it keeps
+and the error, and exit 1. The bag keeps its chunks up to the last whole one (see
 :mod:`cndsc_runtime.bag_writer`) and is closed with what it holds; its counts then say what
-is in it, and ``lost`` what was received but not written. A refusal at the close itself
-(the summary or metadata.yaml) is reported the same way.
+is in it, and ``lost`` what was received but not written. A refusal at the close itself (the
+last chunk, the summary or metadata.yaml) is reported by the node itself: its FAULT line and
+its 'fault' status line.
 """
 
 import errno
@@ -55,6 +56,15 @@ WRITE_BATCH = 64
 DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 #: The message class of each type in the topic table.
 MESSAGE_CLASSES = {topics.JOINT_STATE: JointState, topics.CLOCK.type: Clock}
+
+
+class WriteRefused(GraphFault):
+    """The OS refused a write of the bag; ``kind`` (the 'fault' status line's) 'disk_full'
+    for ENOSPC and EDQUOT, else 'fault'."""
+
+    def __init__(self, message, error):
+        super().__init__(message)
+        self.kind = 'disk_full' if error.errno in DISK_FULL else 'fault'
 
 
 class RecorderNode(Node):
@@ -94,6 +104,8 @@ class RecorderNode(Node):
         self.path = path
         #: The one fault line of a write the OS refused ('' while every write succeeded).
         self.write_fault = ''
+        #: In :meth:`close`: a refusal is reported by the node itself.
+        self.closing = False
         self.ready = ReadyAnnouncer(self, 'recorder', [])
         self.report = wall_timer(self, 0.1, self.on_report)
         self.health = DiagnosticsReporter(self)
@@ -115,7 +127,7 @@ class RecorderNode(Node):
 
         Raises
         ------
-        GraphFault
+        WriteRefused
             The OS refused the write (see the module docstring).
         """
         if self.write_fault:
@@ -124,12 +136,14 @@ class RecorderNode(Node):
         try:
             self.writer.write_batch(self.pending)
         except OSError as error:
-            raise GraphFault(self.refused(error)) from None
+            raise WriteRefused(self.refused(error), error) from None
         finally:
             self.pending.clear()
 
     def refused(self, error):
-        """Note the OS's refusal ``error`` (once): its line, and the 'fault' event."""
+        """The fault line of the OS's refusal ``error``: the first one's, kept. A first
+        refusal met by :meth:`close` (where the run's fault handling no longer sees it) is
+        reported here: the node's FAULT line and its 'fault' status line."""
         if not self.write_fault:
             kept = self.writer.kept()
             state = kept.get(topics.STATE.name)
@@ -138,8 +152,10 @@ class RecorderNode(Node):
                 f'the bag keeps {sum(kept.values())} of the {sum(self.recorded.values())} '
                 f'messages received'
                 + ('' if state is None else f' ({state} of {topics.STATE.name})'))
-            status('fault', kind='disk_full' if error.errno in DISK_FULL else 'fault',
-                   node=self.get_name(), message=self.write_fault)
+            if self.closing:
+                self.get_logger().error(f'FAULT: {self.write_fault}')
+                status('fault', kind=WriteRefused(self.write_fault, error).kind,
+                       node=self.get_name(), message=self.write_fault)
         return self.write_fault
 
     def on_report(self):
@@ -163,18 +179,18 @@ class RecorderNode(Node):
     def close(self):
         """Write what is still queued, close the bag (writes metadata.yaml), report counts:
         after a refused write, what the bag holds and what was ``lost``."""
+        self.closing = True
         try:
             drained = self.drain()
             self.write_pending()
-        except GraphFault:  # the line and the event are out; the bag is closed below
+        except WriteRefused:  # reported by refused(); the bag is closed below
             drained = 0
         try:
             self.writer.close()
-        except OSError as error:
-            self.get_logger().error(f'FAULT: {self.refused(error)}; the bag has no summary '
-                                    f'and no metadata.yaml')
-        if self.writer.failure is not None and not self.write_fault:
-            self.get_logger().error(f'FAULT: {self.refused(self.writer.failure)}')
+        except OSError as error:  # the file ends on its last whole chunk, without a footer
+            self.refused(error)
+        if self.writer.failure is not None:  # e.g. the last chunk, refused at the close
+            self.refused(self.writer.failure)
         recorded, lost = self.recorded, {}
         if self.write_fault:
             recorded = {name: self.writer.kept().get(name, 0) for name in self.recorded}

@@ -623,6 +623,7 @@ def failed_summary(error, known, expected, steps):
     return {'status': 'interrupted' if fault['kind'] == 'interrupted' else 'failed',
             'fault': fault, 'exit_code': error.exit_code, 'steps': steps,
             'steps_reached': known.get('step'),
+            'scheduling': error.known.get('scheduling', {}),
             'topics': {name: {'published': published.get(name),
                               'recorded': recorded.get(name, 0)} for name in expected},
             **({'log_errors': error.known['log_errors']}

@@ -87,8 +87,8 @@ class ExperimentError(RuntimeError):
         self.exit_code = exit_code
         self.fault = fault
         #: What the supervisor knew when the run ended (set by :func:`run_graph`):
-        #: ``published`` and ``recorded`` (topic → count, those reported), ``step`` (the
-        #: driver's last reported step, None before any), ``log_errors`` (logs given up).
+        #: ``published`` and ``recorded`` (topic → count, those reported), ``scheduling``
+        #: (:func:`scheduling_summary`), ``log_errors`` (logs given up).
         self.known = {}
 
 
@@ -647,6 +647,7 @@ def known_so_far(children, events):
     if recorder is not None and 'recorder' in recorder.counts:
         recorded = recorder.counts['recorder'].get('recorded', recorded)
     return {'published': published_counts(children), 'recorded': recorded,
+            'scheduling': scheduling_summary(children),
             'log_errors': [c.log_error for c in children if c.log_error]}
 
 
