@@ -301,6 +301,9 @@ def test_divergence_stops_at_the_step_and_keeps_the_bag(label, ros_env, tmp_path
 
 KILL_AT_BYTES = 2 << 20  # two MCAP chunks (1 MiB, ~1200 steps each) on disk before the kill
 KILL_AT_STEP = 2000  # at least this many steps are then in the bag
+#: Wall time [s] a failed run's orchestrator may take to read its ~2 MiB bag back (cold:
+#: ~1 s on a loaded 2-core machine) for summary.json's metrics.
+SUMMARY_READ_S = 1.5
 
 
 @pytest.fixture(scope='module')
@@ -350,7 +353,8 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
     # killed too; then its bag is recovered like a killed recorder's, and may lack the end.
     recorder_killed = 'recorder did not stop in time' in result['stderr']
     recovered = node == 'recorder' or recorder_killed
-    assert result['exit_s'] <= 2.0 + (3.0 if recovered else 0.0), result
+    # The exit includes reading the bag back for the failed run's summary.json metrics.
+    assert result['exit_s'] <= 2.0 + SUMMARY_READ_S + (3.0 if recovered else 0.0), result
     assert not result['stray'], f'processes left running: {result["stray"]}'
     assert node in result['stderr'] and re.search(r'SIGKILL|killed|-9', result['stderr']), \
         result['stderr']
