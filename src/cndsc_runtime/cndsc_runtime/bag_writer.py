@@ -16,9 +16,9 @@ A write that fails (ENOSPC: a full disk) never leaves half a record: the file ta
 chunk, and the summary at the close, in full or not at all (:class:`WholeRecords`). A chunk
 that does not fit is cut back: of its messages the first that fit, leaving
 ``SUMMARY_RESERVE`` bytes for the summary, are written as a smaller chunk; the rest are
-counted lost (:attr:`BatchWriter.lost`), and from then on nothing more is written but the
-summary and metadata.yaml at :meth:`BatchWriter.close`. The bag opens up to its last whole
-chunk.
+counted lost (:attr:`BatchMcapWriter.lost`; :meth:`BatchWriter.kept` counts what the bag
+holds), and from then on nothing more is written but the summary and metadata.yaml at
+:meth:`BatchWriter.close`. The bag opens up to its last whole chunk.
 """
 
 import os

@@ -6,8 +6,8 @@ and localhost-only discovery, its own session (Ctrl-C reaches only the superviso
 SIGTERM should the supervisor die; it reports by ``CNDSC {json}`` lines on stdout
 (:func:`cndsc_runtime.node_support.status`), which arrive on one shared event queue.
 A run that fails says what ended it in :attr:`ExperimentError.fault` and what was known by
-then (counts, the step reached) in :attr:`ExperimentError.known`. A child's log that can no
-longer be written (a full disk) is given up, never the supervision.
+then (the counts reported) in :attr:`ExperimentError.known`. A child's log that can no
+longer be written (a full disk) is given up, never the supervisor.
 """
 
 import collections
