@@ -16,7 +16,7 @@ from test_faults import Experiment, alive
 from cndsc_analysis.bag import read_run
 from cndsc_core.timebase import period_ns
 from cndsc_runtime.node_support import DATA_QOS
-from cndsc_tools.load_harness import Load, fault_of_run
+from cndsc_tools.load_harness import Load
 from cndsc_tools.orchestration import ExperimentSpec, fifo_refused, run_experiment
 from cndsc_tools.supervision import ExperimentError
 
@@ -51,13 +51,17 @@ def test_realtime_beside_two_busy_loops_completes_or_is_stopped_never_diverges(
         try:
             summary = run_experiment(spec, progress=quiet)
         except ExperimentError as error:
-            fault = fault_of_run(out)
-            assert fault is not None, f'the run failed without a fault line: {error}'
+            summary = json.loads((out / 'summary.json').read_text())
+            assert summary['status'] == 'failed' and error.exit_code == 1
+            fault = summary['fault']
             # The watchdog's stop is the one way a loaded run may end early.
             assert fault['kind'] == 'stale_control', fault
-            assert fault['message'].startswith('stale control: step ')
+            assert fault['node'] == 'plant'
+            assert 'stale control: step ' in fault['message']
             assert 'control_timeout_steps = 10' in fault['message']
-            assert error.exit_code == 1
+            # The statistics so far, as a complete run has them.
+            assert 0 <= summary['fresh_control_ratio'] < 1
+            assert f"last fresh step {summary['last_fresh_step']} " in fault['message']
             assert_realtime_bag(out / 'bag')
             return
     assert summary['steps'] == STEPS
@@ -92,12 +96,15 @@ def test_the_watchdog_stops_a_run_whose_controller_is_frozen(ros_env, tmp_path):
             experiment.kill_everything()
     stderr = experiment.stderr()
     assert code == 1, stderr
-    fault = fault_of_run(out)
-    assert fault is not None and fault['kind'] == 'stale_control', stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    fault = summary['fault']
+    assert summary['status'] == 'failed' and fault['kind'] == 'stale_control', stderr
     assert fault['node'] == 'plant'
     assert fault['message'].endswith('; /control from dsc_pe'), fault['message']
     assert 'periods old > control_timeout_steps = 10; last fresh step ' in fault['message']
     assert 'stale control: step ' in stderr and '/control from dsc_pe' in stderr
+    assert f"last fresh step {summary['last_fresh_step']} " in fault['message']
+    assert 0 < summary['fresh_control_ratio'] < 1
     run = assert_realtime_bag(out / 'bag')
     assert len(run.state) < 60 * RATE_HZ  # stopped, not run to its end
 

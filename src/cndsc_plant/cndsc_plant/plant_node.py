@@ -229,7 +229,8 @@ class PlantNode(Node):
             advanced = stepper.advance(t)
         except StaleControlFault as fault:
             raise StaleControlFault(f'{fault}; {topics.CONTROL.name} from '
-                                    f'{self.control_publishers()}') from None
+                                    f'{self.control_publishers()}').with_statistics(
+                                        fault.statistics) from None
         if stepper.link_records:
             self.publish_link_records()
         if advanced:

@@ -36,6 +36,13 @@ class PlantFault(GraphFault):
 
     #: The fault's kind in the node's 'fault' status line (cndsc_runtime.node_support).
     kind = 'fault'
+    #: The real-time statistics so far (:meth:`RealtimeStats.summary`), or None.
+    statistics = None
+
+    def with_statistics(self, statistics):
+        """This fault, carrying the run's statistics so far."""
+        self.statistics = statistics
+        return self
 
 
 class DivergenceFault(PlantFault):
@@ -313,8 +320,9 @@ class RealtimeStepper(Stepper):
 
     def divergence(self, message):
         """The fault for a diverged run, with the real-time statistics so far."""
+        summary = self.stats.summary()
         return DivergenceFault(f'{message}; real-time statistics so far: '
-                               f'{self.stats.summary()}')
+                               f'{summary}').with_statistics(summary)
 
     @property
     def awaiting_control(self):
@@ -383,7 +391,8 @@ class RealtimeStepper(Stepper):
             f'stale control: step {self.k} (t = {self.k * self.dt:.6f} s) would apply the '
             f'control of step {control_k}, {age} periods old > '
             f'control_timeout_steps = {limit}; last fresh step {fresh}; real-time '
-            f'statistics so far: {self.stats.brief()}')
+            f'statistics so far: {self.stats.brief()}').with_statistics(
+                {**self.stats.summary(), 'last_fresh_step': last})
 
     def wait_s(self, wall):
         return max(0.0, self.started_at + (self.k + 1) * self.dt - wall)

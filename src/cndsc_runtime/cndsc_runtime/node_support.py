@@ -420,15 +420,17 @@ def _report_failure(nodes, error, fault=False):
     also announced in a 'failed' status naming it (a node's own process needs none). A
     ``fault`` (a GraphFault) is announced in a 'fault' status: its kind (the class attribute
     ``kind`` of the fault, e.g. 'divergence', 'stale_control', 'step_timeout'; 'fault' when it
-    has none), the node's name and the fault line."""
+    has none), the node's name, the fault line and, when the fault carries them (attribute
+    ``statistics``, e.g. the real-time plant's), the run's statistics so far."""
     culprit = nodes[0]
     for frame, _line in traceback.walk_tb(error.__traceback__):
         owner = frame.f_locals.get('self')
         if any(owner is node for node in nodes):
             culprit = owner
     if fault:
+        statistics = getattr(error, 'statistics', None)
         status('fault', kind=getattr(error, 'kind', 'fault'), node=culprit.get_name(),
-               message=str(error))
+               message=str(error), **({'statistics': statistics} if statistics else {}))
     if len(nodes) > 1:
         status('failed', node=culprit.get_name())
     return type(culprit).__name__

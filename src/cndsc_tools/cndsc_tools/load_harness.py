@@ -26,8 +26,7 @@ import numpy as np
 from cndsc_tools.orchestration import ExperimentSpec, fifo_refused, run_experiment
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['Load', 'wakeup_floor', 'fault_of_run', 'harness_run', 'harness_rows',
-           'harness_table', 'LOADS']
+__all__ = ['Load', 'wakeup_floor', 'harness_run', 'harness_rows', 'harness_table', 'LOADS']
 
 #: The loads a harness run can stand beside (busyN takes any N >= 1).
 LOADS = ('none', 'busy2', 'lockstep')
@@ -151,17 +150,6 @@ def wakeup_floor(priority: int, period_s: float = 0.001, wakeups: int = 3000) ->
             'max_us': float(late.max() * 1e6)}
 
 
-def fault_of_run(out: Path) -> dict | None:
-    """The fault a run's node announced (its 'fault' status line in ``out/logs``), or None."""
-    for log in sorted((Path(out) / 'logs').glob('*.log')):
-        for line in log.read_text(errors='replace').splitlines():
-            if line.startswith('CNDSC ') and '"fault"' in line:
-                event = json.loads(line[len('CNDSC '):])
-                if event.get('event') == 'fault':
-                    return event
-    return None
-
-
 def harness_run(out: Path, layout: str, rate: float, duration: float, example: int = 1,
                 controller: str = 'dsc_pe', **options) -> dict:
     """One real-time run; its row.
@@ -169,11 +157,11 @@ def harness_run(out: Path, layout: str, rate: float, duration: float, example: i
     Returns
     -------
     dict
-        ``status`` ('completed', or the fault's kind: 'stale_control' for the watchdog,
-        'divergence', ...; 'failed' without one), ``fault`` (the line), and from the
-        plant's statistics ``fresh_control_ratio``, ``latency_p50_us`` / ``p99`` / ``max``,
-        ``stale_steps``, ``steps``, the controller's ``skipped`` (held) steps and
-        ``answered`` steps, and ``rms_e1`` (completed runs).
+        ``status`` ('completed', or the fault's kind from summary.json: 'stale_control' for
+        the watchdog, 'divergence', ...), ``fault`` (the line), and from the plant's
+        statistics (a failed run's: so far) ``fresh_control_ratio``, ``latency_p50_us`` /
+        ``p99`` / ``max``, ``stale_steps``, ``steps``, the controller's ``skipped`` (held)
+        steps and ``answered`` steps, and ``rms_e1`` (None where the bag had too little).
     """
     spec = ExperimentSpec(example=example, controller=controller, duration=duration,
                           rate=rate, mode='realtime', out=out,
@@ -181,36 +169,16 @@ def harness_run(out: Path, layout: str, rate: float, duration: float, example: i
     with open(os.devnull, 'w') as quiet:
         try:
             summary = run_experiment(spec, progress=quiet)
-        except ExperimentError as error:
-            fault = fault_of_run(out)
-            row = {'status': fault['kind'] if fault else 'failed',
-                   'fault': fault['message'] if fault else str(error).splitlines()[0]}
-            statistics = _statistics_in(row['fault'])
-            row.update(statistics)
-            return row
-    return {'status': 'completed', 'fault': '',
+        except ExperimentError:
+            summary = json.loads((Path(out) / 'summary.json').read_text())
+    fault = summary.get('fault') or {}
+    return {'status': summary.get('status') if not fault else fault['kind'],
+            'fault': fault.get('message', ''),
             **{name: summary.get(name) for name in (
                 'fresh_control_ratio', 'latency_p50_us', 'latency_p99_us', 'latency_max_us',
                 'stale_steps', 'steps', 'rms_e1')},
             'skipped': summary.get('controller_held_steps'),
             'answered': summary.get('controller_answered_steps')}
-
-
-def _statistics_in(line):
-    """The fresh ratio and latencies a fault line gives ('real-time statistics so far')."""
-    found = {}
-    for name, key, scale in (('fresh', 'fresh_control_ratio', 0.01),
-                             ('p50', 'latency_p50_us', 1), ('p99', 'latency_p99_us', 1),
-                             ('max', 'latency_max_us', 1)):
-        marker = f'{name} '
-        at = line.find(marker, line.find('statistics so far'))
-        if at > 0:
-            number = line[at + len(marker):].split()[0].rstrip(',%')
-            try:
-                found[key] = float(number) * scale
-            except ValueError:
-                pass
-    return found
 
 
 def harness_rows(loads, layouts, rates, runs, duration, scratch, progress=None):

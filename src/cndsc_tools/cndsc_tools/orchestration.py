@@ -602,7 +602,9 @@ def plant_fields(plant):
 def failed_summary(error, known, expected, steps):
     """The fields a failed or interrupted run's summary.json has beyond the run's settings:
     ``status``, ``fault`` (the error's, with ``step``: the driver's last reported step),
-    ``exit_code``, ``steps``, ``steps_reached`` and the ``topics`` counts known so far.
+    ``exit_code``, ``steps``, ``steps_reached``, the ``topics`` counts known so far and,
+    when the fault carried them, the real-time statistics so far (fresh_control_ratio,
+    latency_p50_us, ... as a complete run's; with the watchdog also last_fresh_step).
 
     Parameters
     ----------
@@ -620,7 +622,10 @@ def failed_summary(error, known, expected, steps):
     fault['step'] = known.get('step')
     published = error.known.get('published', {})
     recorded = error.known.get('recorded') or known.get('recorded') or {}
+    # The real-time statistics so far, where the fault carried them, as a complete run's.
+    statistics = fault.pop('statistics', {})
     return {'status': 'interrupted' if fault['kind'] == 'interrupted' else 'failed',
+            **statistics,
             'fault': fault, 'exit_code': error.exit_code, 'steps': steps,
             'steps_reached': known.get('step'),
             'scheduling': error.known.get('scheduling', {}),

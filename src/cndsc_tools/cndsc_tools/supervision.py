@@ -247,7 +247,8 @@ class Child:
                    or (self.tail[-1] if self.tail else f'{self.name} exited with code {code}'))
         return {'message': message, 'node': event.get('node') or self.failed_node or self.name,
                 'kind': event.get('kind') or ('fault' if code == 1 else 'node_died'),
-                'node_exit_code': code}
+                'node_exit_code': code,
+                **({'statistics': event['statistics']} if event.get('statistics') else {})}
 
     def send(self, sig):
         """Signal the node: directly, or behind a prefix as the signal's name on its stdin
