@@ -7,14 +7,16 @@ themselves are declared in :mod:`cndsc_core.schema`.
 """
 
 import math
+from collections.abc import Collection, Iterable, Mapping, Sequence
+from typing import Any, TypedDict
 
 import numpy as np
 
 from cndsc_core.checks import ParameterError, finite_vector
-from cndsc_core.dsc import CONTROLLER_KINDS, DscGains
-from cndsc_core.plants import EXAMPLES, KnownGains, StrictFeedbackPlant
+from cndsc_core.dsc import CONTROLLER_KINDS, DscController, DscGains
+from cndsc_core.plants import EXAMPLES, Definition, KnownGains, StrictFeedbackPlant
 from cndsc_core.rbf import PAPER_GRID, grid_bank
-from cndsc_core.reference import make_reference
+from cndsc_core.reference import FilteredStep, Sine, SumOfSines, make_reference
 from cndsc_core.schema import KIND_PARAMETERS, REFERENCE_PARAMETERS, Parameter
 
 __all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'flatten_counts',
@@ -22,14 +24,14 @@ __all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'flatten_coun
            'build_reference', 'reference_from_parameters', 'unused_reference_parameters']
 
 
-def flatten_counts(counts):
+def flatten_counts(counts: Iterable[Iterable[int]]) -> list[int]:
     """((21,), (7, 7), (7, 7, 3)) -> [21, 7, 7, 7, 7, 3] (network 1 first)."""
     return [int(c) for network in counts for c in network]
 
 
 #: The paper's controller parameters (Section VI), by node parameter name; a one-value list
 #: stands for every index.
-DEFAULT_CONTROLLER_PARAMETERS = {
+DEFAULT_CONTROLLER_PARAMETERS: dict[str, Any] = {
     'k': [20.0], 'gamma': [10.0], 'delta': [0.001], 'alpha': [0.005], 'beta': [5.0],
     'gamma_z': [1.0],
     'grid_lower': list(PAPER_GRID['lower']), 'grid_upper': list(PAPER_GRID['upper']),
@@ -38,7 +40,7 @@ DEFAULT_CONTROLLER_PARAMETERS = {
 }
 
 
-def split_counts(flat, order):
+def split_counts(flat: Iterable[int], order: int) -> list[list[int]]:
     """Inverse of :func:`flatten_counts`: network i takes the next i counts."""
     flat = list(flat)
     needed = order * (order + 1) // 2
@@ -46,14 +48,16 @@ def split_counts(flat, order):
         raise ParameterError(
             f'grid_counts: needs {needed} integers for n = {order} (network i gives i counts '
             f'per axis, network 1 first) (got {len(flat)}: {flat})')
-    counts, start = [], 0
+    counts: list[list[int]] = []
+    start = 0
     for i in range(1, order + 1):
         counts.append(flat[start:start + i])
         start += i
     return counts
 
 
-def build_plant(example=0, f=(), g=(), g_factor=(1.0,)):
+def build_plant(example: int = 0, f: Sequence[Definition] = (), g: Sequence[Definition] = (),
+                g_factor: Sequence[float] = (1.0,)) -> StrictFeedbackPlant:
     """The paper's example 1-3, or (example = 0) the plant of expression lists f and g.
 
     ``g_factor`` (one value, or one per state) scales the plant's true g_i: a model
@@ -80,7 +84,7 @@ def build_plant(example=0, f=(), g=(), g_factor=(1.0,)):
     return StrictFeedbackPlant(f, g, name=name)
 
 
-def plant_from_parameters(values):
+def plant_from_parameters(values: Mapping[str, Any]) -> tuple[StrictFeedbackPlant, np.ndarray]:
     """The plant and x(0) of the plant node's ``values`` (name -> value of
     :data:`cndsc_core.schema.PLANT_PARAMETERS`, checked): the example or f and g (not both),
     and x0 of one value or one per state. Raises ParameterError naming the parameter."""
@@ -98,10 +102,18 @@ def plant_from_parameters(values):
 COMPOSITE_ONLY = ('beta', 'gamma_z')
 
 
-def _parameters(kind):
+class _Bounds(TypedDict, total=False):
+    """The range of a law's parameter, as :class:`Parameter` takes it."""
+
+    low: float
+    high: float
+    above: float
+
+
+def _parameters(kind: str) -> tuple[Parameter, ...]:
     """The declared parameters of a DSC kind: the known gains, then the law's."""
-    positive = {'above': 0.0, 'high': 1e12}
-    law = {
+    positive: _Bounds = {'above': 0.0, 'high': 1e12}
+    law: dict[str, tuple[str, _Bounds]] = {
         'k': ('tracking gains k_i > 0, one per state (one value: every state)', positive),
         'gamma': ('adaptation rates γ_i > 0, one per state', positive),
         'delta': ('δ-modification constants δ_i > 0, one per state', positive),
@@ -122,12 +134,12 @@ def _parameters(kind):
                           if kind == 'dsc_pe' or name not in COMPOSITE_ONLY])
 
 
-def _broadcast(value):
+def _broadcast(value: Any) -> Any:
     """A one-value list stands for every index (as a scalar does for DscGains)."""
     return value[0] if isinstance(value, (list, tuple)) and len(value) == 1 else value
 
 
-def _dsc(kind, gains_source, parameters):
+def _dsc(kind: str, gains_source: KnownGains, parameters: Mapping[str, Any]) -> DscController:
     unknown = set(parameters) - set(DEFAULT_CONTROLLER_PARAMETERS)
     if kind != 'dsc_pe':
         unknown |= set(parameters) & set(COMPOSITE_ONLY)
@@ -147,12 +159,13 @@ def _dsc(kind, gains_source, parameters):
         if not high > low:
             raise ParameterError(f'grid_upper[{i}]: must be > grid_lower[{i}] = {low} '
                                  f'(got {high})')
-    bank = grid_bank(np.asarray(p['grid_lower'], float), np.asarray(p['grid_upper'], float),
+    bank = grid_bank(np.asarray(p['grid_lower'], float).tolist(),
+                     np.asarray(p['grid_upper'], float).tolist(),
                      split_counts(p['grid_counts'], n), p['sigma_scale'])
     return CONTROLLER_KINDS[kind](gains_source.g_list, bank, gains)
 
 
-def build_controller(kind, plant, **parameters):
+def build_controller(kind: str, plant: KnownGains, **parameters: Any) -> DscController:
     """A fresh controller of ``kind`` knowing the gains g_i of ``plant``, from node parameters.
 
     Parameters
@@ -171,7 +184,7 @@ def build_controller(kind, plant, **parameters):
     return _dsc(kind, plant, parameters)
 
 
-def known_gains(order, example, g):
+def known_gains(order: int | None, example: int, g: Sequence[Definition]) -> KnownGains:
     """The known gains of the paper's ``example`` (1-3), or (example 0) of the expressions g;
     ``order`` n, if given, must be theirs."""
     if example == 0 and list(g) in ([], ['']):
@@ -188,31 +201,37 @@ def known_gains(order, example, g):
     return gains
 
 
-def _factory(kind):
-    def factory(order, example=1, g=('',), **parameters):
-        return _dsc(kind, known_gains(order, example, g), parameters)
-    factory.name = kind
-    factory.PARAMETERS = _parameters(kind)
-    factory.__doc__ = f'{kind} for a plant of order n, from its declared parameters.'
-    return factory
+class _Factory:
+    """The registry's factory of a built-in DSC ``kind``: ``name``, ``PARAMETERS`` and
+    ``factory(order=n, example=1, g=('',), **parameters)``."""
+
+    def __init__(self, kind: str) -> None:
+        self.name = kind
+        self.PARAMETERS = _parameters(kind)
+        self.__doc__ = f'{kind} for a plant of order n, from its declared parameters.'
+
+    def __call__(self, order: int | None, example: int = 1, g: Sequence[Definition] = ('',),
+                 **parameters: Any) -> DscController:
+        return _dsc(self.name, known_gains(order, example, g), parameters)
 
 
 #: The built-in controller factories by kind: ``factory(order=n, **parameters)``.
-BUILTIN_CONTROLLERS = {kind: _factory(kind) for kind in CONTROLLER_KINDS}
+BUILTIN_CONTROLLERS = {kind: _Factory(kind) for kind in CONTROLLER_KINDS}
 
 
-def build_reference(kind='sine', **parameters):
+def build_reference(kind: str = 'sine', **parameters: Any) -> Sine | SumOfSines | FilteredStep:
     """A reference signal (see :func:`cndsc_core.reference.make_reference`)."""
     return make_reference(kind, **parameters)
 
 
-def unused_reference_parameters(kind):
+def unused_reference_parameters(kind: str) -> list[str]:
     """The reference parameters that a reference of ``kind`` does not use."""
     return [name for name in REFERENCE_PARAMETERS
             if name != 'kind' and name not in KIND_PARAMETERS[kind]]
 
 
-def reference_from_parameters(values, given=()):
+def reference_from_parameters(values: Mapping[str, Any], given: Collection[str] = ()
+                              ) -> Sine | SumOfSines | FilteredStep:
     """The reference signal of the reference node's ``values`` (name -> value of
     :data:`cndsc_core.schema.REFERENCE_PARAMETERS`, checked); a parameter of another kind
     among the names ``given`` explicitly is refused (ParameterError)."""

@@ -1,6 +1,8 @@
 """Parameter checks shared by the core: every error names the parameter and the bad value."""
 
 import math
+from collections.abc import Collection
+from typing import Any
 
 import numpy as np
 
@@ -19,7 +21,7 @@ class GraphFault(RuntimeError):
     """A lockstep violation or a missing message: the run must stop (a node exits with 1)."""
 
 
-def _as_vector(name, value, length):
+def _as_vector(name: str, value: object, length: int | None) -> np.ndarray:
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -37,12 +39,12 @@ def _as_vector(name, value, length):
     return array
 
 
-def finite_vector(name, value, length=None):
+def finite_vector(name: str, value: object, length: int | None = None) -> np.ndarray:
     """Return ``value`` as a float array of ``length`` finite numbers (a scalar is broadcast)."""
     return _as_vector(name, value, length)
 
 
-def positive_vector(name, value, length=None):
+def positive_vector(name: str, value: object, length: int | None = None) -> np.ndarray:
     """Return ``value`` as a float array of ``length`` finite numbers > 0."""
     array = _as_vector(name, value, length)
     bad = np.flatnonzero(array <= 0)
@@ -51,7 +53,7 @@ def positive_vector(name, value, length=None):
     return array
 
 
-def finite_scalar(name, value):
+def finite_scalar(name: str, value: Any) -> float:
     """Return ``value`` as a finite float."""
     try:
         number = float(value)
@@ -62,7 +64,7 @@ def finite_scalar(name, value):
     return number
 
 
-def positive_scalar(name, value):
+def positive_scalar(name: str, value: Any) -> float:
     """Return ``value`` as a finite float > 0."""
     number = finite_scalar(name, value)
     if number <= 0:
@@ -74,12 +76,14 @@ def positive_scalar(name, value):
 _KINDS = ((bool, 'a boolean'), (int, 'an integer'), (float, 'a number'), (str, 'a string'))
 
 
-def _kind(value):
+def _kind(value: object) -> str:
     return next((label for kind, label in _KINDS if isinstance(value, kind)),
                 type(value).__name__)
 
 
-def declared_value(name, value, default, low=None, high=None, above=None, choices=None):
+def declared_value(name: str, value: object, default: object, low: float | None = None,
+                   high: float | None = None, above: float | None = None,
+                   choices: Collection[object] | None = None) -> object:
     """A parameter's given ``value`` checked against its declaration
     (:class:`cndsc_core.schema.Parameter`), the one rule of the nodes
     (``cndsc_runtime.node_support.declare``) and of the in-process stand-in.
@@ -94,8 +98,12 @@ def declared_value(name, value, default, low=None, high=None, above=None, choice
     if listed != isinstance(value, (list, tuple)):
         want = 'a list' if listed else 'a single value'
         raise ParameterError(f'{name}: must be {want} (got {value!r})')
-    items = list(value) if listed else [value]
-    model = default[0] if listed and default else (None if listed else default)
+    # Element types are checked below, against the default's.
+    items: list[Any] = list(value) if isinstance(value, (list, tuple)) else [value]
+    if isinstance(default, (list, tuple)):
+        model = default[0] if default else None
+    else:
+        model = default
     for index, item in enumerate(items):
         label = f'{name}[{index}]' if listed else name
         if model is not None:

@@ -24,7 +24,10 @@ the node handle every controller alike. No ROS import.
 """
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
 
 from cndsc_core.checks import ParameterError, positive_scalar
 from cndsc_core.schema import Parameter
@@ -56,7 +59,7 @@ class SampledController:
         If ``law`` has no callable ``step``.
     """
 
-    def __init__(self, law, name=None):
+    def __init__(self, law: Any, name: str | None = None) -> None:
         self.law = law
         self.name = name or getattr(law, 'name', None) or type(law).__name__
         if not callable(getattr(law, 'step', None)):
@@ -64,10 +67,14 @@ class SampledController:
         self.max_dt = float(getattr(law, 'max_dt', math.inf))
         fast = getattr(law, 'step_values', None)
         names = getattr(law, 'diagnostic_names', None)
-        self._step_values = fast if callable(fast) and names is not None else None
-        self.diagnostic_names = tuple(names) if self._step_values else None
+        self._step_values: Callable[..., tuple[float, Sequence[float]]] | None = None
+        self.diagnostic_names: tuple[str, ...] | None = None
+        if callable(fast) and names is not None:
+            self._step_values = fast
+            self.diagnostic_names = tuple(names)
 
-    def step(self, t, x, y_r, dy_r, dt):
+    def step(self, t: float, x: Sequence[float] | np.ndarray, y_r: float, dy_r: float,
+             dt: float) -> tuple[float, Sequence[float]]:
         """u and the diagnostics' values (in :attr:`diagnostic_names` order) of one sample.
 
         Raises
@@ -90,8 +97,8 @@ class SampledController:
             raise DivergenceError(f'u is {u} at t = {t:.6f} s')
         return u, values
 
-    def _checked(self, result, t):
-        diagnostics = {}
+    def _checked(self, result: Any, t: float) -> tuple[float, list[float]]:
+        diagnostics: Mapping[Any, Any] = {}
         if isinstance(result, tuple):
             if len(result) != 2 or not isinstance(result[1], Mapping):
                 raise ControllerError(f'{self.name}: step must return u or (u, diagnostics '
@@ -117,7 +124,8 @@ class SampledController:
             raise ControllerError(f'{self.name}: diagnostics must be numbers') from None
         return u, values
 
-    def hold(self, t, x, y_r, dy_r, steps, dt):
+    def hold(self, t: float, x: Sequence[float] | np.ndarray, y_r: float, dy_r: float,
+             steps: int, dt: float) -> None:
         """Advance over ``steps`` samples with (x, y_r, dy_r) of time ``t`` held."""
         hold = getattr(self.law, 'hold', None)
         if callable(hold):
