@@ -27,20 +27,29 @@ def _no_inherited_domain(monkeypatch):
 
 
 #: Modules that are ROS node processes when started with ``python -m``.
-NODE_MODULE = re.compile(r'^cndsc_\w+\.(\w+_node|pingpong|replay)$')
+NODE_MODULE = re.compile(r'^cndsc_\w+\.(\w+_node|pingpong|replay|container)$')
 
 
 @pytest.fixture(autouse=True)
 def _graph_tests_are_marked(request, monkeypatch):
     """A test outside the graph tier that starts a node process (supervised, or directly with
-    ``python -m <node module>``) fails at once."""
+    ``python -m <node module>``) fails at once; supervised stub processes that are no node
+    may run there."""
     if request.node.get_closest_marker('graph'):
         return
 
     def refuse(*_args, **_kwargs):
         raise AssertionError(f'{request.node.nodeid} starts node processes: mark it '
                              'pytest.mark.graph')
-    monkeypatch.setattr(supervision.Child, '__init__', refuse)
+    child = supervision.Child.__init__
+
+    def checked_child(self, name, role, command, *rest, **kwargs):
+        # A supervised command naming a cndsc module or a node script (also inside a launch
+        # prefix's command line) is a node; a plain stub process is not.
+        if any('cndsc_' in str(arg) or '_node' in str(arg) for arg in command):
+            refuse()
+        child(self, name, role, command, *rest, **kwargs)
+    monkeypatch.setattr(supervision.Child, '__init__', checked_child)
     popen = subprocess.Popen.__init__
 
     def checked_popen(self, args, *rest, **kwargs):

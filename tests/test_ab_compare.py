@@ -14,8 +14,6 @@ import yaml
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.metrics import compute_metrics
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'ab_compare.py'
 DURATION = 1.0
@@ -48,6 +46,7 @@ def table_rows(markdown, header_start):
     return rows
 
 
+@pytest.mark.graph
 def test_outputs_and_runs(ab_dir):
     for name in ('report.md', 'metrics.json', 'ex1_tracking.png', 'ex1_weight_norms.png',
                  'ex1_function_estimates.png', 'ex1_dsc_pe/bag/metadata.yaml',
@@ -67,6 +66,7 @@ def test_outputs_and_runs(ab_dir):
         assert again['rms_f_err2'] == runs[kind]['metrics']['rms_f_err2']
 
 
+@pytest.mark.graph
 def test_only_the_controller_differs(ab_dir):
     pe = yaml.safe_load((ab_dir / 'ex1_dsc_pe' / 'run_params.yaml').read_text())
     classic = yaml.safe_load((ab_dir / 'ex1_dsc_classic' / 'run_params.yaml').read_text())
@@ -82,6 +82,7 @@ def test_only_the_controller_differs(ab_dir):
     assert checks['controllers'] == ['dsc_pe', 'dsc_classic']
 
 
+@pytest.mark.graph
 def test_report_table_and_ratios(ab_dir):
     data = json.loads((ab_dir / 'metrics.json').read_text())
     ex = data['examples']['1']
@@ -109,6 +110,7 @@ def test_report_table_and_ratios(ab_dir):
     assert [r[1] for r in run_rows] == ['DSC-PE', 'DSC-CLASSIC']
 
 
+@pytest.mark.graph
 def test_figures_linked_and_non_trivial(ab_dir):
     from matplotlib.image import imread
 
@@ -166,6 +168,7 @@ def test_help():
     assert result.returncode == 0 and '--example' in result.stdout and '--all' in result.stdout
 
 
+@pytest.mark.graph
 def test_run_failure_exits_non_zero(tmp_path):
     params = tmp_path / 'diverge.yaml'
     params.write_text('dsc_pe:\n  ros__parameters:\n    gamma: [1.0e9, 1.0e9, 1.0e9]\n')
@@ -177,6 +180,7 @@ def test_run_failure_exits_non_zero(tmp_path):
     assert (out / 'ex1_dsc_pe' / 'logs').is_dir()  # the logs stay for the post-mortem
 
 
+@pytest.mark.graph
 def test_all_examples_in_one_report(tmp_path):
     out = tmp_path / 'all'
     result = ab_compare('--all', '--duration', '0.1', '--out', out, timeout=180)
@@ -200,6 +204,7 @@ def test_all_examples_in_one_report(tmp_path):
 PLUGIN = 'examples/surface_law.py:SurfaceLaw'
 
 
+@pytest.mark.graph
 def test_three_way_comparison(tmp_path):
     out = tmp_path / 'three'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
@@ -290,6 +295,7 @@ def test_two_specs_of_one_name_exit_2(tmp_path):
 NODE = 'examples/surface_law_node.py'
 
 
+@pytest.mark.graph
 def test_an_external_node_beside_its_plugin_and_dsc_pe(tmp_path):
     """--controller-command NAME=CMD joins the comparison under NAME; the standalone node runs
     the plugin's law, so in lockstep its /control equals the plugin's bit for bit."""
@@ -382,6 +388,7 @@ surface_law:
 """
 
 
+@pytest.mark.graph
 def test_three_controllers_on_a_user_plant_of_order_4(tmp_path):
     """DSC-PE, DSC-CLASSIC and the example plugin A/B on an n = 4 plant from --params; each
     run's /control equals the in-process loop of the same controller bit for bit."""

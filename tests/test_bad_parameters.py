@@ -20,8 +20,6 @@ import yaml
 
 from cndsc_core import registry
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 LIMIT_S = 10.0
@@ -269,6 +267,7 @@ def run_table(cases, env, workers=6):
     return failures, max(elapsed for _, elapsed in results)
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('node', ['plant', 'reference', 'dsc_pe', 'dsc_classic'])
 def test_node_rejects_bad_parameters(node, ros_env):
     cases = {'plant': PLANT, 'reference': REFERENCE}.get(node) or controller_cases(node)
@@ -277,6 +276,7 @@ def test_node_rejects_bad_parameters(node, ros_env):
     assert slowest < LIMIT_S
 
 
+@pytest.mark.graph
 def test_recorder_rejects_bad_parameters(ros_env, tmp_path):
     cases = recorder_cases(tmp_path)
     failures, _ = run_table(cases, ros_env)
@@ -437,6 +437,7 @@ def run_script_case(tmp, index, label, extra, names, value, allowed, controller,
     return [f'{label}: {"; ".join(problems)}'] if problems else []
 
 
+@pytest.mark.graph
 def test_run_experiment_rejects_bad_arguments_and_parameter_files(ros_env, tmp_path):
     """run_experiment.py: every argument and a bad value in each node section of a user
     parameter file; also malformed, unreadable and misstructured files and unknown node

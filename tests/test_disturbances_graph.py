@@ -21,8 +21,6 @@ from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 DURATION, DT = 1.0, 0.001
@@ -54,6 +52,7 @@ def in_process(plant=None, controller='dsc_pe', **fields):
                             disturbances=settings)
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('model', sorted(MODELS))
 def test_each_model_on_the_graph_equals_the_in_process_loop(model, tmp_path):
     summary, run = graph_run(tmp_path / 'run', **MODELS[model])
@@ -74,6 +73,7 @@ def test_each_model_on_the_graph_equals_the_in_process_loop(model, tmp_path):
         assert 100 < (~sent).sum() < 200 and len(run.control) == sent.sum()
 
 
+@pytest.mark.graph
 def test_model_mismatch_from_a_params_file(tmp_path):
     params = tmp_path / 'mismatch.yaml'
     params.write_text('plant:\n  ros__parameters:\n    g_factor: [1.5, 1.0, 0.7]\n')
@@ -86,6 +86,7 @@ def test_model_mismatch_from_a_params_file(tmp_path):
     assert run.truth.value('g1')[0] == 1.5
 
 
+@pytest.mark.graph
 def test_same_seed_same_streams_other_seed_other_noise(tmp_path):
     settings = {'noise_std': (1e-3,), 'drop_prob': 0.05}
     _, first = graph_run(tmp_path / 'a', seed=1, **settings)
@@ -100,6 +101,7 @@ def test_same_seed_same_streams_other_seed_other_noise(tmp_path):
                               disturbance_realisation(other)[1])
 
 
+@pytest.mark.graph
 def test_a_noisy_run_records_what_the_controller_received(tmp_path):
     sigma = 1e-2
     summary, run = graph_run(tmp_path / 'run', noise_std=(sigma,), seed=3, duration=4.0)
@@ -120,6 +122,7 @@ def test_a_noisy_run_records_what_the_controller_received(tmp_path):
     assert 'metric are on the true state' in report
 
 
+@pytest.mark.graph
 def test_real_time_with_noise_and_drops(tmp_path):
     summary, run = graph_run(tmp_path / 'run', mode='realtime', noise_std=(1e-3,),
                              drop_prob=0.05, control_drop_prob=0.05, seed=4)
@@ -130,6 +133,7 @@ def test_real_time_with_noise_and_drops(tmp_path):
     assert len(run.measured) > 0 and len(run.applied) == len(run.link)
 
 
+@pytest.mark.graph
 def test_an_external_node_reads_what_the_link_delivers(tmp_path):
     """The orchestrator remaps an external command's /plant/state to /plant/measured."""
     node = ROOT / 'examples' / 'surface_law_node.py'
@@ -180,6 +184,7 @@ def test_a_disturbance_parameter_in_params_is_refused(tmp_path):
         result.stderr
 
 
+@pytest.mark.graph
 def test_ab_compare_gives_every_controller_the_same_realisation(tmp_path):
     out = tmp_path / 'ab'
     result = subprocess.run(

@@ -32,8 +32,6 @@ from cndsc_core import topics
 from cndsc_core.timebase import NS_PER_S
 from cndsc_tools import supervision
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 PERIOD_NS = 1_000_000
@@ -257,6 +255,7 @@ DIVERGENCE_CASES = {
 }
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('label', sorted(DIVERGENCE_CASES))
 def test_divergence_stops_at_the_step_and_keeps_the_bag(label, ros_env, tmp_path,
                                                         experiments):
@@ -337,6 +336,7 @@ def kill_run(node, env, root):
             'stray': stray}
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('node', ['plant', 'reference', 'dsc_pe', 'recorder'])
 def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory):
     result = killed_runs.setdefault(node, kill_run(node, ros_env,
@@ -370,6 +370,7 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
             assert run.counts[topic] == count, (topic, count, run.counts)
 
 
+@pytest.mark.graph
 def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
     """After a node's death, a graph node that does not stop within HURRIED_STOP_GRACE_S of
     its SIGTERM is killed, and the error says so. The controller stands for a node stuck in
@@ -432,6 +433,7 @@ def test_after_a_death_what_ignores_sigterm_is_killed(tmp_path, dead_code):
     assert ('plant did not stop in time after SIGTERM' in str(error)) == (dead_code == 1), error
 
 
+@pytest.mark.graph
 def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory, tmp_path):
     """recover_bag on the bag a really SIGKILLed recorder left: no footer, no metadata."""
     result = killed_runs.setdefault('recorder', kill_run('recorder', ros_env,
@@ -487,6 +489,7 @@ def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory
         recover_bag(bag)  # closed now: nothing to recover
 
 
+@pytest.mark.graph
 def test_recover_bag_at_any_cut(tmp_path, ros_env, experiments):
     """A complete bag cut at arbitrary bytes recovers to a prefix of its messages."""
     run_dir = tmp_path / 'run'
@@ -518,6 +521,7 @@ def test_recover_bag_at_any_cut(tmp_path, ros_env, experiments):
 # --------------------------------------------------------------------------- 4. signals
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_signal_to_orchestrator_stops_everything(signum, ros_env, tmp_path, experiments):
     run_dir = tmp_path / 'run'
@@ -560,6 +564,7 @@ def bag_arrays(out):
             for name in STREAMS}
 
 
+@pytest.mark.graph
 def test_two_experiments_at_once_do_not_hear_each_other(ros_env, tmp_path, experiments):
     configs = {'a': dict(example=1, controller='dsc_pe'),
                'b': dict(example=3, controller='dsc_classic')}
@@ -592,6 +597,7 @@ def test_two_experiments_at_once_do_not_hear_each_other(ros_env, tmp_path, exper
 # --------------------------------------------------------------------------- 6. nothing lost
 
 
+@pytest.mark.graph
 def test_sixty_seconds_at_one_kilohertz_lose_nothing(ros_env, tmp_path, experiments):
     run_dir = tmp_path / 'run'
     experiment = start(experiments, run_dir, ros_env, duration=60.0)
@@ -631,6 +637,7 @@ time.sleep(1)
 '''
 
 
+@pytest.mark.graph
 def test_reference_refuses_a_clock_thinner_than_its_clock_period(ros_env):
     """Launched by hand (the orchestrator gives plant and reference one value), a plant on
     clock_period_steps 5 and a reference on 1 would stall lockstep: the reference says so

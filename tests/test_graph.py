@@ -22,8 +22,6 @@ from cndsc_core.simulate import simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 1.0
 RATE = 1000.0
@@ -49,6 +47,7 @@ def shared_memory_segments():
             if 'port' not in path.name and not path.name.endswith('_el')}
 
 
+@pytest.mark.graph
 def test_a_run_leaves_no_shared_memory_behind(tmp_path):
     """The nodes exit through Fast DDS's exit-time clean-up, which removes their segments
     (an os._exit after the teardown left all four behind, run after run)."""
@@ -59,6 +58,7 @@ def test_a_run_leaves_no_shared_memory_behind(tmp_path):
     assert not shared_memory_segments() - before
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('controller', ['dsc_pe', 'dsc_classic'])
 def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     out, summary = graph_run(tmp_root, 3, controller)
@@ -78,6 +78,7 @@ def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     assert np.max(np.abs(loop.u)) > 1.0  # a real trajectory, not zeros
 
 
+@pytest.mark.graph
 def test_thinned_clock_changes_nothing_but_the_clock(tmp_root):
     """/clock every 7 steps (not a divisor of N = 1000): the reference node, which publishes
     on /clock, still gives every step its y_r in time; the run equals the every-step one."""
@@ -91,6 +92,7 @@ def test_thinned_clock_changes_nothing_but_the_clock(tmp_root):
     assert summary['clock_period_steps'] == 7
 
 
+@pytest.mark.graph
 def test_two_graph_runs_are_identical(tmp_root):
     first, _ = graph_run(tmp_root, 3, 'dsc_pe')
     second, _ = graph_run(tmp_root, 3, 'dsc_pe', tag='_again')
@@ -102,6 +104,7 @@ def test_two_graph_runs_are_identical(tmp_root):
         assert_array_equal(sa.effort, sb.effort)
 
 
+@pytest.mark.graph
 def test_summary_and_counts(tmp_root):
     out, summary = graph_run(tmp_root, 3, 'dsc_pe')
     on_disk = json.loads((out / 'summary.json').read_text())
@@ -117,6 +120,7 @@ def test_summary_and_counts(tmp_root):
     assert 0 < summary['rms_e1'] < 0.05
 
 
+@pytest.mark.graph
 def test_bag_decodes_with_rosbags_anyreader(tmp_root):
     out, _ = graph_run(tmp_root, 3, 'dsc_pe')
     bag = out / 'bag'
@@ -137,6 +141,7 @@ def test_bag_decodes_with_rosbags_anyreader(tmp_root):
         assert [f'{prefix}{i}' in names for i in (1, 2, 3)] == [True] * 3
 
 
+@pytest.mark.graph
 def test_bag_decodes_with_mcap_ros2(tmp_root):
     out, _ = graph_run(tmp_root, 3, 'dsc_pe')
     mcap_file = next((out / 'bag').glob('*.mcap'))

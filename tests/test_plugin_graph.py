@@ -15,13 +15,12 @@ from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = f'{ROOT / "examples" / "surface_law.py"}:SurfaceLaw'
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
 
 
+@pytest.mark.graph
 def test_plugin_in_lockstep_equals_the_in_process_loop(tmp_path):
     with open('/dev/null', 'w') as quiet:
         summary = run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=1.0,
@@ -39,6 +38,7 @@ def test_plugin_in_lockstep_equals_the_in_process_loop(tmp_path):
     assert all(c['published'] == c['recorded'] for c in summary['topics'].values())
 
 
+@pytest.mark.graph
 def test_plugin_parameters_come_from_its_own_section(tmp_path):
     params = tmp_path / 'gains.yaml'
     params.write_text('surface_law:\n  ros__parameters:\n    k: [5.0, 5.0, 5.0]\n')
@@ -51,6 +51,7 @@ def test_plugin_parameters_come_from_its_own_section(tmp_path):
     assert_array_equal(run.control['u'], loop.u)
 
 
+@pytest.mark.graph
 def test_plugin_in_real_time(tmp_path):
     with open('/dev/null', 'w') as quiet:
         summary = run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=1.0,
@@ -94,6 +95,7 @@ def run_law(tmp_path, name, step_body, imports=''):
                           capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.graph
 def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
     result = run_law(tmp_path, 'Broken', 'return (1.0, 2.0)')
     assert result.returncode == 1, result.stderr
@@ -103,6 +105,7 @@ def test_a_plugin_that_fails_at_run_time_stops_the_run_with_its_line(tmp_path):
     assert read_run(tmp_path / 'run' / 'bag', required=('/plant/state',)).state.stamp_ns[0] == 0
 
 
+@pytest.mark.graph
 def test_a_diagnostic_that_turns_non_finite_stops_the_run_naming_it(tmp_path):
     result = run_law(tmp_path, 'NanLater',
                      'return 0.0, {"fine": 1.0, "gone": math.nan if t >= 0.05 else 0.0}',
@@ -124,6 +127,7 @@ def external(tmp_path, mode='lockstep', duration=1.0, rate=1000.0):
                                              controller_command=command), progress=quiet)
 
 
+@pytest.mark.graph
 def test_an_external_node_in_lockstep_equals_the_plugin_in_process(tmp_path):
     summary = external(tmp_path)
     assert summary['controller'] == 'external_controller'
@@ -138,6 +142,7 @@ def test_an_external_node_in_lockstep_equals_the_plugin_in_process(tmp_path):
     assert (tmp_path / 'run' / 'logs' / 'external_controller.log').exists()
 
 
+@pytest.mark.graph
 def test_an_external_node_in_real_time(tmp_path):
     # 500 Hz: a bare rclpy.spin node on a loaded 2-core machine can fall too far behind at
     # 1 kHz for stale controls to keep the plant stable; the mode, not the speed, is tested.
@@ -148,6 +153,7 @@ def test_an_external_node_in_real_time(tmp_path):
     assert len(control) > 0 and not np.any(control.stamp_ns % 2_000_000)  # on the step grid
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('command, code, message', [
     ('no_such_program --flag', 2, '--controller-command: no_such_program: command not found'),
     (f'{sys.executable} -c "import sys; sys.exit(3)"', 1,
@@ -182,6 +188,7 @@ USER_PLANT = """plant:
 """
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('controller', ['dsc_pe', 'dsc_classic', EXAMPLE])
 def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
     """n = 2 from a --params file: the controller learns n from the run; in lockstep the graph
@@ -212,6 +219,7 @@ def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
     assert np.max(np.abs(loop.u)) > 0.5
 
 
+@pytest.mark.graph
 def test_an_external_node_whose_topics_never_match_stops_the_run(tmp_path):
     """A command that never joins the graph: the plant's start_timeout ends the run with the
     missing /control publisher named, exit 1, the (empty) bag and the logs kept."""

@@ -9,8 +9,6 @@ from cndsc_core import topics
 from cndsc_plant.timing import RealtimeStats
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
-pytestmark = pytest.mark.graph
-
 
 def test_statistics_on_synthetic_timing():
     # 100 steps of 1 ms: even steps answered after 300 µs (fresh), odd after 1500 µs, i.e.
@@ -88,6 +86,7 @@ def realtime_run(out, delay):
                                          params=[params]), progress=open('/dev/null', 'w'))
 
 
+@pytest.mark.graph
 def test_realtime_run_measures_an_injected_delay(tmp_path):
     plain = realtime_run(tmp_path / 'plain', 0.0)
     delayed = realtime_run(tmp_path / 'delayed', 0.0008)

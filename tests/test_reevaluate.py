@@ -16,8 +16,6 @@ from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_core.timebase import seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'reevaluate.py'
 DURATION = 1.0
@@ -53,6 +51,7 @@ def reevaluated(source, tmp_path_factory):
     return outs
 
 
+@pytest.mark.graph
 def test_same_controller_reproduces_the_recorded_control(source, reevaluated):
     original, new = read_run(source / 'bag'), read_run(
         reevaluated['dsc_pe'] / 'bag', required=RECORDED)
@@ -76,6 +75,7 @@ def test_same_controller_reproduces_the_recorded_control(source, reevaluated):
         assert entry['ratio'] == pytest.approx(1.0, abs=1e-12)
 
 
+@pytest.mark.graph
 def test_other_controller_differs_and_matches_the_law(source, reevaluated):
     original = read_run(source / 'bag')
     new = read_run(reevaluated['dsc_classic'] / 'bag', required=RECORDED)
@@ -105,6 +105,7 @@ def test_other_controller_differs_and_matches_the_law(source, reevaluated):
     assert (reevaluated['dsc_classic'] / 'comparison.png').stat().st_size > 20_000
 
 
+@pytest.mark.graph
 def test_bad_input_exit_2_and_write_nothing(source, tmp_path):
     out = tmp_path / 'out'
     bare = tmp_path / 'bare_bag'

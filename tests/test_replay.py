@@ -18,8 +18,6 @@ import pytest
 
 from cndsc_core import topics
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'replay.py'
 
@@ -110,6 +108,7 @@ def _finish(listener, replay):
     return json.loads(got.strip().splitlines()[-1]), out, err
 
 
+@pytest.mark.graph
 def test_count_order_and_pacing(procs, tmp_path, bag):
     names = [topics.STATE.name, topics.CONTROL.name]
     listener = _listen(procs, tmp_path, names, 2 * 201)
@@ -128,6 +127,7 @@ def test_count_order_and_pacing(procs, tmp_path, bag):
     assert '[replay]' in err
 
 
+@pytest.mark.graph
 def test_clock_from_header_stamps(procs, tmp_path, bag):
     names = [topics.CLOCK.name, topics.REFERENCE.name]
     listener = _listen(procs, tmp_path, names, 2 * 201)
@@ -141,6 +141,7 @@ def test_clock_from_header_stamps(procs, tmp_path, bag):
     assert len(got[topics.REFERENCE.name]) == 201
 
 
+@pytest.mark.graph
 def test_start_offset(procs, tmp_path, bag):
     names = [topics.STATE.name]
     listener = _listen(procs, tmp_path, names, 101)
@@ -153,6 +154,7 @@ def test_start_offset(procs, tmp_path, bag):
     assert 0.12 < span < 0.6, span  # 1 s of bag time at --rate 4
 
 
+@pytest.mark.graph
 def test_loop_until_interrupted(procs, tmp_path, tmp_path_factory):
     short = bagfactory.write_run(tmp_path_factory.mktemp('short'), duration=0.2, rate=100)
     names = [topics.STATE.name]

@@ -6,8 +6,6 @@ import pytest
 
 from cndsc_tools.supervision import ExperimentError, run_graph
 
-pytestmark = pytest.mark.graph
-
 SLEEPER = [sys.executable, '-c', 'import time; print("up", flush=True); time.sleep(60)']
 
 

@@ -17,8 +17,6 @@ import pytest
 
 from cndsc_runtime import node_support
 
-pytestmark = pytest.mark.graph
-
 NODE = textwrap.dedent('''
     import sys, time
     from rclpy.node import Node
@@ -47,6 +45,7 @@ NODE = textwrap.dedent('''
 ''')
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('stuck', [False, True], ids=['normal', 'stuck'])
 def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
     started = time.monotonic()
@@ -64,6 +63,7 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
         assert elapsed < 20, f'exited after {elapsed:.1f} s, the node sleeps 60 s'
 
 
+@pytest.mark.graph
 def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
     """After the teardown the node exits through the interpreter's and Fast DDS's exit-time
     clean-up, bounded by EXIT_LIMIT_S: an atexit handler that never returns stands for a
@@ -138,6 +138,7 @@ def stop_by_signal(signum, env):
         return child.returncode, stdout, stderr, time.monotonic() - sent
 
 
+@pytest.mark.graph
 def test_sigint_bounds_a_stuck_teardown(ros_env):
     """SIGINT, the orderly stop: the teardown that hangs is given TEARDOWN_LIMIT_S, then the
     node exits 0 all the same (close() ran before)."""
@@ -149,6 +150,7 @@ def test_sigint_bounds_a_stuck_teardown(ros_env):
     assert limit <= elapsed < limit + 10, elapsed
 
 
+@pytest.mark.graph
 def test_sigterm_closes_and_exits_without_teardown(ros_env):
     """SIGTERM (the orchestrator's stop when a node has died): close(), then exit 0 at once;
     the teardown, which would hang here, is not even tried."""
