@@ -29,18 +29,20 @@ setup: $(STAMP)
 lint: setup
 	$(VENV)/bin/ruff check .
 
+# Every tier but perf: timing and latency assertions depend on the machine's load.
 test: setup lint
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -m 'not perf' tests
 
 # Every test that starts no ROS process and builds nothing (core, node logic, bags, analysis).
 test-fast: setup
-	$(PY) -m pytest -q -m 'not graph and not build' tests
+	$(PY) -m pytest -q -m 'not graph and not build and not perf' tests
 
 demo: setup
 	$(PY) scripts/ab_compare.py --example 1 --out runs/demo --overwrite
 
 bench: setup
 	$(PY) scripts/bench.py
+	$(PY) -m pytest -q -m perf tests
 
 clean:
 	rm -rf $(VENV) runs ros_ws/build ros_ws/install ros_ws/log
