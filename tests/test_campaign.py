@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -59,7 +60,13 @@ def test_the_issues_spec_on_the_local_cluster_then_a_resume(tmp_path):
     assert float(found[0]['iae_e1']) == metrics['iae_e1']
     report = (out / 'report.md').read_text()
     assert '## DSC-PE / DSC-CLASSIC' in report and '![example](example.png)' in report
-    assert (out / 'example.png').stat().st_size > 0
+    from matplotlib.image import imread
+    image = imread(out / 'example.png')
+    assert image.shape[0] > 300 and image.shape[1] > 400
+    # Both controllers' curves are drawn (matplotlib's first two colours, tab:blue and
+    # tab:orange), not a blank canvas.
+    for rgb in ((0.12, 0.47, 0.71), (1.0, 0.50, 0.05)):
+        assert np.any(np.all(np.abs(image[..., :3] - rgb) < 0.02, axis=-1)), rgb
     # Again: nothing left to run. A grid grown by one value runs only the new points.
     again = campaign(spec, out, '--workers', '2')
     assert again.returncode == 0 and '6 points (0 run now' in again.stdout

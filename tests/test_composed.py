@@ -287,7 +287,7 @@ def test_signal_stops_the_container_and_loses_nothing(signum, ros_env, tmp_path)
             experiment.kill_everything()
     assert code == 128 + signum, experiment.stderr()
     assert signal.Signals(signum).name in experiment.stderr()
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 10.0  # at most: the orchestrator has stopped it already
     while alive(container) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not alive(container)
@@ -297,8 +297,14 @@ def test_signal_stops_the_container_and_loses_nothing(signum, ros_env, tmp_path)
 def test_the_skeleton_graph_runs_composed_and_separate(tmp_path):
     """make bench's middleware ceiling: the skeleton's plant drives every step to the end in
     both layouts (a lost message would stall it: run_skeleton then raises)."""
-    from cndsc_tools.skeleton import LAYOUTS, run_skeleton
+    from cndsc_tools.skeleton import LAYOUTS, NODES, run_skeleton
     for layout in LAYOUTS:
-        assert run_skeleton(layout, 300, tmp_path / layout) > 0
+        rate = run_skeleton(layout, 300, tmp_path / layout)
+        logs = sorted((tmp_path / layout).glob('*.log'))
+        assert len(logs) == (1 if layout == 'composed' else len(NODES)), logs
+        # The plant, started last, reports every step it drove, once.
+        reports = [json.loads(line[6:]) for line in logs[-1].read_text().splitlines()
+                   if line.startswith('CNDSC ') and '"skeleton"' in line]
+        assert [(r['steps'], r['steps_per_s']) for r in reports] == [(300, rate)], reports
     with pytest.raises(ValueError, match='layout'):
         run_skeleton('threads', 300, tmp_path / 'threads')

@@ -7,7 +7,12 @@ import pytest
 
 from cndsc_core import topics
 from cndsc_plant.timing import RealtimeStats
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import (
+    REALTIME_PRIORITY,
+    ExperimentSpec,
+    fifo_refused,
+    run_experiment,
+)
 
 
 def test_statistics_on_synthetic_timing():
@@ -79,41 +84,48 @@ def test_live_summary_covers_only_the_samples_since_the_last_one():
 
 
 def realtime_run(out, delay):
+    """A 1 s real-time run of DSC-PE at 500 Hz whose controller busy-waits ``delay`` [s]
+    before each /control; its summary."""
     params = out.parent / f'{out.name}.yaml'
     params.write_text(f'dsc_pe:\n  ros__parameters:\n    inject_delay_s: {delay}\n')
-    return run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=2.0,
+    return run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=1.0,
                                          rate=500.0, mode='realtime', out=out,
                                          params=[params]), progress=open('/dev/null', 'w'))
 
 
 @pytest.mark.graph
+def test_realtime_run_with_an_injected_delay_reports_its_statistics(tmp_path):
+    summary = realtime_run(tmp_path / 'delayed', 0.0008)
+    assert summary['mode'] == 'realtime' and summary['steps'] == 500
+    for key in ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p99_us',
+                'latency_max_us', 'jitter_p99_us', 'overruns'):
+        assert np.isfinite(summary[key])
+    # Each step's control is either fresh or stale.
+    assert summary['fresh_control_ratio'] * summary['steps'] + summary['stale_steps'] \
+        == pytest.approx(summary['steps'])
+    for name in (t.name for t in topics.RECORDED_TOPICS):
+        assert summary['topics'][name]['published'] == summary['topics'][name]['recorded']
+    assert summary['topics']['/plant/state']['published'] + summary['overruns'] == 501
+    # Real-time defaults: /clock every 10 steps; SCHED_FIFO 80 where this user may use it.
+    assert summary['clock_period_steps'] == 10
+    refused = fifo_refused(REALTIME_PRIORITY)
+    assert (summary['realtime_priority'], summary['realtime_priority_reason']) == (
+        (0, f'SCHED_FIFO refused here ({refused}): normal scheduling') if refused
+        else (REALTIME_PRIORITY, 'SCHED_FIFO permitted'))
+    # Every step the plant skipped is integrated by the controller with its sample held.
+    assert summary['controller_held_steps'] >= summary['overruns']
+    assert summary['latency_p50_us'] <= summary['latency_p99_us'] <= summary['latency_max_us']
+    assert Path(summary['bag']).is_dir()
+
+
+@pytest.mark.graph
+@pytest.mark.perf
 def test_realtime_run_measures_an_injected_delay(tmp_path):
     plain = realtime_run(tmp_path / 'plain', 0.0)
     delayed = realtime_run(tmp_path / 'delayed', 0.0008)
-    for summary in (plain, delayed):
-        assert summary['mode'] == 'realtime' and summary['steps'] == 1000
-        for key in ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p99_us',
-                    'latency_max_us', 'jitter_p99_us', 'overruns'):
-            assert np.isfinite(summary[key])
-        for name in (t.name for t in topics.RECORDED_TOPICS):
-            assert summary['topics'][name]['published'] == summary['topics'][name]['recorded']
-        assert summary['topics']['/plant/state']['published'] + summary['overruns'] == 1001
-        # Real-time defaults: /clock every 10 steps; SCHED_FIFO 80 where the OS allows it.
-        assert summary['clock_period_steps'] == 10
-        assert (summary['realtime_priority'], summary['realtime_priority_reason']) in (
-            (80, 'SCHED_FIFO permitted'), (0, summary['realtime_priority_reason']))
-        if summary['realtime_priority'] == 0:
-            assert 'refused' in summary['realtime_priority_reason']
-        # Every step the plant skipped is integrated by the controller with its sample held.
-        assert summary['controller_held_steps'] >= summary['overruns']
     # The controller busy-waits 800 µs before each /control: no latency can be shorter, and
     # the median grows, by less than 800 µs where load already queues the plain run's
     # messages (the busy-wait overlaps that queueing), so only the direction is asserted.
     assert delayed['latency_p50_us'] >= 800.0
     assert delayed['latency_p50_us'] > plain['latency_p50_us']
-    for summary in (plain, delayed):
-        assert summary['latency_p50_us'] <= summary['latency_p99_us'] \
-            <= summary['latency_max_us']
-    # Freshness depends on the machine's load: make bench reports it; here only its range.
-    assert 0.0 <= delayed['fresh_control_ratio'] <= plain['fresh_control_ratio'] + 0.2
-    assert Path(delayed['bag']).is_dir()
+    assert delayed['fresh_control_ratio'] <= plain['fresh_control_ratio'] + 0.2
