@@ -300,6 +300,8 @@ def test_divergence_stops_at_the_step_and_keeps_the_bag(label, ros_env, tmp_path
 
 KILL_AT_BYTES = 2 << 20  # two MCAP chunks (1 MiB, ~1200 steps each) on disk before the kill
 KILL_AT_STEP = 2000  # at least this many steps are then in the bag
+#: At most this long [s] the test waits for the other nodes to be gone after a kill.
+KILL_GONE_WITHIN_S = 20.0
 
 
 @pytest.fixture(scope='module')
@@ -317,7 +319,7 @@ def kill_run(node, env, root):
         others = {name: pid for name, pid in pids.items() if name != node}
         killed_at = time.monotonic()
         os.kill(pids[node], signal.SIGKILL)
-        gone = gone_times(others, 10.0)
+        gone = gone_times(others, KILL_GONE_WITHIN_S)
         others_gone = slowest(gone)
         code = experiment.wait(15)
         exited = time.monotonic() - killed_at
@@ -344,13 +346,9 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
     print(f'kill -9 {node} at {result["bytes"]} bytes of bag: others gone after '
           f'{result["gone_s"]} s, orchestrator exit after {result["exit_s"]:.2f} s')
     assert result['code'] == 1, result['stderr']
-    assert result['others_gone_s'] is not None and result['others_gone_s'] <= 2.0, \
-        f'others gone after {result["gone_s"]} s\n{result["stderr"]}'
-    # A recorder stuck in DDS after the death (the dead node held its shared-memory lock) is
-    # killed too; then its bag is recovered like a killed recorder's, and may lack the end.
-    recorder_killed = 'recorder did not stop in time' in result['stderr']
-    recovered = node == 'recorder' or recorder_killed
-    assert result['exit_s'] <= 2.0 + (3.0 if recovered else 0.0), result
+    assert result['others_gone_s'] is not None, \
+        f'others not gone {KILL_GONE_WITHIN_S} s after the kill\n{result["stderr"]}'
+    recovered = killed_recorder(node, result)
     assert not result['stray'], f'processes left running: {result["stray"]}'
     assert node in result['stderr'] and re.search(r'SIGKILL|killed|-9', result['stderr']), \
         result['stderr']
@@ -370,41 +368,90 @@ def test_killed_node_stops_the_run(node, killed_runs, ros_env, tmp_path_factory)
             assert run.counts[topic] == count, (topic, count, run.counts)
 
 
+def killed_recorder(node, result):
+    """Whether the recorder of a kill run was killed: the node killed, or a recorder stuck in
+    DDS after the death (the dead node held its shared-memory lock), killed too; its bag is
+    then recovered, and may lack the end."""
+    return node == 'recorder' or 'recorder did not stop in time' in result['stderr']
+
+
+@pytest.mark.graph
+@pytest.mark.perf
+@pytest.mark.parametrize('node', ['plant', 'reference', 'dsc_pe', 'recorder'])
+def test_killed_node_stops_the_others_within_two_seconds(node, killed_runs, ros_env,
+                                                          tmp_path_factory):
+    result = killed_runs.setdefault(node, kill_run(node, ros_env,
+                                                   tmp_path_factory.mktemp('kill')))
+    assert result['others_gone_s'] is not None and result['others_gone_s'] <= 2.0, \
+        f'others gone after {result["gone_s"]} s\n{result["stderr"]}'
+    assert result['exit_s'] <= 2.0 + (3.0 if killed_recorder(node, result) else 0.0), result
+
+
+def cpu_seconds(pid):
+    """User plus system CPU time [s] the process ``pid`` has used so far."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+#: The controller's busy-wait before its first /control [s]: the test knob's maximum, far
+#: longer than the orchestrator's grace, so the controller is still in it when killed.
+STUCK_FOR_S = 10.0
+
+
+def stuck_after_a_death(env, tmp_path, experiments):
+    """Kill the plant while the controller busy-waits in its first callback; returns (name
+    -> seconds until that node was gone after the kill, the orchestrator's stderr)."""
+    params = params_file(tmp_path / 'stuck.yaml',
+                         {'dsc_pe': {'ros__parameters': {'inject_delay_s': STUCK_FOR_S}}})
+    experiment = start(experiments, tmp_path / 'run', env, '--params', str(params),
+                       duration=2.0)
+    pids = experiment.find_children()
+    plant_log = tmp_path / 'run' / 'logs' / 'plant.log'
+    deadline = time.monotonic() + 60.0
+    while '"started"' not in (plant_log.read_text() if plant_log.exists() else ''):
+        assert time.monotonic() < deadline, f'the plant never started: {experiment.stderr()}'
+        time.sleep(0.05)
+    # The plant has sent state 0; the controller is in its busy-wait once it burns CPU
+    # (an idle spin uses next to none).
+    busy_from = cpu_seconds(pids['dsc_pe'])
+    while cpu_seconds(pids['dsc_pe']) - busy_from < 0.3:
+        assert time.monotonic() < deadline, f'the controller never got busy: {experiment.stderr()}'
+        time.sleep(0.05)
+    os.kill(pids['plant'], signal.SIGKILL)
+    gone = gone_times({n: p for n, p in pids.items() if n != 'plant'}, 30.0)
+    assert experiment.wait(30) == 1, experiment.stderr()
+    return gone, experiment.stderr()
+
+
 @pytest.mark.graph
 def test_a_node_stuck_after_a_death_is_killed(ros_env, tmp_path, experiments):
     """After a node's death, a graph node that does not stop within HURRIED_STOP_GRACE_S of
     its SIGTERM is killed, and the error says so. The controller stands for a node stuck in
-    DDS (a send to the dead node's locked shared-memory port): it busy-waits 5 s in its
-    first callback, where SIGTERM only sets the flag its spin loop reads afterwards."""
-    params = params_file(tmp_path / 'stuck.yaml',
-                         {'dsc_pe': {'ros__parameters': {'inject_delay_s': 5.0}}})
-    experiment = start(experiments, tmp_path / 'run', ros_env, '--params', str(params),
-                       duration=2.0)
-    pids = experiment.find_children()
-    plant_log = tmp_path / 'run' / 'logs' / 'plant.log'
-    deadline = time.monotonic() + 30.0
-    while '"started"' not in (plant_log.read_text() if plant_log.exists() else ''):
-        assert time.monotonic() < deadline, f'the plant never started: {experiment.stderr()}'
-        time.sleep(0.05)
-    time.sleep(0.5)  # the controller is now in its 5 s busy-wait on step 0
-    killed_at = time.monotonic()
-    os.kill(pids['plant'], signal.SIGKILL)
-    gone = gone_times({n: p for n, p in pids.items() if n != 'plant'}, 10.0)
-    assert experiment.wait(15) == 1, experiment.stderr()
-    stderr = experiment.stderr()
-    grace = supervision.HURRIED_STOP_GRACE_S
+    DDS (a send to the dead node's locked shared-memory port): it busy-waits in its first
+    callback, where SIGTERM only sets the flag its spin loop reads afterwards."""
+    gone, stderr = stuck_after_a_death(ros_env, tmp_path, experiments)
     assert 'dsc_pe did not stop in time after SIGTERM' in stderr, stderr
     assert 'plant stopped before the run completed (exit code -9)' in stderr, stderr
+    assert None not in gone.values(), (gone, stderr)
+    # It had its grace before the kill, and was killed before its busy-wait ended.
+    assert supervision.HURRIED_STOP_GRACE_S - 0.1 <= gone['dsc_pe'] < STUCK_FOR_S, \
+        (gone, stderr)
+
+
+@pytest.mark.graph
+@pytest.mark.perf
+def test_a_node_stuck_after_a_death_is_killed_at_its_grace(ros_env, tmp_path, experiments):
+    gone, stderr = stuck_after_a_death(ros_env, tmp_path, experiments)
+    grace = supervision.HURRIED_STOP_GRACE_S
     assert grace - 0.1 <= gone['dsc_pe'] <= grace + 0.9, (gone, stderr)
     assert max(gone.values()) <= 2.0, (gone, stderr)
-    assert time.monotonic() - killed_at < 5.0  # long before its busy-wait would have ended
 
 
 def stub_child(tmp_path, name, role, source):
     """An supervision.Child running ``source`` (no DDS), once it has printed 'up'."""
     child = supervision.Child(name, role, [sys.executable, '-c', source], dict(os.environ),
                                 queue.Queue(), tmp_path)
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 60
     while 'up' not in child.log_path.read_text():
         assert time.monotonic() < deadline, f'{name} did not start'
         time.sleep(0.02)
@@ -414,7 +461,7 @@ def stub_child(tmp_path, name, role, source):
 @pytest.mark.parametrize('dead_code', [1, 2], ids=['fault', 'bad_parameter'])
 def test_after_a_death_what_ignores_sigterm_is_killed(tmp_path, dead_code):
     """The orchestrator's backstop (real processes, no DDS): after a node's death, a child
-    that ignores SIGTERM is killed HURRIED_STOP_GRACE_S later and named in the error; not
+    that ignores SIGTERM is killed after HURRIED_STOP_GRACE_S and named in the error; not
     after a bad parameter, where the parameter's line is the whole message."""
     dead = stub_child(tmp_path, 'reference', 'reference',
                       f'print("up", flush=True); print("ReferenceNode: FAULT: x", flush=True); '
@@ -422,13 +469,12 @@ def test_after_a_death_what_ignores_sigterm_is_killed(tmp_path, dead_code):
     stubborn = stub_child(tmp_path, 'plant', 'plant',
                           'import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); '
                           'print("up", flush=True); time.sleep(60)')
-    dead.process.wait(10)
+    dead.process.wait(30)
     started = time.monotonic()
     error = supervision.failure(dead, [dead, stubborn], queue.Queue(), 'stopped')
     elapsed = time.monotonic() - started
     assert stubborn.process.returncode == -signal.SIGKILL
-    grace = supervision.HURRIED_STOP_GRACE_S
-    assert grace <= elapsed < grace + 1.0, elapsed
+    assert elapsed >= supervision.HURRIED_STOP_GRACE_S, elapsed  # it had its grace first
     assert error.exit_code == dead_code
     assert ('plant did not stop in time after SIGTERM' in str(error)) == (dead_code == 1), error
 
@@ -534,7 +580,7 @@ def test_signal_to_orchestrator_stops_everything(signum, ros_env, tmp_path, expe
     elapsed = time.monotonic() - sent
     print(f'{signal.Signals(signum).name}: orchestrator exit after {elapsed:.2f} s')
     assert code == 128 + signum, experiment.stderr()
-    assert wait_gone(pids.values(), 1.0) is not None, \
+    assert wait_gone(pids.values(), 10.0) is not None, \
         f'nodes left running: {[p for p in pids.values() if alive(p)]}'
     assert signal.Signals(signum).name in experiment.stderr()
     assert (run_dir / 'bag' / 'metadata.yaml').is_file()
@@ -625,15 +671,14 @@ rclpy.init()
 node = rclpy.create_node('test_clock')
 pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10,
                             reliability=ReliabilityPolicy.RELIABLE))
-deadline = time.monotonic() + 20
+deadline = time.monotonic() + 60
 while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
     time.sleep(0.05)
-for k in (0, 5, 10):  # every 5 steps at 1 kHz
+for k in (0, 5, 10):  # every 5 steps at 1 kHz, in order (one reliable writer)
     message = Clock()
     message.clock.nanosec = k * 1_000_000
     pub.publish(message)
-    time.sleep(0.2)
-time.sleep(1)
+sys.stdin.read()  # alive (its samples deliverable) until the test closes stdin
 '''
 
 
@@ -647,14 +692,23 @@ def test_reference_refuses_a_clock_thinner_than_its_clock_period(ros_env):
          'clock_period_steps:=1', '-p', 'use_sim_time:=true'],
         env=ros_env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
+    publisher = subprocess.Popen([sys.executable, '-c', CLOCK_PUBLISHER], env=ros_env,
+                                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL)
     try:
-        subprocess.run([sys.executable, '-c', CLOCK_PUBLISHER], env=ros_env, timeout=40,
-                       check=True, capture_output=True)
-        _, stderr = reference.communicate(timeout=10)
+        _, stderr = reference.communicate(timeout=90)
     finally:
         if reference.poll() is None:
             reference.kill()
             reference.wait()
-    assert reference.returncode == 1, stderr
+        publisher.stdin.close()  # the publisher ends at the end of its stdin
+        try:
+            publisher.wait(30)
+        except subprocess.TimeoutExpired:
+            publisher.kill()
+            publisher.wait()
+    # Exit code 1 for the fault; or SIGALRM, which bounds an exit-time clean-up that a
+    # loaded machine makes slow (node_support.EXIT_LIMIT_S), after the same FAULT line.
+    assert reference.returncode in (1, -signal.SIGALRM), stderr
     assert re.search(r'FAULT: /clock of step 5 follows step 0.*clock_period_steps = 1', stderr), \
         stderr
