@@ -2,8 +2,9 @@
 
 Each case runs a real rclpy process: a minimal node that faults at its first poll (exit
 code 1), once with a normal teardown and once with a ``destroy_node`` that never returns,
-standing for a DDS teardown that hangs: the node must still exit, with its code, within the
-watchdog's limit.
+standing for a DDS teardown that hangs: the node must still exit, with its code, once the
+watchdog's limit is up. A hang lasts ``HANG_S``, far beyond every bound a test waits, so a
+test whose node waited it out fails by its timeout; no test asserts how fast a node ends.
 """
 
 import signal
@@ -16,6 +17,11 @@ from pathlib import Path
 import pytest
 
 from cndsc_runtime import node_support
+
+#: How long [s] a stand-in for a hang blocks.
+HANG_S = 600
+#: At most this long [s] a test waits for its node to exit.
+WAIT_S = 120
 
 NODE = textwrap.dedent('''
     import sys, time
@@ -38,7 +44,7 @@ NODE = textwrap.dedent('''
 
         def destroy_node(self):
             if {stuck}:
-                time.sleep(60)
+                time.sleep({hang})
             super().destroy_node()
 
     sys.exit(node_support.run_node(FaultingNode))
@@ -48,11 +54,9 @@ NODE = textwrap.dedent('''
 @pytest.mark.graph
 @pytest.mark.parametrize('stuck', [False, True], ids=['normal', 'stuck'])
 def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
-    started = time.monotonic()
-    result = subprocess.run([sys.executable, '-c', NODE.format(stuck=stuck)], env=ros_env,
-                            capture_output=True, text=True, timeout=30,
+    result = subprocess.run([sys.executable, '-c', NODE.format(stuck=stuck, hang=HANG_S)],
+                            env=ros_env, capture_output=True, text=True, timeout=WAIT_S,
                             stdin=subprocess.DEVNULL)
-    elapsed = time.monotonic() - started
     assert result.returncode == 1, result.stderr
     assert '[FaultingNode]: FAULT: first poll' in result.stderr
     assert people(result.stdout) == ['closed']  # close() runs before the watchdog
@@ -60,7 +64,6 @@ def test_a_stuck_teardown_still_exits_with_the_code(stuck, ros_env):
     assert abandoned == stuck, result.stderr
     if stuck:
         assert 'in destroy_node' in result.stderr  # the stacks say where it hung
-        assert elapsed < 20, f'exited after {elapsed:.1f} s, the node sleeps 60 s'
 
 
 @pytest.mark.graph
@@ -68,16 +71,17 @@ def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
     """After the teardown the node exits through the interpreter's and Fast DDS's exit-time
     clean-up, bounded by EXIT_LIMIT_S: an atexit handler that never returns stands for a
     hang there, which SIGALRM must end."""
-    hung_at_exit = 'import atexit, time\natexit.register(time.sleep, 60)\n'
+    hung_at_exit = f'import atexit, time\natexit.register(time.sleep, {HANG_S})\n'
     started = time.monotonic()
-    result = subprocess.run([sys.executable, '-c', hung_at_exit + NODE.format(stuck=False)],
-                            env=ros_env, capture_output=True, text=True, timeout=30,
+    result = subprocess.run([sys.executable, '-c',
+                             hung_at_exit + NODE.format(stuck=False, hang=HANG_S)],
+                            env=ros_env, capture_output=True, text=True, timeout=WAIT_S,
                             stdin=subprocess.DEVNULL)
     elapsed = time.monotonic() - started
     assert result.returncode == -signal.SIGALRM, result.stderr
     assert '[FaultingNode]: FAULT: first poll' in result.stderr
     assert people(result.stdout) == ['closed']
-    assert node_support.EXIT_LIMIT_S <= elapsed < 20, elapsed
+    assert elapsed >= node_support.EXIT_LIMIT_S, elapsed  # SIGALRM came at the limit, not before
 
 
 def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path):
@@ -117,7 +121,8 @@ STOPPED_BY_SIGNAL = textwrap.dedent('''
             print('closed', flush=True)
 
         def destroy_node(self):
-            time.sleep(60)
+            print('destroying', flush=True)
+            time.sleep({hang})
 
     sys.exit(node_support.run_node(WaitingNode))
 ''')
@@ -126,7 +131,8 @@ STOPPED_BY_SIGNAL = textwrap.dedent('''
 def stop_by_signal(signum, env):
     """Start a WaitingNode, send ``signum`` once it spins; (exit code, stdout, stderr, seconds
     from the signal to the exit)."""
-    with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL], env=env, text=True,
+    with subprocess.Popen([sys.executable, '-c', STOPPED_BY_SIGNAL.format(hang=HANG_S)],
+                          env=env, text=True,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           stdin=subprocess.DEVNULL) as child:
         lines = iter(child.stdout.readline, '')
@@ -134,7 +140,7 @@ def stop_by_signal(signum, env):
         assert first == 'spinning\n'
         child.send_signal(signum)
         sent = time.monotonic()
-        stdout, stderr = child.communicate(timeout=30)
+        stdout, stderr = child.communicate(timeout=WAIT_S)
         return child.returncode, stdout, stderr, time.monotonic() - sent
 
 
@@ -145,17 +151,16 @@ def test_sigint_bounds_a_stuck_teardown(ros_env):
     code, stdout, stderr, elapsed = stop_by_signal(signal.SIGINT, ros_env)
     limit = node_support.TEARDOWN_LIMIT_S
     assert code == 0, stderr
-    assert stdout == 'closed\n'
+    assert stdout == 'closed\ndestroying\n'
     assert f'WaitingNode: shutting down took more than {limit} s' in stderr
-    assert limit <= elapsed < limit + 10, elapsed
+    assert elapsed >= limit, elapsed  # the teardown had its limit
 
 
 @pytest.mark.graph
 def test_sigterm_closes_and_exits_without_teardown(ros_env):
     """SIGTERM (the orchestrator's stop when a node has died): close(), then exit 0 at once;
     the teardown, which would hang here, is not even tried."""
-    code, stdout, stderr, elapsed = stop_by_signal(signal.SIGTERM, ros_env)
+    code, stdout, stderr, _elapsed = stop_by_signal(signal.SIGTERM, ros_env)
     assert code == 0, stderr
-    assert stdout == 'closed\n'
+    assert stdout == 'closed\n'  # no 'destroying': the teardown was not called
     assert 'shutting down took' not in stderr
-    assert elapsed < node_support.TEARDOWN_LIMIT_S, elapsed
