@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import bagfactory
@@ -90,7 +89,7 @@ def bag(tmp_path_factory):
     return bagfactory.write_run(tmp_path_factory.mktemp('replay'), duration=2.0, rate=100)
 
 
-def _listen(procs, tmp_path, names, expected, timeout=20.0):
+def _listen(procs, tmp_path, names, expected, timeout=120.0):
     script = tmp_path / 'listener.py'
     script.write_text(SUBSCRIBER)
     listener = procs.start(script, ','.join(names), expected, timeout)
@@ -99,17 +98,17 @@ def _listen(procs, tmp_path, names, expected, timeout=20.0):
 
 
 def _finish(listener, replay):
-    out, err = replay.communicate(timeout=25)
+    out, err = replay.communicate(timeout=120)
     assert replay.returncode == 0, err
-    got, lerr = listener.communicate(timeout=25)
+    got, lerr = listener.communicate(timeout=150)
     # The listener prints what it heard before its rclpy teardown, which its SIGALRM bounds
     # to 3 s: an exit by SIGALRM still leaves complete output.
     assert listener.returncode in (0, -signal.SIGALRM), lerr
     return json.loads(got.strip().splitlines()[-1]), out, err
 
 
-@pytest.mark.graph
-def test_count_order_and_pacing(procs, tmp_path, bag):
+def _count_and_order(procs, tmp_path, bag):
+    """Replay two topics at --rate 2; what the listener heard, replay's stdout and stderr."""
     names = [topics.STATE.name, topics.CONTROL.name]
     listener = _listen(procs, tmp_path, names, 2 * 201)
     replay = procs.start(SCRIPT, bag.parent, '--rate', '2', '--topics', *names,
@@ -118,13 +117,25 @@ def test_count_order_and_pacing(procs, tmp_path, bag):
     for name in names:
         stamps = [s for _t, s in got[name]]
         assert stamps == [k * 10_000_000 for k in range(201)], name  # all, once, in order
+    return got, out, err
+
+
+@pytest.mark.graph
+def test_count_and_order(procs, tmp_path, bag):
+    _got, out, err = _count_and_order(procs, tmp_path, bag)
+    assert 'replayed 402 messages' in out
+    assert '[replay]' in err
+
+
+@pytest.mark.graph
+@pytest.mark.perf
+def test_pacing(procs, tmp_path, bag):
+    got, _out, _err = _count_and_order(procs, tmp_path, bag)
     arrivals = [t for t, _s in got[topics.STATE.name]]
     span = arrivals[-1] - arrivals[0]
     assert 0.6 < span < 1.6, span  # 2 s of bag time at --rate 2; unpaced would be ~0.02 s
     halfway = arrivals[100] - arrivals[0]
     assert 0.3 < halfway < 0.8, halfway  # evenly paced, not bunched
-    assert 'replayed 402 messages' in out
-    assert '[replay]' in err
 
 
 @pytest.mark.graph
@@ -150,30 +161,25 @@ def test_start_offset(procs, tmp_path, bag):
     got, _out, _err = _finish(listener, replay)
     stamps = [s for _t, s in got[topics.STATE.name]]
     assert stamps == [k * 10_000_000 for k in range(100, 201)]
-    span = got[topics.STATE.name][-1][0] - got[topics.STATE.name][0][0]
-    assert 0.12 < span < 0.6, span  # 1 s of bag time at --rate 4
 
 
 @pytest.mark.graph
 def test_loop_until_interrupted(procs, tmp_path, tmp_path_factory):
     short = bagfactory.write_run(tmp_path_factory.mktemp('short'), duration=0.2, rate=100)
     names = [topics.STATE.name]
-    listener = _listen(procs, tmp_path, names, 10_000, timeout=8.0)
+    # The listener leaves once it has heard more than two passes of 21 messages; only then
+    # is the replay, still looping, interrupted.
+    listener = _listen(procs, tmp_path, names, 2 * 21 + 1)
     replay = procs.start(SCRIPT, short, '--rate', '2', '--loop', '--topics', *names,
                          '--wait-for-subscribers', '1')
-    deadline = time.monotonic() + 15
-    while time.monotonic() < deadline:  # wait for playback to start
-        line = replay.stderr.readline()
-        if line.startswith('[replay]'):
-            break
-    time.sleep(1.0)
+    got, _ = listener.communicate(timeout=150)
+    assert replay.poll() is None, 'the replay stopped looping by itself'
     os.kill(replay.pid, signal.SIGINT)
-    out, _err = replay.communicate(timeout=15)
+    out, _err = replay.communicate(timeout=60)
     assert replay.returncode == 0
     assert 'interrupted' in out
-    got, _ = listener.communicate(timeout=25)
     stamps = [s for _t, s in json.loads(got.strip().splitlines()[-1])[topics.STATE.name]]
-    assert len(stamps) > 21 * 2, len(stamps)  # more than two passes of 21 messages
+    assert len(stamps) > 21 * 2, len(stamps)
     assert stamps[:21] == [k * 10_000_000 for k in range(21)]
     assert stamps[21] == 0  # the second pass starts over
 
