@@ -203,16 +203,37 @@ def test_realtime_across_the_link_reports_its_latency(link, tmp_path):
     assert 'latency p50 / p99 / max' in result.stdout
 
 
-@pytest.mark.graph
-def test_netem_delay_raises_realtime_latency_and_keeps_lockstep(link, request, tmp_path):
-    """With netem delaying the controller's egress, real-time latency rises by about the
-    delay; lockstep records the same streams, only slower."""
-    refused = link.add_netem_delay(NETEM_DELAY_MS)  # first: is there netem at all?
+def netem_or_skip(link):
+    """Skip where the kernel has no netem; else leave the link without a delay."""
+    refused = link.add_netem_delay(NETEM_DELAY_MS)
     if refused:
         pytest.skip(f'kernel lacks sch_netem: {refused}')
     link.remove_netem()
+
+
+@pytest.mark.graph
+def test_netem_delay_keeps_lockstep(link, request, tmp_path):
+    """With netem delaying the controller's egress, lockstep records the same streams, only
+    slower."""
+    netem_or_skip(link)
     reference_out, reference = request.getfixturevalue('localhost_run')
     assert reference.returncode == 0, reference.stderr
+    assert not link.add_netem_delay(NETEM_DELAY_MS)
+    try:
+        lockstep = tmp_path / 'lockstep_delayed'
+        result = run(lockstep, *across(link))
+        assert result.returncode == 0, result.stderr
+    finally:
+        link.remove_netem()
+    assert_same_streams(lockstep, reference_out)
+
+
+@pytest.mark.graph
+@pytest.mark.perf
+def test_netem_delay_raises_realtime_latency(link, tmp_path):
+    """With netem delaying the controller's egress, real-time latency rises by about the
+    delay."""
+    netem_or_skip(link)
     before = tmp_path / 'rt_before'
     result = run(before, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ))
     assert result.returncode == 0, result.stderr
@@ -221,16 +242,11 @@ def test_netem_delay_raises_realtime_latency_and_keeps_lockstep(link, request, t
         delayed = tmp_path / 'rt_delayed'
         result = run(delayed, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ))
         assert result.returncode == 0, result.stderr
-        lockstep = tmp_path / 'lockstep_delayed'
-        result = run(lockstep, *across(link))
-        assert result.returncode == 0, result.stderr
     finally:
         link.remove_netem()
     rise_us = summary(delayed)['latency_p50_us'] - summary(before)['latency_p50_us']
-    print(f'netem {NETEM_DELAY_MS} ms: latency p50 rose by {rise_us:.0f} us; lockstep '
-          f'{summary(lockstep)["steps_per_s"]:.0f} steps/s')
+    print(f'netem {NETEM_DELAY_MS} ms: latency p50 rose by {rise_us:.0f} us')
     assert rise_us >= 0.5 * NETEM_DELAY_MS * 1000, rise_us  # the delay is on the link
-    assert_same_streams(lockstep, reference_out)
 
 
 def node_pid(orchestrator, module, timeout=60.0):
@@ -271,12 +287,14 @@ def test_a_node_dying_on_the_other_host_stops_the_run(link, tmp_path):
     adds shared memory back for localhost discovery, used within a host only); then the
     controller is killed in its namespace."""
     out = tmp_path / 'killed'
-    process = run(out, *across(link), duration=30.0, wait=False)
+    process = run(out, *across(link), duration=120.0, wait=False)
     try:
         controller = node_pid(process.pid, 'cndsc_controller.controller_node')
-        while not any((out / 'bag').glob('*.mcap')) and process.poll() is None:
+        # Well into the run: the recorder has its first MCAP chunk (1 MiB) on disk.
+        while process.poll() is None and not any(
+                bag.stat().st_size >= 1 << 20 for bag in (out / 'bag').glob('*.mcap')):
             time.sleep(0.1)
-        time.sleep(1.0)  # well into the run
+        assert process.poll() is None, Path(f'{out}.stderr').read_text()
         mapped = shared_memory(link)
         in_a, in_b = mapped.get(link.a, set()), mapped.get(link.b, set())
         print(f'Fast DDS shared memory mapped: {len(in_a)} segments in {link.a}, {len(in_b)} '
