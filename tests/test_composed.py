@@ -34,6 +34,7 @@ from cndsc_core import registry, topics
 from cndsc_core.builders import build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
+from cndsc_core.timebase import NS_PER_S
 from cndsc_tools.supervision import DomainLease, ros_environment
 
 pytestmark = pytest.mark.graph
@@ -83,7 +84,8 @@ def test_composed_equals_separate_byte_for_byte(arguments, tmp_path):
 
 
 LISTENER = textwrap.dedent('''
-    """Print JSON {topic: [[stamp_ns, values...], ...]} of what arrives until it is quiet."""
+    """Print JSON {topic: [[stamp_ns, values...], ...]} of what arrives, once every topic
+    has brought the last step's stamp (argv[2], ns), or after argv[1] s at most."""
     import json, signal, sys, time
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -102,14 +104,10 @@ LISTENER = textwrap.dedent('''
     for name in got:
         node.create_subscription(JointState, name, callback(name), qos)
     print('listening', flush=True)
-    end, last = time.monotonic() + float(sys.argv[1]), None
-    while time.monotonic() < end:
+    end, last_stamp = time.monotonic() + float(sys.argv[1]), int(sys.argv[2])
+    while time.monotonic() < end and not all(
+            messages and messages[-1][0] == last_stamp for messages in got.values()):
         rclpy.spin_once(node, timeout_sec=0.05)
-        count = sum(map(len, got.values()))
-        if count and count == last and time.monotonic() - quiet_since > 1.0:
-            break
-        if count != last:
-            last, quiet_since = count, time.monotonic()
     print(json.dumps(got), flush=True)
     signal.setitimer(signal.ITIMER_REAL, 3.0)  # the output is out: SIGALRM bounds the teardown
     node.destroy_node()
@@ -122,7 +120,7 @@ def test_a_subscriber_in_another_process_hears_the_composed_graph(tmp_path):
     script.write_text(LISTENER)
     # The listener is up in the domain before the run leases it (released just before).
     lease = DomainLease()
-    listener = subprocess.Popen([sys.executable, str(script), '60'],
+    listener = subprocess.Popen([sys.executable, str(script), '120', str(2 * NS_PER_S)],
                                 env=ros_environment(lease.domain_id), stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
     try:
@@ -134,7 +132,7 @@ def test_a_subscriber_in_another_process_hears_the_composed_graph(tmp_path):
         result = run(out, '--composed', '--domain-id', str(lease.domain_id),
                      '--wait-for-subscribers', '1', duration=2.0)
         assert result.returncode == 0, result.stderr
-        heard, errors = listener.communicate(timeout=60)
+        heard, errors = listener.communicate(timeout=150)
     finally:
         lease.release()
         if listener.poll() is None:
