@@ -36,11 +36,15 @@ MODELS = {
 }
 
 
-def graph_run(out, controller='dsc_pe', params=(), duration=DURATION, **fields):
+def graph_run(out, controller='dsc_pe', params=(), duration=DURATION, composed=True,
+              **fields):
+    """A run on the graph; composed (one container process, the cheaper start) unless the
+    test needs otherwise: the layout records the same bytes (test_composed)."""
     with open('/dev/null', 'w') as quiet:
         summary = run_experiment(ExperimentSpec(example=1, controller=controller,
                                                 duration=duration, out=out,
-                                                params=list(params), **fields), progress=quiet)
+                                                params=list(params), composed=composed,
+                                                **fields), progress=quiet)
     return summary, read_run(out / 'bag')
 
 
@@ -104,7 +108,7 @@ def test_same_seed_same_streams_other_seed_other_noise(tmp_path):
 @pytest.mark.graph
 def test_a_noisy_run_records_what_the_controller_received(tmp_path):
     sigma = 1e-2
-    summary, run = graph_run(tmp_path / 'run', noise_std=(sigma,), seed=3, duration=4.0)
+    summary, run = graph_run(tmp_path / 'run', noise_std=(sigma,), seed=3)
     noise = run.measured.position - run.state.position  # no delay: the same steps
     assert noise.std() == pytest.approx(sigma, rel=0.03)
     assert np.all(np.abs(noise.mean(axis=0)) < 4 * sigma / np.sqrt(len(noise)))
@@ -125,7 +129,7 @@ def test_a_noisy_run_records_what_the_controller_received(tmp_path):
 @pytest.mark.graph
 def test_real_time_with_noise_and_drops(tmp_path):
     summary, run = graph_run(tmp_path / 'run', mode='realtime', noise_std=(1e-3,),
-                             drop_prob=0.05, control_drop_prob=0.05, seed=4)
+                             drop_prob=0.05, control_drop_prob=0.05, seed=4, composed=False)
     assert summary['steps'] == 1000 and 0 < summary['fresh_control_ratio'] < 1
     assert summary['rms_e1'] < 0.05
     dropped = run.link.value('state_dropped') > 0.5
