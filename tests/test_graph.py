@@ -47,15 +47,29 @@ def shared_memory_segments():
             if 'port' not in path.name and not path.name.endswith('_el')}
 
 
+def mapped_segments():
+    """The /dev/shm segments some live process has mapped (its participant's, in use)."""
+    names = set()
+    for maps in Path('/proc').glob('[0-9]*/maps'):
+        try:
+            lines = maps.read_text().splitlines()
+        except OSError:
+            continue
+        names.update(line.rsplit('/', 1)[-1] for line in lines if '/dev/shm/fastrtps_' in line)
+    return names
+
+
 @pytest.mark.graph
 def test_a_run_leaves_no_shared_memory_behind(tmp_path):
     """The nodes exit through Fast DDS's exit-time clean-up, which removes their segments
-    (an os._exit after the teardown left all four behind, run after run)."""
+    (an os._exit after the teardown left all four behind, run after run). A new segment that
+    a live process maps belongs to another participant on the machine, not to this run."""
     before = shared_memory_segments()
     spec = ExperimentSpec(example=1, controller='dsc_pe', duration=0.5, out=tmp_path / 'run',
                           rate=RATE)
     run_experiment(spec, progress=open('/dev/null', 'w'))
-    assert not shared_memory_segments() - before
+    new = shared_memory_segments() - before
+    assert not new - mapped_segments(), new
 
 
 @pytest.mark.graph
