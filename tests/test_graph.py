@@ -22,8 +22,6 @@ from cndsc_core.simulate import simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 
-pytestmark = pytest.mark.graph
-
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 1.0
 RATE = 1000.0
@@ -49,16 +47,32 @@ def shared_memory_segments():
             if 'port' not in path.name and not path.name.endswith('_el')}
 
 
+def mapped_segments():
+    """The /dev/shm segments some live process has mapped (its participant's, in use)."""
+    names = set()
+    for maps in Path('/proc').glob('[0-9]*/maps'):
+        try:
+            lines = maps.read_text().splitlines()
+        except OSError:
+            continue
+        names.update(line.rsplit('/', 1)[-1] for line in lines if '/dev/shm/fastrtps_' in line)
+    return names
+
+
+@pytest.mark.graph
 def test_a_run_leaves_no_shared_memory_behind(tmp_path):
     """The nodes exit through Fast DDS's exit-time clean-up, which removes their segments
-    (an os._exit after the teardown left all four behind, run after run)."""
+    (an os._exit after the teardown left all four behind, run after run). A new segment that
+    a live process maps belongs to another participant on the machine, not to this run."""
     before = shared_memory_segments()
     spec = ExperimentSpec(example=1, controller='dsc_pe', duration=0.5, out=tmp_path / 'run',
                           rate=RATE)
     run_experiment(spec, progress=open('/dev/null', 'w'))
-    assert not shared_memory_segments() - before
+    new = shared_memory_segments() - before
+    assert not new - mapped_segments(), new
 
 
+@pytest.mark.graph
 @pytest.mark.parametrize('controller', ['dsc_pe', 'dsc_classic'])
 def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     out, summary = graph_run(tmp_root, 3, controller)
@@ -78,6 +92,7 @@ def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
     assert np.max(np.abs(loop.u)) > 1.0  # a real trajectory, not zeros
 
 
+@pytest.mark.graph
 def test_thinned_clock_changes_nothing_but_the_clock(tmp_root):
     """/clock every 7 steps (not a divisor of N = 1000): the reference node, which publishes
     on /clock, still gives every step its y_r in time; the run equals the every-step one."""
@@ -91,6 +106,7 @@ def test_thinned_clock_changes_nothing_but_the_clock(tmp_root):
     assert summary['clock_period_steps'] == 7
 
 
+@pytest.mark.graph
 def test_two_graph_runs_are_identical(tmp_root):
     first, _ = graph_run(tmp_root, 3, 'dsc_pe')
     second, _ = graph_run(tmp_root, 3, 'dsc_pe', tag='_again')
@@ -102,6 +118,7 @@ def test_two_graph_runs_are_identical(tmp_root):
         assert_array_equal(sa.effort, sb.effort)
 
 
+@pytest.mark.graph
 def test_summary_and_counts(tmp_root):
     out, summary = graph_run(tmp_root, 3, 'dsc_pe')
     on_disk = json.loads((out / 'summary.json').read_text())
@@ -117,6 +134,7 @@ def test_summary_and_counts(tmp_root):
     assert 0 < summary['rms_e1'] < 0.05
 
 
+@pytest.mark.graph
 def test_bag_decodes_with_rosbags_anyreader(tmp_root):
     out, _ = graph_run(tmp_root, 3, 'dsc_pe')
     bag = out / 'bag'
@@ -137,6 +155,7 @@ def test_bag_decodes_with_rosbags_anyreader(tmp_root):
         assert [f'{prefix}{i}' in names for i in (1, 2, 3)] == [True] * 3
 
 
+@pytest.mark.graph
 def test_bag_decodes_with_mcap_ros2(tmp_root):
     out, _ = graph_run(tmp_root, 3, 'dsc_pe')
     mcap_file = next((out / 'bag').glob('*.mcap'))
