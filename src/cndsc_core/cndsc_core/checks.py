@@ -14,6 +14,12 @@ class ParameterError(ValueError):
     The message always reads ``<name>: <what is wrong> (got <value>)``.
     """
 
+    @property
+    def parameter(self) -> str:
+        """The declared parameter's name: the message's ``<name>`` without an index
+        ('gamma[1]: ...' is gamma's)."""
+        return str(self).split(':', 1)[0].split('[', 1)[0]
+
 
 class GraphFault(RuntimeError):
     """A lockstep violation or a missing message: the run must stop (a node exits with 1)."""
