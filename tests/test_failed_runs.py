@@ -230,18 +230,18 @@ def test_failed_summary_holds_the_fault_and_the_counts_known_so_far():
     assert failed_summary(stopped, {}, expected, 100)['status'] == 'interrupted'
 
 
-@pytest.mark.parametrize('kind, line, status', [
-    ('divergence', 'exit 1: plant stopped ...', 'diverged'),
-    ('step_timeout', 'exit 1: ... x diverged ...', 'failed'),
-    ('disk_full', 'exit 1: ...', 'failed'),
-    ('fault', 'exit 1: ... control diverged at t = 0.1 s', 'diverged'),
-    ('fault', 'exit 1: ... no /control within step_timeout', 'failed'),
-    (None, 'exit 1: ... x1 is not finite at t = 0.1 s', 'diverged'),
+@pytest.mark.parametrize('kind, status', [
+    ('divergence', 'diverged'),
+    ('step_timeout', 'failed'),
+    ('disk_full', 'failed'),
+    ('fault', 'failed'),
+    (None, 'failed'),
 ])
-def test_a_campaign_row_is_classed_by_the_fault_kind(tmp_path, kind, line, status):
+def test_a_campaign_row_is_classed_by_the_fault_kind(tmp_path, kind, status):
+    """Only the kind counts (no summary.json: failed), whatever the error line says."""
     if kind is not None:
         (tmp_path / 'summary.json').write_text(json.dumps({'fault': {'kind': kind}}))
-    assert graph_status(tmp_path, line) == status
+    assert graph_status(tmp_path) == status
 
 
 # --------------------------------------------------------------------------- supervisor
@@ -291,7 +291,7 @@ def test_a_log_the_disk_refuses_is_given_up_and_supervision_goes_on(tmp_path, mo
     assert child.log_error == (f'{tmp_path / "recorder.log"}: '
                                f'{os.strerror(errno.ENOSPC)}')
     child.took(events.get(timeout=5)[1])
-    assert child.counts['recorder']['recorded'] == {'/clock': 3}
+    assert child.counts['recorder'].recorded == {'/clock': 3}
     assert child.last_words() == '[RecorderNode]: FAULT: disk full'
     assert supervision.known_so_far([child], events)['log_errors'] == [child.log_error]
 

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from cndsc_controller.pairing import StepPairing
-from cndsc_core import registry, topics
+from cndsc_core import protocol, registry, topics
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.dsc import DivergenceError
@@ -57,6 +57,9 @@ class ControlDiverged(GraphFault):
 
 class ControllerNode(Node):
     """The controller of the graph (role 'controller'); see the module docstring."""
+
+    #: Its role in the graph (a bad parameter's 'fault' event names it).
+    role = 'controller'
 
     def __init__(self, **node_options):
         super().__init__('controller', **node_options)
@@ -150,7 +153,7 @@ class ControllerNode(Node):
         if not math.isfinite(sum(values)):  # a NaN or inf among them (or a sum that overflows)
             bad = [name for name, value in zip(names, values) if not math.isfinite(value)]
             if bad:
-                raise GraphFault(f'{bad[0]} is not finite at t = {t:.6f} s')
+                raise ControlDiverged(f'{bad[0]} is not finite at t = {t:.6f} s')
         if self.inject_delay:
             until = now() + self.inject_delay
             while now() < until:
@@ -183,10 +186,10 @@ class ControllerNode(Node):
         if box:
             self.get_logger().warning(f'states left the RBF center box: '
                                       f'{center_box_line(box)}')
-        status('counts', role='controller', published=self.published,
-               held_steps=self.pairing.skipped_steps,
-               answered_steps=self.pairing.answered_steps,
-               last_answered_step=self.pairing.last_step, center_box=box)
+        status(protocol.Counts(role='controller', published=self.published,
+                               held_steps=self.pairing.skipped_steps,
+                               answered_steps=self.pairing.answered_steps,
+                               last_answered_step=self.pairing.last_step, center_box=box))
 
 
 def main(args=None):

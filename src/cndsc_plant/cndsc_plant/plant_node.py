@@ -28,7 +28,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from cndsc_core import topics
+from cndsc_core import protocol, topics
 from cndsc_core.builders import plant_from_parameters
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.schema import DISTURBANCE_PARAMETERS, PLANT_NODE
@@ -64,6 +64,9 @@ EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher (the external controller)'
 
 class PlantNode(Node):
     """The plant of the graph (role 'plant'); see the module docstring."""
+
+    #: Its role in the graph (a bad parameter's 'fault' event names it).
+    role = 'plant'
 
     def __init__(self, **node_options):
         super().__init__('plant', **node_options)
@@ -146,7 +149,7 @@ class PlantNode(Node):
                 matched[EXTERNAL_CONTROL] = self.control_sub.get_publisher_count()
             if self.gate.is_open(t, matched):
                 stepper.start(t)
-                status('started', steps=stepper.steps, rate_hz=1.0 / stepper.dt)
+                status(protocol.Started(steps=stepper.steps, rate_hz=1.0 / stepper.dt))
                 self.publish_step()
             return
         if not stepper.awaiting_control:  # a running real-time clock reports from poll()
@@ -164,8 +167,8 @@ class PlantNode(Node):
         if summary is not None:
             self.timing_pub.publish(conversion.joint_state(
                 stepper.ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
-        status('progress', step=stepper.k, sim_time=stepper.k * stepper.dt,
-               wall_time=t - stepper.started_at)
+        status(protocol.Progress(step=stepper.k, sim_time=stepper.k * stepper.dt,
+                                 wall_time=t - stepper.started_at))
 
     def publish_step(self):
         """Publish /plant/state, /clock (when the schedule says) and /plant/truth of t_k; with
@@ -215,8 +218,9 @@ class PlantNode(Node):
         """Report 'done' once, when the last step is over; returns whether it is."""
         if self.stepper.done and not self.finished:
             self.finished = True
-            status('done', steps=self.stepper.steps,
-                   wall_time=now() - self.stepper.started_at, **self.stepper.report())
+            status(protocol.Done(steps=self.stepper.steps,
+                                 wall_time=now() - self.stepper.started_at,
+                                 realtime=self.stepper.report().get('realtime')))
         return self.stepper.done
 
     def poll(self):
@@ -275,7 +279,7 @@ class PlantNode(Node):
 
     def close(self):
         """Report the published counts (the orchestrator checks them against the bag)."""
-        status('counts', role='plant', published=self.published)
+        status(protocol.Counts(role='plant', published=self.published))
 
 
 def main(args=None):

@@ -15,7 +15,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from cndsc_core import topics
+from cndsc_core import protocol, topics
 from cndsc_core.builders import reference_from_parameters, unused_reference_parameters
 from cndsc_core.schema import REFERENCE_NODE
 from cndsc_core.simulate import sample_count
@@ -38,6 +38,9 @@ from cndsc_runtime.sim_clock import use_cdr_time_source
 
 class ReferenceNode(Node):
     """The reference generator (role 'reference'); see the module docstring."""
+
+    #: Its role in the graph (a bad parameter's 'fault' event names it).
+    role = 'reference'
 
     def __init__(self, **node_options):
         super().__init__('reference', **node_options)
@@ -74,7 +77,8 @@ class ReferenceNode(Node):
 
     def close(self):
         """Report the published count."""
-        status('counts', role='reference', published={topics.REFERENCE.name: self.published})
+        status(protocol.Counts(role='reference',
+                               published={topics.REFERENCE.name: self.published}))
 
 
 def main(args=None):

@@ -13,7 +13,7 @@ from std_msgs.msg import String
 
 from cndsc_analysis.bag import BagError
 from cndsc_analysis.feed import load_feed
-from cndsc_core import topics
+from cndsc_core import protocol, topics
 from cndsc_core.checks import ParameterError
 from cndsc_core.schema import FEEDER_NODE
 from cndsc_core.timebase import seconds, stamp_ns_from_cdr
@@ -35,6 +35,9 @@ from cndsc_runtime.start_gate import Progress, StartGate
 
 class FeederNode(Node):
     """The feeder (role 'plant'); see the module docstring."""
+
+    #: Its role in the graph (a bad parameter's 'fault' event names it).
+    role = 'plant'
 
     def __init__(self):
         super().__init__('feeder')
@@ -82,7 +85,7 @@ class FeederNode(Node):
             if self.gate.is_open(t, matched):
                 self.k = 0
                 self.started_at = t
-                status('started', steps=self.steps, rate_hz=self.feed.rate)
+                status(protocol.Started(steps=self.steps, rate_hz=self.feed.rate))
                 self.publish_step()
             return
         if self.k > self.steps:
@@ -92,8 +95,8 @@ class FeederNode(Node):
             raise GraphFault(f'no /control for t = {seconds(ns):.6f} s (step {self.k}) within '
                              f'step_timeout = {self.step_timeout} s')
         if self.progress.due(t):
-            status('progress', step=self.k, sim_time=self.k / self.feed.rate,
-                   wall_time=t - self.started_at)
+            status(protocol.Progress(step=self.k, sim_time=self.k / self.feed.rate,
+                                     wall_time=t - self.started_at))
 
     def publish_step(self):
         """The recorded reference, then the state, of step k."""
@@ -111,14 +114,14 @@ class FeederNode(Node):
                              f'{self.k}')
         self.k += 1
         if self.k > self.steps:
-            status('done', steps=self.steps, wall_time=monotonic() - self.started_at)
+            status(protocol.Done(steps=self.steps, wall_time=monotonic() - self.started_at))
             return
         self.publish_step()
 
     def close(self):
         """Report the published counts."""
-        status('counts', role='plant', published={topics.REFERENCE.name: self.fed,
-                                                  topics.STATE.name: self.fed})
+        status(protocol.Counts(role='plant', published={topics.REFERENCE.name: self.fed,
+                                                        topics.STATE.name: self.fed}))
 
 
 def main(args=None):

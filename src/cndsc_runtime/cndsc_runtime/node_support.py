@@ -4,7 +4,6 @@ the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown 
 
 import faulthandler
 import gc
-import json
 import os
 import signal
 import sys
@@ -26,7 +25,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from std_msgs.msg import String
 
-from cndsc_core import schema, topics
+from cndsc_core import protocol, schema, topics
 from cndsc_core.checks import GraphFault, ParameterError, declared_value
 from cndsc_core.schema import EVERY_NODE
 from cndsc_runtime.scheduling import thread_report, use_realtime_priority
@@ -157,14 +156,16 @@ def finish_parameters(node, unused=()):
         raise ParameterError(
             f'{unknown[0]}: unknown parameter of node {node.get_name()}; known: '
             f'{", ".join(sorted(declared - IMPLICIT_PARAMETERS))}')
-    status('parameters', node=node.get_name(), rmw=rclpy.get_rmw_implementation_identifier(),
-           values={name: node.get_parameter(name).value for name in sorted(declared)
-                   if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters', *unused}})
+    status(protocol.Parameters(
+        node=node.get_name(), rmw=rclpy.get_rmw_implementation_identifier(),
+        values={name: node.get_parameter(name).value for name in sorted(declared)
+                if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters', *unused}}))
 
 
-def status(event, **fields):
-    """Print one machine-readable status line for the orchestrator (stdout, flushed)."""
-    print('CNDSC ' + json.dumps({'event': event, **fields}), flush=True)
+def status(event):
+    """Print the status line of ``event`` (a :mod:`cndsc_core.protocol` event) for the
+    orchestrator (stdout, flushed)."""
+    print(protocol.encode(event), flush=True)
 
 
 def take_pending(subscription):
@@ -244,7 +245,7 @@ class ReadyAnnouncer:
         if all(pub.get_subscription_count() >= count for pub, count in self._publishers):
             self._ready_publisher.publish(String(data=self._role))
             self._timer.cancel()
-            status('ready', role=self._role)
+            status(protocol.Ready(role=self._role))
 
 
 def run_node(node_class, args=None):
@@ -342,8 +343,8 @@ def run_nodes(nodes, args=None):
     finally:
         hurried = signal.SIGTERM in stop
         # What the kernel gave each thread (DDS's included), for summary.json.
-        status('scheduling', nodes=[node.get_name() for node in built],
-               threads=thread_report())
+        status(protocol.Scheduling(nodes=[node.get_name() for node in built],
+                                   threads=thread_report()))
         if not hurried:
             _await_acknowledged(built)
         for node in built:
@@ -394,6 +395,7 @@ def _build(nodes):
             built.append(node_class(**options))
         except ParameterError as error:
             message = f'bad parameter: {error}'
+            status(_bad_parameter(node_class, error))
         except RCLError as error:  # a node's own --ros-args (composition)
             message = f'bad arguments: {_short(error)}'
         else:
@@ -414,6 +416,14 @@ def _shared_executor(nodes):
     return kinds.pop()
 
 
+def _bad_parameter(node_class, error, node=None):
+    """The 'fault' event (kind 'bad_parameter') of the ParameterError ``error`` of a node
+    of ``node_class`` (its class attribute ``role``; ``node`` its name, None if it was not
+    built): the orchestrator finds the parameter's section by role and parameter."""
+    return protocol.Fault(kind='bad_parameter', node=node, message=str(error),
+                          role=getattr(node_class, 'role', None), parameter=error.parameter)
+
+
 def _report_failure(nodes, error, fault=False):
     """The class name of the node ``error`` came from (innermost frame of its traceback whose
     ``self`` is one of ``nodes``; else the first node); with several nodes in the process,
@@ -421,7 +431,8 @@ def _report_failure(nodes, error, fault=False):
     ``fault`` (a GraphFault) is announced in a 'fault' status: its kind (the class attribute
     ``kind`` of the fault, e.g. 'divergence', 'stale_control', 'step_timeout'; 'fault' when it
     has none), the node's name, the fault line and, when the fault carries them (attribute
-    ``statistics``, e.g. the real-time plant's), the run's statistics so far."""
+    ``statistics``, e.g. the real-time plant's), the run's statistics so far; a ParameterError
+    in a 'fault' status of kind 'bad_parameter' (:func:`_bad_parameter`)."""
     culprit = nodes[0]
     for frame, _line in traceback.walk_tb(error.__traceback__):
         owner = frame.f_locals.get('self')
@@ -429,10 +440,12 @@ def _report_failure(nodes, error, fault=False):
             culprit = owner
     if fault:
         statistics = getattr(error, 'statistics', None)
-        status('fault', kind=getattr(error, 'kind', 'fault'), node=culprit.get_name(),
-               message=str(error), **({'statistics': statistics} if statistics else {}))
+        status(protocol.Fault(kind=getattr(error, 'kind', 'fault'), node=culprit.get_name(),
+                              message=str(error), statistics=statistics or None))
+    elif isinstance(error, ParameterError):
+        status(_bad_parameter(type(culprit), error, culprit.get_name()))
     if len(nodes) > 1:
-        status('failed', node=culprit.get_name())
+        status(protocol.Failed(node=culprit.get_name()))
     return type(culprit).__name__
 
 

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 
+from cndsc_core import protocol
 from cndsc_core.timebase import NS_PER_S
 from cndsc_runtime.node_support import status
 
@@ -279,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         return _echo_main(args.variant, reliability, depth)
     result = _ping_main(args.variant, args.count, args.warmup, reliability, depth,
                         args.timeout, args.echo_variant or args.variant)
-    status("pingpong", **result)
+    status(protocol.Pingpong(result=result))
     # Leave without waiting on executor threads that may be stuck in C++.
     sys.stdout.flush()
     os._exit(0)

@@ -33,7 +33,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from cndsc_core import topics
+from cndsc_core import protocol, topics
 from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.schema import RECORDER_NODE
 from cndsc_runtime.bag_writer import BatchWriter
@@ -69,6 +69,9 @@ class WriteRefused(GraphFault):
 
 class RecorderNode(Node):
     """The recorder (role 'recorder'); see the module docstring."""
+
+    #: Its role in the graph (a bad parameter's 'fault' event names it).
+    role = 'recorder'
 
     def __init__(self, **node_options):
         super().__init__('recorder', **node_options)
@@ -154,13 +157,13 @@ class RecorderNode(Node):
                 + ('' if state is None else f' ({state} of {topics.STATE.name})'))
             if self.closing:
                 self.get_logger().error(f'FAULT: {self.write_fault}')
-                status('fault', kind=WriteRefused(self.write_fault, error).kind,
-                       node=self.get_name(), message=self.write_fault)
+                status(protocol.Fault(kind=WriteRefused(self.write_fault, error).kind,
+                                      node=self.get_name(), message=self.write_fault))
         return self.write_fault
 
     def on_report(self):
         self.write_pending()
-        status('recorded', recorded=self.recorded)
+        status(protocol.Recorded(recorded=self.recorded))
 
     def drain(self):
         """Write every message still queued in the subscriptions (a stop request ends the
@@ -195,8 +198,9 @@ class RecorderNode(Node):
         if self.write_fault:
             recorded = {name: self.writer.kept().get(name, 0) for name in self.recorded}
             lost = {name: n - recorded[name] for name, n in self.recorded.items()}
-        status('counts', role='recorder', recorded=recorded, bag=str(self.path),
-               drained_at_stop=drained, **({'lost': lost} if self.write_fault else {}))
+        status(protocol.Counts(role='recorder', recorded=recorded, bag=str(self.path),
+                               drained_at_stop=drained,
+                               lost=lost if self.write_fault else None))
 
 
 def main(args=None):

@@ -20,7 +20,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from cndsc_core import topics
+from cndsc_core import protocol, topics
 from cndsc_core.timebase import stamp_ns_from_cdr
 from cndsc_runtime import conversion
 from cndsc_runtime.node_support import (
@@ -92,8 +92,9 @@ class SkeletonPlant(Node):
         if self.k < self.steps:
             self.publish_step()
         elif self.k == self.steps:
-            status('skeleton', steps=self.steps,
-                   steps_per_s=self.steps / (time.perf_counter() - self.started_at))
+            status(protocol.Skeleton(
+                steps=self.steps,
+                steps_per_s=self.steps / (time.perf_counter() - self.started_at)))
 
     def close(self):
         """Nothing to report at a stop."""

@@ -45,9 +45,6 @@ BACKENDS = ('inprocess', 'graph')
 SLOT_FILE = 'cndsc-campaign-graph-slot-{}.lock'
 #: How long a client waits for a scheduler to answer.
 CONNECT_TIMEOUT = '5s'
-#: Words of an error line that mean the run diverged rather than failed: read only when the
-#: run's summary.json names no specific fault kind (see :func:`graph_status`).
-DIVERGED_WORDS = ('diverged', 'not finite')
 
 
 class ClusterError(RuntimeError):
@@ -157,18 +154,14 @@ def run_on_graph(point, run_dir, slots, composed=False):
     return done.returncode, (lines[-1] if lines else ''), spec
 
 
-def graph_status(run_dir, line):
+def graph_status(run_dir):
     """'diverged' or 'failed', for a graph run that exited non-zero: by the fault kind in
-    its summary.json ('divergence' is diverged, any other specific kind failed); by the words
-    of its error ``line`` only where no specific kind is known (no summary.json, or the
-    generic 'fault' of a node that reported no kind)."""
+    its summary.json ('divergence' is diverged; any other kind, or no summary.json, failed)."""
     try:
         kind = json.loads((Path(run_dir) / 'summary.json').read_text())['fault']['kind']
     except (OSError, ValueError, KeyError, TypeError):
         kind = None
-    if kind not in (None, 'fault'):
-        return 'diverged' if kind == 'divergence' else 'failed'
-    return 'diverged' if any(word in line for word in DIVERGED_WORDS) else 'failed'
+    return 'diverged' if kind == 'divergence' else 'failed'
 
 
 def graph_task(point, run_dir, slots, composed=False):
@@ -182,7 +175,7 @@ def graph_task(point, run_dir, slots, composed=False):
         except BagError as error:
             row.update(status='failed', error=str(error))
     else:
-        row.update(status=graph_status(run_dir, line),
+        row.update(status=graph_status(run_dir),
                    error=f'exit {code}: {line}' if line else f'exit {code}')
     row['wall_time_s'] = time.perf_counter() - start
     return row

@@ -18,7 +18,6 @@ Every run whose nodes started leaves ``summary.json``: ``status`` 'completed', '
 import contextlib
 import json
 import math
-import re
 import shlex
 import shutil
 import subprocess
@@ -119,11 +118,6 @@ MAX_REALTIME_PRIORITY = schema.RUN_PARAMETERS['realtime_priority'].high
 EXTERNAL_CONTROLLER = 'external_controller'
 #: The environment a ROS tool needs to see a run's graph (printed at start).
 ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS')
-#: A node's own bad-parameter line: its class, the parameter.
-BAD_PARAMETER = re.compile(r'\[?(\w+Node)\]?: bad parameter: (\w+)')
-#: The section of each node class's parameters (the controller's is its spec's name).
-NODE_OF_CLASS = {'PlantNode': 'plant', 'ReferenceNode': 'reference',
-                 'RecorderNode': 'recorder', 'ControllerNode': None}
 #: Written into every run directory; --overwrite replaces only directories that hold it.
 RUN_MARKER = 'run_params.yaml'
 
@@ -535,14 +529,16 @@ def disturbance_summary(disturbances, realisation):
             'dropped_states': int(realisation.state_dropped.sum())}
 
 
-def with_origin(message, params, controller):
-    """A node's bad-parameter line, with the --params file and section that set it (if one
-    did): '[PlantNode]: bad parameter: x0: ...' → '... (set in FILE, section plant)';
-    ``controller`` is the controller node's name (its section)."""
-    found = BAD_PARAMETER.search(message)
-    if not found:
+def with_origin(message, fault, params, controller):
+    """A node's bad-parameter error, with the --params file and section that set the
+    parameter (if one did): '[PlantNode]: bad parameter: x0: ...' → '... (set in FILE,
+    section plant)'. ``fault`` is the error's fault record (its ``role`` and ``parameter``,
+    from the node's 'fault' event of kind 'bad_parameter'; None: ``message`` as it is),
+    ``controller`` the controller node's name (its section)."""
+    if not fault or fault.get('kind') != 'bad_parameter' or not fault.get('parameter'):
         return message
-    node, name = NODE_OF_CLASS.get(found.group(1)) or controller, found.group(2)
+    role, name = fault.get('role'), fault['parameter']
+    node = controller if role == 'controller' else role
     origins = []
     for path in params:
         try:
@@ -684,7 +680,7 @@ def run_experiment(spec, progress=sys.stderr):
 
     def check_wildcards(parameters):
         """A /** entry that no node declares is a typo: unknown names stay errors."""
-        declared = {name for event in parameters.values() for name in event['values']}
+        declared = {name for event in parameters.values() for name in event.values}
         for path in spec.params:
             section = check_params_file(path).get(WILDCARD, {}).get('ros__parameters', {})
             unknown = sorted(set(section) - declared)
@@ -703,7 +699,7 @@ def run_experiment(spec, progress=sys.stderr):
             if error.exit_code == 2 and created:
                 shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
             if error.exit_code == 2:
-                raise ExperimentError(with_origin(str(error), spec.params,
+                raise ExperimentError(with_origin(str(error), error.fault, spec.params,
                                                   spec.controller_name), 2) from None
             summary = failed_summary(error, known, expected, spec.steps)
             summary.update(partial_metrics(bag_dir))
@@ -717,7 +713,8 @@ def run_experiment(spec, progress=sys.stderr):
                                     {node: set(values) for node, values in sections.items()})
     except OSError as error:  # effective_params.yaml did not fit: the rest is still said
         run_provenance = {'command': spec.argv, 'error': f'{error.filename}: {error.strerror}'}
-    summary.update(**plant_fields(node_parameters.get('plant', {}).get('values', {})),
+    plant = node_parameters.get('plant')
+    summary.update(**plant_fields(plant.values if plant else {}),
                    provenance=run_provenance)
     summary.update(example=spec.example, controller=spec.controller_name,
                    controller_spec=spec.controller, controller_command=spec.controller_command,

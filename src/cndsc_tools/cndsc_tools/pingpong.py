@@ -12,6 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from cndsc_core import protocol
 from cndsc_tools.supervision import Child, DomainLease, ros_environment, stop_together
 
 __all__ = ['VARIANTS', 'DEFAULT_VARIANTS', 'QOS_CHOICES', 'run_pingpong', 'format_table']
@@ -103,8 +104,8 @@ def _await_result(children, events, deadline):
                     return {'status': 'error', 'detail': f'{child.name} exited with code '
                             f'{child.process.returncode}: {child.last_words()}'}
             continue
-        if event['event'] == 'pingpong':
-            return {k: v for k, v in event.items() if k != 'event'}
+        if isinstance(event, protocol.Pingpong):
+            return dict(event.result)
     return None
 
 

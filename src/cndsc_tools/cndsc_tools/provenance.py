@@ -51,7 +51,7 @@ def effective_sections(node_parameters, run_set):
     """``{node: {name: value}}`` of what each node declared, without the names the run sets
     (``run_set``: node → names): a parameter file that, given back with ``--params`` and the
     same options, reproduces the run."""
-    return {node: {name: value for name, value in event['values'].items()
+    return {node: {name: value for name, value in event.values.items()
                    if name not in run_set.get(node, ())}
             for node, event in sorted(node_parameters.items())}
 
@@ -74,13 +74,13 @@ def provenance(out, argv, params, node_parameters, run_set):
     params : list of Path
         The ``--params`` files.
     node_parameters : dict
-        Node name → its 'parameters' status event (values, rmw).
+        Node name → its :class:`cndsc_core.protocol.Parameters` event (values, rmw).
     run_set : dict
         Node → names the run sets (left out of effective_params.yaml).
     """
     write_params_file(out / 'effective_params.yaml',
                       effective_sections(node_parameters, run_set))
-    rmw = sorted({event.get('rmw') for event in node_parameters.values()} - {None})
+    rmw = sorted({event.rmw for event in node_parameters.values()})
     return {
         'command': argv,
         'cwd': os.getcwd(),

@@ -7,6 +7,7 @@ import queue
 import sys
 import time
 
+from cndsc_core import protocol
 from cndsc_tools.supervision import Child, DomainLease, ros_environment, stop_together
 
 __all__ = ['LAYOUTS', 'SkeletonError', 'run_skeleton']
@@ -68,6 +69,6 @@ def _await_rate(children, events, steps):
                                     f'{gone[0].process.returncode}: {gone[0].last_words()}'
                                     ) from None
             continue
-        if event['event'] == 'skeleton' and event['steps'] == steps:
-            return event['steps_per_s']
+        if isinstance(event, protocol.Skeleton) and event.steps == steps:
+            return event.steps_per_s
     raise SkeletonError(f'no result within {TIMEOUT_S:.0f} s')

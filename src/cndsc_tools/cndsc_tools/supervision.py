@@ -14,7 +14,6 @@ import collections
 import contextlib
 import ctypes
 import fcntl
-import json
 import os
 import queue
 import re
@@ -26,7 +25,8 @@ import time
 from pathlib import Path
 
 from cndsc_analysis.recovery import RecoveryError, recover_bag
-from cndsc_core import topics
+from cndsc_core import protocol, topics
+from cndsc_core.protocol import FAULT_KINDS  # summary.json's fault kinds, re-exported
 
 __all__ = ['STOP_GRACE_S', 'FAULT_KINDS', 'ExperimentError', 'DomainLease', 'ros_environment',
            'Child', 'stop_together', 'stop_all', 'await_recorded', 'published_counts',
@@ -58,15 +58,6 @@ HURRIED_CATCH_UP_S = 0.3
 STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
 
 
-#: summary.json's ``fault.kind``: those a node reports in its 'fault' event before it exits
-#: 1 (divergence, stale_control, step_timeout, disk_full, fault), and those the supervisor
-#: derives when no event came: a node that exited 1 without one (fault), one killed or
-#: gone otherwise (node_died), counts that do not add up (count_mismatch), a stop asked by
-#: SIGINT / SIGTERM (interrupted).
-FAULT_KINDS = ('divergence', 'stale_control', 'step_timeout', 'disk_full', 'fault',
-               'node_died', 'count_mismatch', 'interrupted')
-
-
 class ExperimentError(RuntimeError):
     """The run could not start or did not complete; ``exit_code`` is the script's.
 
@@ -79,7 +70,8 @@ class ExperimentError(RuntimeError):
     fault : dict, optional
         What ended a run whose nodes had started: ``message`` (the one fault line, a node's
         own when it printed one), ``node`` (its name, None if no node's), ``kind`` (one of
-        :data:`FAULT_KINDS`).
+        :data:`FAULT_KINDS`); a bad parameter's (exit 2) also the node's ``role`` and the
+        ``parameter``.
     """
 
     def __init__(self, message, exit_code=1, fault=None):
@@ -186,14 +178,15 @@ class Child:
     def _read(self, stream, events):
         for line in stream:
             self._keep(line)
-            if line.startswith('CNDSC '):
-                try:
-                    event = json.loads(line[6:])
-                except json.JSONDecodeError:
-                    continue
-                if event.get('event') == 'failed':
-                    self.failed_node = event.get('node')
-                elif event.get('event') == 'fault' and self.fault is None:
+            try:
+                event = protocol.decode(line)
+            except protocol.ProtocolError as error:  # said among its last words
+                self.tail.append(f'{self.name}: {error}')
+                continue
+            if event is not None:
+                if isinstance(event, protocol.Failed):
+                    self.failed_node = event.node
+                elif isinstance(event, protocol.Fault) and self.fault is None:
                     self.fault = event
                 events.put((self, event))
             elif line.strip():
@@ -220,10 +213,11 @@ class Child:
         return role in self.roles
 
     def took(self, event):
-        """Keep ``event`` if it is a node's 'counts' (under that node's role)."""
-        if event['event'] == 'counts':
-            self.counts[event.get('role', self.roles[0])] = event
-        elif event['event'] == 'scheduling':
+        """Keep ``event`` if it is a node's counts (under that node's role) or its process's
+        scheduling."""
+        if isinstance(event, protocol.Counts):
+            self.counts[event.role] = event
+        elif isinstance(event, protocol.Scheduling):
             self.scheduling = event
 
     def own_errors(self):
@@ -239,16 +233,20 @@ class Child:
         """summary.json's ``fault`` for this child's end: its own 'fault' event's kind and
         node if it sent one, else the kind its exit code says ('fault' for 1, the code of a
         node's own fault; 'node_died' for a signal or any other code); the message is its
-        own error line, else the event's text, else the last line it printed."""
-        event = self.fault or {}
+        own error line, else the event's text, else the last line it printed. A bad
+        parameter's adds the node's ``role`` and the ``parameter``."""
+        event = self.fault
         code = self.process.returncode
         own = self.own_errors()
-        message = (own[-1] if own else event.get('message')
+        message = (own[-1] if own else event and event.message
                    or (self.tail[-1] if self.tail else f'{self.name} exited with code {code}'))
-        return {'message': message, 'node': event.get('node') or self.failed_node or self.name,
-                'kind': event.get('kind') or ('fault' if code == 1 else 'node_died'),
+        return {'message': message,
+                'node': event and event.node or self.failed_node or self.name,
+                'kind': event.kind if event else ('fault' if code == 1 else 'node_died'),
                 'node_exit_code': code,
-                **({'statistics': event['statistics']} if event.get('statistics') else {})}
+                **({'statistics': event.statistics} if event and event.statistics else {}),
+                **({'role': event.role, 'parameter': event.parameter}
+                   if event and event.parameter else {})}
 
     def send(self, sig):
         """Signal the node: directly, or behind a prefix as the signal's name on its stdin
@@ -355,7 +353,7 @@ def published_counts(children):
     published = {}
     for child in children:
         for counts in child.counts.values():
-            published.update(counts.get('published', {}))
+            published.update(counts.published or {})
     return published
 
 
@@ -380,8 +378,8 @@ def await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
         except queue.Empty:
             continue
         child.took(event)
-        if event['event'] == 'recorded' and child is recorder:
-            recorded = event['recorded']
+        if isinstance(event, protocol.Recorded) and child is recorder:
+            recorded = event.recorded
 
 
 def failure(child, children, events, what):
@@ -398,8 +396,7 @@ def failure(child, children, events, what):
     return ExperimentError(f'{child.failed_node or child.name} {what} (exit code '
                            f'{child.process.returncode}); its last words:\n'
                            f'{child.last_words()}{stuck}',
-                           2 if bad_parameter else 1,
-                           None if bad_parameter else child.fault_record())
+                           2 if bad_parameter else 1, child.fault_record())
 
 
 def next_event(events, children):
@@ -477,8 +474,8 @@ def await_parameters(children, events, parameters, timeout=2.0):
             child, event = events.get(timeout=0.05)
         except queue.Empty:
             continue
-        if event['event'] == 'parameters':
-            parameters[event['node']] = event
+        if isinstance(event, protocol.Parameters):
+            parameters[event.node] = event
         else:
             later.append((child, event))
     for item in later:
@@ -535,26 +532,24 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         event = next_event(events, children)
         if event is None:
             continue
-        kind = event['event']
-        if kind == 'parameters':
-            parameters[event['node']] = event
-        elif kind == 'started':
+        if isinstance(event, protocol.Parameters):
+            parameters[event.node] = event
+        elif isinstance(event, protocol.Started):
             started_at = time.monotonic()
             known['step'] = 0
             if on_started is not None:
                 on_started(await_parameters(children, events, parameters))
-        elif kind == 'progress':
-            known['step'] = event['step']
+        elif isinstance(event, protocol.Progress):
+            known['step'] = event.step
             if time.monotonic() - last_progress > (0.2 if progress.isatty() else 5.0):
                 last_progress = time.monotonic()
-                report_progress(progress, event['step'], steps, event['sim_time'],
-                                event['wall_time'])
-        elif kind == 'recorded':
-            recorded = known['recorded'] = event['recorded']
-        elif kind == 'done':
+                report_progress(progress, event.step, steps, event.sim_time, event.wall_time)
+        elif isinstance(event, protocol.Recorded):
+            recorded = known['recorded'] = event.recorded
+        elif isinstance(event, protocol.Done):
             done = event
     known['step'] = steps
-    report_progress(progress, steps, steps, duration, done['wall_time'])
+    report_progress(progress, steps, steps, duration, done.wall_time)
     if progress.isatty():
         progress.write('\n')
     # A controller that is not a cndsc node reports nothing: its last messages (diagnostics
@@ -567,9 +562,9 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         if complete and (not settle or unchanged >= 3):
             break
         event = next_event(events, children)
-        if event is not None and event['event'] == 'recorded':
-            unchanged = unchanged + 1 if event['recorded'] == recorded else 0
-            recorded = known['recorded'] = event['recorded']
+        if isinstance(event, protocol.Recorded):
+            unchanged = unchanged + 1 if event.recorded == recorded else 0
+            recorded = known['recorded'] = event.recorded
     graph = [c for c in children if not c.plays('recorder')]
     for child, code in zip(graph, stop_together(graph)):
         if not stopped_cleanly(child, code, progress):
@@ -597,16 +592,16 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
         # In lockstep the plant finished only after a /control for every step k = 0..N
         # whose state the controller received.
         published.setdefault(topics.CONTROL.name, expected[topics.CONTROL.name])
-    recorded = recorder.counts['recorder']['recorded']
-    wall = done['wall_time']
-    realtime_stats = done.get('realtime', {})
+    recorded = recorder.counts['recorder'].recorded or {}
+    wall = done.wall_time
+    realtime_stats = dict(done.realtime or {})
     if realtime_stats and controller is not None and 'controller' in controller.counts:
         counts = controller.counts['controller']
-        realtime_stats.update(controller_held_steps=counts.get('held_steps', 0),
-                              controller_answered_steps=counts.get('answered_steps'),
-                              controller_last_answered_step=counts.get('last_answered_step'))
-    center_box = (controller.counts.get('controller', {}).get('center_box', {})
-                  if controller else {})
+        realtime_stats.update(controller_held_steps=counts.held_steps or 0,
+                              controller_answered_steps=counts.answered_steps,
+                              controller_last_answered_step=counts.last_answered_step)
+    reported = controller.counts.get('controller') if controller else None
+    center_box = (reported.center_box if reported else None) or {}
     return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
             'scheduling': scheduling_summary(children),
             'steps': steps,
@@ -628,10 +623,10 @@ def scheduling_summary(children):
         if event is None:
             continue
         policies = {}
-        for thread in event['threads']:
+        for thread in event.threads:
             key = f"{thread['policy']} {thread['priority']}"
             policies[key] = policies.get(key, 0) + 1
-        report[child.name] = {'nodes': event['nodes'], 'threads': policies}
+        report[child.name] = {'nodes': event.nodes, 'threads': policies}
     return report
 
 
@@ -642,11 +637,12 @@ def known_so_far(children, events):
     while not events.empty():
         child, event = events.get()
         child.took(event)
-        if event['event'] == 'recorded' and child.plays('recorder'):
-            recorded = event['recorded']
+        if isinstance(event, protocol.Recorded) and child.plays('recorder'):
+            recorded = event.recorded
     recorder = next((c for c in children if c.plays('recorder')), None)
     if recorder is not None and 'recorder' in recorder.counts:
-        recorded = recorder.counts['recorder'].get('recorded', recorded)
+        reported = recorder.counts['recorder'].recorded
+        recorded = recorded if reported is None else reported
     return {'published': published_counts(children), 'recorded': recorded,
             'scheduling': scheduling_summary(children),
             'log_errors': [c.log_error for c in children if c.log_error]}
