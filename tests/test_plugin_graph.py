@@ -1,5 +1,6 @@
 """A controller written outside the project, run on the node graph as a plugin spec."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -109,6 +110,8 @@ def test_a_diagnostic_that_turns_non_finite_stops_the_run_naming_it(tmp_path):
                      imports='import math\n')
     assert result.returncode == 1, result.stderr
     assert 'FAULT: gone is not finite at t = 0.050000 s' in result.stderr
+    summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())
+    assert summary['fault']['kind'] == 'divergence'  # a campaign row reads it as diverged
     run = read_run(tmp_path / 'run' / 'bag')
     assert len(run.control) == 50  # every step before it was answered and recorded
 

@@ -1,5 +1,6 @@
 """cndsc_core.protocol: every event survives its status line; a foreign line is none; a
-malformed status line is an error that says what is wrong."""
+malformed status line is an error that says what is wrong; a bad parameter's fault leads the
+orchestrator to the section that set it."""
 
 import dataclasses
 import json
@@ -8,6 +9,7 @@ import pytest
 
 from cndsc_core import protocol
 from cndsc_core.checks import ParameterError
+from cndsc_tools.orchestration import with_origin
 
 #: One of each event, with every optional field set where it has one.
 EVENTS = [
@@ -105,3 +107,18 @@ def test_fault_kinds_are_unique_and_hold_the_supervisors():
 ])
 def test_a_parameter_error_names_its_declared_parameter(message, parameter):
     assert ParameterError(message).parameter == parameter
+
+
+@pytest.mark.parametrize('role, section', [('plant', 'plant'), ('controller', 'dsc_pe')])
+def test_a_bad_parameter_fault_finds_the_section_that_set_it(tmp_path, role, section):
+    """By the fault's role and parameter (the controller's section is its name), not by
+    the words of the error line."""
+    params = tmp_path / 'bad.yaml'
+    params.write_text(f'{section}:\n  ros__parameters:\n    x0: [1.0]\n')
+    fault = {'kind': 'bad_parameter', 'node': None, 'message': 'x0: ...', 'role': role,
+             'parameter': 'x0'}
+    message = 'node stopped ...; its last words:\n[SomeNode]: bad parameter: x0: ...'
+    assert with_origin(message, fault, [params], 'dsc_pe') == (
+        f'{message} (set in {params}, section {section})')
+    assert with_origin(message, dict(fault, parameter='rate'), [params], 'dsc_pe') == message
+    assert with_origin(message, None, [params], 'dsc_pe') == message
