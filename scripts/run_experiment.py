@@ -56,7 +56,7 @@ def parse_arguments(argv=None):
                         help='the plant publishes /clock every P steps (default 1; in '
                         'realtime mode 10): each /clock costs three deliveries')
     parser.add_argument('--realtime-priority', type=int, default=None, metavar='PRIO',
-                        help='SCHED_FIFO priority 1-99 of the plant and controller, 0 = '
+                        help='SCHED_FIFO priority 1-99 of plant, reference and controller, 0 = '
                         'normal scheduling (default 0; in realtime mode 80 where the OS '
                         'allows SCHED_FIFO, else 0, as summary.json says)')
     parser.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',

@@ -73,7 +73,7 @@ def test_realtime_beside_two_busy_loops_completes_or_is_stopped_never_diverges(
     assert summary['controller_answered_steps'] + summary['controller_held_steps'] == last + 1
     assert summary['controller_answered_steps'] == summary['topics']['/control']['published']
     if not fifo_refused(80):  # every thread of the critical path, DDS's included
-        for name in ('composed',) if composed else ('plant', 'dsc_pe'):
+        for name in ('composed',) if composed else ('plant', 'reference', 'dsc_pe'):
             assert list(summary['scheduling'][name]['threads']) == ['SCHED_FIFO 80'], \
                 summary['scheduling']
 

@@ -32,6 +32,17 @@ __all__ = ['Load', 'wakeup_floor', 'harness_run', 'harness_rows', 'harness_table
 LOADS = ('none', 'busy2', 'lockstep')
 #: A busy loop of normal priority.
 BUSY_LOOP = 'while True: pass'
+#: A second graph in lockstep (its own process and domain) until SIGINT; argv[1]: its --out.
+LOCKSTEP_LOAD = '''
+import sys
+from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.supervision import ExperimentError
+try:
+    run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=100000.0,
+                                  out=sys.argv[1]))
+except ExperimentError as error:
+    sys.exit(error.exit_code)
+'''
 
 
 def _busy_count(load):
@@ -70,20 +81,18 @@ class Load:
 
     def _start_lockstep(self):
         out = self.scratch / f'load_lockstep_{os.getpid()}_{time.monotonic_ns()}'
-        script = Path(__file__).resolve().parents[3] / 'scripts' / 'run_experiment.py'
-        command = ([sys.executable, str(script)] if script.exists()
-                   else [sys.executable, '-m', 'cndsc_tools.run_experiment'])
-        process = subprocess.Popen(
-            [*command, '--example', '1', '--controller', 'dsc_pe', '--duration', '100000',
-             '--out', str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        process = subprocess.Popen([sys.executable, '-c', LOCKSTEP_LOAD, str(out)],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         self.processes = [process]
         # The load is on once the graph steps: its first progress line.
+        said = ''
         for line in process.stderr:
-            if line.startswith('step') or 'step ' in line:
+            if line.startswith('step '):
                 break
+            said = line.strip() or said
         else:
             raise RuntimeError(f'load lockstep: the second graph ended (exit '
-                               f'{process.wait()}) before it stepped')
+                               f'{process.wait()}) before it stepped: {said}')
         threading.Thread(target=process.stderr.read, daemon=True).start()  # keep it drained
 
     def __exit__(self, *_exc):
@@ -169,7 +178,9 @@ def harness_run(out: Path, layout: str, rate: float, duration: float, example: i
     with open(os.devnull, 'w') as quiet:
         try:
             summary = run_experiment(spec, progress=quiet)
-        except ExperimentError:
+        except ExperimentError as error:
+            if error.exit_code in (130, 143):  # SIGINT / SIGTERM: the harness stops
+                raise
             summary = json.loads((Path(out) / 'summary.json').read_text())
     fault = summary.get('fault') or {}
     return {'status': summary.get('status') if not fault else fault['kind'],
@@ -187,7 +198,16 @@ def harness_rows(loads, layouts, rates, runs, duration, scratch, progress=None):
     priority = 0 if fifo_refused(80) else 80
     rows = []
     for load in loads:
-        with Load(load, scratch):
+        beside = Load(load, scratch)
+        try:
+            beside.__enter__()
+        except RuntimeError as error:  # the load itself did not come up: said in its rows
+            beside.__exit__(None, None, None)
+            rows += [{'load': load, 'layout': layout, 'rate': rate, 'run': 0,
+                      'status': 'load failed', 'fault': str(error), 'floor': float('nan'),
+                      'floor_p99_us': float('nan')} for rate in rates for layout in layouts]
+            continue
+        try:
             for rate in rates:
                 floor = wakeup_floor(priority, 1.0 / rate)
                 for layout in layouts:
@@ -199,6 +219,8 @@ def harness_rows(loads, layouts, rates, runs, duration, scratch, progress=None):
                         rows.append(row)
                         if progress:
                             print(json.dumps(row), file=progress, flush=True)
+        finally:
+            beside.__exit__(None, None, None)
     return rows
 
 

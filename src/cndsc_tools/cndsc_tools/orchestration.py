@@ -103,7 +103,7 @@ RUN_OPTIONS = {
 #: /clock every this many steps in real time unless --clock-period-steps says otherwise:
 #: each /clock costs three deliveries (docs/performance.md).
 REALTIME_CLOCK_PERIOD_STEPS = 10
-#: SCHED_FIFO priority of the plant and the controller in real time where the OS allows it.
+#: SCHED_FIFO priority of plant, reference and controller in real time where the OS allows it.
 REALTIME_PRIORITY = 80
 #: The nodes' ranges of ``rate`` [Hz] and ``step_timeout`` [s] (their parameter declarations).
 MIN_RATE_HZ = schema.RUN_PARAMETERS['rate'].low
@@ -435,7 +435,10 @@ def run_sections(spec, bag_dir, priority):
     file, so they win over the presets."""
     run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
     clock = {'clock_period_steps': spec.clock_period}
-    critical = {'realtime_priority': int(priority)}  # the critical path of a step
+    # The critical path of a step: plant, controller, and the reference, whose bursts 2P ahead
+    # the controller needs for every step (beside busy loops a reference at normal priority
+    # came too late and the controller, short of references, stopped answering).
+    critical = {'realtime_priority': int(priority)}
     disturbances = spec.disturbances
     sections = {
         'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
@@ -444,7 +447,7 @@ def run_sections(spec, bag_dir, priority):
                   'wait_for_subscribers': spec.wait_for_subscribers,
                   'control_timeout_steps': spec.control_timeout_steps,
                   **disturbances.parameters()},
-        'reference': {**run, **clock, 'duration': float(spec.duration)},
+        'reference': {**run, **clock, **critical, 'duration': float(spec.duration)},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
                      'topics': [t.name for t in topics.recorded_topics(disturbances.active)]},
     }
