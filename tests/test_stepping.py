@@ -281,7 +281,7 @@ def test_only_the_realtime_stepper_keeps_timing():
     assert not lock.ticking and lock.advance(100.0) is False
 
 
-def test_realtime_watchdog_stops_at_the_first_control_older_than_the_limit():
+def test_realtime_watchdog_stops_at_the_first_tick_whose_control_is_older_than_the_limit():
     plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
     plant_stepper.start(0.0)
     plant_stepper.state_sent(0.0)
@@ -289,17 +289,34 @@ def test_realtime_watchdog_stops_at_the_first_control_older_than_the_limit():
     assert plant_stepper.advance(10.001)  # step 0 fresh
     plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
     assert plant_stepper.advance(10.002)  # step 1 fresh; then the controller falls silent
-    assert plant_stepper.advance(10.0045)  # steps 2..3 with u_1: 1 and 2 periods old
+    for tick in (3, 4, 5):  # steps 2, 3, 4 with u_1: 1, 2 and 3 periods old
+        assert plant_stepper.advance(10.0 + tick * 0.001 + 1e-5)
     with pytest.raises(StaleControlFault) as fault:
-        plant_stepper.advance(10.0075)  # step 4: 3 periods old is allowed, step 5 is not
+        plant_stepper.advance(10.00601)  # step 5: 4 periods old
     assert plant_stepper.k == 5  # steps up to 4 were integrated, 5 was not
     assert str(fault.value) == (
         'stale control: step 5 (t = 0.005000 s) would apply the control of step 1, 4 periods '
         'old > control_timeout_steps = 3; last fresh step 1 (t = 0.001000 s); real-time '
         f'statistics so far: {plant_stepper.stats.brief()}')
     assert plant_stepper.stats.brief().startswith('6 steps, fresh 33.3 %')
+    assert fault.value.statistics['last_fresh_step'] == 1
     assert StaleControlFault.kind == 'stale_control' and issubclass(StaleControlFault,
                                                                      PlantFault)
+
+
+def test_realtime_watchdog_lets_a_late_tick_catch_up():
+    # The plant itself stalls for 11 periods: the tick integrates them all with the control
+    # it has, which the controller could not renew (it saw none of their states).
+    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
+    plant_stepper.start(0.0)
+    plant_stepper.state_sent(0.0)
+    plant_stepper.control(0, [0.0], 10.0)
+    assert plant_stepper.advance(10.001)
+    plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
+    assert plant_stepper.advance(10.01201) and plant_stepper.k == 12  # steps 1..11 at once
+    assert plant_stepper.stats.overruns == 10
+    plant_stepper.control(12 * PERIOD_NS, [0.25], 10.0122)  # answered at once
+    assert plant_stepper.advance(10.01301) and plant_stepper.k == 13  # step 12 fresh
 
 
 def test_realtime_watchdog_off_and_lockstep_never_stop_on_age():

@@ -362,13 +362,16 @@ class RealtimeStepper(Stepper):
         if due <= self.k:
             return False
         skipped = due - self.k - 1
+        at_tick = True
         while self.k < due:
             control_k, u = self.newest_control
             if self.link is not None:  # the link decides what arrived
                 u = self.applied_input(None)
                 control_k = self.link.held_from
             self.stats.step_applied(self.k, control_k)
-            self.watch(control_k)
+            if at_tick:  # the periods a late tick catches up on gave the controller no chance
+                self.watch(control_k)
+                at_tick = False
             self.integrate(u)
             if self.link is not None and self.k < due:  # a skipped step still is measured
                 self.link.deliver(self.k, self.x)
@@ -378,8 +381,10 @@ class RealtimeStepper(Stepper):
         return True
 
     def watch(self, control_k):
-        """The watchdog: raise StaleControlFault if the control applied over step k (that of
-        step ``control_k``) is more than control_timeout_steps periods old."""
+        """The watchdog, at each tick: raise StaleControlFault if the control applied over
+        step k, the first step the tick integrates (that of step ``control_k``), is more than
+        control_timeout_steps periods old. The further steps of a late tick are not watched:
+        the plant itself was late for them, and the controller never saw their states."""
         limit = self.control_timeout_steps
         age = self.k + 1 if control_k is None else self.k - control_k
         if not limit or age <= limit:

@@ -11,6 +11,7 @@ step, and the runs' stale fraction is read beside it.
 Nothing here asserts a speed: the rows are measurements of one machine at one hour.
 """
 
+import contextlib
 import json
 import os
 import signal
@@ -175,7 +176,7 @@ def harness_run(out: Path, layout: str, rate: float, duration: float, example: i
     spec = ExperimentSpec(example=example, controller=controller, duration=duration,
                           rate=rate, mode='realtime', out=out,
                           composed=layout == 'composed', **options)
-    with open(os.devnull, 'w') as quiet:
+    with open(os.devnull, 'w') as quiet, contextlib.redirect_stdout(quiet):
         try:
             summary = run_experiment(spec, progress=quiet)
         except ExperimentError as error:
