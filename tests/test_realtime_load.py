@@ -4,6 +4,7 @@ watchdog with its line) and never diverges; the watchdog stops a frozen controll
 These start real node graphs over DDS. They assert what happened, never how fast.
 """
 
+import contextlib
 import json
 import os
 import signal
@@ -78,22 +79,29 @@ def test_realtime_beside_two_busy_loops_completes_or_is_stopped_never_diverges(
                 summary['scheduling']
 
 
+@contextlib.contextmanager
+def node_stopped(experiment, name):
+    """SIGSTOP node ``name`` once the run's bag has its first MCAP chunk (the loop runs);
+    afterwards SIGCONT it if alive, and kill what still runs of the experiment (by pid)."""
+    pid = None
+    try:
+        pid = experiment.find_children()[name]
+        experiment.wait_for_bag(1 << 20)
+        os.kill(pid, signal.SIGSTOP)
+        yield pid
+    finally:
+        if pid is not None and alive(pid):
+            os.kill(pid, signal.SIGCONT)
+        if experiment.process.poll() is None:
+            experiment.kill_everything()
+
+
 def test_the_watchdog_stops_a_run_whose_controller_is_frozen(ros_env, tmp_path):
     out = tmp_path / 'frozen'
     experiment = Experiment(out, ros_env, '--mode', 'realtime', '--rate', str(RATE_HZ),
                             duration=60.0)
-    frozen = None
-    try:
-        pids = experiment.find_children()
-        experiment.wait_for_bag(1 << 20)  # one MCAP chunk: the loop is running
-        frozen = pids['dsc_pe']
-        os.kill(frozen, signal.SIGSTOP)
+    with node_stopped(experiment, 'dsc_pe'):
         code = experiment.wait(120)
-    finally:
-        if frozen is not None and alive(frozen):
-            os.kill(frozen, signal.SIGCONT)
-        if experiment.process.poll() is None:
-            experiment.kill_everything()
     stderr = experiment.stderr()
     assert code == 1, stderr
     summary = json.loads((out / 'summary.json').read_text())
@@ -126,21 +134,10 @@ def test_a_recorder_left_behind_is_a_counted_loss(ros_env, tmp_path):
     the topics' KEEP_LAST history holds; the run ends with exit 1 and the counted loss."""
     out = tmp_path / 'behind'
     experiment = Experiment(out, ros_env, duration=60.0)
-    stopped = None
-    try:
-        pids = experiment.find_children()
-        experiment.wait_for_bag(1 << 20)
-        stopped = pids['recorder']
-        os.kill(stopped, signal.SIGSTOP)
+    with node_stopped(experiment, 'recorder') as recorder:
         wait_for_step(experiment, DATA_QOS.depth + 5000)  # the history has rolled over
-        os.kill(stopped, signal.SIGCONT)
-        stopped = None
+        os.kill(recorder, signal.SIGCONT)
         code = experiment.wait(300)
-    finally:
-        if stopped is not None and alive(stopped):
-            os.kill(stopped, signal.SIGCONT)
-        if experiment.process.poll() is None:
-            experiment.kill_everything()
     stderr = experiment.stderr()
     assert code == 1, stderr
     assert 'recorded counts differ from published counts on ' in stderr

@@ -141,7 +141,10 @@ def stop_by_signal(signum, env):
         child.send_signal(signum)
         sent = time.monotonic()
         stdout, stderr = child.communicate(timeout=WAIT_S)
-        return child.returncode, stdout, stderr, time.monotonic() - sent
+        # What the node printed, without its status lines (the orchestrator's channel).
+        printed = ''.join(line for line in stdout.splitlines(True)
+                          if not line.startswith('CNDSC '))
+        return child.returncode, printed, stderr, time.monotonic() - sent
 
 
 @pytest.mark.graph

@@ -591,7 +591,10 @@ def write_summary(out, summary):
 
 
 def plant_fields(plant):
-    """summary.json's plant fields from the plant's effective parameters."""
+    """summary.json's plant fields from the plant's effective parameters (None where the
+    plant reported none: a run that failed before it was built)."""
+    if not plant:
+        return dict(plant=None, plant_g_factor=None)
     return dict(plant=plant_label(plant),
                 **({'plant_f': plant['f'], 'plant_g': plant['g']}
                    if plant_label(plant) == 'custom' else {}),
