@@ -34,9 +34,10 @@ from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.registry import resolve
 from cndsc_core.simulate import simulate_sampled
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import run_inprocess
 from cndsc_tools.load_harness import LOADS, harness_rows, harness_table, wakeup_floor
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.pingpong import run_pingpong
 from cndsc_tools.supervision import ExperimentError
 

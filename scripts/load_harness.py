@@ -9,9 +9,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import run_inprocess
 from cndsc_tools.load_harness import LOADS, Load, harness_rows, harness_table
-from cndsc_tools.orchestration import ExperimentSpec
 
 
 def parse_arguments(argv=None):

@@ -21,7 +21,8 @@ from cndsc_tools.cli import (
     command_line,
     disturbance_fields,
 )
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 
 

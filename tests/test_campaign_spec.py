@@ -129,9 +129,9 @@ def test_a_user_plant_of_order_2_from_node_parameters(tmp_path):
         'controller.g': ['1', '1 + x1**2'], **law},
         'grid': {'controller': ['dsc_pe', 'dsc_classic']}})
     spec = campaign.points()[1].experiment(tmp_path / 'run', tmp_path / 'point.yaml')
-    assert spec.plant_order() == 2
+    assert spec.resolve().plant_order == 2
     sections = yaml.safe_load((tmp_path / 'point.yaml').read_text())
     assert sections['dsc_classic']['ros__parameters']['g'] == ['1', '1 + x1**2']
     assert 'beta' not in sections['dsc_classic']['ros__parameters']
-    header = columns(campaign.axes, spec.plant_order())
+    header = columns(campaign.axes, spec.resolve().plant_order)
     assert 'final_w_norm2' in header and 'final_w_norm3' not in header

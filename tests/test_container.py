@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from cndsc_runtime.container import ContainerError, load_class, parse_nodes
-from cndsc_tools.orchestration import COMPOSED, ExperimentSpec, _commands
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import COMPOSED, _commands
 from cndsc_tools.supervision import ExperimentError
 
 PLANT = 'cndsc_plant.plant_node:PlantNode'
@@ -61,7 +62,7 @@ def groups(command):
 def test_one_container_with_each_node_s_own_arguments(tmp_path):
     spec = ExperimentSpec(example=1, controller='dsc_pe', duration=1.0, out=tmp_path / 'run',
                           composed=True, noise_std=(1e-3,))
-    [(name, roles, command)] = _commands(spec, tmp_path / 'run_params.yaml', [])
+    [(name, roles, command)] = _commands(spec.resolve(), tmp_path / 'run_params.yaml', [])
     assert name == COMPOSED and command[1:3] == ['-m', 'cndsc_runtime.container']
     assert roles == ('plant', 'reference', 'controller', 'recorder')  # closed in this order
     nodes = groups(command)
@@ -79,7 +80,7 @@ def test_one_container_with_each_node_s_own_arguments(tmp_path):
 def test_an_external_controller_is_not_in_the_container(tmp_path):
     spec = ExperimentSpec(example=1, controller=None, duration=1.0, out=tmp_path / 'run',
                           composed=True, controller_command=f'{sys.executable} -V')
-    external, container = _commands(spec, Path('run_params.yaml'), [])
+    external, container = _commands(spec.resolve(), Path('run_params.yaml'), [])
     assert external[:2] == ('external_controller', 'controller') and external[3] is True
     assert container[1] == ('plant', 'reference', 'recorder')
     assert list(groups(container[2])) == ['PlantNode', 'ReferenceNode', 'RecorderNode']
@@ -101,6 +102,5 @@ def test_an_external_controller_keeps_its_launch_prefix(tmp_path):
     spec = ExperimentSpec(example=1, controller=None, duration=1.0, out=tmp_path / 'run',
                           composed=True, controller_command=f'{sys.executable} -V',
                           prefixes=(f'controller={sys.executable} -X dev',))
-    spec.check()
-    external, _container = _commands(spec, Path('run_params.yaml'), [])
+    external, _container = _commands(spec.resolve(), Path('run_params.yaml'), [])
     assert external[2][:3] == [sys.executable, '-X', 'dev'] and external[4] is True

@@ -2,7 +2,7 @@
 
 import pytest
 
-from cndsc_tools.orchestration import ExperimentSpec, check_step_timeout, check_time_grid
+from cndsc_tools.experiment import ExperimentSpec, check_step_timeout, check_time_grid
 from cndsc_tools.supervision import ExperimentError
 
 
@@ -43,4 +43,4 @@ def test_the_spec_checks_the_step_timeout_before_anything_runs(tmp_path):
         spec.check()
     assert not (tmp_path / 'run').exists()
     assert ExperimentSpec(example=1, controller='dsc_pe', duration=1.5, out=tmp_path / 'r',
-                          rate=500.0).steps == 750
+                          rate=500.0).resolve().steps == 750

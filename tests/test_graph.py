@@ -20,7 +20,8 @@ from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 1.0

@@ -11,8 +11,9 @@ from cndsc_analysis.metrics import compute_metrics
 from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import node_parameters, run_inprocess
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 
 

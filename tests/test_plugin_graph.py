@@ -14,7 +14,8 @@ from cndsc_core import registry
 from cndsc_core.builders import build_plant
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = f'{ROOT / "examples" / "surface_law.py"}:SurfaceLaw'

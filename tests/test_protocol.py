@@ -9,6 +9,7 @@ import pytest
 
 from cndsc_core import protocol
 from cndsc_core.checks import ParameterError
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import with_origin
 
 #: One of each event, with every optional field set where it has one.
@@ -118,7 +119,8 @@ def test_a_bad_parameter_fault_finds_the_section_that_set_it(tmp_path, role, sec
     fault = {'kind': 'bad_parameter', 'node': None, 'message': 'x0: ...', 'role': role,
              'parameter': 'x0'}
     message = 'node stopped ...; its last words:\n[SomeNode]: bad parameter: x0: ...'
-    assert with_origin(message, fault, [params], 'dsc_pe') == (
-        f'{message} (set in {params}, section {section})')
-    assert with_origin(message, dict(fault, parameter='rate'), [params], 'dsc_pe') == message
-    assert with_origin(message, None, [params], 'dsc_pe') == message
+    run = ExperimentSpec(example=1, controller='dsc_pe', duration=1.0, out=tmp_path / 'run',
+                         params=[params]).resolve()
+    assert with_origin(message, fault, run) == f'{message} (set in {params}, section {section})'
+    assert with_origin(message, dict(fault, parameter='rate'), run) == message
+    assert with_origin(message, None, run) == message

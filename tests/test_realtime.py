@@ -7,12 +7,8 @@ import pytest
 
 from cndsc_core import topics
 from cndsc_plant.timing import RealtimeStats
-from cndsc_tools.orchestration import (
-    REALTIME_PRIORITY,
-    ExperimentSpec,
-    fifo_refused,
-    run_experiment,
-)
+from cndsc_tools.experiment import REALTIME_PRIORITY, ExperimentSpec, fifo_refused
+from cndsc_tools.orchestration import run_experiment
 
 
 def test_statistics_on_synthetic_timing():

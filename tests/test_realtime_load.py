@@ -17,8 +17,9 @@ from test_faults import Experiment, alive
 from cndsc_analysis.bag import read_run
 from cndsc_core.timebase import period_ns
 from cndsc_runtime.node_support import DATA_QOS
+from cndsc_tools.experiment import ExperimentSpec, fifo_refused
 from cndsc_tools.load_harness import Load
-from cndsc_tools.orchestration import ExperimentSpec, fifo_refused, run_experiment
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 
 pytestmark = pytest.mark.graph

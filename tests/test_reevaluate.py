@@ -14,7 +14,8 @@ from cndsc_core import topics
 from cndsc_core.builders import build_controller
 from cndsc_core.plants import EXAMPLES, KnownGains
 from cndsc_core.timebase import seconds
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'reevaluate.py'

@@ -51,8 +51,8 @@ class CampaignError(RuntimeError):
 def _plant_order(campaign):
     """The largest plant order among the points."""
     with tempfile.TemporaryDirectory(prefix='cndsc-campaign-order-') as tmp:
-        return max(point.experiment(Path(tmp) / 'run', Path(tmp) / 'p.yaml').plant_order()
-                   for point in campaign.points())
+        return max(point.experiment(Path(tmp) / 'run', Path(tmp) / 'p.yaml').resolve(
+            output=False).plant_order for point in campaign.points())
 
 
 def _check_out(out, campaign):

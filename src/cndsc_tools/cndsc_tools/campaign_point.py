@@ -11,7 +11,8 @@ import json
 import sys
 from pathlib import Path
 
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['spec_fields', 'main']

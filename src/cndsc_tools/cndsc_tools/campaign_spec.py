@@ -41,8 +41,8 @@ from cndsc_core.schema import (
     REFERENCE_PARAMETERS,
     RUN_PARAMETERS,
 )
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import build_loop
-from cndsc_tools.orchestration import ExperimentSpec
 from cndsc_tools.presets import write_params_file
 from cndsc_tools.supervision import ExperimentError
 
@@ -364,8 +364,7 @@ def _check_point(campaign, point):
         except (TypeError, ValueError) as error:  # a value ExperimentSpec cannot take
             raise SpecError(f'{source}: {_blame(campaign, point, str(error))}: {error}') from None
         try:
-            spec.check()
-            build_loop(spec)
+            build_loop(spec.resolve())
         except ExperimentError as error:
             raise SpecError(f'{source}: {_blame(campaign, point, str(error))}: '
                             f'{error}') from None

@@ -22,15 +22,9 @@ from cndsc_core.controllers import ControllerError
 from cndsc_core.registry import resolve
 from cndsc_core.schema import REFERENCE_PARAMETERS
 from cndsc_tools.cli import command_line, disturbance_fields
-from cndsc_tools.orchestration import (
-    ExperimentSpec,
-    check_controller_command,
-    check_step_timeout,
-    check_time_grid,
-    run_experiment,
-)
+from cndsc_tools.experiment import ExperimentSpec, check_controller_command
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
-from cndsc_tools.presets import PresetError, check_params_file, example_presets
 from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['MARKER', 'REFERENCES', 'check_comparison', 'controller_names', 'spec_for',
@@ -46,7 +40,8 @@ COMMAND_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 
 
 def check_comparison(args):
-    """Everything that can be checked before a run starts.
+    """Everything that can be checked before a run starts: each run is resolved here, once
+    (``args.runs``: (example, name) → :class:`~cndsc_tools.experiment.ResolvedRun`).
 
     Raises
     ------
@@ -54,25 +49,12 @@ def check_comparison(args):
         Exit code 2, one line naming the argument.
     """
     args.controller_names = controller_names(args.controllers, args.controller_command)
-    check_time_grid(args.duration, args.rate)
-    check_step_timeout(args.step_timeout)
-    for path in args.params:
-        try:
-            check_params_file(path)
-        except PresetError as error:
-            raise ExperimentError(f'--params: {error}', 2) from None
-    for example in args.examples:
-        try:
-            example_presets(example, args.reference)
-        except PresetError as error:
-            raise ExperimentError(str(error), 2) from None
     try:
         check_output_dir(args.out, args.overwrite, MARKER)
     except OutputDirError as error:
         raise ExperimentError(str(error), 2) from None
-    for example in args.examples:  # every run's own checks, before the first starts
-        for name in args.controller_names:
-            spec_for(args, example, name).check()
+    args.runs = {(example, name): spec_for(args, example, name).resolve()
+                 for example in args.examples for name in args.controller_names}
 
 
 def controller_names(specs, commands=()):
@@ -146,8 +128,7 @@ def spec_for(args, example, name):
 def disturbance_settings(args):
     """metrics.json's ``disturbances``: ``active`` and, when on, the plant's parameters (the
     same for every run: each run's spec takes them from ``args``)."""
-    disturbances = spec_for(args, args.examples[0], next(iter(args.controller_names))
-                            ).disturbances
+    disturbances = next(iter(args.runs.values())).disturbances
     return {'active': disturbances.active,
             **(disturbances.parameters() if disturbances.active else {})}
 
@@ -186,13 +167,14 @@ def run_comparison(args, argv, progress=sys.stderr):
         'examples': {},
     }
     for example in args.examples:
-        runs, entry = {}, {'presets': [str(p) for p in example_presets(example, args.reference)],
-                           'runs': {}}
+        runs, entry = {}, {'presets': None, 'runs': {}}
         for kind in args.controller_names:
-            spec = spec_for(args, example, kind)
+            resolved_run = args.runs[(example, kind)]
+            entry['presets'] = [str(p.path) for p in resolved_run.presets]
+            spec = resolved_run.spec
             print(f'{PROG}: example {example}, {kind}: {args.duration:g} s at {args.rate:g} Hz '
                   f'→ {spec.out}', file=progress, flush=True)
-            summary = run_experiment(spec, progress=progress)
+            summary = run_experiment(resolved_run, progress=progress)
             args.finished.append(spec.out)
             try:
                 run = read_run(spec.out / 'bag')

@@ -1,6 +1,6 @@
 """One experiment in-process: the node graph's computation without the nodes.
 
-:func:`run_inprocess` takes the :class:`~cndsc_tools.orchestration.ExperimentSpec` of a graph
+:func:`run_inprocess` takes the :class:`~cndsc_tools.experiment.ExperimentSpec` of a graph
 run and runs the same closed loop in this process with :func:`cndsc_core.simulate.
 simulate_sampled`. It merges the parameter files the graph run gives its nodes (the presets,
 the ``--params`` files, the run's own sections) as rcl does (per node section, a later file
@@ -14,9 +14,6 @@ compute_metrics` gives an in-process run the metrics of a recorded one, from the
 definitions. No rclpy import.
 """
 
-import dataclasses
-import tempfile
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,18 +24,10 @@ from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import registry, topics
 from cndsc_core.builders import plant_from_parameters, reference_from_parameters
 from cndsc_core.checks import ParameterError
-from cndsc_core.controllers import ControllerError
 from cndsc_core.schema import IMPLICIT_PARAMETERS, node_table
 from cndsc_core.simulate import LoopResult, simulate_sampled
-from cndsc_core.timebase import period_ns, seconds
-from cndsc_tools.orchestration import run_sections
-from cndsc_tools.presets import (
-    WILDCARD,
-    PresetError,
-    check_params_file,
-    example_presets,
-    wildcard_names,
-)
+from cndsc_core.timebase import period_ns
+from cndsc_tools.experiment import ExperimentSpec, ResolvedRun, resolved
 from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['InprocessRun', 'node_parameters', 'declared_values', 'build_loop',
@@ -63,27 +52,12 @@ class InprocessRun:
     parameters: dict
 
 
-def node_parameters(spec):
+def node_parameters(spec: ExperimentSpec | ResolvedRun) -> dict:
     """The parameters each node of the graph run of ``spec`` is given, ``{node: {name:
     value}}``: presets, then ``spec.params``, then the run's own sections; per node section,
-    a later file wins per parameter (rcl's rule). Raises ExperimentError (exit 2) for a file
-    that is not ROS parameter YAML."""
-    merged = {}
-    nodes = ['plant', 'reference', spec.controller_name]
-    try:
-        files = [*example_presets(spec.example, spec.reference), *spec.params]
-        for path in files:
-            sections = check_params_file(path)
-            wildcard = sections.pop(WILDCARD, {}).get('ros__parameters', {})
-            for node in nodes:  # /** for every node; its own section in the file wins
-                merged.setdefault(node, {}).update(wildcard)
-            for node, section in sections.items():
-                merged.setdefault(node, {}).update(section['ros__parameters'])
-    except PresetError as error:
-        raise ExperimentError(f'--params: {error}', 2) from None
-    for node, section in run_sections(spec, Path(spec.out) / 'bag', 0).items():
-        merged.setdefault(node, {}).update(section)
-    return merged
+    a later file wins per parameter (rcl's rule, :func:`cndsc_tools.presets.
+    merge_parameters`). An ExperimentSpec is resolved without checking its ``out``."""
+    return resolved(spec, output=False).node_parameters()
 
 
 def declared_values(node, section, declarations, accepted=()):
@@ -127,23 +101,20 @@ def _reference(section, accepted):
     return reference_from_parameters(p, given=section)
 
 
-def _controller(node, section, accepted):
-    try:
-        resolved = registry.resolve(section['controller'])
-    except ControllerError as error:
-        raise ParameterError(f'controller: {error}') from None
-    declarations = node_table('controller', resolved.parameters)
+def _controller(node, resolved_controller, section, accepted):
+    declarations = node_table('controller', resolved_controller.parameters)
     declarations['controller'] = declarations['controller'].but(default=node)
     values = declared_values(node, section, declarations, accepted)
-    own = {p.name for p in resolved.parameters}
-    controller, _ = registry.host(resolved, values['order'],
+    own = {p.name for p in resolved_controller.parameters}
+    controller, _ = registry.host(resolved_controller, values['order'],
                                   {name: values[name] for name in own}, values['rate'])
     return controller
 
 
-def build_loop(spec):
+def build_loop(spec: ExperimentSpec | ResolvedRun) -> dict:
     """Plant, x(0), sub-steps, reference, controller and dt of ``spec``'s graph run, built
-    from :func:`node_parameters` as the nodes build them.
+    from :func:`node_parameters` as the nodes build them (an ExperimentSpec is resolved
+    without checking its ``out``).
 
     Returns
     -------
@@ -156,24 +127,26 @@ def build_loop(spec):
     ExperimentError
         Exit 2, one line naming the node and the parameter, for what a node would refuse.
     """
-    parameters = node_parameters(spec)
-    dt = seconds(period_ns(spec.rate))
-    node = spec.controller_name
-    built = {'dt': dt, 'parameters': parameters}
+    run = resolved(spec, output=False)
+    if run.controller is None:
+        raise ExperimentError('in-process runs take a registry controller (no '
+                              '--controller-command)', 2)
+    parameters = run.node_parameters()
+    node = run.controller_name
+    built = {'dt': run.dt, 'parameters': parameters}
     builders = (
         ('plant', lambda s, a: dict(zip(('plant', 'x0', 'substeps'), _plant(s, a)))),
         ('reference', lambda s, a: {'reference': _reference(s, a)}),
-        (node, lambda s, a: {'controller': _controller(node, s, a)}))
-    accepted = wildcard_names(spec.params)
+        (node, lambda s, a: {'controller': _controller(node, run.controller, s, a)}))
     for name, build in builders:
         try:
-            built.update(build(parameters.get(name, {}), accepted))
+            built.update(build(parameters.get(name, {}), run.wildcards))
         except ParameterError as error:
             raise ExperimentError(f'{name}: {error}', 2) from None
     return built
 
 
-def run_inprocess(spec):
+def run_inprocess(spec: ExperimentSpec | ResolvedRun) -> InprocessRun:
     """Run ``spec`` in this process instead of on the node graph (lockstep semantics).
 
     ``spec`` is checked as :func:`~cndsc_tools.orchestration.run_experiment` checks it,
@@ -181,7 +154,7 @@ def run_inprocess(spec):
 
     Parameters
     ----------
-    spec : ExperimentSpec
+    spec : ExperimentSpec or ResolvedRun
         A lockstep run of a registry controller (not a ``controller_command``).
 
     Returns
@@ -195,18 +168,16 @@ def run_inprocess(spec):
     cndsc_core.controllers.DivergenceError, ControllerError
         From the loop, when the control diverges or the controller breaks its protocol.
     """
+    run = resolved(spec, output=False)
+    spec = run.spec
     if spec.controller_command is not None or spec.mode != 'lockstep':
         raise ExperimentError('in-process runs take a lockstep run of a registry controller '
                               '(no --controller-command, no --mode realtime)', 2)
-    unused_out = Path(tempfile.gettempdir()) / f'cndsc-inprocess-{uuid.uuid4().hex}'
-    dataclasses.replace(spec, out=unused_out, overwrite=False).check()
-    built = build_loop(spec)
-    disturbances = getattr(spec, 'disturbances', None)  # ExperimentSpec's since issue 12
-    impaired = {'disturbances': disturbances} if disturbances is not None else {}
+    built = build_loop(run)
     loop = simulate_sampled(built['plant'], built['controller'], built['reference'],
                             spec.duration, built['dt'], built['x0'], built['substeps'],
-                            **impaired)
-    return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), spec.controller_name),
+                            disturbances=run.disturbances)
+    return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), run.controller_name),
                         built['parameters'])
 
 

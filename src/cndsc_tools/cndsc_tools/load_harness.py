@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cndsc_tools.orchestration import ExperimentSpec, fifo_refused, run_experiment
+from cndsc_tools.experiment import REALTIME_PRIORITY, ExperimentSpec, fifo_refused
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 
 __all__ = ['Load', 'wakeup_floor', 'harness_run', 'harness_rows', 'harness_table', 'LOADS']
@@ -196,7 +197,7 @@ def harness_run(out: Path, layout: str, rate: float, duration: float, example: i
 def harness_rows(loads, layouts, rates, runs, duration, scratch, progress=None):
     """Every (load, layout, rate) × ``runs`` real-time runs beside its load, with the floor
     measured beside the same load first; the rows (dicts), in order."""
-    priority = 0 if fifo_refused(80) else 80
+    priority = 0 if fifo_refused(REALTIME_PRIORITY) else REALTIME_PRIORITY
     rows = []
     for load in loads:
         beside = Load(load, scratch)

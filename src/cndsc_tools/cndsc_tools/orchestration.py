@@ -17,40 +17,22 @@ Every run whose nodes started leaves ``summary.json``: ``status`` 'completed', '
 
 import contextlib
 import json
-import math
 import shlex
 import shutil
-import subprocess
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics
-from cndsc_core import schema, topics
-from cndsc_core.checks import ParameterError
-from cndsc_core.controllers import ControllerError
-from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances
-from cndsc_core.plants import EXAMPLES
-from cndsc_core.registry import controller_names, resolve
-from cndsc_core.simulate import sample_count
-from cndsc_core.timebase import (
-    CONTROL_TIMEOUT_STEPS,
-    MAX_CONTROL_TIMEOUT_STEPS,
-    period_ns,
-    seconds,
+from cndsc_core import topics
+from cndsc_tools.experiment import (
+    RUN_MARKER,
+    ExperimentSpec,
+    ResolvedRun,
+    resolved,
 )
-from cndsc_tools.hosts import Network
-from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
-from cndsc_tools.presets import (
-    WILDCARD,
-    PresetError,
-    check_params_file,
-    example_presets,
-    wildcard_names,
-    write_normalised_copy,
-    write_params_file,
-)
+from cndsc_tools.output_dir import fresh_output_dir
+from cndsc_tools.presets import PresetError, write_normalised_copy, write_params_file
 from cndsc_tools.provenance import plant_label, provenance
 from cndsc_tools.supervision import (
     DomainLease,
@@ -60,8 +42,7 @@ from cndsc_tools.supervision import (
     supervise,
 )
 
-__all__ = ['check_time_grid', 'check_step_timeout', 'ExperimentSpec', 'NODE_MODULES',
-           'run_experiment', 'expected_counts', 'failed_summary']
+__all__ = ['NODE_MODULES', 'run_experiment', 'expected_counts', 'failed_summary']
 
 #: Python module of each role's node; the controller node is named after its controller.
 NODE_MODULES = {
@@ -78,343 +59,10 @@ COMPOSED = 'composed'
 #: A container closes its nodes in this order: the recorder last, once it has drained what
 #: the others published.
 COMPOSED_ORDER = ('plant', 'reference', 'controller', 'recorder')
-ROLES = list(topics.ROLES)
-#: Metrics of the bag that go into summary.json.
-SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
-MODES = schema.MODES
-#: The option that sets each node parameter the run itself sets (its params file comes
-#: last, so a user's value in --params would be overridden silently: it is refused).
-RUN_OPTIONS = {
-    'rate': '--rate', 'duration': '--duration', 'mode': '--mode',
-    'step_timeout': '--step-timeout', 'clock_period_steps': '--clock-period-steps',
-    'wait_for_subscribers': '--wait-for-subscribers',
-    'control_timeout_steps': '--control-timeout-steps',
-    'realtime_priority': '--realtime-priority', 'graph_roles': 'nothing (the graph is fixed)',
-    'controller': '--controller', 'order': "nothing (the plant's order)",
-    'external_controller': '--controller-command',
-    'noise_std': '--noise-std', 'input_disturbance': '--input-disturbance',
-    'delay_steps': '--delay-steps', 'control_delay_steps': '--control-delay-steps',
-    'drop_prob': '--drop-prob', 'control_drop_prob': '--control-drop-prob', 'seed': '--seed',
-    'state_drops': '--drop-prob', 'topics': 'nothing (the run records the topic table)',
-    'output': '--out',
-    'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
-                    'on the wall clock)',
-}
-#: /clock every this many steps in real time unless --clock-period-steps says otherwise:
-#: each /clock costs three deliveries (docs/performance.md).
-REALTIME_CLOCK_PERIOD_STEPS = 10
-#: SCHED_FIFO priority of plant, reference and controller in real time where the OS allows it.
-REALTIME_PRIORITY = 80
-#: The nodes' ranges of ``rate`` [Hz] and ``step_timeout`` [s] (their parameter declarations).
-MIN_RATE_HZ = schema.RUN_PARAMETERS['rate'].low
-MAX_RATE_HZ = schema.RUN_PARAMETERS['rate'].high
-MIN_STEP_TIMEOUT_S = schema.RUN_PARAMETERS['step_timeout'].low
-MAX_STEP_TIMEOUT_S = schema.RUN_PARAMETERS['step_timeout'].high
-#: The plant's range of ``wait_for_subscribers`` (its parameter declaration).
-MAX_WAIT_FOR_SUBSCRIBERS = schema.PLANT_NODE['wait_for_subscribers'].high
-#: The nodes' range of ``realtime_priority``.
-MAX_REALTIME_PRIORITY = schema.RUN_PARAMETERS['realtime_priority'].high
-#: The child's name (and log) of a controller given as a command.
-EXTERNAL_CONTROLLER = 'external_controller'
 #: The environment a ROS tool needs to see a run's graph (printed at start).
 ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATIC_PEERS')
-#: Written into every run directory; --overwrite replaces only directories that hold it.
-RUN_MARKER = 'run_params.yaml'
-
-
-def check_controller_command(command, controller):
-    """``--controller-command``: a command line whose program exists (and no --controller
-    beside it); raises ExperimentError (exit 2) otherwise."""
-    if controller is not None:
-        raise ExperimentError('--controller-command: give it or --controller, not both', 2)
-    try:
-        argv = shlex.split(command)
-    except ValueError as error:
-        raise ExperimentError(f'--controller-command: {command!r}: {error}', 2) from None
-    if not argv:
-        raise ExperimentError('--controller-command: empty command', 2)
-    if shutil.which(argv[0]) is None:
-        raise ExperimentError(f'--controller-command: {argv[0]}: command not found (or not '
-                              'executable)', 2)
-
-
-def check_time_grid(duration, rate):
-    """``--duration`` [s] and ``--rate`` [Hz] give N = duration / dt whole steps of a whole
-    number of ns, by the nodes' own rule (:func:`cndsc_core.simulate.sample_count`);
-    returns N, raises ExperimentError (exit 2) naming the option otherwise."""
-    if not (math.isfinite(duration) and duration > 0):
-        raise ExperimentError(f'--duration: must be a finite number > 0 s (got {duration})', 2)
-    if not (math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
-        raise ExperimentError(f'--rate: must be {MIN_RATE_HZ:g}..{MAX_RATE_HZ:g} Hz (got {rate})',
-                              2)
-    try:
-        return sample_count(duration, seconds(period_ns(rate, '--rate')))
-    except ParameterError as error:
-        message = str(error)
-        if message.startswith('duration:'):
-            message = (f'--duration: {duration} s is not a whole number of steps at {rate} Hz '
-                       f'(dt = {seconds(period_ns(rate))} s)')
-        raise ExperimentError(message, 2) from None
-
-
-def check_step_timeout(step_timeout):
-    """``--step-timeout`` [s] in the nodes' range; raises ExperimentError (exit 2)."""
-    if not (math.isfinite(step_timeout) and MIN_STEP_TIMEOUT_S <= step_timeout
-            <= MAX_STEP_TIMEOUT_S):
-        raise ExperimentError(f'--step-timeout: must be {MIN_STEP_TIMEOUT_S:g}..'
-                              f'{MAX_STEP_TIMEOUT_S:g} s (got {step_timeout})', 2)
-
-
-@dataclass
-class ExperimentSpec:
-    """What to run (the arguments of ``run_experiment.py``).
-
-    Attributes
-    ----------
-    example : int
-        Paper example 1-3 (plant preset and the known g_i of the controller).
-    controller : str or None
-        Controller spec (a registered name, PATH.py:CLASS or module:CLASS); None with
-        ``controller_command``.
-    duration : float
-        Simulated time [s].
-    out : Path
-        Run directory to create: ``bag/``, ``summary.json``, ``run_params.yaml``, ``logs/``.
-    rate : float
-        Step rate [Hz].
-    mode : str
-        'lockstep' (or 'realtime').
-    params : list of Path
-        Extra ROS parameter files, applied after the presets.
-    overwrite : bool
-        Replace an existing ``out``.
-    domain_id : int or None
-        ROS_DOMAIN_ID; None takes a free one (see :class:`DomainLease`).
-    reference : str
-        Reference preset name (sine, sum_of_sines, filtered_step).
-    step_timeout : float
-        Wall seconds a node waits for a message of the current step.
-    clock_period_steps, realtime_priority : int or None
-        ``--clock-period-steps``, ``--realtime-priority`` (None: the mode's default).
-    control_timeout_steps : int
-        Real time: the plant stops the run when the control applied at a tick is older than
-        this many periods (``--control-timeout-steps``; 0: no watchdog).
-    wait_for_subscribers : int
-        Subscriptions outside the graph that must match /plant/state before step 0
-        (``--wait-for-subscribers``: a viewer or a recorder elsewhere sees every step).
-    controller_command : str or None
-        Run this command as the controller role instead of ``controller``.
-    sibling_controllers : tuple of str
-        Node sections the --params files may hold for the other runs of a comparison
-        (accepted, not used by this run).
-    noise_std : sequence of float
-        Measurement noise σ, one value or one per state (``--noise-std``).
-    input_disturbance : sequence of str
-        Input disturbance specs, summed (``--input-disturbance``).
-    delay_steps, control_delay_steps : int
-        Link delays [steps] of the state and of the control.
-    drop_prob, control_drop_prob : float
-        Probabilities in [0, 1) that a step's state or control is dropped.
-    seed : int
-        Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
-    argv : sequence of str or None
-        The command line that asked for the run (recorded in summary.json's provenance).
-    prefixes : tuple of str
-        ``ROLE=CMD`` launch prefixes (``--prefix``; :mod:`cndsc_tools.hosts`).
-    peers : str
-        ``IP[,IP...]``, the static peers (``--peers``).
-    discovery : str
-        'localhost' or 'subnet' (``--discovery``).
-    composed : bool
-        Plant, reference, controller (not a ``controller_command``) and recorder as separate
-        nodes in one container process (:mod:`cndsc_runtime.container`) instead of one
-        process each.
-    """
-
-    example: int
-    controller: str
-    duration: float
-    out: Path
-    rate: float = 1000.0
-    mode: str = 'lockstep'
-    params: list = field(default_factory=list)
-    overwrite: bool = False
-    domain_id: int = None
-    reference: str = 'sine'
-    step_timeout: float = 5.0
-    clock_period_steps: int = None
-    realtime_priority: int = None
-    wait_for_subscribers: int = 0
-    control_timeout_steps: int = CONTROL_TIMEOUT_STEPS
-    controller_command: str = None
-    sibling_controllers: tuple = ()
-    argv: tuple = None
-    noise_std: tuple = (0.0,)
-    input_disturbance: tuple = ()
-    delay_steps: int = 0
-    control_delay_steps: int = 0
-    drop_prob: float = 0.0
-    control_drop_prob: float = 0.0
-    seed: int = 0
-    prefixes: tuple = ()
-    peers: str = ''
-    discovery: str = 'localhost'
-    composed: bool = False
-
-    def network(self):
-        """The checked :class:`~cndsc_tools.hosts.Network` (ExperimentError, exit 2)."""
-        return Network.from_options(self.prefixes, self.peers, self.discovery)
-
-    @property
-    def disturbances(self):
-        """The checked :class:`Disturbances`; ExperimentError (exit 2) names the option."""
-        try:
-            return Disturbances.from_parameters(
-                **{name: getattr(self, name) for name in PARAMETER_NAMES})
-        except ParameterError as error:
-            name, _, rest = str(error).partition(':')
-            option = RUN_OPTIONS.get(name.split('[')[0], name)
-            raise ExperimentError(f'{option}: {rest.strip()}', 2) from None
-
-    def check(self):
-        """Raise ExperimentError (exit 2) naming the bad argument."""
-        if self.example not in (1, 2, 3):
-            raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
-        network = self.network()
-        inside = [role for role in network.prefixes
-                  if self.composed and (role != 'controller' or self.controller_command is None)]
-        if inside:
-            raise ExperimentError(f'--prefix: {inside[0]} runs inside the one container process '
-                                  'of --composed; only an external --controller-command takes '
-                                  'a prefix there', 2)
-        disturbances = self.disturbances
-        if disturbances.active:
-            try:
-                disturbances.realise(self.plant_order(), 0, 1.0)
-            except ParameterError as error:
-                raise ExperimentError(f'--noise-std: {str(error).partition(":")[2].strip()}',
-                                      2) from None
-        if self.controller_command is not None:
-            check_controller_command(self.controller_command, self.controller)
-        else:
-            try:
-                resolve(self.controller)
-            except ControllerError as error:
-                raise ExperimentError(f'--controller: {error}', 2) from None
-        if self.mode not in MODES:
-            raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
-                                  f'(got {self.mode})', 2)
-        check_time_grid(self.duration, self.rate)
-        check_step_timeout(self.step_timeout)
-        run = run_sections(self, Path(self.out) / 'bag', 0)
-        nodes = ['plant', 'reference', 'recorder', *controller_names(),
-                 *self.sibling_controllers, self.controller_name]
-        for path in self.params:
-            try:
-                sections = check_params_file(path, list(dict.fromkeys(nodes)))
-            except PresetError as error:
-                raise ExperimentError(f'--params: {error}', 2) from None
-            for node, section in sections.items():
-                for name in section['ros__parameters']:
-                    set_by_run = (any(name in values for values in run.values())
-                                  if node == WILDCARD else name in run.get(node, {}))
-                    if set_by_run or name == 'use_sim_time':
-                        raise ExperimentError(
-                            f'--params: {path}: {node}.{name} is set by the run (a value '
-                            f'here would be overridden); use {RUN_OPTIONS[name]}', 2)
-        try:
-            check_output_dir(self.out, self.overwrite, RUN_MARKER)
-        except OutputDirError as error:
-            raise ExperimentError(str(error), 2) from None
-        if self.clock_period_steps is not None and not (
-                isinstance(self.clock_period_steps, int)
-                and 1 <= self.clock_period_steps <= max(1, self.steps)):
-            raise ExperimentError(f'--clock-period-steps: must be a whole number from 1 to the '
-                                  f'step count {self.steps} (got {self.clock_period_steps})', 2)
-        if self.realtime_priority is not None:
-            if not (isinstance(self.realtime_priority, int) and 0 <= self.realtime_priority
-                    <= MAX_REALTIME_PRIORITY):
-                raise ExperimentError(f'--realtime-priority: must be 0 (normal scheduling) or '
-                                      f'a SCHED_FIFO priority 1-{MAX_REALTIME_PRIORITY} (got '
-                                      f'{self.realtime_priority})', 2)
-            refused = fifo_refused(self.realtime_priority)
-            if refused:
-                raise ExperimentError(f'--realtime-priority: {self.realtime_priority} needs '
-                                      f'SCHED_FIFO, which this user may not use ({refused}); '
-                                      'run as root or with CAP_SYS_NICE or an rtprio limit '
-                                      '(ulimit -r), or pass 0', 2)
-        if not (isinstance(self.wait_for_subscribers, int)
-                and 0 <= self.wait_for_subscribers <= MAX_WAIT_FOR_SUBSCRIBERS):
-            raise ExperimentError(f'--wait-for-subscribers: must be a whole number from 0 to '
-                                  f'{MAX_WAIT_FOR_SUBSCRIBERS} (got {self.wait_for_subscribers})',
-                                  2)
-        if not (isinstance(self.control_timeout_steps, int)
-                and not isinstance(self.control_timeout_steps, bool)
-                and 0 <= self.control_timeout_steps <= MAX_CONTROL_TIMEOUT_STEPS):
-            raise ExperimentError(f'--control-timeout-steps: must be a whole number from 0 (no '
-                                  f'watchdog) to {MAX_CONTROL_TIMEOUT_STEPS} (got '
-                                  f'{self.control_timeout_steps})', 2)
-        if self.domain_id is not None and not 0 <= self.domain_id <= 232:
-            raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
-
-    @property
-    def controller_name(self):
-        """The controller node's name: the resolved spec's, or EXTERNAL_CONTROLLER for a
-        command."""
-        if self.controller_command is not None:
-            return EXTERNAL_CONTROLLER
-        return resolve(self.controller).name
-
-    def plant_order(self):
-        """n of the run's plant: its example's, or (example 0 in a --params file) len(f)."""
-        example, f = self.example, None
-        for path in self.params:
-            try:
-                sections = check_params_file(path)
-            except PresetError:  # reported by check(), which reads every file
-                continue
-            section = {**sections.get(WILDCARD, {}).get('ros__parameters', {}),
-                       **sections.get('plant', {}).get('ros__parameters', {})}
-            example = section.get('example', example)
-            f = section.get('f', f)
-        return len(EXAMPLES[example]['f']) if example else len(f or [])
-
-    @property
-    def steps(self):
-        """N: the run has states k = 0..N."""
-        return sample_count(self.duration, seconds(period_ns(self.rate)))
-
-    @property
-    def clock_period(self):
-        """P: /clock every P steps (--clock-period-steps; default 1, in real time 10)."""
-        if self.clock_period_steps is not None:
-            return self.clock_period_steps
-        return 1 if self.mode == 'lockstep' else min(REALTIME_CLOCK_PERIOD_STEPS,
-                                                     max(1, self.steps))
-
-    def priority(self):
-        """SCHED_FIFO priority of the critical nodes, and why (--realtime-priority; default
-        0 in lockstep, in real time REALTIME_PRIORITY where the OS allows it, else 0)."""
-        if self.realtime_priority is not None:
-            return self.realtime_priority, 'as asked'
-        if self.mode == 'lockstep':
-            return 0, 'lockstep needs no priority'
-        refused = fifo_refused(REALTIME_PRIORITY)
-        if refused:
-            return 0, f'SCHED_FIFO refused here ({refused}): normal scheduling'
-        return REALTIME_PRIORITY, 'SCHED_FIFO permitted'
-
-
-def fifo_refused(priority):
-    """'' when a process of this user may use SCHED_FIFO at ``priority``, else the reason
-    (tried in a throwaway child process)."""
-    if not priority:
-        return ''
-    probe = subprocess.run(
-        [sys.executable, '-c', 'import os, sys\ntry:\n    os.sched_setscheduler(0, '
-         f'os.SCHED_FIFO, os.sched_param({int(priority)}))\nexcept OSError as e:\n'
-         '    sys.exit(e.strerror)'], capture_output=True, text=True, timeout=30)
-    return '' if probe.returncode == 0 else (probe.stderr.strip() or 'refused')
+#: Metrics of the bag that go into summary.json.
+SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 
 
 def expected_counts(steps, clock_period_steps=1, realisation=None):
@@ -430,67 +78,29 @@ def expected_counts(steps, clock_period_steps=1, realisation=None):
     return counts
 
 
-def run_sections(spec, bag_dir, priority):
-    """The run's own node parameters, ``{node: {name: value}}``: written as the last params
-    file, so they win over the presets."""
-    run = {'rate': float(spec.rate), 'graph_roles': ROLES, 'mode': spec.mode}
-    clock = {'clock_period_steps': spec.clock_period}
-    # The critical path of a step: plant, controller, and the reference, whose bursts 2P ahead
-    # the controller needs for every step (beside busy loops a reference at normal priority
-    # came too late and the controller, short of references, stopped answering).
-    critical = {'realtime_priority': int(priority)}
-    disturbances = spec.disturbances
-    sections = {
-        'plant': {**run, **clock, **critical, 'duration': float(spec.duration),
-                  'step_timeout': float(spec.step_timeout),
-                  'external_controller': spec.controller_command is not None,
-                  'wait_for_subscribers': spec.wait_for_subscribers,
-                  'control_timeout_steps': spec.control_timeout_steps,
-                  **disturbances.parameters()},
-        'reference': {**run, **clock, **critical, 'duration': float(spec.duration)},
-        'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
-                     'topics': [t.name for t in topics.recorded_topics(disturbances.active)]},
-    }
-    if spec.controller_command is None:
-        sections[spec.controller_name] = {
-            **run, **critical, 'step_timeout': float(spec.step_timeout),
-            'controller': spec.controller, 'order': spec.plant_order(),
-            'state_drops': disturbances.drop_prob > 0}
-    wildcards = wildcard_names(spec.params)
-    if wildcards:
-        for section in sections.values():
-            section['wildcard_parameters'] = wildcards
-    return sections
-
-
-def run_nodes(spec):
-    """The node names of the run's graph (an external controller's is unknown)."""
-    return ['plant', 'reference', 'recorder'] + (
-        [] if spec.controller_command is not None else [spec.controller_name])
-
-
-def prepare_params_files(spec, out):
+def prepare_params_files(run, out):
     """Copy each ``--params`` file into ``out/params/`` as given (``NN_name.yaml``) and as the
     nodes read it (``NN_name.rcl.yaml``, :func:`write_normalised_copy`); returns the latter."""
     directory = out / 'params'
     directory.mkdir()
     normalised = []
-    for index, path in enumerate(spec.params):
-        stem = f'{index:02d}_{Path(path).stem}'
-        shutil.copyfile(path, directory / f'{stem}.yaml')
-        write_normalised_copy(path, directory / f'{stem}.rcl.yaml', run_nodes(spec))
+    for index, params_file in enumerate(run.params):
+        stem = f'{index:02d}_{Path(params_file.path).stem}'
+        shutil.copyfile(params_file.path, directory / f'{stem}.yaml')
+        write_normalised_copy(params_file, directory / f'{stem}.rcl.yaml', run.nodes)
         normalised.append(directory / f'{stem}.rcl.yaml')
     return normalised
 
 
-def _commands(spec, run_params, params_files):
-    files = [str(p) for p in example_presets(spec.example, spec.reference)]
+def _commands(run, run_params, params_files):
+    spec = run.spec
+    files = [str(p.path) for p in run.presets]
     files += [str(p) for p in params_files] + [str(run_params)]
     args = [a for f in files for a in ('--params-file', f)]
-    name = spec.controller_name
+    name = run.controller_name
     # With disturbances the controller reads what the link delivers (ROS remapping).
     measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
-                if spec.disturbances.active else [])
+                if run.disturbances.active else [])
 
     def ros_args(role):
         extra = ['-p', 'use_sim_time:=true'] if role in ('reference', 'controller') else []
@@ -501,11 +111,11 @@ def _commands(spec, run_params, params_files):
     if spec.controller_command is not None:  # its own process, the run's environment
         external = (name, 'controller', shlex.split(spec.controller_command)
                     + (['--ros-args', *measured] if measured else []), True)
-    network = spec.network()
+    network = run.network
 
     def behind_prefix(name, role, argv, external=False):
         return (name, role, network.command(role, argv), external, role in network.prefixes)
-    if spec.composed:  # check() refuses a prefix on a role of the container
+    if spec.composed:  # resolve() refuses a prefix on a role of the container
         roles = [role for role in COMPOSED_ORDER if role != 'controller' or external is None]
         container = [sys.executable, '-m', 'cndsc_runtime.container']
         for role in roles:
@@ -532,25 +142,17 @@ def disturbance_summary(disturbances, realisation):
             'dropped_states': int(realisation.state_dropped.sum())}
 
 
-def with_origin(message, fault, params, controller):
+def with_origin(message, fault, run):
     """A node's bad-parameter error, with the --params file and section that set the
     parameter (if one did): '[PlantNode]: bad parameter: x0: ...' → '... (set in FILE,
     section plant)'. ``fault`` is the error's fault record (its ``role`` and ``parameter``,
     from the node's 'fault' event of kind 'bad_parameter'; None: ``message`` as it is),
-    ``controller`` the controller node's name (its section)."""
+    ``run`` the :class:`~cndsc_tools.experiment.ResolvedRun`."""
     if not fault or fault.get('kind') != 'bad_parameter' or not fault.get('parameter'):
         return message
-    role, name = fault.get('role'), fault['parameter']
-    node = controller if role == 'controller' else role
-    origins = []
-    for path in params:
-        try:
-            sections = check_params_file(path)
-        except PresetError:
-            continue
-        for section in (node, WILDCARD):
-            if name in sections.get(section, {}).get('ros__parameters', {}):
-                origins.append(f'{path}, section {section}')
+    role = fault.get('role')
+    origins = run.origins(run.controller_name if role == 'controller' else role,
+                          fault['parameter'])
     return message + (f' (set in {"; ".join(origins)})' if origins else '')
 
 
@@ -637,12 +239,13 @@ def failed_summary(error, known, expected, steps):
                if error.known.get('log_errors') else {})}
 
 
-def run_experiment(spec, progress=sys.stderr):
+def run_experiment(spec: ExperimentSpec | ResolvedRun, progress=sys.stderr):
     """Run one experiment; return the summary dict (also written to ``out/summary.json``).
 
     Parameters
     ----------
-    spec : ExperimentSpec
+    spec : ExperimentSpec or ResolvedRun
+        What to run (an ExperimentSpec is resolved here).
     progress : file
         Where progress lines go (a terminal gets one updating line).
 
@@ -652,17 +255,18 @@ def run_experiment(spec, progress=sys.stderr):
         Bad arguments (exit 2), a node that failed or died (exit 1), a count mismatch
         (exit 1), or SIGINT / SIGTERM (exit 130 / 143).
     """
-    spec.check()
+    run = resolved(spec)
+    spec = run.spec
     created = not Path(spec.out).exists()
     bag_dir = Path(spec.out) / 'bag'
     priority, priority_reason = spec.priority()
-    sections = run_sections(spec, bag_dir, priority)
+    sections = run.sections(bag_dir, priority)
     try:
         out = fresh_output_dir(spec.out)  # its marker is run_params.yaml, written below
         (out / 'logs').mkdir()
         run_params = out / RUN_MARKER
         write_params_file(run_params, sections)
-        commands = _commands(spec, run_params, prepare_params_files(spec, out))
+        commands = _commands(run, run_params, prepare_params_files(run, out))
     except PresetError as error:
         shutil.rmtree(spec.out)
         raise ExperimentError(str(error), 2) from None
@@ -670,32 +274,24 @@ def run_experiment(spec, progress=sys.stderr):
         raise ExperimentError(f'--out: {error.filename or spec.out}: cannot write the run '
                               f'directory: {error.strerror or error}', 1) from None
 
-    disturbances = spec.disturbances
-    realisation = (disturbances.realise(spec.plant_order(), spec.steps,
-                                        seconds(period_ns(spec.rate)))
-                   if disturbances.active else None)
-    expected = expected_counts(spec.steps, spec.clock_period, realisation)
+    disturbances = run.disturbances
+    realisation = run.realisation()
+    expected = expected_counts(run.steps, run.clock_period, realisation)
     if spec.controller_command is not None:  # its diagnostics are optional
         del expected[topics.DIAGNOSTICS.name]
 
     known = {}
 
     def supervise_run(children, events):
-        return supervise(children, events, expected, progress, spec.steps, spec.duration,
+        return supervise(children, events, expected, progress, run.steps, spec.duration,
                          spec.mode == 'realtime', on_started=check_wildcards, known=known)
 
     def check_wildcards(parameters):
         """A /** entry that no node declares is a typo: unknown names stay errors."""
-        declared = {name for event in parameters.values() for name in event.values}
-        for path in spec.params:
-            section = check_params_file(path).get(WILDCARD, {}).get('ros__parameters', {})
-            unknown = sorted(set(section) - declared)
-            if unknown:
-                raise ExperimentError(f'--params: {path}: section {WILDCARD}: {unknown[0]} is '
-                                      f'a parameter of no node of this graph', 2)
+        run.check_wildcards({name for event in parameters.values() for name in event.values})
 
     with DomainLease(spec.domain_id) as lease:
-        environment = spec.network().environment(ros_environment(lease.domain_id))
+        environment = run.network.environment(ros_environment(lease.domain_id))
         attach = ' '.join(f'{name}={shlex.quote(environment[name])}'
                           for name in ATTACH_VARIABLES if name in environment)
         print(f'ROS graph of this run: {attach} (to attach: export {attach})', flush=True)
@@ -705,9 +301,8 @@ def run_experiment(spec, progress=sys.stderr):
             if error.exit_code == 2 and created:
                 shutil.rmtree(out, ignore_errors=True)  # bad parameter: leave nothing behind
             if error.exit_code == 2:
-                raise ExperimentError(with_origin(str(error), error.fault, spec.params,
-                                                  spec.controller_name), 2) from None
-            summary = failed_summary(error, known, expected, spec.steps)
+                raise ExperimentError(with_origin(str(error), error.fault, run), 2) from None
+            summary = failed_summary(error, known, expected, run.steps)
             summary.update(partial_metrics(bag_dir))
             failed = error
         else:
@@ -722,18 +317,18 @@ def run_experiment(spec, progress=sys.stderr):
     plant = node_parameters.get('plant')
     summary.update(**plant_fields(plant.values if plant else {}),
                    provenance=run_provenance)
-    summary.update(example=spec.example, controller=spec.controller_name,
+    summary.update(example=spec.example, controller=run.controller_name,
                    controller_spec=spec.controller, controller_command=spec.controller_command,
                    mode=spec.mode,
                    rate_hz=float(spec.rate), duration_s=float(spec.duration),
                    domain_id=lease.domain_id, bag=str(bag_dir),
-                   clock_period_steps=spec.clock_period, realtime_priority=priority,
+                   clock_period_steps=run.clock_period, realtime_priority=priority,
                    wait_for_subscribers=spec.wait_for_subscribers,
                    control_timeout_steps=(spec.control_timeout_steps
                                           if spec.mode == 'realtime' else None),
                    realtime_priority_reason=priority_reason, composed=spec.composed,
                    disturbances=disturbance_summary(disturbances, realisation),
-                   network=spec.network().summary())
+                   network=run.network.summary())
     if failed is not None:
         unwritten = write_summary(out, summary)
         raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),

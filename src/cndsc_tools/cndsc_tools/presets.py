@@ -1,8 +1,12 @@
-"""Where the installed presets (ROS parameter YAML files) are, and how to check one."""
+"""Where the installed presets (ROS parameter YAML files) are, how one is read, and how rcl
+merges several (:func:`merge_parameters`)."""
 
 import os
 import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -10,8 +14,8 @@ from cndsc_core.builders import COMPOSITE_ONLY, DEFAULT_CONTROLLER_PARAMETERS
 from cndsc_core.dsc import CONTROLLER_KINDS
 from cndsc_core.plants import EXAMPLES
 
-__all__ = ['PresetError', 'WILDCARD', 'preset_path', 'example_presets', 'check_params_file',
-           'wildcard_names', 'write_normalised_copy', 'write_params_file',
+__all__ = ['PresetError', 'WILDCARD', 'ParamsFile', 'preset_path', 'example_presets',
+           'read_params_file', 'merge_parameters', 'write_normalised_copy', 'write_params_file',
            'example_preset_text', 'write_example_presets']
 
 
@@ -48,9 +52,29 @@ def _section_name(name):
     return WILDCARD if name in ('/**', '**') else name.lstrip('/')
 
 
-def check_params_file(path, nodes=None):
-    """Check that ``path`` is readable ROS parameter YAML (``node: ros__parameters: {...}``)
-    and return it with its section names normalised (:func:`_section_name`).
+@dataclass(frozen=True)
+class ParamsFile:
+    """One ROS parameter file as rcl reads it, read once (:func:`read_params_file`).
+
+    Attributes
+    ----------
+    path : Path
+    sections : dict
+        Node name (or :data:`WILDCARD`) → ``{parameter: value}``, in the file's order.
+    """
+
+    path: Path
+    sections: Mapping[str, Mapping[str, Any]]
+
+    @property
+    def wildcard(self) -> Mapping[str, Any]:
+        """The :data:`WILDCARD` section's parameters (empty without one)."""
+        return self.sections.get(WILDCARD, {})
+
+
+def read_params_file(path, nodes=None) -> ParamsFile:
+    """Read ``path`` as ROS parameter YAML (``node: ros__parameters: {...}``), with its
+    section names normalised (:func:`_section_name`).
 
     Sections may be written as rcl reads them: ``dsc_pe:``, ``/dsc_pe:``, and ``/**:`` for
     every node; YAML anchors and aliases are expanded (the file the nodes get is a normalised
@@ -83,33 +107,35 @@ def check_params_file(path, nodes=None):
                               '"ros__parameters:" mapping')
         if node in sections:
             raise PresetError(f'{path}: sections {given!r} and another name the same node')
-        sections[node] = section
-    return sections
+        sections[node] = section['ros__parameters']
+    return ParamsFile(path, sections)
 
 
-def wildcard_names(paths):
-    """Names set in the :data:`WILDCARD` sections of ``paths`` (unreadable files skipped)."""
-    names = []
-    for path in paths:
-        try:
-            sections = check_params_file(path)
-        except PresetError:  # reported where the files are checked
-            continue
-        section = sections.get(WILDCARD, {}).get('ros__parameters', {})
-        names += [name for name in section if name not in names]
-    return names
+def merge_parameters(files, nodes):
+    """What each of ``nodes`` is given by ``files`` in order, ``{node: {name: value}}``: rcl's
+    rule, the one merge of the project. In each file the :data:`WILDCARD` section applies to
+    every node and the node's own section wins over it; a later file wins per parameter. A
+    node no file names gets ``{}``.
+
+    Parameters
+    ----------
+    files : sequence of ParamsFile
+    nodes : sequence of str
+    """
+    merged = {node: {} for node in nodes}
+    for params_file in files:
+        for node in nodes:
+            merged[node].update({**params_file.wildcard, **params_file.sections.get(node, {})})
+    return merged
 
 
-def write_normalised_copy(path, target, nodes):
-    """Write ``path`` as rcl parses it to ``target``: plain node names, anchors expanded,
-    and each :data:`WILDCARD` entry copied into the section of every node in ``nodes`` (the
-    run's nodes; a node's own section in the same file wins; sections of other nodes are left
-    out). Nodes that do not declare a wildcard name ignore it (their
+def write_normalised_copy(params_file, target, nodes):
+    """Write ``params_file`` as rcl parses it to ``target``: plain node names, anchors
+    expanded, and each :data:`WILDCARD` entry copied into the section of every node in
+    ``nodes`` (the run's nodes; a node's own section in the same file wins; sections of other
+    nodes are left out). Nodes that do not declare a wildcard name ignore it (their
     ``wildcard_parameters``)."""
-    sections = check_params_file(path)
-    wildcard = sections.pop(WILDCARD, {}).get('ros__parameters', {})
-    merged = {node: {**wildcard, **sections.get(node, {}).get('ros__parameters', {})}
-              for node in nodes if wildcard or node in sections}
+    merged = merge_parameters([params_file], nodes)
     write_params_file(target, {node: values for node, values in merged.items() if values})
 
 

@@ -31,7 +31,7 @@ from cndsc_core.registry import resolve
 from cndsc_tools.cli import command_line
 from cndsc_tools.orchestration import NODE_MODULES
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
-from cndsc_tools.presets import PresetError, check_params_file, preset_path, write_params_file
+from cndsc_tools.presets import PresetError, preset_path, read_params_file, write_params_file
 from cndsc_tools.supervision import (
     DomainLease,
     ExperimentError,
@@ -85,7 +85,7 @@ def check_reevaluation(spec):
         raise ExperimentError(str(error), 2) from None
     for path in spec.params:
         try:
-            check_params_file(path)
+            read_params_file(path)
         except PresetError as error:
             raise ExperimentError(f'--params: {error}', 2) from None
     try:
