@@ -139,13 +139,13 @@ def test_network_environment():
 
 
 def test_udp_profile_is_chosen_for_a_run_across_hosts(monkeypatch):
-    from cndsc_runtime import node_support
-    for variable in node_support.PROFILE_VARIABLES:
+    from cndsc_runtime import dds
+    for variable in dds.PROFILE_VARIABLES:
         monkeypatch.delenv(variable, raising=False)
     monkeypatch.setenv('CNDSC_FASTDDS_TRANSPORT', 'udp')
-    node_support.use_fastdds_profile()
-    chosen = Path(os.environ[node_support.PROFILE_VARIABLES[0]])
-    assert chosen == node_support.FASTDDS_UDP_PROFILE
+    dds.use_fastdds_profile()
+    chosen = Path(os.environ[dds.PROFILE_VARIABLES[0]])
+    assert chosen == dds.FASTDDS_UDP_PROFILE
     text = chosen.read_text()
     assert '<useBuiltinTransports>false</useBuiltinTransports>' in text
     assert '<type>UDPv4</type>' in text and 'SHM' not in text

@@ -261,7 +261,7 @@ def test_a_failing_plugin_in_the_container_fails_as_in_its_own_process(law, tmp_
                           if not line.startswith('step ')]  # progress lines
     # The same error: the node named, its own last line (a fault, or the exception's). The
     # exit code is 1, or SIGALRM's when the exit-time clean-up after the fault hung (loaded
-    # machine) and node_support's backstop cut it short.
+    # machine) and the node process's backstop cut it short.
     for layout, lines in errors.items():
         assert re.fullmatch(r'run_experiment\.py: broken stopped before the run completed '
                             r'\(exit code (1|-14)\); its last words:', lines[0]), (layout, lines)

@@ -713,7 +713,7 @@ def test_reference_refuses_a_clock_thinner_than_its_clock_period(ros_env):
             publisher.kill()
             publisher.wait()
     # Exit code 1 for the fault; or SIGALRM, which bounds an exit-time clean-up that a
-    # loaded machine makes slow (node_support.EXIT_LIMIT_S), after the same FAULT line.
+    # loaded machine makes slow (cndsc_runtime.process.EXIT_LIMIT_S), after the same FAULT line.
     assert reference.returncode in (1, -signal.SIGALRM), stderr
     assert re.search(r'FAULT: /clock of step 5 follows step 0.*clock_period_steps = 1', stderr), \
         stderr

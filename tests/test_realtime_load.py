@@ -16,7 +16,7 @@ from test_faults import Experiment, alive
 
 from cndsc_analysis.bag import read_run
 from cndsc_core.timebase import period_ns
-from cndsc_runtime.node_support import DATA_QOS
+from cndsc_runtime.messaging import DATA_QOS
 from cndsc_tools.experiment import ExperimentSpec, fifo_refused
 from cndsc_tools.load_harness import Load
 from cndsc_tools.orchestration import run_experiment

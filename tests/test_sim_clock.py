@@ -19,7 +19,7 @@ CLOCK_CHECK = textwrap.dedent('''
     from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
     from cndsc_runtime import conversion
-    from cndsc_runtime.node_support import DATA_QOS
+    from cndsc_runtime.messaging import DATA_QOS
     from cndsc_runtime.sim_clock import use_cdr_time_source
 
     rclpy.init()

@@ -1,4 +1,4 @@
-"""A node's exit after its spin loop (node_support.run_node): never stuck in teardown.
+"""A node's exit after its spin loop (cndsc_runtime.process.run_node): never stuck in teardown.
 
 Each case runs a real rclpy process: a minimal node that faults at its first poll (exit
 code 1), once with a normal teardown and once with a ``destroy_node`` that never returns,
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from cndsc_runtime import node_support
+from cndsc_runtime import dds, process
 
 #: How long [s] a stand-in for a hang blocks.
 HANG_S = 600
@@ -26,18 +26,20 @@ WAIT_S = 120
 NODE = textwrap.dedent('''
     import sys, time
     from rclpy.node import Node
-    from cndsc_runtime import node_support
-    node_support.TEARDOWN_LIMIT_S = 1.0
+    from cndsc_core.checks import GraphFault
+    from cndsc_runtime import process
+    from cndsc_runtime.parameters import finish_parameters
+    process.TEARDOWN_LIMIT_S = 1.0
 
     class FaultingNode(Node):
         paced = True  # the spin loop calls poll()
 
         def __init__(self):
             super().__init__('faulting')
-            node_support.finish_parameters(self)
+            finish_parameters(self)
 
         def poll(self):
-            raise node_support.GraphFault('first poll')
+            raise GraphFault('first poll')
 
         def close(self):
             print('closed', flush=True)
@@ -47,7 +49,7 @@ NODE = textwrap.dedent('''
                 time.sleep({hang})
             super().destroy_node()
 
-    sys.exit(node_support.run_node(FaultingNode))
+    sys.exit(process.run_node(FaultingNode))
 ''')
 
 
@@ -81,24 +83,24 @@ def test_a_hung_exit_time_clean_up_ends_by_sigalrm(ros_env):
     assert result.returncode == -signal.SIGALRM, result.stderr
     assert '[FaultingNode]: FAULT: first poll' in result.stderr
     assert people(result.stdout) == ['closed']
-    assert elapsed >= node_support.EXIT_LIMIT_S, elapsed  # SIGALRM came at the limit, not before
+    assert elapsed >= process.EXIT_LIMIT_S, elapsed  # SIGALRM came at the limit, not before
 
 
 def test_the_nodes_fastdds_profile_unless_the_user_has_one(monkeypatch, tmp_path):
-    for name in node_support.PROFILE_VARIABLES:
+    for name in dds.PROFILE_VARIABLES:
         monkeypatch.delenv(name, raising=False)
-    node_support.use_fastdds_profile()
-    ours = node_support.os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']
-    assert ours == str(node_support.FASTDDS_PROFILE)
+    dds.use_fastdds_profile()
+    ours = dds.os.environ['FASTRTPS_DEFAULT_PROFILES_FILE']
+    assert ours == str(dds.FASTDDS_PROFILE)
     assert '<heartbeatPeriod><sec>0</sec><nanosec>500000000</nanosec>' in Path(ours).read_text()
-    for name in node_support.PROFILE_VARIABLES:
-        for other in node_support.PROFILE_VARIABLES:
+    for name in dds.PROFILE_VARIABLES:
+        for other in dds.PROFILE_VARIABLES:
             monkeypatch.delenv(other, raising=False)
         monkeypatch.setenv(name, str(tmp_path / 'mine.xml'))
-        node_support.use_fastdds_profile()
-        assert [node_support.os.environ.get(n) for n in node_support.PROFILE_VARIABLES
+        dds.use_fastdds_profile()
+        assert [dds.os.environ.get(n) for n in dds.PROFILE_VARIABLES
                 if n != name] == [None], name
-        assert node_support.os.environ[name] == str(tmp_path / 'mine.xml')
+        assert dds.os.environ[name] == str(tmp_path / 'mine.xml')
 
 
 def people(stdout):
@@ -109,12 +111,13 @@ def people(stdout):
 STOPPED_BY_SIGNAL = textwrap.dedent('''
     import sys, time
     from rclpy.node import Node
-    from cndsc_runtime import node_support
+    from cndsc_runtime import process
+    from cndsc_runtime.parameters import finish_parameters
 
     class WaitingNode(Node):
         def __init__(self):
             super().__init__('waiting')
-            node_support.finish_parameters(self)
+            finish_parameters(self)
             print('spinning', flush=True)
 
         def close(self):
@@ -124,7 +127,7 @@ STOPPED_BY_SIGNAL = textwrap.dedent('''
             print('destroying', flush=True)
             time.sleep({hang})
 
-    sys.exit(node_support.run_node(WaitingNode))
+    sys.exit(process.run_node(WaitingNode))
 ''')
 
 
@@ -152,7 +155,7 @@ def test_sigint_bounds_a_stuck_teardown(ros_env):
     """SIGINT, the orderly stop: the teardown that hangs is given TEARDOWN_LIMIT_S, then the
     node exits 0 all the same (close() ran before)."""
     code, stdout, stderr, elapsed = stop_by_signal(signal.SIGINT, ros_env)
-    limit = node_support.TEARDOWN_LIMIT_S
+    limit = process.TEARDOWN_LIMIT_S
     assert code == 0, stderr
     assert stdout == 'closed\ndestroying\n'
     assert f'WaitingNode: shutting down took more than {limit} s' in stderr

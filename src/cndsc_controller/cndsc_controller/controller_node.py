@@ -17,6 +17,7 @@ lockstep grid, or a diverging law stop the run (exit 1).
 """
 
 import math
+from time import monotonic as now
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
@@ -24,28 +25,18 @@ from sensor_msgs.msg import JointState
 
 from cndsc_controller.pairing import StepPairing
 from cndsc_core import protocol, registry, topics
-from cndsc_core.checks import ParameterError
+from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.dsc import DivergenceError
 from cndsc_core.rbf import CenterBoxWatch, center_box_line
 from cndsc_core.schema import CONTROLLER_NODE, table
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_runtime import conversion
-from cndsc_runtime.node_support import (
-    DATA_QOS,
-    DiagnosticsReporter,
-    GraphFault,
-    ReadyAnnouncer,
-    declare_roles,
-    declare_table,
-    expected_subscribers,
-    finish_parameters,
-    run_node,
-    status,
-    take_pending,
-    wall_timer,
-)
-from cndsc_runtime.node_support import monotonic as now
+from cndsc_runtime.diagnostics import DiagnosticsReporter
+from cndsc_runtime.handshake import ReadyAnnouncer, expected_subscribers, status
+from cndsc_runtime.messaging import DATA_QOS, take_pending, wall_timer
+from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
+from cndsc_runtime.process import run_node
 from cndsc_runtime.sim_clock import use_cdr_time_source
 
 

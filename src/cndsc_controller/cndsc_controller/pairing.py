@@ -32,7 +32,7 @@ class PairingFault(GraphFault):
     """The run must stop: a message of the wrong shape, a stamp off the lockstep grid, or a
     half whose partner did not come in time."""
 
-    #: The fault's kind in the node's 'fault' status line (cndsc_runtime.node_support).
+    #: The fault's kind in the node's 'fault' status line (cndsc_runtime.process).
     kind = 'fault'
 
 

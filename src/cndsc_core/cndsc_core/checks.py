@@ -92,7 +92,7 @@ def declared_value(name: str, value: object, default: object, low: float | None 
                    choices: Collection[object] | None = None) -> object:
     """A parameter's given ``value`` checked against its declaration
     (:class:`cndsc_core.schema.Parameter`), the one rule of the nodes
-    (``cndsc_runtime.node_support.declare``) and of the in-process stand-in.
+    (``cndsc_runtime.parameters.declare``) and of the in-process stand-in.
 
     It must have the type of ``default`` (a single value or a list, every element the type
     of the default's), except that an integer is accepted, as a float, where a float is

@@ -1,7 +1,7 @@
 """Every node parameter, declared once: name, type (that of the default), default, description
 and range.
 
-The nodes declare their parameters from these tables (``cndsc_runtime.node_support.
+The nodes declare their parameters from these tables (``cndsc_runtime.parameters.
 declare_table``), the in-process stand-in checks the values it builds from against them, the
 orchestrator takes its ranges and the command line its choices from them, and
 docs/parameters.md's tables are written from them (:mod:`cndsc_core.parameter_docs`).
@@ -81,7 +81,7 @@ def pick(parameters: dict, *names: str) -> list:
 
 #: The stepping modes of the graph.
 MODES = ('lockstep', 'realtime')
-#: The rclpy executors a node can spin on (``cndsc_runtime.node_support.EXECUTORS``).
+#: The rclpy executors a node can spin on (``cndsc_runtime.process.EXECUTORS``).
 EXECUTOR_KINDS = ('events', 'single')
 #: Parameters every rclpy node declares by itself.
 IMPLICIT_PARAMETERS = ('use_sim_time', 'start_type_description_service')

@@ -22,6 +22,8 @@ announced on /cndsc/ready that its publishers are matched and its own publishers
 their subscriptions (/plant/state also ``wait_for_subscribers`` from outside the graph).
 """
 
+from time import monotonic as now
+
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -37,20 +39,11 @@ from cndsc_core.timebase import period_ns, seconds
 from cndsc_plant.stepping import STEPPERS, StaleControlFault
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
-from cndsc_runtime.node_support import (
-    DATA_QOS,
-    READY_QOS,
-    SPIN_SLICE_S,
-    DiagnosticsReporter,
-    declare_roles,
-    declare_table,
-    expected_subscribers,
-    finish_parameters,
-    run_node,
-    status,
-    wall_timer,
-)
-from cndsc_runtime.node_support import monotonic as now
+from cndsc_runtime.diagnostics import DiagnosticsReporter
+from cndsc_runtime.handshake import expected_subscribers, status
+from cndsc_runtime.messaging import DATA_QOS, READY_QOS, wall_timer
+from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
+from cndsc_runtime.process import SPIN_SLICE_S, run_node
 from cndsc_runtime.start_gate import Progress, StartGate
 
 #: /diagnostics warns below this share of fresh controls (real time).

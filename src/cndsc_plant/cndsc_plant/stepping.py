@@ -34,7 +34,7 @@ __all__ = ['PlantFault', 'DivergenceFault', 'StepTimeoutFault', 'StaleControlFau
 class PlantFault(GraphFault):
     """The run must stop: a wrong /control, a missing one, or a diverged state."""
 
-    #: The fault's kind in the node's 'fault' status line (cndsc_runtime.node_support).
+    #: The fault's kind in the node's 'fault' status line (cndsc_runtime.process).
     kind = 'fault'
     #: The real-time statistics so far (:meth:`RealtimeStats.summary`), or None.
     statistics = None

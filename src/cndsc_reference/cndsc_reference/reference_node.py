@@ -22,17 +22,11 @@ from cndsc_core.simulate import sample_count
 from cndsc_core.timebase import period_ns, seconds, stamp_ns_from_cdr
 from cndsc_reference.schedule import ReferenceSchedule
 from cndsc_runtime import conversion
-from cndsc_runtime.node_support import (
-    DATA_QOS,
-    DiagnosticsReporter,
-    ReadyAnnouncer,
-    declare_roles,
-    declare_table,
-    expected_subscribers,
-    finish_parameters,
-    run_node,
-    status,
-)
+from cndsc_runtime.diagnostics import DiagnosticsReporter
+from cndsc_runtime.handshake import ReadyAnnouncer, expected_subscribers, status
+from cndsc_runtime.messaging import DATA_QOS
+from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
+from cndsc_runtime.process import run_node
 from cndsc_runtime.sim_clock import use_cdr_time_source
 
 

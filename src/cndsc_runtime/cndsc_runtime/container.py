@@ -3,7 +3,7 @@
 ``python -m cndsc_runtime.container --node MODULE:CLASS [--ros-args ...] --node ...``
 builds each node with its own arguments (``Node(cli_args=..., use_global_arguments=False)``:
 its own params files, remaps, ``use_sim_time``), spins them all on one executor and stops
-them as :func:`cndsc_runtime.node_support.run_nodes` does: SIGINT / SIGTERM end the spin
+them as :func:`cndsc_runtime.process.run_nodes` does: SIGINT / SIGTERM end the spin
 between callbacks, every node's readers acknowledge, the nodes close in the order given (a
 recorder given last drains what the others published, then closes its bag). Topics and QoS
 are the nodes' own; between nodes of one process Fast DDS delivers without a transport.
@@ -76,7 +76,7 @@ def main(argv=None):
     except ContainerError as error:
         print(f'cndsc_container: {error}', file=sys.stderr, flush=True)
         return 2
-    from cndsc_runtime.node_support import run_nodes  # rclpy: only once the line is good
+    from cndsc_runtime.process import run_nodes  # rclpy: only once the line is good
     return run_nodes(nodes, [sys.argv[0]])  # no process-wide --ros-args: each node's own
 
 

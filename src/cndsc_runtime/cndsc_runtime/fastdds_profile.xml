@@ -1,5 +1,5 @@
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- Fast DDS 2.14 profile of the cndsc nodes (node_support.use_fastdds_profile): only the
+<!-- Fast DDS 2.14 profile of the cndsc nodes (cndsc_runtime.dds.use_fastdds_profile): only the
      writers' heartbeat period changes, from Fast DDS's 3 s to 0.5 s. A reliable sample a
      reader missed (a full shared-memory port while the recorder is busy) is repaired after
      the writer's next heartbeat; with 3 s a node stopped in between took the repair with it,

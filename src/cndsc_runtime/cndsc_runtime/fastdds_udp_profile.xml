@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!-- Fast DDS 2.14 profile of the cndsc nodes in a run across hosts
-     (node_support.use_fastdds_profile with CNDSC_FASTDDS_TRANSPORT=udp): UDPv4 is the only
+     (cndsc_runtime.dds.use_fastdds_profile with CNDSC_FASTDDS_TRANSPORT=udp): UDPv4 is the only
      transport. Without it Fast DDS also adds its shared-memory transport, and two "hosts" that
      share /dev/shm (network namespaces, containers on one machine) would exchange every sample
      through shared memory, never over the link between them. The writers' heartbeat is that

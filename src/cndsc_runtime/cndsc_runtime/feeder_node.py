@@ -7,6 +7,8 @@ for the /control stamped t_k, then feeds step k+1: deterministic, no timing depe
 A /control with another stamp, or none within ``step_timeout``, stops the run (exit 1).
 """
 
+from time import monotonic
+
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -14,22 +16,13 @@ from std_msgs.msg import String
 from cndsc_analysis.bag import BagError
 from cndsc_analysis.feed import load_feed
 from cndsc_core import protocol, topics
-from cndsc_core.checks import ParameterError
+from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.schema import FEEDER_NODE
 from cndsc_core.timebase import seconds, stamp_ns_from_cdr
-from cndsc_runtime.node_support import (
-    DATA_QOS,
-    READY_QOS,
-    GraphFault,
-    declare_roles,
-    declare_table,
-    expected_subscribers,
-    finish_parameters,
-    monotonic,
-    run_node,
-    status,
-    wall_timer,
-)
+from cndsc_runtime.handshake import expected_subscribers, status
+from cndsc_runtime.messaging import DATA_QOS, READY_QOS, wall_timer
+from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
+from cndsc_runtime.process import run_node
 from cndsc_runtime.start_gate import Progress, StartGate
 
 

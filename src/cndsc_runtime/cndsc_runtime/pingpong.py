@@ -18,7 +18,7 @@ import time
 
 from cndsc_core import protocol
 from cndsc_core.timebase import NS_PER_S
-from cndsc_runtime.node_support import status
+from cndsc_runtime.handshake import status
 
 #: "events_spin" is EventsExecutor driven by plain spin() (no timeout), which runs no
 #: callbacks in rclpy 7.1: it exercises the hang detection.

@@ -37,18 +37,11 @@ from cndsc_core import protocol, topics
 from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.schema import RECORDER_NODE
 from cndsc_runtime.bag_writer import BatchWriter
-from cndsc_runtime.node_support import (
-    DATA_QOS,
-    DiagnosticsReporter,
-    ReadyAnnouncer,
-    declare_roles,
-    declare_table,
-    finish_parameters,
-    run_node,
-    status,
-    take_pending,
-    wall_timer,
-)
+from cndsc_runtime.diagnostics import DiagnosticsReporter
+from cndsc_runtime.handshake import ReadyAnnouncer, status
+from cndsc_runtime.messaging import DATA_QOS, take_pending, wall_timer
+from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
+from cndsc_runtime.process import run_node
 
 #: Messages noted before they are written (about 10 lockstep steps).
 WRITE_BATCH = 64

@@ -217,7 +217,7 @@ def main(argv=None):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
 
-    from cndsc_runtime.node_support import limit_time_left
+    from cndsc_runtime.process import limit_time_left
 
     # SIGINT / SIGTERM only ask the playback to stop: the summary and the acknowledgement
     # wait still run, and the exit code stays 0.

@@ -23,16 +23,9 @@ from std_msgs.msg import String
 from cndsc_core import protocol, topics
 from cndsc_core.timebase import stamp_ns_from_cdr
 from cndsc_runtime import conversion
-from cndsc_runtime.node_support import (
-    DATA_QOS,
-    READY_QOS,
-    ReadyAnnouncer,
-    declare,
-    expected_subscribers,
-    finish_parameters,
-    status,
-    wall_timer,
-)
+from cndsc_runtime.handshake import ReadyAnnouncer, expected_subscribers, status
+from cndsc_runtime.messaging import DATA_QOS, READY_QOS, wall_timer
+from cndsc_runtime.parameters import declare, finish_parameters
 from cndsc_runtime.sim_clock import use_cdr_time_source
 from cndsc_runtime.start_gate import StartGate
 

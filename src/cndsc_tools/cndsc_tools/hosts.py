@@ -23,7 +23,7 @@ __all__ = ['DISCOVERY_RANGES', 'TRANSPORT_VARIABLE', 'Network', 'parse_prefixes'
 
 #: ``--discovery`` value -> ROS_AUTOMATIC_DISCOVERY_RANGE.
 DISCOVERY_RANGES = {'localhost': 'LOCALHOST', 'subnet': 'SUBNET'}
-#: node_support gives a node the UDPv4-only profile when this is 'udp'.
+#: cndsc_runtime.dds gives a node the UDPv4-only profile when this is 'udp'.
 TRANSPORT_VARIABLE = 'CNDSC_FASTDDS_TRANSPORT'
 
 

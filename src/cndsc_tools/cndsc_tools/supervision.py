@@ -4,7 +4,7 @@ The one place that starts, watches and stops processes for every tool (experimen
 re-evaluation, benchmarks). No rclpy here. Each child gets the run's own ROS_DOMAIN_ID
 and localhost-only discovery, its own session (Ctrl-C reaches only the supervisor) and
 SIGTERM should the supervisor die; it reports by ``CNDSC {json}`` lines on stdout
-(:func:`cndsc_runtime.node_support.status`), which arrive on one shared event queue.
+(:func:`cndsc_runtime.handshake.status`), which arrive on one shared event queue.
 A run that fails says what ended it in :attr:`ExperimentError.fault` and what was known by
 then (the counts reported) in :attr:`ExperimentError.known`. A child's log that can no
 longer be written (a full disk) is given up, never the supervisor.
@@ -35,7 +35,7 @@ __all__ = ['STOP_GRACE_S', 'FAULT_KINDS', 'ExperimentError', 'DomainLease', 'ros
 
 #: Wall time [s] from SIGINT until SIGTERM (then SIGKILL after 2 s more) at a normal stop.
 STOP_GRACE_S = 5.0
-#: A node's own one-line errors (cndsc_runtime.node_support.run_node).
+#: A node's own one-line errors (cndsc_runtime.process.run_node).
 #: A node's own one-line errors: its ROS logger's ERROR line (the time stamp is left out of
 #: what is reported), or, before rclpy is up, a plain 'ClassNode: bad arguments:' line.
 _OWN_ERROR = re.compile(r'^(?:\[ERROR\] \[[\d.]+\] )?(\[?\w+Node\]?: '
@@ -54,7 +54,7 @@ HURRIED_RECORDER_GRACE_S = 0.4
 RECORDER_CATCH_UP_S = 1.0
 HURRIED_CATCH_UP_S = 0.3
 #: In a node's environment, '1': it stops on the signal names it reads on its stdin, and at
-#: once when its stdin closes (cndsc_runtime.node_support.run_node).
+#: once when its stdin closes (cndsc_runtime.process.run_node).
 STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
 
 
@@ -288,8 +288,8 @@ def stop_together(children, grace=STOP_GRACE_S, hurry=False):
     still running, each after its wait (``grace``, then 2 s); a process's DDS tear-down takes
     a few tenths of a second, so one at a time would add them up. ``hurry`` (a node has
     died): SIGTERM first (a node then goes without waiting for its readers'
-    acknowledgements, see node_support.run_node), SIGKILL after ``grace``. Returns the exit
-    codes."""
+    acknowledgements, see cndsc_runtime.process.run_node), SIGKILL after ``grace``. Returns
+    the exit codes."""
     if hurry:
         escalation = [(signal.SIGTERM, grace), (signal.SIGKILL, 2.0)]
     else:
@@ -416,7 +416,7 @@ def next_event(events, children):
 
 def stopped_cleanly(child, code, stream):
     """Whether ``child`` stopped as asked: exit code 0, or SIGALRM, by which a node ends its
-    exit-time clean-up when it hangs (node_support.EXIT_LIMIT_S), after it has released
+    exit-time clean-up when it hangs (cndsc_runtime.process.EXIT_LIMIT_S), after it has released
     everything and reported its counts (then a warning on ``stream``)."""
     if code == -signal.SIGALRM:
         stream.write(f'warning: {child.name}: its exit-time clean-up hung and was cut short '

@@ -1,6 +1,6 @@
-"""What every cndsc node shares: parameters with descriptors, QoS, the start-up handshake,
-the status lines the orchestrator reads, and ``main()`` with the Jazzy shutdown pattern.
-"""
+"""A node process from start to exit: ``main()`` of every node (:func:`run_node`), several
+nodes in one process (:func:`run_nodes`), the spin loop, the signals, the stop that loses
+nothing and a teardown that cannot hang (Jazzy's shutdown pattern)."""
 
 import faulthandler
 import gc
@@ -10,41 +10,25 @@ import sys
 import threading
 import time
 import traceback
-from pathlib import Path
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
-from std_msgs.msg import String
 
-from cndsc_core import protocol, schema, topics
-from cndsc_core.checks import GraphFault, ParameterError, declared_value
-from cndsc_core.schema import EVERY_NODE
+from cndsc_core import protocol
+from cndsc_core.checks import GraphFault, ParameterError
+from cndsc_runtime.dds import use_fastdds_profile
+from cndsc_runtime.handshake import status
+from cndsc_runtime.messaging import wall_timer
+from cndsc_runtime.parameters import short_error
 from cndsc_runtime.scheduling import thread_report, use_realtime_priority
 
-__all__ = ['DATA_QOS', 'READY_QOS', 'GraphFault', 'declare', 'declare_table', 'declare_roles',
-           'finish_parameters', 'limit_time_left',
-           'DiagnosticsReporter', 'ReadyAnnouncer', 'status', 'expected_subscribers',
-           'wall_timer', 'take_pending', 'run_node', 'run_nodes']
-
-#: Every data topic, publishers and subscriptions (the recorder's too): reliable, volatile.
-#: The depth bounds how far a slow reader (the recorder, under load) may fall behind before
-#: KEEP_LAST drops samples it has not acknowledged: 20000 is 20 s of lag at 1 kHz.
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-#: The ready handshake: latched, so a late subscriber still hears it.
-READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+__all__ = ['run_node', 'run_nodes', 'limit_time_left', 'EXECUTORS', 'SPIN_SLICE_S',
+           'TEARDOWN_LIMIT_S', 'EXIT_LIMIT_S']
 
 #: Executors a node can spin on (parameter ``executor``); events is the fastest here
 #: (docs/performance.md).
@@ -67,185 +51,11 @@ EXIT_LIMIT_S = 2.0
 #: (within one 0.5 s heartbeat period of FASTDDS_PROFILE, a repaired sample included); a
 #: reader that died without leaving (kill -9) never acknowledges, so this bounds the wait.
 ACK_WAIT_S = 1.0
-#: The Fast DDS profile of every node's writers (heartbeat 0.5 s instead of 3 s).
-FASTDDS_PROFILE = Path(__file__).with_name('fastdds_profile.xml')
-#: The profile of a run across hosts: FASTDDS_PROFILE's writers, UDPv4 as the only transport.
-FASTDDS_UDP_PROFILE = Path(__file__).with_name('fastdds_udp_profile.xml')
-#: 'udp' (set by the orchestrator for a run that leaves the machine): FASTDDS_UDP_PROFILE.
-TRANSPORT_VARIABLE = 'CNDSC_FASTDDS_TRANSPORT'
 #: '1' (set by the orchestrator behind a launch prefix): stop on the signal names on stdin.
 STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
-#: Environment variables by which the user gives Fast DDS a profile of their own.
-PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 
 #: rcl's error type (a node's bad --ros-args surface as one when it is built).
 RCLError = _rclpy.RCLError
-
-#: Parameters every rclpy node declares by itself.
-IMPLICIT_PARAMETERS = set(schema.IMPLICIT_PARAMETERS)
-
-
-def declare(node, name, default, description, low=None, high=None, choices=None,
-            above=None):
-    """Declare a read-only parameter with a descriptor (description, range) and return its
-    value.
-
-    ``low`` and ``high`` are inclusive bounds; ``above`` (instead of ``low``) is an exclusive
-    one: every value must be > above. The value given (YAML or ``-p``) is checked here, every
-    element of an array, so that a bad one names the parameter; integers are accepted where
-    the default is a float (``k: [20, 20, 20]``). Then the parameter is declared for good with
-    its range (``ros2 param describe`` shows it; rclpy's ranges are inclusive, so ``above``
-    is their from_value and only the check here excludes it) and ``read_only``: every
-    parameter is read once, at start-up, so a live ``ros2 param set`` is refused with that
-    reason instead of being silently ignored.
-    """
-    if low is not None and above is not None:
-        raise ValueError(f'{name}: give low or above, not both')
-    descriptor = ParameterDescriptor(description=description, read_only=True)
-    if choices:
-        descriptor.additional_constraints = f'one of: {", ".join(map(str, choices))}'
-    scalar = default[0] if isinstance(default, list) and default else default
-    lower = above if low is None else low
-    if lower is not None and high is not None and isinstance(scalar, (int, float)) \
-            and not isinstance(scalar, bool):
-        if isinstance(scalar, int) and isinstance(lower, int) and isinstance(high, int):
-            descriptor.integer_range = [IntegerRange(from_value=lower, to_value=high, step=1)]
-        else:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(lower), to_value=float(high), step=0.0)]
-    try:  # first as given, of any type: the checks below name what is wrong
-        given = node.declare_parameter(name, default, ParameterDescriptor(
-            description=description, dynamic_typing=True)).value
-    except Exception as error:  # rclpy's own errors carry long texts
-        raise ParameterError(f'{name}: {_short(error)}') from None
-    value = declared_value(name, given, default, low, high, above, choices)
-    node.undeclare_parameter(name)
-    node.declare_parameter(name, value, descriptor, ignore_override=True)
-    return value
-
-
-def declare_table(node, parameters, **defaults):
-    """:func:`declare` each parameter of ``parameters`` (name ->
-    :class:`cndsc_core.schema.Parameter`), in order, with the ``defaults`` given here by name
-    instead of the table's; returns name -> value."""
-    return {name: declare(node, name, defaults.get(name, p.default), p.description, p.low,
-                          p.high, None if p.choices is None else list(p.choices), p.above)
-            for name, p in parameters.items()}
-
-
-def declare_roles(node):
-    """The ``graph_roles`` parameter: which roles the run has (sets the matches to wait for)."""
-    return declare_table(node, {'graph_roles': EVERY_NODE['graph_roles']})['graph_roles']
-
-
-def _short(error):
-    text = str(error).strip().splitlines()
-    return text[-1] if text else type(error).__name__
-
-
-def finish_parameters(node, unused=()):
-    """Declare the executor choice, reject parameter overrides (YAML or --ros-args -p) that
-    no declaration used (but those of ``/**`` sections, ``wildcard_parameters``, meant for
-    other nodes), and report the node's effective parameters to the orchestrator (all it
-    declared but ``unused``: those its configuration ignores, e.g. another reference kind's)."""
-    wildcards = declare_table(node, {name: p for name, p in EVERY_NODE.items()
-                                     if name != 'graph_roles'})['wildcard_parameters']
-    declared = set(node._parameters)  # rclpy keeps no public list of unused overrides
-    unknown = sorted(set(node._parameter_overrides) - declared - set(wildcards))
-    if unknown:
-        raise ParameterError(
-            f'{unknown[0]}: unknown parameter of node {node.get_name()}; known: '
-            f'{", ".join(sorted(declared - IMPLICIT_PARAMETERS))}')
-    status(protocol.Parameters(
-        node=node.get_name(), rmw=rclpy.get_rmw_implementation_identifier(),
-        values={name: node.get_parameter(name).value for name in sorted(declared)
-                if name not in IMPLICIT_PARAMETERS | {'wildcard_parameters', *unused}}))
-
-
-def status(event):
-    """Print the status line of ``event`` (a :mod:`cndsc_core.protocol` event) for the
-    orchestrator (stdout, flushed)."""
-    print(protocol.encode(event), flush=True)
-
-
-def take_pending(subscription):
-    """Every raw message waiting in ``subscription``'s reader, oldest first, taken as the
-    executor takes them (rclpy's Executor; the executor then finds nothing for their
-    events)."""
-    taken = []
-    with subscription.handle:
-        while True:
-            message = subscription.handle.take_message(subscription.msg_type, True)
-            if message is None:
-                return taken
-            taken.append(message[0])
-
-
-def expected_subscribers(topic, roles):
-    """Subscriptions ``topic`` has in a graph of ``roles`` (from the topic table)."""
-    return sum(1 for role in topic.subscribers if role in roles)
-
-
-def wall_timer(node, period_s, callback):
-    """A timer on the steady wall clock, whatever the node's use_sim_time."""
-    return node.create_timer(period_s, callback, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-
-class DiagnosticsReporter:
-    """Publish the node's health on /diagnostics (``diagnostic_msgs/DiagnosticArray``, the
-    ROS convention that rqt_robot_monitor and Foxglove read) once every ``period_s``.
-
-    Parameters
-    ----------
-    node : rclpy.node.Node
-        Its ``diagnostics()`` returns (level, message, {key: value}), level one of
-        ``DiagnosticStatus.OK / WARN / ERROR``.
-    period_s : float
-        Wall seconds between two reports.
-    """
-
-    def __init__(self, node, period_s=1.0):
-        self._node = node
-        self._publisher = node.create_publisher(DiagnosticArray, topics.ROS_DIAGNOSTICS.name,
-                                                10)
-        self._timer = wall_timer(node, period_s, self.publish)
-
-    def publish(self):
-        """One report of the node's current state."""
-        level, message, values = self._node.diagnostics()
-        report = DiagnosticArray()
-        report.header.stamp = self._node.get_clock().now().to_msg()
-        report.status = [DiagnosticStatus(
-            level=level, name=self._node.get_fully_qualified_name(), message=message,
-            hardware_id='cndsc', values=[KeyValue(key=k, value=str(v))
-                                         for k, v in values.items()])]
-        self._publisher.publish(report)
-
-
-class ReadyAnnouncer:
-    """Announce on /cndsc/ready once every publisher of a node is matched.
-
-    Parameters
-    ----------
-    node : rclpy.node.Node
-    role : str
-        The node's role ('reference', 'controller', 'recorder').
-    publishers : list of (publisher, int)
-        Each publisher with the number of matched subscriptions it must reach.
-    """
-
-    def __init__(self, node, role, publishers):
-        self._node = node
-        self._role = role
-        self._publishers = publishers
-        self._ready_publisher = node.create_publisher(String, topics.READY.name, READY_QOS)
-        self._timer = wall_timer(node, 0.02, self._check)
-
-    def _check(self):
-        if all(pub.get_subscription_count() >= count for pub, count in self._publishers):
-            self._ready_publisher.publish(String(data=self._role))
-            self._timer.cancel()
-            status(protocol.Ready(role=self._role))
 
 
 def run_node(node_class, args=None):
@@ -308,7 +118,7 @@ def run_nodes(nodes, args=None):
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as error:  # rcl's argument / params-file errors
-        print(f'{label}: bad arguments: {_short(error)}', file=sys.stderr, flush=True)
+        print(f'{label}: bad arguments: {short_error(error)}', file=sys.stderr, flush=True)
         return 2
     built = _build(nodes)
     code = 0
@@ -397,7 +207,7 @@ def _build(nodes):
             message = f'bad parameter: {error}'
             status(_bad_parameter(node_class, error))
         except RCLError as error:  # a node's own --ros-args (composition)
-            message = f'bad arguments: {_short(error)}'
+            message = f'bad arguments: {short_error(error)}'
         else:
             continue
         rclpy.logging.get_logger(node_class.__name__).error(message)
@@ -476,14 +286,6 @@ def _exit_now(code):
     os._exit(code)
 
 
-def use_fastdds_profile():
-    """Give Fast DDS FASTDDS_PROFILE, or FASTDDS_UDP_PROFILE when TRANSPORT_VARIABLE is 'udp'
-    (before rclpy.init), unless the user set a profile."""
-    if not any(os.environ.get(name) for name in PROFILE_VARIABLES):
-        udp = os.environ.get(TRANSPORT_VARIABLE) == 'udp'
-        os.environ[PROFILE_VARIABLES[0]] = str(FASTDDS_UDP_PROFILE if udp else FASTDDS_PROFILE)
-
-
 def _await_acknowledged(nodes):
     """Before nodes go: wait (at most ACK_WAIT_S for all) until every live reader acknowledged
     every message, so that none is lost with the nodes' writers; warn about those that did
@@ -522,5 +324,3 @@ def _abandon_teardown(name, code):
     faulthandler.dump_traceback(all_threads=True)
     os._exit(code)  # not _exit_now: the stuck main thread may hold the stdout buffer's lock
 
-
-monotonic = time.monotonic
