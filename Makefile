@@ -2,7 +2,7 @@
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
-PACKAGES := cndsc_core cndsc_analysis cndsc_runtime cndsc_plant cndsc_reference cndsc_controller cndsc_tools
+PACKAGES := cndsc_core cndsc_analysis cndsc_runtime cndsc_plant cndsc_reference cndsc_controller cndsc_tools cndsc_bench
 PACKAGE_SOURCES := $(shell find src -name build -prune -o -name '*.egg-info' -prune -o -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) -print 2>/dev/null)
 STAMP := $(VENV)/.installed
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Raw rclpy ping-pong benchmark between two processes (see :mod:`cndsc_tools.pingpong`).
+"""Raw rclpy ping-pong benchmark between two processes (see :mod:`cndsc_bench.pingpong`).
 
 Usage::
 
@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 
-from cndsc_tools.pingpong import (
+from cndsc_bench.pingpong import (
     DEFAULT_VARIANTS,
     QOS_CHOICES,
     VARIANTS,

@@ -14,7 +14,7 @@ point verified on the graph differs from its in-process row.
 import sys
 from pathlib import Path
 
-from cndsc_tools.campaign import CampaignError, run_campaign
+from cndsc_tools.campaigns.campaign import CampaignError, run_campaign
 from cndsc_tools.cli import COMPOSED_HELP, ArgumentParser, UsageError, command_line
 
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Real time beside a load: each (load, layout, rate) runs N real-time runs of example 1
 with DSC-PE beside its load, after measuring the wake-up floor beside the same load, and
-prints one table (cndsc_tools.load_harness). Nothing is asserted.
+prints one table (cndsc_bench.load_harness). Nothing is asserted.
 """
 
 import argparse
@@ -9,9 +9,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from cndsc_bench.load_harness import LOADS, Load, harness_rows, harness_table
+
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import run_inprocess
-from cndsc_tools.load_harness import LOADS, Load, harness_rows, harness_table
 
 
 def parse_arguments(argv=None):

@@ -27,7 +27,7 @@ def _no_inherited_domain(monkeypatch):
 
 
 #: Modules that are ROS node processes when started with ``python -m``.
-NODE_MODULE = re.compile(r'^cndsc_\w+\.(\w+_node|pingpong|replay)$')
+NODE_MODULE = re.compile(r'^cndsc_\w+\.(\w+_node|replay)$')
 
 
 @pytest.fixture(autouse=True)

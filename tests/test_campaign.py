@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from cndsc_tools.campaign_results import ResultsFile, columns
-from cndsc_tools.campaign_spec import parse_campaign
+from cndsc_tools.campaigns.results import ResultsFile, columns
+from cndsc_tools.campaigns.spec import parse_campaign
 from cndsc_tools.inprocess import run_inprocess
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cndsc_tools.campaign_results import metric_columns
+from cndsc_tools.campaigns.results import metric_columns
 
 pytestmark = pytest.mark.graph
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cndsc_tools.campaign_results import columns
-from cndsc_tools.campaign_spec import SpecError, parse_campaign
-from cndsc_tools.campaign_verify import choose_points
+from cndsc_tools.campaigns.results import columns
+from cndsc_tools.campaigns.spec import SpecError, parse_campaign
+from cndsc_tools.campaigns.verify import choose_points
 
 ROOT = Path(__file__).resolve().parents[1]
 ISSUE_SPEC = {'base': {'duration': 20, 'rate': 1000},

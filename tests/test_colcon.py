@@ -10,8 +10,8 @@ import pytest
 pytestmark = pytest.mark.build
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ['cndsc_analysis', 'cndsc_controller', 'cndsc_core', 'cndsc_plant', 'cndsc_reference',
-            'cndsc_runtime', 'cndsc_tools']
+PACKAGES = ['cndsc_analysis', 'cndsc_bench', 'cndsc_controller', 'cndsc_core', 'cndsc_plant',
+            'cndsc_reference', 'cndsc_runtime', 'cndsc_tools']
 ENTRY_POINTS = {'cndsc_plant': ['plant_node'], 'cndsc_reference': ['reference_node'],
                 'cndsc_controller': ['controller_node'],
                 'cndsc_runtime': ['recorder_node', 'feeder_node', 'replay']}

@@ -295,7 +295,7 @@ def test_signal_stops_the_container_and_loses_nothing(signum, ros_env, tmp_path)
 def test_the_skeleton_graph_runs_composed_and_separate(tmp_path):
     """make bench's middleware ceiling: the skeleton's plant drives every step to the end in
     both layouts (a lost message would stall it: run_skeleton then raises)."""
-    from cndsc_tools.skeleton import LAYOUTS, NODES, run_skeleton
+    from cndsc_bench.skeleton import LAYOUTS, NODES, run_skeleton
     for layout in LAYOUTS:
         rate = run_skeleton(layout, 300, tmp_path / layout)
         logs = sorted((tmp_path / layout).glob('*.log'))

@@ -31,7 +31,7 @@ from cndsc_runtime import bag_writer
 from cndsc_runtime.bag_writer import SUMMARY_RESERVE, BatchWriter
 from cndsc_runtime.recorder_node import RecorderNode, WriteRefused
 from cndsc_tools import supervision
-from cndsc_tools.campaign_run import graph_status
+from cndsc_tools.campaigns.execution import graph_status
 from cndsc_tools.orchestration import expected_counts, failed_summary, write_summary
 from cndsc_tools.supervision import ExperimentError
 

@@ -12,13 +12,13 @@ import time
 
 import numpy as np
 import pytest
+from cndsc_bench.load_harness import Load
 from test_faults import Experiment, alive
 
 from cndsc_analysis.bag import read_run
 from cndsc_core.timebase import period_ns
 from cndsc_runtime.messaging import DATA_QOS
 from cndsc_tools.experiment import ExperimentSpec, fifo_refused
-from cndsc_tools.load_harness import Load
 from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 

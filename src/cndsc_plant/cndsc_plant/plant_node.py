@@ -40,11 +40,11 @@ from cndsc_plant.stepping import STEPPERS, StaleControlFault
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
 from cndsc_runtime.diagnostics import DiagnosticsReporter
+from cndsc_runtime.driver import Driver, StartGate
 from cndsc_runtime.handshake import expected_subscribers, status
 from cndsc_runtime.messaging import DATA_QOS, READY_QOS, wall_timer
 from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
 from cndsc_runtime.process import SPIN_SLICE_S, run_node
-from cndsc_runtime.start_gate import Progress, StartGate
 
 #: /diagnostics warns below this share of fresh controls (real time).
 FRESH_WARNING = 0.9
@@ -121,16 +121,15 @@ class PlantNode(Node):
             announcing = [role for role in announcing if role != 'controller']
         notes = {topics.STATE.name: f'; {watchers} of them from outside the graph: '
                  'wait_for_subscribers'} if watchers else {}
-        self.gate = StartGate(needed, announcing, self.start_timeout, now(), notes)
-        self.progress = Progress()
+        self.driver = Driver(StartGate(needed, announcing, self.start_timeout, now(), notes),
+                             self.stepper.steps, 1.0 / self.stepper.dt, status)
         self.published = {pub.topic_name: 0 for pub in self.watched}
-        self.finished = False
         self.timer = wall_timer(self, 0.02, self.on_tick)
         self.last_timing = None
         self.health = DiagnosticsReporter(self)
 
     def on_ready(self, message):
-        self.gate.announced(message.data)
+        self.driver.gate.announced(message.data)
 
     def on_tick(self):
         """Start when matched; watch the step timeout; report progress."""
@@ -140,9 +139,8 @@ class PlantNode(Node):
             matched = {pub.topic_name: pub.get_subscription_count() for pub in self.watched}
             if self.external:
                 matched[EXTERNAL_CONTROL] = self.control_sub.get_publisher_count()
-            if self.gate.is_open(t, matched):
+            if self.driver.try_start(t, matched):
                 stepper.start(t)
-                status(protocol.Started(steps=stepper.steps, rate_hz=1.0 / stepper.dt))
                 self.publish_step()
             return
         if not stepper.awaiting_control:  # a running real-time clock reports from poll()
@@ -152,7 +150,7 @@ class PlantNode(Node):
 
     def report_progress(self, t):
         """Every 0.5 s: progress to the orchestrator and, in real time, /plant/timing."""
-        if not self.progress.due(t):
+        if not self.driver.progress_due(t):
             return
         stepper = self.stepper
         summary = stepper.live_timing()
@@ -160,8 +158,7 @@ class PlantNode(Node):
         if summary is not None:
             self.timing_pub.publish(conversion.joint_state(
                 stepper.ns, TIMING_NAMES, [summary[n] for n in TIMING_NAMES]))
-        status(protocol.Progress(step=stepper.k, sim_time=stepper.k * stepper.dt,
-                                 wall_time=t - stepper.started_at))
+        self.driver.report_progress(t, stepper.k, since=stepper.started_at)
 
     def publish_step(self):
         """Publish /plant/state, /clock (when the schedule says) and /plant/truth of t_k; with
@@ -209,11 +206,9 @@ class PlantNode(Node):
 
     def finish(self):
         """Report 'done' once, when the last step is over; returns whether it is."""
-        if self.stepper.done and not self.finished:
-            self.finished = True
-            status(protocol.Done(steps=self.stepper.steps,
-                                 wall_time=now() - self.stepper.started_at,
-                                 realtime=self.stepper.report().get('realtime')))
+        if self.stepper.done:
+            self.driver.finish(now(), since=self.stepper.started_at,
+                               realtime=self.stepper.report().get('realtime'))
         return self.stepper.done
 
     def poll(self):

@@ -25,6 +25,7 @@ from cndsc_core.checks import GraphFault
 from cndsc_core.simulate import rk4_step
 from cndsc_core.timebase import seconds
 from cndsc_plant.timing import RealtimeStats
+from cndsc_runtime import driver
 
 __all__ = ['PlantFault', 'DivergenceFault', 'StepTimeoutFault', 'StaleControlFault',
            'LinkRecord', 'ClockSchedule', 'Stepper', 'LockstepStepper',
@@ -51,8 +52,9 @@ class DivergenceFault(PlantFault):
     kind = 'divergence'
 
 
-class StepTimeoutFault(PlantFault):
-    """No /control came within step_timeout."""
+class StepTimeoutFault(PlantFault, driver.StepTimeoutFault):
+    """No /control came within step_timeout (the driver's fault, with the plant's
+    statistics)."""
 
     kind = 'step_timeout'
 
@@ -232,9 +234,9 @@ class Stepper:
 
     def check_timeout(self, wall):
         """Raise PlantFault if x(t_k) has waited longer than step_timeout at ``wall`` [s]."""
-        if wall - self.sent_at > self.step_timeout:
-            raise StepTimeoutFault(f'no /control for step {self.k} (t = {self.k * self.dt:.6f} s) '
-                             f'within step_timeout = {self.step_timeout} s')
+        driver.check_step_timeout(wall, self.sent_at, self.step_timeout,
+                                  f'step {self.k} (t = {self.k * self.dt:.6f} s)',
+                                  StepTimeoutFault)
 
     def control(self, ns, effort, wall):
         """A /control stamped ``ns`` [ns] with ``effort`` (list of float) came at ``wall``.

@@ -19,11 +19,11 @@ from cndsc_core import protocol, topics
 from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.schema import FEEDER_NODE
 from cndsc_core.timebase import seconds, stamp_ns_from_cdr
+from cndsc_runtime.driver import Driver, StartGate
 from cndsc_runtime.handshake import expected_subscribers, status
 from cndsc_runtime.messaging import DATA_QOS, READY_QOS, wall_timer
 from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
 from cndsc_runtime.process import run_node
-from cndsc_runtime.start_gate import Progress, StartGate
 
 
 class FeederNode(Node):
@@ -49,17 +49,16 @@ class FeederNode(Node):
         self.state_pub = self.create_publisher(JointState, topics.STATE.name, DATA_QOS)
         watched = ((self.reference_pub, topics.REFERENCE), (self.state_pub, topics.STATE))
         self.watched = [pub for pub, _ in watched]
-        self.gate = StartGate(
+        self.driver = Driver(StartGate(
             {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched},
             [role for role in roles if role in ('controller', 'recorder')],
-            self.start_timeout, monotonic())
+            self.start_timeout, monotonic()), self.steps, self.feed.rate, status,
+            self.step_timeout)
         self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS,
                                  raw=True)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
         self.k = -1
         self.fed = 0
-        self.started_at = self.sent_at = None
-        self.progress = Progress()
         self.timer = wall_timer(self, 0.02, self.on_tick)
 
     @property
@@ -68,34 +67,29 @@ class FeederNode(Node):
         return len(self.feed.stamps) - 1
 
     def on_ready(self, message):
-        self.gate.announced(message.data)
+        self.driver.gate.announced(message.data)
 
     def on_tick(self):
         """Start when matched; watch the step timeout; report progress every 0.5 s."""
         t = monotonic()
         if self.k < 0:
             matched = {pub.topic_name: pub.get_subscription_count() for pub in self.watched}
-            if self.gate.is_open(t, matched):
+            if self.driver.try_start(t, matched):
                 self.k = 0
-                self.started_at = t
-                status(protocol.Started(steps=self.steps, rate_hz=self.feed.rate))
                 self.publish_step()
             return
         if self.k > self.steps:
             return
-        if t - self.sent_at > self.step_timeout:
-            ns = self.feed.stamps[self.k]
-            raise GraphFault(f'no /control for t = {seconds(ns):.6f} s (step {self.k}) within '
-                             f'step_timeout = {self.step_timeout} s')
-        if self.progress.due(t):
-            status(protocol.Progress(step=self.k, sim_time=self.k / self.feed.rate,
-                                     wall_time=t - self.started_at))
+        self.driver.check_timeout(
+            t, f'step {self.k} (t = {seconds(self.feed.stamps[self.k]):.6f} s)')
+        if self.driver.progress_due(t):
+            self.driver.report_progress(t, self.k)
 
     def publish_step(self):
         """The recorded reference, then the state, of step k."""
         self.reference_pub.publish(self.feed.reference[self.k])
         self.state_pub.publish(self.feed.state[self.k])
-        self.sent_at = monotonic()
+        self.driver.sent(monotonic())
         self.fed += 1
 
     def on_control(self, data):
@@ -107,7 +101,7 @@ class FeederNode(Node):
                              f'{self.k}')
         self.k += 1
         if self.k > self.steps:
-            status(protocol.Done(steps=self.steps, wall_time=monotonic() - self.started_at))
+            self.driver.finish(monotonic())
             return
         self.publish_step()
 

@@ -1,10 +1,10 @@
 """Campaigns: sweeps and Monte-Carlo over controllers, examples, gains and disturbances.
 
-:func:`run_campaign` reads a spec (:mod:`cndsc_tools.campaign_spec`), checks every point,
+:func:`run_campaign` reads a spec (:mod:`cndsc_tools.campaigns.spec`), checks every point,
 runs the points that ``DIR/results.csv`` does not hold yet on Dask
-(:mod:`cndsc_tools.campaign_run`), optionally re-runs K of them on the node graph
-(:mod:`cndsc_tools.campaign_verify`) and writes the report
-(:mod:`cndsc_tools.campaign_report`). ``DIR/campaign.yaml`` keeps the spec; a later call
+(:mod:`cndsc_tools.campaigns.execution`), optionally re-runs K of them on the node graph
+(:mod:`cndsc_tools.campaigns.verify`) and writes the report
+(:mod:`cndsc_tools.campaigns.report`). ``DIR/campaign.yaml`` keeps the spec; a later call
 with the same base resumes, and may add grid values or seeds. No rclpy import.
 """
 
@@ -15,17 +15,17 @@ from pathlib import Path
 
 import yaml
 
-from cndsc_tools.campaign_report import write_report
-from cndsc_tools.campaign_results import RESULTS, ResultsError, ResultsFile, columns
-from cndsc_tools.campaign_run import (
+from cndsc_tools.campaigns.execution import (
     BACKENDS,
     ClusterError,
     dask_client,
     execute,
     run_campaign_points,
 )
-from cndsc_tools.campaign_spec import SpecError, load_campaign
-from cndsc_tools.campaign_verify import (
+from cndsc_tools.campaigns.report import write_report
+from cndsc_tools.campaigns.results import RESULTS, ResultsError, ResultsFile, columns
+from cndsc_tools.campaigns.spec import SpecError, load_campaign
+from cndsc_tools.campaigns.verify import (
     choose_points,
     read_verification,
     verify_task,

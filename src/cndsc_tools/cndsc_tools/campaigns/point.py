@@ -1,6 +1,6 @@
 """One campaign point on the node graph, in a process of its own.
 
-``python -m cndsc_tools.campaign_point FIELDS_JSON`` runs
+``python -m cndsc_tools.campaigns.point FIELDS_JSON`` runs
 :func:`~cndsc_tools.orchestration.run_experiment` on the ExperimentSpec of those fields. A
 Dask task runs in a worker thread, where a run cannot take over SIGINT / SIGTERM, so each
 graph run gets a main thread of its own here. Exit code and last stderr line are the run's.

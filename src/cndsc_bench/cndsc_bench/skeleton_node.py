@@ -5,7 +5,7 @@ start-up handshake, publishing and subscribing per step exactly as the real node
 plant /plant/state, /clock and /plant/truth; the reference one /reference per /clock; the
 controller /control and /controller/diagnostics once it has a step's state and reference; the
 recorder every recorded topic), but computing nothing: no plant model, no law, no bag. Run
-composed (``python -m cndsc_runtime.container --node cndsc_runtime.skeleton:SkeletonPlant
+composed (``python -m cndsc_runtime.container --node cndsc_bench.skeleton_node:SkeletonPlant
 --node ...``) or one process each; the plant reports ``CNDSC {"event": "skeleton", "steps":
 N, "steps_per_s": R}`` once N steps are through. ``make bench`` (scripts/bench_composed.py)
 sets it beside the real graph, so the composed / separate ratio of the middleware can be read
@@ -21,13 +21,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cndsc_core import protocol, topics
-from cndsc_core.timebase import stamp_ns_from_cdr
+from cndsc_core.timebase import NS_PER_S, stamp_ns_from_cdr
 from cndsc_runtime import conversion
+from cndsc_runtime.driver import Driver, StartGate
 from cndsc_runtime.handshake import ReadyAnnouncer, expected_subscribers, status
 from cndsc_runtime.messaging import DATA_QOS, READY_QOS, wall_timer
 from cndsc_runtime.parameters import declare, finish_parameters
 from cndsc_runtime.sim_clock import use_cdr_time_source
-from cndsc_runtime.start_gate import StartGate
 
 __all__ = ['SkeletonPlant', 'SkeletonReference', 'SkeletonController', 'SkeletonRecorder',
            'NODES']
@@ -53,22 +53,24 @@ class SkeletonPlant(Node):
         self.create_subscription(JointState, topics.CONTROL.name, self.on_control, DATA_QOS,
                                  raw=True)
         self.create_subscription(String, topics.READY.name,
-                                 lambda message: self.gate.announced(message.data), READY_QOS)
+                                 lambda message: self.driver.gate.announced(message.data),
+                                 READY_QOS)
         self.state_out = conversion.JointStateOut(conversion.state_names(ORDER))
         self.truth_out = conversion.JointStateOut(conversion.truth_names(ORDER))
         self.watched = {pub.topic_name: pub for pub in (self.clock_pub, self.state_pub,
                                                           self.truth_pub)}
-        self.gate = StartGate({name: expected_subscribers(topic, topics.ROLES) for name, topic
-                               in ((t.name, t) for t in (topics.CLOCK, topics.STATE,
-                                                         topics.TRUTH))},
-                              ['reference', 'controller', 'recorder'], 60.0, time.monotonic())
+        self.driver = Driver(
+            StartGate({name: expected_subscribers(topic, topics.ROLES) for name, topic
+                       in ((t.name, t) for t in (topics.CLOCK, topics.STATE, topics.TRUTH))},
+                      ['reference', 'controller', 'recorder'], 60.0, time.monotonic()),
+            self.steps, NS_PER_S / STEP_NS, status)
         self.k = None
         self.started_at = None
         self.timer = wall_timer(self, 0.02, self.on_tick)
 
     def on_tick(self):
-        if self.gate.is_open(time.monotonic(), {name: pub.get_subscription_count()
-                                                for name, pub in self.watched.items()}):
+        if self.driver.try_start(time.monotonic(), {name: pub.get_subscription_count()
+                                                    for name, pub in self.watched.items()}):
             self.timer.cancel()
             self.k = 0
             self.started_at = time.perf_counter()

@@ -1,6 +1,6 @@
 """The ping-pong benchmark's driver: both sides as child processes on a leased ROS domain.
 
-:func:`run_pingpong` starts ``python -m cndsc_runtime.pingpong echo`` and then ``... ping``
+:func:`run_pingpong` starts ``python -m cndsc_bench.pingpong_node echo`` and then ``... ping``
 through :mod:`cndsc_tools.supervision`, waits for the ping side's result, and stops both.
 A side that never delivers (or ignores SIGTERM) is reported as ``hangs`` instead of
 stalling the caller. No rclpy here.
@@ -17,7 +17,7 @@ from cndsc_tools.supervision import Child, DomainLease, ros_environment, stop_to
 
 __all__ = ['VARIANTS', 'DEFAULT_VARIANTS', 'QOS_CHOICES', 'run_pingpong', 'format_table']
 
-#: Mirrors cndsc_runtime.pingpong (not imported: that module needs rclpy).
+#: Mirrors cndsc_bench.pingpong_node (not imported: that module needs rclpy).
 VARIANTS = ('single', 'events', 'multi', 'events_spin')
 DEFAULT_VARIANTS = ('single', 'events', 'multi')
 QOS_CHOICES = ('reliable:10', 'reliable:1', 'best_effort:10')
@@ -26,7 +26,7 @@ MATCH_TIMEOUT_S = 15.0
 
 
 def _side(side, variant, qos, count, warmup, timeout_s, echo_variant):
-    return [sys.executable, '-m', 'cndsc_runtime.pingpong', side, '--variant', variant,
+    return [sys.executable, '-m', 'cndsc_bench.pingpong_node', side, '--variant', variant,
             '--qos', qos, '--count', str(count), '--warmup', str(warmup),
             '--timeout', str(timeout_s), '--echo-variant', echo_variant]
 

@@ -4,7 +4,7 @@ The ping side publishes ``sensor_msgs/msg/JointState`` (3 values) on ``/bench/pi
 echo side republishes every message it receives on ``/bench/pong`` from inside its
 subscription callback; the ping side sends the next ping from inside its pong callback, so
 one round trip is in flight at a time. Each side is its own process, started and stopped by
-:mod:`cndsc_tools.pingpong`: ``python -m cndsc_runtime.pingpong {ping,echo} ...``. The ping
+:mod:`cndsc_bench.pingpong`: ``python -m cndsc_bench.pingpong_node {ping,echo} ...``. The ping
 side reports its result as one ``CNDSC {"event": "pingpong", ...}`` status line.
 """
 
@@ -265,7 +265,7 @@ def _ping_main(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m cndsc_runtime.pingpong {ping,echo}``: one side of the ping-pong."""
+    """``python -m cndsc_bench.pingpong_node {ping,echo}``: one side of the ping-pong."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("side", choices=("ping", "echo"))
     parser.add_argument("--variant", choices=VARIANTS, required=True)

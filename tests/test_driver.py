@@ -1,11 +1,19 @@
-"""The driver's start-up gate and progress pacing (cndsc_runtime.start_gate), ROS-free."""
+"""The driver's start-up gate and progress pacing (cndsc_runtime.driver), ROS-free."""
 
 from pathlib import Path
 
 import pytest
 
+from cndsc_core import protocol
 from cndsc_core.checks import GraphFault
-from cndsc_runtime.start_gate import PROGRESS_PERIOD_S, Progress, StartGate
+from cndsc_runtime.driver import (
+    PROGRESS_PERIOD_S,
+    Driver,
+    Progress,
+    StartGate,
+    StepTimeoutFault,
+    check_step_timeout,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 NEEDED = {'/clock': 4, '/plant/state': 2, '/plant/truth': 1}
@@ -91,3 +99,36 @@ def test_progress_is_due_at_once_then_once_per_period():
 
 def test_progress_due_at_time_zero():
     assert Progress(period=2.0).due(0.0)
+
+
+def test_the_driver_reports_started_progress_and_done_once():
+    events = []
+    driver = Driver(plant_gate(roles=()), steps=10, rate_hz=100.0, report=events.append,
+                    step_timeout=0.5, period=1.0)
+    assert not driver.progress_due(100.0)  # nothing is due before the start
+    assert not driver.try_start(100.0, {**ALL_MATCHED, '/clock': 0})
+    assert driver.try_start(100.5, ALL_MATCHED) and driver.started
+    assert not driver.try_start(100.6, ALL_MATCHED)  # once
+    assert events == [protocol.Started(steps=10, rate_hz=100.0)]
+    assert driver.progress_due(100.6) and not driver.progress_due(101.5)
+    driver.report_progress(100.6, 3)
+    driver.report_progress(100.7, 4, since=100.6)  # the real-time plant's clock starts at u_0
+    assert events[1:] == [protocol.Progress(step=3, sim_time=0.03, wall_time=100.6 - 100.5),
+                          protocol.Progress(step=4, sim_time=0.04, wall_time=100.7 - 100.6)]
+    assert driver.finish(102.5, realtime={'fresh': 1.0})
+    assert not driver.finish(103.0)
+    assert events[3:] == [protocol.Done(steps=10, wall_time=2.0, realtime={'fresh': 1.0})]
+
+
+def test_the_step_timeout_names_the_step_and_counts_from_the_last_send():
+    driver = Driver(plant_gate(roles=()), 10, 100.0, lambda event: None, step_timeout=0.5)
+    driver.check_timeout(1e9, 'step 0')  # nothing sent yet: nothing awaited
+    driver.sent(10.0)
+    driver.check_timeout(10.5, 'step 0')
+    with pytest.raises(StepTimeoutFault, match=r'^no /control for step 0 \(t = 0.000000 s\) '
+                       r'within step_timeout = 0.5 s$') as raised:
+        driver.check_timeout(10.6, 'step 0 (t = 0.000000 s)')
+    assert raised.value.kind == 'step_timeout' and isinstance(raised.value, GraphFault)
+    check_step_timeout(5.0, 1.0, None, 'step 1')  # no timeout at all
+    with pytest.raises(KeyError, match='step 2'):  # the fault class given is raised
+        check_step_timeout(5.0, 1.0, 2.0, 'step 2', fault=KeyError)

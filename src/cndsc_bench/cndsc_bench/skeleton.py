@@ -1,4 +1,4 @@
-"""The skeleton graph's driver (:mod:`cndsc_runtime.skeleton`): its four nodes composed in one
+"""The skeleton graph's driver (:mod:`cndsc_bench.skeleton_node`): its four nodes composed in one
 container or one process each, on a leased ROS domain; the steps/s its plant reports. No
 rclpy here.
 """
@@ -14,7 +14,7 @@ __all__ = ['LAYOUTS', 'SkeletonError', 'run_skeleton']
 
 LAYOUTS = ('separate', 'composed')
 #: The nodes, plant first (named, not imported: that module needs rclpy).
-NODES = [f'cndsc_runtime.skeleton:Skeleton{name}'
+NODES = [f'cndsc_bench.skeleton_node:Skeleton{name}'
          for name in ('Plant', 'Reference', 'Controller', 'Recorder')]
 #: Wall time [s] a skeleton run may take, start-up included.
 TIMEOUT_S = 120.0

@@ -37,7 +37,8 @@ BUSY_LOOP = 'while True: pass'
 #: A second graph in lockstep (its own process and domain) until SIGINT; argv[1]: its --out.
 LOCKSTEP_LOAD = '''
 import sys
-from cndsc_tools.orchestration import ExperimentSpec, run_experiment
+from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.supervision import ExperimentError
 try:
     run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=100000.0,

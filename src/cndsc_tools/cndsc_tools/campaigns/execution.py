@@ -1,13 +1,13 @@
 """Running a campaign's points on Dask distributed, in-process or on the node graph.
 
 Each point is one Dask task that returns its row; the client appends rows to
-``results.csv`` as they complete (:class:`~cndsc_tools.campaign_results.ResultsFile`), so
+``results.csv`` as they complete (:class:`~cndsc_tools.campaigns.results.ResultsFile`), so
 a second call runs only the points without a row. A point that diverges or fails is a row
 with its status and error line; even a task that Dask itself loses (a worker killed) becomes
 a ``failed`` row, never the end of the campaign.
 
 * ``inprocess``: :func:`cndsc_tools.inprocess.run_inprocess` in the worker.
-* ``graph``: a full node graph per point (:mod:`cndsc_tools.campaign_point`, its own
+* ``graph``: a full node graph per point (:mod:`cndsc_tools.campaigns.point`, its own
   process, its own leased ROS domain), its run directory ``DIR/runs/<point_id>/``. At most
   ``slots`` graphs run at once per machine, whatever the number of Dask workers on it: a
   graph holds one of ``slots`` lock files in the machine's temporary directory.
@@ -32,8 +32,8 @@ from tqdm import tqdm
 
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics
-from cndsc_tools.campaign_point import spec_fields
-from cndsc_tools.campaign_results import metric_columns
+from cndsc_tools.campaigns.point import spec_fields
+from cndsc_tools.campaigns.results import metric_columns
 from cndsc_tools.inprocess import run_inprocess
 
 __all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
@@ -54,7 +54,7 @@ class ClusterError(RuntimeError):
 def _load_point_code():
     """On a worker: import what the tasks run (its import time is the worker's start-up, not
     a point's)."""
-    import cndsc_tools.campaign_verify  # noqa: F401  (imports campaign_run and inprocess)
+    import cndsc_tools.campaigns.verify  # noqa: F401  (imports execution and inprocess)
 
 
 def _ready(client, where):
@@ -147,7 +147,7 @@ def run_on_graph(point, run_dir, slots, composed=False):
     # overwrite: a run a killed campaign left behind
     spec = dataclasses.replace(spec, overwrite=True, composed=composed)
     with graph_slot(slots):
-        done = subprocess.run([sys.executable, '-m', 'cndsc_tools.campaign_point',
+        done = subprocess.run([sys.executable, '-m', 'cndsc_tools.campaigns.point',
                                json.dumps(spec_fields(spec))],
                               capture_output=True, text=True)
     lines = [line for line in done.stderr.splitlines() if line.strip()]

@@ -2,7 +2,7 @@
 
 The K points are chosen reproducibly: the points ordered by a hash of their id, the first K
 taken (the same points for the same spec, spread over the grid). Each is run as a full node
-graph (:func:`cndsc_tools.campaign_run.run_on_graph`) into ``DIR/verify/<point_id>/`` and
+graph (:func:`cndsc_tools.campaigns.execution.run_on_graph`) into ``DIR/verify/<point_id>/`` and
 compared, in lockstep bit for bit, with the in-process loop of the same point: the recorded
 /control against u, /plant/state against x, every diagnostic, and the graph's metrics
 against the point's in-process row of ``results.csv``. Records go to
@@ -20,8 +20,8 @@ import numpy as np
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core.timebase import period_ns
-from cndsc_tools.campaign_results import cell, metric_columns, parse_cell
-from cndsc_tools.campaign_run import run_on_graph
+from cndsc_tools.campaigns.execution import run_on_graph
+from cndsc_tools.campaigns.results import cell, metric_columns, parse_cell
 from cndsc_tools.inprocess import run_inprocess
 
 __all__ = ['VERIFICATION', 'CHECKS', 'choose_points', 'verify_task', 'write_verification',

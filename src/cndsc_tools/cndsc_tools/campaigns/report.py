@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from cndsc_analysis.metrics import format_value, kind_label
-from cndsc_tools.campaign_results import cell
+from cndsc_tools.campaigns.results import cell
 
 __all__ = ['HEADLINE', 'RATIO_METRICS', 'group_key', 'aggregate', 'ratio_rows',
            'write_report']
@@ -181,7 +181,7 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
     Parameters
     ----------
     out : Path
-    campaign : cndsc_tools.campaign_spec.Campaign
+    campaign : cndsc_tools.campaigns.spec.Campaign
     records : list of dict
         The parsed rows of ``results.csv``.
     metrics : list of str
