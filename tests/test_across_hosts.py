@@ -1,4 +1,4 @@
-"""Across hosts (issue 16): the controller in one network namespace, plant, reference and
+"""Across hosts: the controller in one network namespace, plant, reference and
 recorder in another, a veth pair between them, Fast DDS over UDPv4 on the link.
 
 The namespaces, the veth pair and any netem qdisc are made by the ``link`` fixture and

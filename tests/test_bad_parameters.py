@@ -1,4 +1,4 @@
-"""Bad input (issue 6, case 1): every parameter of every node and of run_experiment.py.
+"""Bad input: every parameter of every node and of run_experiment.py.
 
 Each bad value must end the process (exit 2) with one clear line that names the parameter,
 the bad value and what is allowed, and leave no output behind; that it does so within 10 s

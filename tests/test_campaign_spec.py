@@ -13,12 +13,12 @@ from cndsc_tools.campaigns.spec import SpecError, parse_campaign
 from cndsc_tools.campaigns.verify import choose_points
 
 ROOT = Path(__file__).resolve().parents[1]
-ISSUE_SPEC = {'base': {'duration': 20, 'rate': 1000},
+SWEEP_SPEC = {'base': {'duration': 20, 'rate': 1000},
               'grid': {'example': [1, 2, 3], 'controller': ['dsc_pe', 'dsc_classic']}}
 
 
-def test_the_issues_spec_gives_the_product_of_its_grid():
-    points = parse_campaign(ISSUE_SPEC).points()
+def test_a_sweep_spec_gives_the_product_of_its_grid():
+    points = parse_campaign(SWEEP_SPEC).points()
     assert [(p.axes['example'], p.axes['controller']) for p in points] == [
         (e, c) for e in (1, 2, 3) for c in ('dsc_pe', 'dsc_classic')]
     assert len({p.point_id for p in points}) == 6
@@ -30,13 +30,13 @@ def test_the_issues_spec_gives_the_product_of_its_grid():
 
 
 def test_point_ids_depend_only_on_the_axis_values():
-    again = parse_campaign({**ISSUE_SPEC, 'grid': dict(reversed(ISSUE_SPEC['grid'].items()))})
-    assert ({p.point_id for p in parse_campaign(ISSUE_SPEC).points()}
+    again = parse_campaign({**SWEEP_SPEC, 'grid': dict(reversed(SWEEP_SPEC['grid'].items()))})
+    assert ({p.point_id for p in parse_campaign(SWEEP_SPEC).points()}
             == {p.point_id for p in again.points()})
 
 
 def test_the_points_to_verify_are_the_same_on_every_call_and_spread():
-    points = parse_campaign({**ISSUE_SPEC, 'grid': {**ISSUE_SPEC['grid'],
+    points = parse_campaign({**SWEEP_SPEC, 'grid': {**SWEEP_SPEC['grid'],
                                                     'controller.sigma_scale': [0.5, 1, 2]}})
     chosen = [p.point_id for p in choose_points(points.points(), 4)]
     again = [p.point_id for p in choose_points(list(reversed(points.points())), 4)]
@@ -58,9 +58,9 @@ def test_controller_keys_follow_the_controller_and_values_take_the_declared_type
 
 
 def test_seeds_are_a_count_or_a_list_and_set_the_seed_option():
-    counted = parse_campaign({**ISSUE_SPEC, 'seeds': 3})
+    counted = parse_campaign({**SWEEP_SPEC, 'seeds': 3})
     assert counted.axes[-1] == 'seed' and len(counted.points()) == 18
-    listed = parse_campaign({**ISSUE_SPEC, 'seeds': [7, 11]})
+    listed = parse_campaign({**SWEEP_SPEC, 'seeds': [7, 11]})
     assert {p.settings['seed'] for p in listed.points()} == {7, 11}
 
 

@@ -1,4 +1,4 @@
-"""The composed graph (issue 15): every node in one container process, ``--composed``.
+"""The composed graph: every node in one container process, ``--composed``.
 
 Real processes: run_experiment.py, ab_compare.py and reevaluate.py as subprocesses, the
 container as their child, a listener in the run's domain. What a composed run records

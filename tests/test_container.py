@@ -1,4 +1,4 @@
-"""The container's command line and the composed run's commands (issue 15), no ROS process."""
+"""The container's command line and the composed run's commands, no ROS process."""
 
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""Faults, isolation and completeness of the node graph (issue 6, cases 2-6), with real
+"""Faults, isolation and completeness of the node graph, with real
 processes: run_experiment.py as a subprocess, its nodes as its children.
 
 - divergence: NaN/inf caught at the step it appears; the bag holds every step before;

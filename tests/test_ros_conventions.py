@@ -1,4 +1,4 @@
-"""What a ROS 2 user expects of a run (issue 13): provenance, the domain printed at start,
+"""What a ROS 2 user expects of a run: provenance, the domain printed at start,
 read-only parameters, parameter files as rcl reads them, /diagnostics, ROS logging, the
 center-box warning, and multi-run tools that keep finished runs."""
 
