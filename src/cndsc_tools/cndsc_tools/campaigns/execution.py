@@ -54,7 +54,7 @@ class ClusterError(RuntimeError):
 def _load_point_code():
     """On a worker: import what the tasks run (its import time is the worker's start-up, not
     a point's)."""
-    import cndsc_tools.campaigns.verify  # noqa: F401  (imports execution and inprocess)
+    import cndsc_tools.inprocess  # noqa: F401  (the in-process loop and its core)
 
 
 def _ready(client, where):
