@@ -84,9 +84,11 @@ def realtime_run(out, delay):
     before each /control; its summary."""
     params = out.parent / f'{out.name}.yaml'
     params.write_text(f'dsc_pe:\n  ros__parameters:\n    inject_delay_s: {delay}\n')
+    # No watchdog: the statistics are what is tested, however late a loaded machine is.
     return run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=1.0,
                                          rate=500.0, mode='realtime', out=out,
-                                         params=[params]), progress=open('/dev/null', 'w'))
+                                         params=[params], control_timeout_steps=0),
+                          progress=open('/dev/null', 'w'))
 
 
 @pytest.mark.graph

@@ -98,9 +98,11 @@ def node_stopped(experiment, name):
 
 
 def test_the_watchdog_stops_a_run_whose_controller_is_frozen(ros_env, tmp_path):
+    # 100 periods (0.2 s): a frozen controller exceeds it, while a loaded machine's late
+    # controls (tens of ms) do not stop the run before the freeze.
     out = tmp_path / 'frozen'
     experiment = Experiment(out, ros_env, '--mode', 'realtime', '--rate', str(RATE_HZ),
-                            duration=60.0)
+                            '--control-timeout-steps', '100', duration=60.0)
     with node_stopped(experiment, 'dsc_pe'):
         code = experiment.wait(120)
     stderr = experiment.stderr()
@@ -110,7 +112,7 @@ def test_the_watchdog_stops_a_run_whose_controller_is_frozen(ros_env, tmp_path):
     assert summary['status'] == 'failed' and fault['kind'] == 'stale_control', stderr
     assert fault['node'] == 'plant'
     assert fault['message'].endswith('; /control from dsc_pe'), fault['message']
-    assert 'periods old > control_timeout_steps = 10; last fresh step ' in fault['message']
+    assert 'periods old > control_timeout_steps = 100; last fresh step ' in fault['message']
     assert 'stale control: step ' in stderr and '/control from dsc_pe' in stderr
     assert f"last fresh step {summary['last_fresh_step']} " in fault['message']
     assert 0 < summary['fresh_control_ratio'] < 1

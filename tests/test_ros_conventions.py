@@ -146,6 +146,7 @@ def test_a_live_set_is_refused_and_every_node_reports_on_diagnostics(tmp_path):
     refused as read-only; /diagnostics has every node."""
     command = [sys.executable, str(SCRIPT), '--example', '1', '--controller', 'dsc_pe',
                '--duration', '300', '--rate', '500', '--mode', 'realtime',
+               '--control-timeout-steps', '0',  # stopped by SIGINT; the watchdog is not tested
                '--out', str(tmp_path / 'run')]
     with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           cwd=ROOT) as experiment:
