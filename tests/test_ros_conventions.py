@@ -117,6 +117,8 @@ import json, sys, time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetAvailableTransitions, GetState
 from rcl_interfaces.srv import SetParameters
 rclpy.init()
 node = rclpy.create_node('cndsc_test_client')
@@ -132,18 +134,37 @@ request = SetParameters.Request(parameters=[Parameter(name='k', value=ParameterV
 future = client.call_async(request)
 rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
 result = future.result().results[0]
+
+
+def call(kind, service, request):
+    client = node.create_client(kind, service)
+    assert client.wait_for_service(timeout_sec=20.0), f'no {service} service'
+    future = client.call_async(request)
+    rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
+    return future.result()
+
+
+lifecycle = {'state': call(GetState, '/dsc_pe/get_state', GetState.Request()).current_state.label,
+             'transitions': sorted(t.transition.label for t in call(
+                 GetAvailableTransitions, '/dsc_pe/get_available_transitions',
+                 GetAvailableTransitions.Request()).available_transitions),
+             # configure is not a transition of an active node: refused, the node stays active
+             'configure': call(ChangeState, '/dsc_pe/change_state', ChangeState.Request(
+                 transition=Transition(id=Transition.TRANSITION_CONFIGURE))).success}
+lifecycle['after'] = call(GetState, '/dsc_pe/get_state', GetState.Request()).current_state.label
 deadline = time.monotonic() + 60.0  # at most, against a hang
 while len(seen) < 4 and time.monotonic() < deadline:
     rclpy.spin_once(node, timeout_sec=0.1)
 print(json.dumps({'successful': result.successful, 'reason': result.reason,
-                  'diagnostics': seen}), flush=True)
+                  'diagnostics': seen, 'lifecycle': lifecycle}), flush=True)
 '''
 
 
 def test_a_live_set_is_refused_and_every_node_reports_on_diagnostics(tmp_path):
     """While a run goes (real time at 500 Hz, stopped by SIGINT once the client has its
     answer), a client in its domain (read from the line printed at start) asks to change k:
-    refused as read-only; /diagnostics has every node."""
+    refused as read-only; /diagnostics has every node; the controller's lifecycle services
+    say it is active."""
     command = [sys.executable, str(SCRIPT), '--example', '1', '--controller', 'dsc_pe',
                '--duration', '300', '--rate', '500', '--mode', 'realtime',
                '--control-timeout-steps', '0',  # stopped by SIGINT; the watchdog is not tested
@@ -165,6 +186,8 @@ def test_a_live_set_is_refused_and_every_node_reports_on_diagnostics(tmp_path):
             experiment.communicate(timeout=60)
     assert answer['successful'] is False
     assert 'read-only' in answer['reason'] or 'read only' in answer['reason'], answer
+    assert answer['lifecycle'] == {'state': 'active', 'transitions': ['deactivate', 'shutdown'],
+                                   'configure': False, 'after': 'active'}, answer['lifecycle']
     names = set(answer['diagnostics'])
     assert {'/plant', '/reference', '/recorder', '/dsc_pe'} <= names, names
     level, message = answer['diagnostics']['/plant']

@@ -14,13 +14,19 @@ answering, a callback takes every message still pending in both subscriptions, s
 is skipped (held, counted) instead of answered late one by one.
 A state or reference left without its partner for ``step_timeout``, stamps off the
 lockstep grid, or a diverging law stop the run (exit 1).
+
+The node is a managed (lifecycle) node, like a ros2_control controller: ``on_configure``
+builds the law from its parameters, ``on_activate`` starts answering (and so publishing
+/control), ``on_deactivate`` stops it. The standard lifecycle services (``~/get_state``,
+``~/change_state``, ...) answer any client. A node started alone, as the orchestrator starts
+it, configures and activates itself at once.
 """
 
 import math
 from time import monotonic as now
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 
 from cndsc_controller.pairing import StepPairing
@@ -36,7 +42,7 @@ from cndsc_runtime.diagnostics import DiagnosticsReporter
 from cndsc_runtime.handshake import ReadyAnnouncer, expected_subscribers, status
 from cndsc_runtime.messaging import DATA_QOS, take_pending, wall_timer
 from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
-from cndsc_runtime.process import run_node
+from cndsc_runtime.process import RCLError, run_node
 from cndsc_runtime.sim_clock import use_cdr_time_source
 
 
@@ -46,7 +52,7 @@ class ControlDiverged(GraphFault):
     kind = 'divergence'
 
 
-class ControllerNode(Node):
+class ControllerNode(LifecycleNode):
     """The controller of the graph (role 'controller'); see the module docstring."""
 
     #: Its role in the graph (a bad parameter's 'fault' event names it).
@@ -54,6 +60,19 @@ class ControllerNode(Node):
 
     def __init__(self, **node_options):
         super().__init__('controller', **node_options)
+        self.active = False
+        # rclpy 7.1 lets a transition that is not valid in the current state (asked by id)
+        # raise out of ~/change_state's callback, which would end the node: refuse it, as
+        # rclpy does a bad label.
+        change_state = self._service_change_state.callback
+
+        def refuse_invalid(request, response):
+            try:
+                return change_state(request, response)
+            except RCLError:
+                response.success = False
+                return response
+        self._service_change_state.callback = refuse_invalid
         use_cdr_time_source(self)
         own = dict(CONTROLLER_NODE)  # the spec first: it says which parameters follow
         text = declare_table(self, {'controller': own.pop('controller')},
@@ -69,6 +88,35 @@ class ControllerNode(Node):
         self.realtime = p['mode'] == 'realtime'
         roles = declare_roles(self)
         finish_parameters(self)
+        self._configuration = (spec, p, values, roles)
+        self._refusal = None
+        # Started alone (no manager): configure and activate at once. What stopped the law
+        # from being built (a bad parameter, a plugin's own error) is raised here, as it is:
+        # rclpy's transition turns an exception into a bare ERROR.
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise self._refusal or GraphFault('controller: configuring failed')
+        self.trigger_activate()
+
+    def on_configure(self, state):
+        """Build the law from the parameters, and the node's publishers and subscriptions."""
+        try:
+            self._configure(*self._configuration)
+        except Exception as error:  # raised again by __init__, or reported by the service
+            self._refusal = error
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        """Answer the steps from now on (publish /control)."""
+        self.active = True
+        return super().on_activate(state)
+
+    def on_deactivate(self, state):
+        """Answer no more steps."""
+        self.active = False
+        return super().on_deactivate(state)
+
+    def _configure(self, spec, p, values, roles):
         self.controller, order = registry.host(spec, p['order'], values, p['rate'])
         self.period_ns = period_ns(p['rate'])
         self.dt = seconds(self.period_ns)
@@ -95,6 +143,8 @@ class ControllerNode(Node):
         self.health = DiagnosticsReporter(self)
 
     def on_state(self, data):
+        if not self.active:
+            return
         ns, position, _, _ = conversion.received_joint_state(data, topics.STATE)
         if not self.realtime:
             self.answer(self.pairing.add_state(ns, position, now()))
@@ -103,6 +153,8 @@ class ControllerNode(Node):
         self.answer_newest()
 
     def on_reference(self, data):
+        if not self.active:
+            return
         ns, position, velocity, _ = conversion.received_joint_state(data, topics.REFERENCE)
         if not self.realtime:
             self.answer(self.pairing.add_reference(ns, position, velocity, now()))
@@ -163,7 +215,9 @@ class ControllerNode(Node):
     def diagnostics(self):
         """/diagnostics: steps answered and held; a warning once the states left the RBF
         center box."""
-        values = {'controller': self.kind, 'answered_steps': self.pairing.answered_steps,
+        # rclpy 7.1's LifecycleNode has no public getter of its state.
+        values = {'controller': self.kind, 'lifecycle': self._state_machine.current_state[1],
+                  'answered_steps': self.pairing.answered_steps,
                   'held_steps': self.pairing.skipped_steps}
         box = {} if self.box is None else self.box.report()
         if box:
