@@ -24,7 +24,13 @@ from pathlib import Path
 from cndsc_analysis.metrics import kind_label, short_label
 from cndsc_analysis.reports import AB_KINDS
 from cndsc_core.plants import EXAMPLES
-from cndsc_tools.cli import COMPOSED_HELP, ArgumentParser, UsageError, add_disturbance_options
+from cndsc_tools.cli import (
+    COMPOSED_HELP,
+    ArgumentParser,
+    UsageError,
+    add_disturbance_options,
+    add_limit_options,
+)
 from cndsc_tools.comparison import REFERENCES, check_comparison, run_comparison
 from cndsc_tools.supervision import ExperimentError
 
@@ -61,6 +67,7 @@ def parse_arguments(argv=None):
                         help='replace an existing --out (only one written by this tool)')
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
+    add_limit_options(parser)
     args = parser.parse_args(argv)
     args.examples = sorted(EXAMPLES) if args.all else [args.example]
     return args

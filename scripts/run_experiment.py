@@ -18,8 +18,10 @@ from cndsc_core.timebase import CONTROL_TIMEOUT_STEPS
 from cndsc_tools.cli import (
     COMPOSED_HELP,
     add_disturbance_options,
+    add_limit_options,
     command_line,
     disturbance_fields,
+    limit_fields,
 )
 from cndsc_tools.orchestration import ExperimentSpec, run_experiment
 from cndsc_tools.supervision import ExperimentError
@@ -69,6 +71,7 @@ def parse_arguments(argv=None):
                         f'(default {CONTROL_TIMEOUT_STEPS})')
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
+    add_limit_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
     hosts.add_argument('--prefix', action='append', default=[], metavar='ROLE=CMD',
                        help="put CMD in front of ROLE's command line (repeatable), e.g. "
@@ -97,7 +100,7 @@ def main(argv=None):
                           argv=command_line(sys.argv[1:] if argv is None else argv),
                           prefixes=tuple(args.prefix), peers=args.peers,
                           discovery=args.discovery, composed=args.composed,
-                          **disturbance_fields(args))
+                          **disturbance_fields(args), **limit_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

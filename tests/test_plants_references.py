@@ -124,7 +124,7 @@ def test_filtered_step_settles_smoothly():
 
 @pytest.mark.parametrize('kind, params, message', [
     ('square', {},
-     "reference.kind: must be one of sine, sum_of_sines, filtered_step (got 'square')"),
+     "reference.kind: must be one of sine, sum_of_sines, filtered_step, step (got 'square')"),
     ('sine', {'frequency': 0.0}, 'reference.frequency: must be > 0 (got 0.0)'),
     ('sine', {'amplitude': float('nan')}, 'reference.amplitude: must be finite (got nan)'),
     ('sum_of_sines', {'amplitudes': [1, 2], 'frequencies': [1]}, 'reference.frequencies: needs 2'),

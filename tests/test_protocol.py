@@ -96,8 +96,9 @@ def test_a_malformed_status_line_is_an_error_saying_what(line, message):
 
 def test_fault_kinds_are_unique_and_hold_the_supervisors():
     assert len(set(protocol.FAULT_KINDS)) == len(protocol.FAULT_KINDS)
-    assert {'divergence', 'stale_control', 'step_timeout', 'disk_full', 'bad_parameter',
-            'fault', 'node_died', 'count_mismatch', 'interrupted'} == set(protocol.FAULT_KINDS)
+    assert {'divergence', 'stale_control', 'violation', 'step_timeout', 'disk_full',
+            'bad_parameter', 'fault', 'node_died', 'count_mismatch',
+            'interrupted'} == set(protocol.FAULT_KINDS)
 
 
 @pytest.mark.parametrize('message, parameter', [

@@ -25,12 +25,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cndsc_analysis.bag import BagError, Run
+from cndsc_core import topics
+from cndsc_core.reference import StepChange
+from cndsc_core.schema import KIND_PARAMETERS
 from cndsc_core.simulate import tracking_metrics
 
 __all__ = ['KIND_LABELS', 'Metric', 'METRICS', 'kind_label', 'controller_label',
            'short_label', 'metric_rows', 'format_value', 'metrics_markdown', 'notes_markdown',
-           'rms', 'max_abs', 'match_stamps', 'tracking_error', 'estimate_errors',
-           'compute_metrics']
+           'rms', 'max_abs', 'saturation_fraction', 'STEP_METRICS', 'step_response',
+           'step_of', 'match_stamps', 'tracking_error', 'estimate_errors', 'compute_metrics']
 
 #: Display names of the built-in controller kinds (diagnostics frame_id); any other
 #: controller is shown by its own name.
@@ -242,6 +245,73 @@ def max_abs(x: np.ndarray) -> float | None:
     return float(np.max(np.abs(x))) if len(x) else None
 
 
+def saturation_fraction(run: Run) -> float | None:
+    """The share of the steps on /plant/applied whose input the actuator's saturation cut
+    (its ``saturated`` flag); None when the run has no such record (no actuator limits)."""
+    if topics.APPLIED.name not in run.streams:
+        return None
+    applied = run.applied
+    if 'saturated' not in applied.names or len(applied) == 0:
+        return None
+    return float(np.mean(applied.value('saturated', 'effort') > 0.5))
+
+
+#: Step-response metrics (:func:`step_response`): key, title.
+STEP_METRICS = (('step_rise_time_s', 'rise time 10–90 % [s]'),
+                ('step_settling_time_s', 'settling time, 2 % band [s]'),
+                ('step_overshoot_pct', 'overshoot [%]'),
+                ('step_steady_state_error', 'steady-state error'))
+#: The settling band: a fraction of the step's height.
+SETTLING_BAND = 0.02
+
+
+def step_of(reference: dict[str, Any] | None) -> StepChange | None:
+    """The step of a step reference from the reference node's parameters (``kind``,
+    ``amplitude``, ``step_time``, ``offset``); None for any other kind (or none given)."""
+    if not reference or reference.get('kind') not in ('step', 'filtered_step') \
+            or not set(KIND_PARAMETERS[reference['kind']]) <= set(reference):
+        return None
+    offset = float(reference['offset'])
+    return StepChange(float(reference['step_time']), offset,
+                      offset + float(reference['amplitude']))
+
+
+def step_response(t: ArrayLike, y: ArrayLike, step: StepChange) -> dict[str, float | None]:
+    """Step-response metrics of the output ``y`` at ``t`` [s], all measured against the
+    step's final value y_f (from y_0 = ``step.initial``, at t0 = ``step.time``; samples from
+    t0 on, h = y_f − y_0).
+
+    Returns
+    -------
+    dict
+        ``step_rise_time_s``: from the first sample at which (y − y_0)/h ≥ 0.1 to the first
+        at which it is ≥ 0.9 (None if it never gets there); ``step_settling_time_s``: from t0
+        to the first sample after which |y − y_f| ≤ 2 % |h| holds to the end (None if the
+        last sample is outside the band); ``step_overshoot_pct``: 100·max((y − y_f)/h, 0)
+        over the samples; ``step_steady_state_error``: y_f − y at the last sample. All None
+        for a step of height 0 or without samples from t0 on.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    after = t >= step.time
+    height = step.final - step.initial
+    if not after.any() or height == 0:
+        return {key: None for key, _ in STEP_METRICS}
+    t, y = t[after], y[after]
+    progress = (y - step.initial) / height
+    ten, ninety = np.flatnonzero(progress >= 0.1), np.flatnonzero(progress >= 0.9)
+    rise = float(t[ninety[0]] - t[ten[0]]) if ten.size and ninety.size else None
+    outside = np.flatnonzero(np.abs(y - step.final) > SETTLING_BAND * abs(height))
+    if not outside.size:
+        settling: float | None = 0.0
+    elif outside[-1] == len(y) - 1:
+        settling = None
+    else:
+        settling = float(t[outside[-1] + 1] - step.time)
+    return {'step_rise_time_s': rise, 'step_settling_time_s': settling,
+            'step_overshoot_pct': float(100.0 * max(float(np.max(progress)) - 1.0, 0.0)),
+            'step_steady_state_error': float(step.final - y[-1])}
+
+
 def match_stamps(a_ns: ArrayLike, b_ns: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Indices ``(ia, ib)`` of the stamps common to two streams, in time order.
 
@@ -313,7 +383,7 @@ def _omit(m: dict[str, Any], metric: Metric, reasons: dict[str, str], note: str)
     m['notes'].append(f'{", ".join(headings.get(k, k) for k in reasons)}: left out ({note})')
 
 
-def compute_metrics(run: Run) -> dict[str, Any]:
+def compute_metrics(run: Run, step: StepChange | None = None) -> dict[str, Any]:
     """The run's metrics as a flat JSON-ready dict.
 
     Keys: ``controller`` (diagnostics frame_id, '' if none), ``order``, ``samples``,
@@ -321,7 +391,10 @@ def compute_metrics(run: Run) -> dict[str, Any]:
     (:func:`cndsc_core.simulate.tracking_metrics`; the latter None if the run is shorter),
     ``rms_e1_second_half`` (t ≥ t_start + (t_end − t_start)/2), ``iae_e1`` (∫|e1| dt,
     trapezoid), ``rms_f_err{i}`` (RMS of f̂_i − f_i), ``final_w_norm{i}``, ``max_abs_u``,
-    ``e1_diagnostic_max_deviation``, ``message_counts``, ``omitted``, ``notes``.
+    ``e1_diagnostic_max_deviation``, ``saturation_fraction`` (runs with actuator limits
+    only: :func:`saturation_fraction`), with a ``step`` (the reference's,
+    :func:`step_of`) the :data:`STEP_METRICS` of y = x1 (:func:`step_response`),
+    ``message_counts``, ``omitted``, ``notes``.
 
     The tracking metrics and max |u| come from the plant, reference and control topics and
     are always there. ``rms_f_err{i}``, ``final_w_norm{i}`` (i = 1..n) and
@@ -330,7 +403,7 @@ def compute_metrics(run: Run) -> dict[str, Any]:
     in ``omitted`` (key → reason, e.g. ``'/controller/diagnostics has no f_hat2'``), and
     ``notes`` holds one line per metric left out (its row headings and the reason).
     """
-    t, _y, _yr, e1 = tracking_error(run)
+    t, y, _yr, e1 = tracking_error(run)
     t0, t1 = float(t[0]), float(t[-1])
     half = t >= t0 + 0.5 * (t1 - t0)
     tracking = tracking_metrics(t, e1)
@@ -372,6 +445,11 @@ def compute_metrics(run: Run) -> dict[str, Any]:
         reason = none or '/controller/diagnostics has no e1'
         _omit(m, by_key['e1_diagnostic_max_deviation'],
               {'e1_diagnostic_max_deviation': reason}, reason)
+    if step is not None:
+        m.update(step_response(t, y, step))
+    saturated = saturation_fraction(run)
+    if saturated is not None:  # a run with actuator limits
+        m['saturation_fraction'] = saturated
     m['message_counts'] = run.counts
     m['omitted'], m['notes'] = m.pop('omitted'), m.pop('notes')  # last in metrics.json
     return m

@@ -23,6 +23,7 @@ import numpy as np
 
 from cndsc_analysis.bag import Run, Stream
 from cndsc_analysis.metrics import (
+    STEP_METRICS,
     controller_label,
     format_value,
     kind_label,
@@ -35,13 +36,14 @@ from cndsc_analysis.metrics import (
     short_label,
 )
 from cndsc_core.rbf import center_box_line
+from cndsc_core.reference import StepChange
 
 #: A metrics dict of :func:`cndsc_analysis.metrics.compute_metrics`.
 Metrics = dict[str, Any]
 
-__all__ = ['run_context_markdown', 'AB_KINDS', 'ratio', 'metric_ratios', 'comparison_ratios',
-           'format_value', 'ab_table', 'disturbance_realisation', 'input_checks',
-           'ab_report_markdown', 'write_json', 'reevaluation_comparison',
+__all__ = ['run_context_markdown', 'step_markdown', 'AB_KINDS', 'ratio', 'metric_ratios',
+           'comparison_ratios', 'format_value', 'ab_table', 'disturbance_realisation',
+           'input_checks', 'ab_report_markdown', 'write_json', 'reevaluation_comparison',
            'reevaluation_markdown']
 
 #: The default controllers of an A/B comparison, in column order.
@@ -282,10 +284,42 @@ def run_context_markdown(summary: dict[str, Any] | None) -> str:
                              if k not in ('active', 'dropped_states'))
         lines.append(f'Disturbances: {settings}; {disturbances["dropped_states"]} states '
                      'dropped. e1 and every metric are on the true state /plant/state.')
+    actuator = summary.get('actuator') or {}
+    if actuator.get('active'):
+        limits = ', '.join(f'`{k}` = {actuator[k]:g}' for k in ('u_max', 'u_rate_max',
+                                                                 'actuator_lag') if actuator[k])
+        fraction = actuator.get('saturation_fraction')
+        lines.append(f'Actuator limits: {limits}; '
+                     + ('saturated steps: –' if fraction is None
+                        else f'saturated steps: {100 * fraction:.2f} %') + '.')
+    constraints = summary.get('constraints') or {}
+    if constraints.get('active') and 'violation_steps' in constraints:
+        first = constraints['first_violation_s']
+        lines.append(f'State constraints `{constraints["bounds"]}`'
+                     + (' (the run stops on a violation)' if constraints['stop_on_violation']
+                        else '') + ': violation steps '
+                     + ', '.join(f'{k} {v}' for k, v in constraints['violation_steps'].items())
+                     + ('; none violated.' if first is None else
+                        f'; first violation at t = {first:.6g} s; largest excursion '
+                        + ', '.join(f'{k} {v:.4g}'
+                                    for k, v in constraints['max_excursion'].items()) + '.'))
     if summary.get('center_box'):
         lines.append('**Warning**: the states left the RBF center box, where f̂ cannot '
                      f'follow: {center_box_line(summary["center_box"])}.')
     return '\n\n'.join(lines) + '\n\n'
+
+
+def step_markdown(metrics: dict[str, Any], step: StepChange | None) -> str:
+    """The step-response section of a run's metrics.md ('' without a step reference)."""
+    if step is None:
+        return ''
+    lines = ['', '## Step response', '',
+             f'y = x1 against the step from {step.initial:g} to its final value '
+             f'{step.final:g} at t0 = {step.time:g} s (rise 10–90 %, settling in a 2 % band, '
+             'both from the first sample that meets them; steady-state error y_f − y at the '
+             'last sample).', '', '| metric | value |', '|---|---:|']
+    lines += [f'| {title} | {format_value(metrics.get(key))} |' for key, title in STEP_METRICS]
+    return '\n'.join(lines) + '\n'
 
 
 def _center_box_warnings(ex: dict[str, Any]) -> list[str]:

@@ -14,8 +14,8 @@ from typing import Any
 
 from cndsc_analysis.bag import BagError, PathLike, read_run
 from cndsc_analysis.figures import write_figures
-from cndsc_analysis.metrics import compute_metrics, controller_label, metrics_markdown
-from cndsc_analysis.reports import run_context_markdown
+from cndsc_analysis.metrics import compute_metrics, controller_label, metrics_markdown, step_of
+from cndsc_analysis.reports import run_context_markdown, step_markdown
 
 __all__ = ['load_summary', 'analyze_run_dir']
 
@@ -76,7 +76,8 @@ def analyze_run_dir(run_dir: PathLike, out_dir: PathLike) -> dict[str, Any]:
         raise BagError(f'{run_dir}: no such run directory')
     summary = load_summary(run_dir)
     run = read_run(run_dir)
-    metrics = compute_metrics(run)
+    step = step_of((summary or {}).get('reference'))
+    metrics = compute_metrics(run, step)
     metrics['bag'] = str(run.path)
     if summary is not None:
         metrics['summary'] = summary
@@ -94,7 +95,7 @@ def analyze_run_dir(run_dir: PathLike, out_dir: PathLike) -> dict[str, Any]:
         (tmp / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
         (tmp / 'metrics.md').write_text(
             f'# Metrics: {label} ({run.path})\n\n' + run_context_markdown(summary)
-            + metrics_markdown(metrics, [label]))
+            + metrics_markdown(metrics, [label]) + step_markdown(metrics, step))
         _install(tmp, out_dir)
     finally:
         if tmp.exists():

@@ -16,7 +16,7 @@ from cndsc_core.checks import ParameterError, finite_vector
 from cndsc_core.dsc import CONTROLLER_KINDS, DscController, DscGains
 from cndsc_core.plants import EXAMPLES, Definition, KnownGains, StrictFeedbackPlant
 from cndsc_core.rbf import PAPER_GRID, grid_bank
-from cndsc_core.reference import FilteredStep, Sine, SumOfSines, make_reference
+from cndsc_core.reference import FilteredStep, Sine, Step, SumOfSines, make_reference
 from cndsc_core.schema import KIND_PARAMETERS, REFERENCE_PARAMETERS, Parameter
 
 __all__ = ['DEFAULT_CONTROLLER_PARAMETERS', 'BUILTIN_CONTROLLERS', 'flatten_counts',
@@ -219,7 +219,8 @@ class _Factory:
 BUILTIN_CONTROLLERS = {kind: _Factory(kind) for kind in CONTROLLER_KINDS}
 
 
-def build_reference(kind: str = 'sine', **parameters: Any) -> Sine | SumOfSines | FilteredStep:
+def build_reference(kind: str = 'sine', **parameters: Any
+                    ) -> Sine | SumOfSines | FilteredStep | Step:
     """A reference signal (see :func:`cndsc_core.reference.make_reference`)."""
     return make_reference(kind, **parameters)
 
@@ -231,7 +232,7 @@ def unused_reference_parameters(kind: str) -> list[str]:
 
 
 def reference_from_parameters(values: Mapping[str, Any], given: Collection[str] = ()
-                              ) -> Sine | SumOfSines | FilteredStep:
+                              ) -> Sine | SumOfSines | FilteredStep | Step:
     """The reference signal of the reference node's ``values`` (name -> value of
     :data:`cndsc_core.schema.REFERENCE_PARAMETERS`, checked); a parameter of another kind
     among the names ``given`` explicitly is refused (ParameterError)."""

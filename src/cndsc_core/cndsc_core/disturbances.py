@@ -19,7 +19,8 @@ The models, per step k = 0..N (t_k = k·dt):
 * the link, controller → plant: the control sent at step j arrives at j +
   ``control_delay_steps``; it is dropped with probability ``control_drop_prob`` (drawn per
   arrival step); a step with nothing arriving applies the last control that did (0 before
-  any). The plant applies u_held + d_k.
+  any). The plant applies u_held + d_k, through the actuator when it has limits
+  (:mod:`cndsc_core.actuator`).
 
 No ROS import.
 """
@@ -27,15 +28,16 @@ No ROS import.
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from cndsc_core.actuator import Actuator
 from cndsc_core.checks import ParameterError, finite_scalar
 from cndsc_core.schema import DISTURBANCE_PARAMETERS
 
 __all__ = ['PARAMETER_NAMES', 'INPUT_KINDS', 'InputDisturbance', 'parse_input_disturbance',
-           'Disturbances', 'Realisation', 'Link']
+           'Disturbances', 'Realisation', 'LinkInput', 'Link']
 
 #: The plant node's disturbance parameters, as :meth:`Disturbances.from_parameters` takes
 #: them (the run options of the same names set them).
@@ -231,16 +233,43 @@ def _input_signal(disturbance: InputDisturbance, t: np.ndarray, dt: float,
     return v['std'] * np.array(filtered)
 
 
+class LinkInput(NamedTuple):
+    """The input the plant applies over one step (:meth:`Link.apply`).
+
+    Attributes
+    ----------
+    u : float
+        The input applied: the actuator's output of u_held + d_k (without limits, that sum).
+    d : float
+        d_k.
+    arrived : int or None
+        The step j whose control arrived at k (None: none did).
+    commanded : float
+        u_held, the control the plant holds (the commanded one).
+    saturated : bool
+        Whether the actuator's saturation cut the step's input.
+    """
+
+    u: float
+    d: float
+    arrived: int | None
+    commanded: float
+    saturated: bool
+
+
 class Link:
     """The plant's side of the impaired link, one step at a time (graph and in-process).
 
     Parameters
     ----------
     realisation : Realisation
+    actuator : cndsc_core.actuator.Actuator, optional
+        The actuator the applied input goes through (None: none, u = u_held + d_k).
     """
 
-    def __init__(self, realisation: Realisation) -> None:
+    def __init__(self, realisation: Realisation, actuator: Actuator | None = None) -> None:
         self.realisation = realisation
+        self.actuator = actuator
         settings = realisation.settings
         self.delay = settings.delay_steps
         self.control_delay = settings.control_delay_steps
@@ -270,14 +299,14 @@ class Link:
         self.sent[j] = float(u)
 
     def apply(self, k: int) -> tuple[float, float, int | None]:
-        """The input applied over [t_k, t_{k+1}): the newest control that has arrived by step
-        k (sent at j <= k − control_delay_steps, not dropped at its arrival j + delay), held.
+        """(u, d, arrived) of :meth:`apply_input`."""
+        applied = self.apply_input(k)
+        return applied.u, applied.d, applied.arrived
 
-        Returns
-        -------
-        (float, float, int or None)
-            u_held + d_k, d_k, and the step j whose control arrived at k (None: none did).
-        """
+    def apply_input(self, k: int) -> LinkInput:
+        """The input applied over [t_k, t_{k+1}): the newest control that has arrived by step
+        k (sent at j <= k − control_delay_steps, not dropped at its arrival j + delay), held,
+        plus d_k, through the actuator. Called once per step, k increasing."""
         latest = k - self.control_delay
         arrived = None
         for j in sorted(j for j in self.sent if j <= latest):
@@ -289,4 +318,7 @@ class Link:
         else:
             arrived = None
         d = float(self.realisation.input[k])
-        return self.held + d, d, arrived
+        if self.actuator is None:
+            return LinkInput(self.held + d, d, arrived, self.held, False)
+        applied = self.actuator.apply(self.held + d)
+        return LinkInput(applied.u, d, arrived, self.held, applied.saturated)

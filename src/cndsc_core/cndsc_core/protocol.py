@@ -27,12 +27,13 @@ __all__ = ['PREFIX', 'FAULT_KINDS', 'ProtocolError', 'Event', 'Parameters', 'Rea
 PREFIX = 'CNDSC '
 
 #: summary.json's ``fault.kind``: those a node reports in its :class:`Fault` before it exits
-#: (divergence, stale_control, step_timeout, disk_full, fault: exit 1; bad_parameter: exit 2),
-#: and those the supervisor derives when no event came: a node that exited 1 without one
+#: (divergence, stale_control, violation, step_timeout, disk_full, fault: exit 1;
+#: bad_parameter: exit 2), and those the supervisor derives when no event came: a node that
+#: exited 1 without one
 #: (fault), one killed or gone otherwise (node_died), counts that do not add up
 #: (count_mismatch), a stop asked by SIGINT / SIGTERM (interrupted).
-FAULT_KINDS = ('divergence', 'stale_control', 'step_timeout', 'disk_full', 'bad_parameter',
-               'fault', 'node_died', 'count_mismatch', 'interrupted')
+FAULT_KINDS = ('divergence', 'stale_control', 'violation', 'step_timeout', 'disk_full',
+               'bad_parameter', 'fault', 'node_died', 'count_mismatch', 'interrupted')
 
 
 class ProtocolError(ValueError):

@@ -7,7 +7,7 @@ parameters, as ROS parameters and presets give them.
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -20,11 +20,27 @@ from cndsc_core.checks import (
     positive_vector,
 )
 
-__all__ = ['Reference', 'Sine', 'SumOfSines', 'FilteredStep', 'REFERENCE_KINDS',
-           'make_reference']
+__all__ = ['Reference', 'Sine', 'SumOfSines', 'FilteredStep', 'Step', 'StepChange',
+           'REFERENCE_KINDS', 'make_reference']
 
 #: A reference signal: ``signal(t) -> (y_r, dy_r)``, t in seconds.
 Reference = Callable[[float], tuple[float, float]]
+
+
+class StepChange(NamedTuple):
+    """The step a step reference makes (what step-response metrics are measured against).
+
+    Attributes
+    ----------
+    time : float
+        t0 [s].
+    initial, final : float
+        y_r before the step and the step's final value (units of y).
+    """
+
+    time: float
+    initial: float
+    final: float
 
 
 class Sine:
@@ -122,13 +138,48 @@ class FilteredStep:
         return (self.offset + self.amplitude * (1.0 - (1.0 + w * tau) * decay),
                 self.amplitude * w * w * tau * decay)
 
+    def step_change(self) -> StepChange:
+        """From offset to offset + A at t0."""
+        return StepChange(self.step_time, self.offset, self.offset + self.amplitude)
+
+
+class Step:
+    """A plain step: y_r = offset + A for t ≥ t0, offset before; dy_r/dt = 0 (the Dirac
+    impulse of the derivative at t0 is not passed on).
+
+    Parameters
+    ----------
+    amplitude : float
+        Step height A (units of y).
+    step_time : float
+        t0 [s], >= 0.
+    offset : float
+        Value before the step.
+    """
+
+    def __init__(self, amplitude: float = 0.5, step_time: float = 1.0,
+                 offset: float = 0.0) -> None:
+        self.amplitude = finite_scalar('reference.amplitude', amplitude)
+        self.step_time = finite_scalar('reference.step_time', step_time)
+        if self.step_time < 0:
+            raise ParameterError(f'reference.step_time: must be >= 0 (got {self.step_time})')
+        self.offset = finite_scalar('reference.offset', offset)
+
+    def __call__(self, t: float) -> tuple[float, float]:
+        return (self.offset + self.amplitude if t >= self.step_time else self.offset), 0.0
+
+    def step_change(self) -> StepChange:
+        """From offset to offset + A at t0."""
+        return StepChange(self.step_time, self.offset, self.offset + self.amplitude)
+
 
 #: Reference kinds by name, as the ``kind`` parameter of the reference node gives them.
-REFERENCE_KINDS: dict[str, type[Sine | SumOfSines | FilteredStep]] = {
-    'sine': Sine, 'sum_of_sines': SumOfSines, 'filtered_step': FilteredStep}
+REFERENCE_KINDS: dict[str, type[Sine | SumOfSines | FilteredStep | Step]] = {
+    'sine': Sine, 'sum_of_sines': SumOfSines, 'filtered_step': FilteredStep, 'step': Step}
 
 
-def make_reference(kind: str = 'sine', **parameters: Any) -> Sine | SumOfSines | FilteredStep:
+def make_reference(kind: str = 'sine', **parameters: Any
+                   ) -> Sine | SumOfSines | FilteredStep | Step:
     """Build a reference signal by kind name.
 
     Parameters

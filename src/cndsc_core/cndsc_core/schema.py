@@ -20,6 +20,7 @@ from cndsc_core.timebase import CONTROL_TIMEOUT_STEPS, MAX_CONTROL_TIMEOUT_STEPS
 
 __all__ = ['Parameter', 'table', 'pick', 'MODES', 'EXECUTOR_KINDS', 'IMPLICIT_PARAMETERS',
            'RUN_PARAMETERS', 'EVERY_NODE', 'PLANT_PARAMETERS', 'DISTURBANCE_PARAMETERS',
+           'LIMIT_PARAMETERS',
            'PLANT_NODE', 'REFERENCE_PARAMETERS', 'KIND_PARAMETERS', 'REFERENCE_NODE',
            'CONTROLLER_NODE', 'FEEDER_NODE', 'RECORDER_NODE', 'NODE_TABLES', 'node_table']
 
@@ -143,6 +144,19 @@ DISTURBANCE_PARAMETERS = table(
               'plant holds its last u), in [0, 1)', 0.0),
     Parameter('seed', 0, 'seed of every random draw of the disturbances', 0, 2**62),
 )
+#: The plant's actuator limits and state constraints (:mod:`cndsc_core.actuator`).
+LIMIT_PARAMETERS = table(
+    Parameter('u_max', 0.0, 'actuator saturation |u| <= u_max, applied after the rate limit '
+              'and the lag (0: none)', 0.0, 1e12),
+    Parameter('u_rate_max', 0.0, 'actuator rate limit |du/dt| <= R [1/s], on u_held + d '
+              '(0: none)', 0.0, 1e15),
+    Parameter('actuator_lag', 0.0, 'time constant τ [s] of a first-order actuator lag, exact '
+              'for the input held over a step (0: none)', 0.0, 1e6),
+    Parameter('state_bounds', [''], 'state constraints: xi=LOW:HIGH entries, LOW < HIGH (e.g. '
+              'x1=-1.2:1.2; empty: none)'),
+    Parameter('stop_on_violation', False, 'end the run (exit 1, status violated) at the first '
+              'published state outside its bounds'),
+)
 #: The plant node (plant_node.py), in the order it declares them.
 PLANT_NODE = table(
     *PLANT_PARAMETERS.values(),
@@ -157,20 +171,21 @@ PLANT_NODE = table(
               'the control applied at a tick is older than this many periods (0: no '
               'watchdog)', 0, MAX_CONTROL_TIMEOUT_STEPS),
     *DISTURBANCE_PARAMETERS.values(),
+    *LIMIT_PARAMETERS.values(),
 )
 
 #: The reference node's parameters that define the signal: the kind, and every kind's own
 #: (:data:`KIND_PARAMETERS`).
 REFERENCE_PARAMETERS = table(
     Parameter('kind', 'sine', 'reference signal', choices=tuple(REFERENCE_KINDS)),
-    Parameter('amplitude', 1.0, 'amplitude A / step height'),
+    Parameter('amplitude', 1.0, 'amplitude A / step height (filtered_step, step)'),
     Parameter('frequency', 1.0, 'angular frequency ω [rad/s] (sine)', above=0, high=1e9),
     Parameter('phase', 0.0, 'phase [rad] (sine)'),
     Parameter('offset', 0.0, 'constant offset'),
     Parameter('amplitudes', [1.0, 0.5], 'A_j (sum_of_sines)'),
     Parameter('frequencies', [1.0, 2.0], 'ω_j [rad/s] (sum_of_sines)', above=0, high=1e9),
     Parameter('phases', [0.0, 0.0], 'φ_j [rad] (sum_of_sines)'),
-    Parameter('step_time', 1.0, 'step time t0 [s] (filtered_step)', 0.0, 1e9),
+    Parameter('step_time', 1.0, 'step time t0 [s] (filtered_step, step)', 0.0, 1e9),
     Parameter('bandwidth', 2.0, 'filter corner ω [rad/s] (filtered_step)', above=0, high=1e9),
 )
 #: The parameters of each reference kind (the reference refuses the others).
@@ -178,6 +193,7 @@ KIND_PARAMETERS = {
     'sine': ('amplitude', 'frequency', 'phase', 'offset'),
     'sum_of_sines': ('amplitudes', 'frequencies', 'phases', 'offset'),
     'filtered_step': ('amplitude', 'step_time', 'bandwidth', 'offset'),
+    'step': ('amplitude', 'step_time', 'offset'),
 }
 #: The reference node (reference_node.py).
 REFERENCE_NODE = table(

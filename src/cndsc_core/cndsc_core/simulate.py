@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
+from cndsc_core.actuator import ActuatorLimits, StateBounds
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
 from cndsc_core.controllers import SampledController
 from cndsc_core.disturbances import Disturbances, Link
@@ -50,8 +51,13 @@ class LoopResult:
     link : dict of ndarray, optional
         With disturbances (None without): ``measured`` (N+1, n), the sample the controller
         received (NaN where dropped); ``u_applied`` and ``d`` (N+1,), the applied input
-        u_held + d_k and d_k; ``state_dropped`` and ``control_arrived`` (N+1,) of bool. On a
-        dropped step ``u`` and the diagnostics are NaN (the controller sent nothing).
+        u_held + d_k (through the actuator, with limits) and d_k; ``u_commanded`` (N+1,),
+        u_held; ``state_dropped``, ``control_arrived`` and ``saturated`` (N+1,) of bool. On a
+        dropped step ``u`` and the diagnostics are NaN (the controller sent nothing). With
+        actuator limits and no disturbances too.
+    violation_step : int or None
+        The step k at which a run with ``stop_on_violation`` ended (x(t_k) outside its box;
+        the arrays end at that row, whose u and diagnostics are NaN); None otherwise.
     """
 
     t: np.ndarray
@@ -63,6 +69,7 @@ class LoopResult:
     g: np.ndarray | None = None
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)
     link: dict[str, np.ndarray] | None = None
+    violation_step: int | None = None
 
     @property
     def e1(self) -> np.ndarray:
@@ -103,7 +110,9 @@ def rk4_step(plant: StrictFeedbackPlant, t: float, x: Sequence[float] | np.ndarr
 
 def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Reference,
                      duration: float, dt: float, x0: ArrayLike | None = None,
-                     substeps: int = 1, disturbances: Disturbances | None = None) -> LoopResult:
+                     substeps: int = 1, disturbances: Disturbances | None = None,
+                     limits: ActuatorLimits | None = None,
+                     bounds: StateBounds | None = None) -> LoopResult:
     """Run the sampled closed loop for k = 0..N, N = duration / dt.
 
     Parameters
@@ -125,6 +134,11 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
         controller steps on the delivered sample; after dropped samples it first holds the
         last one over them (``hold``, as the controller node does when the next one comes);
         the plant integrates with u_held + d_k.
+    limits : cndsc_core.actuator.ActuatorLimits, optional
+        The actuator between u_held + d_k and the plant (:mod:`cndsc_core.actuator`).
+    bounds : cndsc_core.actuator.StateBounds, optional
+        With ``stop_on_violation``: the run ends at the first x(t_k) outside its box, before
+        the controller sees it (as the plant node stops after publishing it).
 
     Returns
     -------
@@ -142,11 +156,17 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
     if not isinstance(controller, SampledController):
         controller = SampledController(controller)
     link: Link | None = None
-    if disturbances is not None and disturbances.active:
-        link = Link(disturbances.realise(n, steps, dt))
+    limited = limits is not None and limits.active
+    if limited or (disturbances is not None and disturbances.active):
+        link = Link((disturbances or Disturbances()).realise(n, steps, dt),
+                    limits.actuator(dt) if limited else None)  # type: ignore[union-attr]
         record = {'measured': np.full((steps + 1, n), np.nan), 'u_applied': np.empty(steps + 1),
-                  'd': np.empty(steps + 1), 'state_dropped': np.zeros(steps + 1, bool),
-                  'control_arrived': np.zeros(steps + 1, bool)}
+                  'd': np.empty(steps + 1), 'u_commanded': np.empty(steps + 1),
+                  'state_dropped': np.zeros(steps + 1, bool),
+                  'control_arrived': np.zeros(steps + 1, bool),
+                  'saturated': np.zeros(steps + 1, bool)}
+    stop = bounds if bounds is not None and bounds.stop_on_violation else None
+    violation: int | None = None
     diagnostics: np.ndarray | None = None
     held: tuple[Any, ...] = ()  # the last sample answered (t, x, y_r, dy_r)
     holding = 0  # dropped samples since
@@ -155,6 +175,9 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
     for k in range(steps + 1):
         t_k = t[k]
         y_r, dy_r = reference(t_k)
+        if stop is not None and stop.violated(x):
+            violation = k
+            break
         sample = x if link is None else link.deliver(k, x)
         if sample is None:
             holding += 1
@@ -172,8 +195,9 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
         if link is not None:
             if u is not None:
                 link.receive(k, u)
-            applied, d, arrived = link.apply(k)
+            applied, d, arrived, commanded, saturated = link.apply_input(k)
             record['u_applied'][k], record['d'][k] = applied, d
+            record['u_commanded'][k], record['saturated'][k] = commanded, saturated
             record['control_arrived'][k] = arrived is not None
             record['state_dropped'][k] = sample is None
             if sample is not None:
@@ -184,10 +208,22 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
         if k < steps:
             # Without a link every sample is delivered, so u is a number.
             x = rk4_step(plant, t_k, x, applied, dt, substeps)  # type: ignore[arg-type]
-    assert diagnostics is not None  # the loop ran at least step 0
+    if diagnostics is None:  # x(0) itself was outside its box
+        diagnostics = np.empty((steps + 1, len(controller.diagnostic_names or ())))
+    if violation is not None:  # the last row: x(t_k) only, as the plant published it
+        k = violation
+        xs[k], us[k], refs[k], diagnostics[k] = x, np.nan, reference(t[k]), np.nan
+        fs[k], gs[k] = plant.f(x), plant.g(x)
+        rows = slice(0, k + 1)
+        t, us = t[rows], us[rows]
+        xs, refs, fs, gs, diagnostics = (a[rows] for a in (xs, refs, fs, gs, diagnostics))
+        if link is not None:
+            record['measured'][k] = np.nan
+            record['u_applied'][k] = record['d'][k] = record['u_commanded'][k] = np.nan
+            record = {name: values[rows] for name, values in record.items()}
     return LoopResult(t, xs, us, refs[:, 0], refs[:, 1], fs, gs,
-                      dict(zip(controller.diagnostic_names, diagnostics.T)),
-                      None if link is None else record)
+                      dict(zip(controller.diagnostic_names or (), diagnostics.T)),
+                      None if link is None else record, violation)
 
 
 def simulate_continuous(plant: StrictFeedbackPlant, controller: DscController,

@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from cndsc_core import protocol, topics
+from cndsc_core.actuator import limits_from_parameters
 from cndsc_core.builders import plant_from_parameters
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.schema import DISTURBANCE_PARAMETERS, PLANT_NODE
@@ -56,7 +57,7 @@ from cndsc_runtime.start_gate import Progress, StartGate
 #: /diagnostics warns below this share of fresh controls (real time).
 FRESH_WARNING = 0.9
 #: Names of /plant/applied (effort) and /plant/link (position).
-APPLIED_NAMES = ('u_applied', 'd')
+APPLIED_NAMES = ('u_applied', 'd', 'u_commanded', 'saturated')
 LINK_NAMES = ('state_dropped', 'control_arrived', 'state_source_step')
 #: The gate's entry for an external controller: its /control publisher, matched.
 EXTERNAL_CONTROL = f'{topics.CONTROL.name} publisher (the external controller)'
@@ -83,13 +84,17 @@ class PlantNode(Node):
         finish_parameters(self)
         plant, x = plant_from_parameters(p)
         n = plant.order
+        limits, bounds = limits_from_parameters(p, n)
         period = period_ns(rate)
         steps = sample_count(duration, seconds(period))
-        link = (Link(disturbances.realise(n, steps, seconds(period)))
-                if disturbances.active else None)
+        # Actuator limits go through the link too: /plant/applied records what they did.
+        link = (Link(disturbances.realise(n, steps, seconds(period)),
+                     limits.actuator(seconds(period)) if limits.active else None)
+                if disturbances.active or limits.active else None)
         self.stepper = STEPPERS[mode](
             plant, x, period, steps, substeps, clock_every, step_timeout,
-            log=self.get_logger().error, link=link, control_timeout_steps=control_timeout)
+            log=self.get_logger().error, link=link, control_timeout_steps=control_timeout,
+            bounds=bounds)
         self.paced = self.stepper.paced  # real time: run_nodes calls poll()
         state_names = conversion.state_names(n)
         self.state_out = conversion.JointStateOut(state_names)
@@ -192,6 +197,7 @@ class PlantNode(Node):
             self.truth_pub.publish(self.truth_out.fill(ns, stepper.truth()))
             self.published[topics.STATE.name] += 1
             self.published[topics.TRUTH.name] += 1
+            stepper.check_bounds()
             if stepper.link is None or sample is not None or stepper.ticking:
                 return
             more = stepper.dropped()
@@ -208,7 +214,8 @@ class PlantNode(Node):
         """/plant/applied and /plant/link of the steps the link has applied since."""
         for record in self.stepper.link_records:
             self.publish(topics.APPLIED, self.applied_out.fill(
-                record.ns, effort=(record.u_applied, record.d)))
+                record.ns, effort=(record.u_applied, record.d, record.u_commanded,
+                                   float(record.saturated))))
             self.publish(topics.LINK, self.link_out.fill(
                 record.ns, (record.state_dropped, record.control_arrived,
                             record.state_source)))

@@ -13,6 +13,9 @@ stepper when (:meth:`Stepper.state_sent`), which answers whether /clock goes out
   a watchdog stops the run when the control applied is older than ``control_timeout_steps``
   periods (:class:`StaleControlFault`).
 
+With state bounds that stop the run, a published x(t_k) outside its box ends it
+(:class:`ViolationFault`, :meth:`Stepper.check_bounds`).
+
 Wall times are monotonic seconds given by the caller.
 """
 
@@ -27,6 +30,7 @@ from cndsc_core.timebase import seconds
 from cndsc_plant.timing import RealtimeStats
 
 __all__ = ['PlantFault', 'DivergenceFault', 'StepTimeoutFault', 'StaleControlFault',
+           'ViolationFault',
            'LinkRecord', 'ClockSchedule', 'Stepper', 'LockstepStepper',
            'RealtimeStepper', 'STEPPERS']
 
@@ -63,6 +67,12 @@ class StaleControlFault(PlantFault):
     kind = 'stale_control'
 
 
+class ViolationFault(PlantFault):
+    """A state left its box and the run stops on violations (not a crash: a failed run)."""
+
+    kind = 'violation'
+
+
 class LinkRecord(NamedTuple):
     """What the link did at one step (published on /plant/applied and /plant/link).
 
@@ -71,7 +81,8 @@ class LinkRecord(NamedTuple):
     ns : int
         t_k [ns].
     u_applied, d : float
-        The input applied over [t_k, t_{k+1}), u_held + d_k, and d_k.
+        The input applied over [t_k, t_{k+1}) (the actuator's output of u_held + d_k), and
+        d_k.
     state_dropped, control_arrived : bool
         Whether the controller got nothing at t_k; whether a control arrived at t_k.
     state_source : int
@@ -84,6 +95,8 @@ class LinkRecord(NamedTuple):
     state_dropped: bool
     control_arrived: bool
     state_source: int
+    u_commanded: float = 0.0
+    saturated: bool = False
 
 
 class ClockSchedule:
@@ -135,6 +148,8 @@ class Stepper:
     control_timeout_steps : int
         Real time: the largest age [periods] of the control applied at a tick before the
         run stops (0: no watchdog); lockstep ignores it.
+    bounds : cndsc_core.actuator.StateBounds, optional
+        State bounds that stop the run (:meth:`check_bounds`); None: none.
     """
 
     #: Real-time statistics (None in lockstep).
@@ -143,8 +158,10 @@ class Stepper:
     paced = False
 
     def __init__(self, plant, x0, period_ns, steps, substeps=1, clock_period_steps=1,
-                 step_timeout=5.0, log=None, link=None, control_timeout_steps=0):
+                 step_timeout=5.0, log=None, link=None, control_timeout_steps=0,
+                 bounds=None):
         self.plant = plant
+        self.bounds = bounds if bounds is not None and bounds.stop_on_violation else None
         self.control_timeout_steps = control_timeout_steps
         self.x = x0
         self.period_ns = period_ns
@@ -193,11 +210,20 @@ class Stepper:
             return u
         if u is not None:
             self.link.receive(self.k, u)
-        applied, d, arrived = self.link.apply(self.k)
+        applied = self.link.apply_input(self.k)
         self.link_records.append(LinkRecord(
-            self.ns, applied, d, bool(self.link.realisation.state_dropped[self.k]),
-            arrived is not None, max(self.k - self.link.delay, 0)))
-        return applied
+            self.ns, applied.u, applied.d, bool(self.link.realisation.state_dropped[self.k]),
+            applied.arrived is not None, max(self.k - self.link.delay, 0), applied.commanded,
+            applied.saturated))
+        return applied.u
+
+    def check_bounds(self):
+        """Raise ViolationFault if x(t_k) (just published) is outside its box and the run
+        stops on violations."""
+        if self.bounds is not None and self.bounds.violated(self.x.tolist()):
+            raise ViolationFault(f'state constraint violated at step {self.k} (t = '
+                                 f'{self.k * self.dt:.6f} s): '
+                                 f'{self.bounds.describe(self.x.tolist())}')
 
     def truth(self):
         """[f_1..f_n, g_1..g_n] at x(t_k) (ground truth); a failure is divergence."""

@@ -16,7 +16,7 @@ from pathlib import Path
 import yaml
 
 from cndsc_tools.campaign_report import write_report
-from cndsc_tools.campaign_results import RESULTS, ResultsError, ResultsFile, columns
+from cndsc_tools.campaign_results import RESULTS, STATUSES, ResultsError, ResultsFile, columns
 from cndsc_tools.campaign_run import (
     BACKENDS,
     ClusterError,
@@ -171,7 +171,7 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
         raise CampaignError(str(error), error.exit_code) from None
     position = {point.point_id: index for index, point in enumerate(points)}
     records = sorted(results.records(), key=lambda r: position.get(r['point_id'], len(points)))
-    statuses = {s: sum(r['status'] == s for r in records) for s in ('ok', 'diverged', 'failed')}
+    statuses = {s: sum(r['status'] == s for r in records) for s in STATUSES}
     timing = (f'This call ran {len(todo)} points in {wall:.1f} s ({backend}, '
               f'{scheduler or f"{workers} local workers"}).')
     report = write_report(out, campaign, records, header[header.index('backend') + 1:],

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from cndsc_analysis.metrics import format_value, kind_label
-from cndsc_tools.campaign_results import cell
+from cndsc_tools.campaign_results import STATUSES, cell
 
 __all__ = ['HEADLINE', 'RATIO_METRICS', 'group_key', 'aggregate', 'ratio_rows',
            'write_report']
@@ -203,11 +203,11 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
                                         if a not in ('example', 'controller')]
     stats = aggregate(records, axes, metrics)
     _write_aggregate(out, stats, metrics)
-    counts = {s: sum(r.get('status') == s for r in records) for s in ('ok', 'diverged',
-                                                                       'failed')}
+    counts = {s: sum(r.get('status') == s for r in records) for s in STATUSES}
     text = [f'# Campaign: {campaign.source}\n', f'Command: `{command}`\n',
             f'{len(records)} rows: {counts["ok"]} ok, {counts["diverged"]} diverged, '
-            f'{counts["failed"]} failed.' + (f' {timing}' if timing else '') + '\n',
+            + (f'{counts["violated"]} violated, ' if counts['violated'] else '')
+            + f'{counts["failed"]} failed.' + (f' {timing}' if timing else '') + '\n',
             f'Base: `{cell(campaign.base)}`; grid: '
             + ', '.join(f'`{k}` ({len(v)} values)' for k, v in campaign.grid.items())
             + (f'; {len(campaign.seeds)} seeds.' if campaign.seeds else '.') + '\n',

@@ -3,7 +3,8 @@
 The columns are fixed by the campaign: ``point_id``, ``example``, ``controller``, every other
 axis, ``status`` (:data:`STATUSES`), ``error`` (one line), ``wall_time_s`` (the point's time
 on its worker), ``backend``, then every metric of the analysis
-(:data:`cndsc_analysis.metrics.METRICS`, per network up to the campaign's largest n). A row
+(:data:`cndsc_analysis.metrics.METRICS`, per network up to the campaign's largest n), then
+:data:`EXTRA_COLUMNS` (saturation, state constraints, step response). A row
 is written and flushed to disk as soon as its point is done, so a killed campaign loses only
 the points in flight; a torn last line is dropped when the file is opened again. Values
 that are lists are written as JSON; floats as Python's shortest exact repr, so a number read
@@ -15,17 +16,25 @@ import json
 import os
 from pathlib import Path
 
-from cndsc_analysis.metrics import METRICS
+from cndsc_analysis.metrics import METRICS, STEP_METRICS
 
-__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'ResultsError', 'columns', 'metric_columns',
-           'ResultsFile', 'cell', 'parse_cell', 'parse_row']
+__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'EXTRA_COLUMNS', 'ResultsError',
+           'columns', 'metric_columns', 'ResultsFile', 'cell', 'parse_cell', 'parse_row']
 
-#: A row's status: the run completed; the control diverged; anything else went wrong.
-STATUSES = ('ok', 'diverged', 'failed')
+#: A row's status: the run completed; the control diverged; a state left its bounds and the
+#: run stopped on it (--stop-on-violation); anything else went wrong.
+STATUSES = ('ok', 'diverged', 'violated', 'failed')
 RESULTS = 'results.csv'
 FIXED = ('status', 'error', 'wall_time_s', 'backend')
 #: Columns that are text whatever they look like (an id of digits stays an id).
 TEXT_COLUMNS = ('point_id', 'controller', 'status', 'error', 'backend')
+
+
+#: Columns after the metrics: the share of saturated steps (actuator limits), the steps with
+#: a state outside its bounds and the first such time [s] (state bounds), the step-response
+#: metrics (a step reference); empty where they do not apply.
+EXTRA_COLUMNS = ('saturation_fraction', 'violation_steps', 'first_violation_s',
+                 *(key for key, _ in STEP_METRICS))
 
 
 class ResultsError(ValueError):
@@ -41,7 +50,7 @@ def columns(axes, order):
     """The header of a campaign with swept ``axes`` on plants up to order ``order``."""
     keys = ['example', 'controller'] + [axis for axis in axes
                                         if axis not in ('example', 'controller')]
-    return ['point_id', *keys, *FIXED, *metric_columns(order)]
+    return ['point_id', *keys, *FIXED, *metric_columns(order), *EXTRA_COLUMNS]
 
 
 def cell(value):

@@ -31,9 +31,10 @@ import numpy as np
 from tqdm import tqdm
 
 from cndsc_analysis.bag import BagError, read_run
-from cndsc_analysis.metrics import compute_metrics
+from cndsc_analysis.metrics import compute_metrics, step_of
+from cndsc_core.actuator import constraint_report
 from cndsc_tools.campaign_point import spec_fields
-from cndsc_tools.campaign_results import metric_columns
+from cndsc_tools.campaign_results import EXTRA_COLUMNS, metric_columns
 from cndsc_tools.inprocess import run_inprocess
 
 __all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
@@ -93,8 +94,16 @@ def point_row(point, backend):
             'backend': backend}
 
 
-def _metrics(metrics):
-    return {key: metrics.get(key) for key in metric_columns(metrics.get('order') or 0)}
+def _metrics(metrics, constraints=None):
+    """The row's metric cells: the analysis' metrics, and those of :data:`EXTRA_COLUMNS`
+    (``constraints``: a :func:`~cndsc_core.actuator.constraint_report`, or summary.json's
+    ``constraints``)."""
+    constraints = constraints or {}
+    cells = {key: metrics.get(key) for key in (*metric_columns(metrics.get('order') or 0),
+                                               *EXTRA_COLUMNS)}
+    cells.update(violation_steps=constraints.get('violation_steps_total'),
+                 first_violation_s=constraints.get('first_violation_s'))
+    return cells
 
 
 def _error_line(error):
@@ -110,7 +119,11 @@ def inprocess_task(point):
         try:
             with np.errstate(all='ignore'):  # a diverging loop overflows on its way out
                 result = run_inprocess(spec)
-            row.update(status='ok', **_metrics(result.metrics))
+            loop, bounds = result.loop, spec.bounds
+            constraints = constraint_report(loop.t, loop.x, bounds) if bounds.active else None
+            # a run stopped on a state violation is a failure, its metrics those it reached
+            row.update(status='ok' if loop.violation_step is None else 'violated',
+                       **_metrics(result.metrics, constraints))
         except ArithmeticError as error:  # DivergenceError: u not finite
             row.update(status='diverged', error=_error_line(error))
         except Exception as error:  # any failure of the point is its row, not the campaign's
@@ -155,13 +168,14 @@ def run_on_graph(point, run_dir, slots, composed=False):
 
 
 def graph_status(run_dir):
-    """'diverged' or 'failed', for a graph run that exited non-zero: by the fault kind in
-    its summary.json ('divergence' is diverged; any other kind, or no summary.json, failed)."""
+    """'diverged', 'violated' or 'failed', for a graph run that exited non-zero: by the fault
+    kind in its summary.json ('divergence' is diverged, 'violation' violated; any other kind,
+    or no summary.json, failed)."""
     try:
         kind = json.loads((Path(run_dir) / 'summary.json').read_text())['fault']['kind']
     except (OSError, ValueError, KeyError, TypeError):
         kind = None
-    return 'diverged' if kind == 'divergence' else 'failed'
+    return {'divergence': 'diverged', 'violation': 'violated'}.get(kind, 'failed')
 
 
 def graph_task(point, run_dir, slots, composed=False):
@@ -171,8 +185,11 @@ def graph_task(point, run_dir, slots, composed=False):
     code, line, _spec = run_on_graph(point, run_dir, slots, composed)
     if code == 0:
         try:
-            row.update(status='ok', **_metrics(compute_metrics(read_run(Path(run_dir) / 'bag'))))
-        except BagError as error:
+            summary = json.loads((Path(run_dir) / 'summary.json').read_text())
+            metrics = compute_metrics(read_run(Path(run_dir) / 'bag'),
+                                      step_of(summary.get('reference')))
+            row.update(status='ok', **_metrics(metrics, summary.get('constraints')))
+        except (BagError, OSError, ValueError) as error:
             row.update(status='failed', error=str(error))
     else:
         row.update(status=graph_status(run_dir),

@@ -11,8 +11,9 @@ The YAML file has three keys::
       controller: [dsc_pe, dsc_classic]
     seeds: 10                   # Monte-Carlo: a count (seeds 0..9) or a list of seeds
 
-A key is either a run option, named as ``run_experiment.py`` names it (:data:`RUN_OPTIONS`
-and the disturbance options :data:`DISTURBANCE_OPTIONS`), or a node parameter
+A key is either a run option, named as ``run_experiment.py`` names it (:data:`RUN_OPTIONS`,
+the disturbance options :data:`DISTURBANCE_OPTIONS` and the actuator limits and state
+constraints :data:`LIMIT_OPTIONS`: ``u_max``, ``state_bounds``, ...), or a node parameter
 ``NODE.NAME``: ``plant.x0``, ``reference.amplitude``, ``controller.sigma_scale`` (the
 section of whichever controller runs), or ``dsc_pe.beta`` (only where that controller
 runs). ``seeds:`` sets the option ``seed``.
@@ -32,7 +33,7 @@ from pathlib import Path
 
 import yaml
 
-from cndsc_core import registry
+from cndsc_core import actuator, registry
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES
 from cndsc_core.schema import (
@@ -55,8 +56,10 @@ RUN_OPTIONS = ('example', 'controller', 'duration', 'rate', 'reference', 'params
 #: Disturbance options (ExperimentSpec's fields of the same names; the plant parameters the
 #: run sets from them).
 DISTURBANCE_OPTIONS = PARAMETER_NAMES
+#: Actuator limits and state constraints (ExperimentSpec's fields of the same names).
+LIMIT_OPTIONS = actuator.PARAMETER_NAMES
 #: Every run option a spec may set.
-OPTIONS = RUN_OPTIONS + DISTURBANCE_OPTIONS
+OPTIONS = RUN_OPTIONS + DISTURBANCE_OPTIONS + LIMIT_OPTIONS
 #: Node sections of ``NODE.NAME`` keys besides a controller's own name.
 NODE_PREFIXES = ('plant', 'reference', 'controller')
 #: Node parameters the run itself sets: the option to use instead.
@@ -231,7 +234,7 @@ def _check_key(source, where, key, options):
     if parameter in SET_BY_THE_RUN and node in NODE_PREFIXES:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key '
                         f'{SET_BY_THE_RUN[parameter]}')
-    if node == 'plant' and parameter in DISTURBANCE_OPTIONS:
+    if node == 'plant' and parameter in DISTURBANCE_OPTIONS + LIMIT_OPTIONS:
         raise SpecError(f'{source}: {where}.{key}: set by the run; use the key {parameter}')
     table = {'plant': PLANT_PARAMETERS, 'reference': REFERENCE_PARAMETERS}.get(node)
     if table is not None and parameter not in table:

@@ -5,10 +5,11 @@ import os
 import shlex
 import sys
 
+from cndsc_core import actuator
 from cndsc_core.disturbances import PARAMETER_NAMES
 
 __all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
-           'disturbance_fields', 'COMPOSED_HELP']
+           'disturbance_fields', 'add_limit_options', 'limit_fields', 'COMPOSED_HELP']
 
 #: ``--composed`` of run_experiment.py, ab_compare.py and campaign.py (docs/graph.md).
 COMPOSED_HELP = ('plant, reference, controller and recorder as separate nodes in one '
@@ -67,3 +68,27 @@ def disturbance_fields(args):
     """The ExperimentSpec fields of the options of :func:`add_disturbance_options`."""
     return {name: tuple(value) if isinstance(value, list) else value
             for name, value in ((name, getattr(args, name)) for name in PARAMETER_NAMES)}
+
+
+def add_limit_options(parser):
+    """The actuator and state-constraint options of ``run_experiment.py`` and
+    ``ab_compare.py`` (:mod:`cndsc_core.actuator`); their values are checked by the run."""
+    group = parser.add_argument_group('actuator limits and state constraints (docs/limits.md)')
+    group.add_argument('--u-max', type=float, default=None, metavar='U',
+                       help='actuator saturation |u| <= U, after the rate limit and the lag '
+                       '(default: none)')
+    group.add_argument('--u-rate-max', type=float, default=None, metavar='R',
+                       help='actuator rate limit |du/dt| <= R [1/s] (default: none)')
+    group.add_argument('--actuator-lag', type=float, default=None, metavar='TAU',
+                       help='first-order actuator lag, time constant TAU [s] (default: none)')
+    group.add_argument('--state-bounds', default='', metavar='x1=LO:HI[,...]',
+                       help='state constraints, a box per state; violations are counted in '
+                       'summary.json')
+    group.add_argument('--stop-on-violation', action='store_true',
+                       help='end the run at the first state outside its bounds (exit 1, '
+                       'status violated)')
+
+
+def limit_fields(args):
+    """The ExperimentSpec fields of the options of :func:`add_limit_options`."""
+    return {name: getattr(args, name) for name in actuator.PARAMETER_NAMES}

@@ -21,7 +21,7 @@ from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_
 from cndsc_core.controllers import ControllerError
 from cndsc_core.registry import resolve
 from cndsc_core.schema import REFERENCE_PARAMETERS
-from cndsc_tools.cli import command_line, disturbance_fields
+from cndsc_tools.cli import command_line, disturbance_fields, limit_fields
 from cndsc_tools.orchestration import (
     ExperimentSpec,
     check_controller_command,
@@ -140,7 +140,8 @@ def spec_for(args, example, name):
                           overwrite=True, reference=args.reference,
                           step_timeout=args.step_timeout,
                           sibling_controllers=tuple(args.controller_names),
-                          composed=args.composed, **disturbance_fields(args))
+                          composed=args.composed, **disturbance_fields(args),
+                          **limit_fields(args))
 
 
 def disturbance_settings(args):

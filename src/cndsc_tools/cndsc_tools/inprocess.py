@@ -205,9 +205,10 @@ def run_inprocess(spec):
     impaired = {'disturbances': disturbances} if disturbances is not None else {}
     loop = simulate_sampled(built['plant'], built['controller'], built['reference'],
                             spec.duration, built['dt'], built['x0'], built['substeps'],
-                            **impaired)
-    return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), spec.controller_name),
-                        built['parameters'])
+                            limits=spec.limits, bounds=spec.bounds, **impaired)
+    step = getattr(built['reference'], 'step_change', None)
+    return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), spec.controller_name,
+                                           step() if step else None), built['parameters'])
 
 
 def _stream(topic, stamps, names=(), frame_ids=(), **fields):
@@ -252,9 +253,17 @@ def loop_run(loop, step_ns, controller_name):
         topics.DIAGNOSTICS.name: _stream(topics.DIAGNOSTICS, stamps[answered], names,
                                          (controller_name,), position=values),
     }
+    if loop.link is not None:  # what the plant applied, as /plant/applied records it
+        names = ('u_applied', 'd', 'u_commanded', 'saturated')
+        applied = np.column_stack([loop.link[name] for name in names]).astype(float)
+        kept = ~np.isnan(applied[:, 0])  # a run stopped on a violation applied nothing last
+        streams[topics.APPLIED.name] = _stream(topics.APPLIED, stamps[kept], names,
+                                               effort=applied[kept])
     return Run(Path('<in-process loop>'), streams)
 
 
-def loop_metrics(loop, step_ns, controller_name):
-    """:func:`cndsc_analysis.metrics.compute_metrics` of a loop (see :func:`loop_run`)."""
-    return compute_metrics(loop_run(loop, step_ns, controller_name))
+def loop_metrics(loop, step_ns, controller_name, step=None):
+    """:func:`cndsc_analysis.metrics.compute_metrics` of a loop (see :func:`loop_run`), with
+    the step-response metrics of a reference's ``step``
+    (:class:`~cndsc_core.reference.StepChange`)."""
+    return compute_metrics(loop_run(loop, step_ns, controller_name), step)

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cndsc_analysis.bag import BagError, read_run
-from cndsc_analysis.metrics import compute_metrics
+from cndsc_analysis.metrics import STEP_METRICS, compute_metrics, saturation_fraction, step_of
 from cndsc_core import schema, topics
+from cndsc_core.actuator import ActuatorLimits, StateBounds, constraint_report
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances
@@ -95,7 +96,10 @@ RUN_OPTIONS = {
     'noise_std': '--noise-std', 'input_disturbance': '--input-disturbance',
     'delay_steps': '--delay-steps', 'control_delay_steps': '--control-delay-steps',
     'drop_prob': '--drop-prob', 'control_drop_prob': '--control-drop-prob', 'seed': '--seed',
-    'state_drops': '--drop-prob', 'topics': 'nothing (the run records the topic table)',
+    'state_drops': '--drop-prob', 'u_max': '--u-max', 'u_rate_max': '--u-rate-max',
+    'actuator_lag': '--actuator-lag', 'state_bounds': '--state-bounds',
+    'stop_on_violation': '--stop-on-violation',
+    'topics': 'nothing (the run records the topic table)',
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -217,6 +221,13 @@ class ExperimentSpec:
         Probabilities in [0, 1) that a step's state or control is dropped.
     seed : int
         Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
+    u_max, u_rate_max, actuator_lag : float or None
+        Actuator saturation, rate limit [1/s] and lag τ [s] (``--u-max``, ``--u-rate-max``,
+        ``--actuator-lag``; None: none; :mod:`cndsc_core.actuator`).
+    state_bounds : str
+        ``xi=LOW:HIGH,...`` state constraints (``--state-bounds``; '': none).
+    stop_on_violation : bool
+        End the run at the first state outside its bounds (exit 1, status 'violated').
     argv : sequence of str or None
         The command line that asked for the run (recorded in summary.json's provenance).
     prefixes : tuple of str
@@ -256,6 +267,11 @@ class ExperimentSpec:
     drop_prob: float = 0.0
     control_drop_prob: float = 0.0
     seed: int = 0
+    u_max: float = None
+    u_rate_max: float = None
+    actuator_lag: float = None
+    state_bounds: str = ''
+    stop_on_violation: bool = False
     prefixes: tuple = ()
     peers: str = ''
     discovery: str = 'localhost'
@@ -276,10 +292,45 @@ class ExperimentSpec:
             option = RUN_OPTIONS.get(name.split('[')[0], name)
             raise ExperimentError(f'{option}: {rest.strip()}', 2) from None
 
+    @property
+    def limits(self):
+        """The checked :class:`ActuatorLimits`; ExperimentError (exit 2) names the option."""
+        values = {}
+        for name in ('u_max', 'u_rate_max', 'actuator_lag'):
+            value = getattr(self, name)
+            option = RUN_OPTIONS[name]
+            if value is None:
+                values[name] = 0.0
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value <= 0:
+                raise ExperimentError(f'{option}: must be a finite number > 0 (got {value!r})',
+                                      2)
+            values[name] = float(value)
+        return ActuatorLimits(**values)
+
+    @property
+    def bounds(self):
+        """The checked :class:`StateBounds`; ExperimentError (exit 2) names the option."""
+        try:
+            return StateBounds.parse(self.state_bounds or '', self.plant_order(),
+                                     self.stop_on_violation)
+        except ParameterError as error:
+            raise ExperimentError(f'--state-bounds: {str(error).partition(":")[2].strip()}',
+                                  2) from None
+
+    @property
+    def link_active(self):
+        """Whether the plant runs its link (disturbances or actuator limits on): then it
+        publishes /plant/measured, /plant/applied and /plant/link."""
+        return self.disturbances.active or self.limits.active
+
     def check(self):
         """Raise ExperimentError (exit 2) naming the bad argument."""
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
+        if self.stop_on_violation and not self.bounds.active:
+            raise ExperimentError('--stop-on-violation: needs --state-bounds', 2)
         network = self.network()
         inside = [role for role in network.prefixes
                   if self.composed and (role != 'controller' or self.controller_command is None)]
@@ -446,10 +497,11 @@ def run_sections(spec, bag_dir, priority):
                   'external_controller': spec.controller_command is not None,
                   'wait_for_subscribers': spec.wait_for_subscribers,
                   'control_timeout_steps': spec.control_timeout_steps,
-                  **disturbances.parameters()},
+                  **disturbances.parameters(), **spec.limits.parameters(),
+                  **spec.bounds.parameters()},
         'reference': {**run, **clock, **critical, 'duration': float(spec.duration)},
         'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
-                     'topics': [t.name for t in topics.recorded_topics(disturbances.active)]},
+                     'topics': [t.name for t in topics.recorded_topics(spec.link_active)]},
     }
     if spec.controller_command is None:
         sections[spec.controller_name] = {
@@ -490,7 +542,7 @@ def _commands(spec, run_params, params_files):
     name = spec.controller_name
     # With disturbances the controller reads what the link delivers (ROS remapping).
     measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
-                if spec.disturbances.active else [])
+                if spec.link_active else [])
 
     def ros_args(role):
         extra = ['-p', 'use_sim_time:=true'] if role in ('reference', 'controller') else []
@@ -554,13 +606,24 @@ def with_origin(message, fault, params, controller):
     return message + (f' (set in {"; ".join(origins)})' if origins else '')
 
 
-def summary_metrics(bag_dir):
-    """Tracking metrics of a finished run, read back from its bag."""
+def summary_metrics(bag_dir, step=None):
+    """Tracking metrics of a finished run, read back from its bag; with the ``step`` of a
+    step reference also the step-response metrics."""
     try:
-        metrics = compute_metrics(read_run(bag_dir))
+        metrics = compute_metrics(read_run(bag_dir), step)
     except BagError as error:
         raise ExperimentError(f'the run finished but its bag is unreadable: {error}') from None
-    return {name: metrics[name] for name in SUMMARY_METRICS}
+    names = SUMMARY_METRICS + (tuple(key for key, _ in STEP_METRICS) if step else ())
+    return {name: metrics[name] for name in names}
+
+
+def reference_fields(reference):
+    """summary.json's ``reference``: the kind and its own parameters, from the reference
+    node's effective parameters (None where it reported none)."""
+    if not reference or reference.get('kind') not in schema.KIND_PARAMETERS:
+        return None
+    return {'kind': reference['kind'], **{name: reference.get(name) for name in
+                                          schema.KIND_PARAMETERS[reference['kind']]}}
 
 
 def partial_metrics(bag_dir):
@@ -572,6 +635,29 @@ def partial_metrics(bag_dir):
         return {**dict.fromkeys(SUMMARY_METRICS), 'metrics_error': f'{bag_dir}: '
                 f'{str(error).splitlines()[0] if str(error) else type(error).__name__}'}
     return {name: metrics[name] for name in SUMMARY_METRICS}
+
+
+def limit_summary(spec, bag_dir):
+    """summary.json's ``actuator`` (the limits; with any on, ``saturation_fraction``: the
+    share of applied steps the saturation cut) and ``constraints`` (with bounds, their
+    :func:`~cndsc_core.actuator.constraint_report` on the recorded states), read back from
+    the bag (what it holds, for a failed run)."""
+    limits, bounds = spec.limits, spec.bounds
+    actuator = {'active': limits.active, **limits.parameters()}
+    constraints = {'active': bounds.active, 'stop_on_violation': bounds.stop_on_violation}
+    if not (limits.active or bounds.active):
+        return {'actuator': actuator, 'constraints': constraints}
+    try:
+        run = read_run(bag_dir)
+        if limits.active:
+            actuator['saturation_fraction'] = saturation_fraction(run)
+        if bounds.active:
+            constraints.update(constraint_report(run.state.t, run.state.position, bounds))
+    except (BagError, ValueError, IndexError, KeyError, OSError) as error:
+        reason = f'{bag_dir}: {str(error).splitlines()[0] if str(error) else error!r}'
+        actuator.setdefault('error', reason)
+        constraints.setdefault('error', reason)
+    return {'actuator': actuator, 'constraints': constraints}
 
 
 def write_summary(out, summary):
@@ -601,6 +687,10 @@ def plant_fields(plant):
                 plant_g_factor=plant.get('g_factor'))
 
 
+#: summary.json's ``status`` of a run ended by a fault of this kind (else 'failed').
+FAULT_STATUS = {'interrupted': 'interrupted', 'violation': 'violated'}
+
+
 def failed_summary(error, known, expected, steps):
     """The fields a failed or interrupted run's summary.json has beyond the run's settings:
     ``status``, ``fault`` (the error's, with ``step``: the driver's last reported step),
@@ -626,7 +716,7 @@ def failed_summary(error, known, expected, steps):
     recorded = error.known.get('recorded') or known.get('recorded') or {}
     # The real-time statistics so far, where the fault carried them, as a complete run's.
     statistics = fault.pop('statistics', {})
-    return {'status': 'interrupted' if fault['kind'] == 'interrupted' else 'failed',
+    return {'status': FAULT_STATUS.get(fault['kind'], 'failed'),
             **statistics,
             'fault': fault, 'exit_code': error.exit_code, 'steps': steps,
             'steps_reached': known.get('step'),
@@ -673,7 +763,7 @@ def run_experiment(spec, progress=sys.stderr):
     disturbances = spec.disturbances
     realisation = (disturbances.realise(spec.plant_order(), spec.steps,
                                         seconds(period_ns(spec.rate)))
-                   if disturbances.active else None)
+                   if spec.link_active else None)
     expected = expected_counts(spec.steps, spec.clock_period, realisation)
     if spec.controller_command is not None:  # its diagnostics are optional
         del expected[topics.DIAGNOSTICS.name]
@@ -719,8 +809,9 @@ def run_experiment(spec, progress=sys.stderr):
                                     {node: set(values) for node, values in sections.items()})
     except OSError as error:  # effective_params.yaml did not fit: the rest is still said
         run_provenance = {'command': spec.argv, 'error': f'{error.filename}: {error.strerror}'}
-    plant = node_parameters.get('plant')
+    plant, reference = node_parameters.get('plant'), node_parameters.get('reference')
     summary.update(**plant_fields(plant.values if plant else {}),
+                   reference=reference_fields(reference.values if reference else {}),
                    provenance=run_provenance)
     summary.update(example=spec.example, controller=spec.controller_name,
                    controller_spec=spec.controller, controller_command=spec.controller_command,
@@ -732,13 +823,15 @@ def run_experiment(spec, progress=sys.stderr):
                    control_timeout_steps=(spec.control_timeout_steps
                                           if spec.mode == 'realtime' else None),
                    realtime_priority_reason=priority_reason, composed=spec.composed,
-                   disturbances=disturbance_summary(disturbances, realisation),
+                   disturbances=disturbance_summary(
+                       disturbances, realisation if disturbances.active else None),
+                   **limit_summary(spec, bag_dir),
                    network=spec.network().summary())
     if failed is not None:
         unwritten = write_summary(out, summary)
         raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),
                               failed.exit_code, summary['fault'])
-    summary.update(summary_metrics(bag_dir))
+    summary.update(summary_metrics(bag_dir, step_of(summary['reference'])))
     # What an external controller published is known only where the plant vouches for it.
     unknown = (spec.controller_command is not None and spec.mode == 'realtime')
     mismatched = [name for name, c in summary['topics'].items()
