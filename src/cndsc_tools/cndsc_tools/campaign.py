@@ -16,7 +16,14 @@ from pathlib import Path
 import yaml
 
 from cndsc_tools.campaign_report import write_report
-from cndsc_tools.campaign_results import RESULTS, STATUSES, ResultsError, ResultsFile, columns
+from cndsc_tools.campaign_results import (
+    DRAWN,
+    RESULTS,
+    STATUSES,
+    ResultsError,
+    ResultsFile,
+    columns,
+)
 from cndsc_tools.campaign_run import (
     BACKENDS,
     ClusterError,
@@ -146,7 +153,8 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
         raise CampaignError(f'--verify-on-graph: must be 0..{len(points)}, the number of '
                             f'points (got {verify})')
     _check_out(out, campaign)
-    header = columns(campaign.axes, _plant_order(campaign))
+    header = columns(campaign.axes, _plant_order(campaign),
+                     [f'{DRAWN}{key}' for key in campaign.drawn_keys])
     out = Path(out)
     verification = []
     try:

@@ -1,10 +1,14 @@
 """A campaign's report: metrics aggregated over seeds, one figure per swept axis, PE/CLASSIC
 ratios, the failed points and what the graph verified.
 
-Writes ``DIR/aggregate.csv`` (every metric: n, mean, std, min, max over the seeds of each
-point), ``DIR/report.md`` and ``DIR/<axis>.png``: the metric against the axis, one line per
+Writes ``DIR/aggregate.csv`` (per point: the runs, the failed ones and the failure rate;
+every metric: n, mean, std, median, min, max, worst, CVaR at 0.1 and 0.5 over the seeds),
+``DIR/report.md`` and ``DIR/<axis>.png``: the metric against the axis, one line per
 controller, a band from min to max over the seeds, one panel per value of the other axes.
-Only rows with status ``ok`` enter the statistics. matplotlib (Agg); no rclpy.
+Only rows with status ``ok`` enter the statistics of a metric; a row that diverged, violated
+its state bounds or failed otherwise (a watchdog's stop too) counts in the failure rate.
+The worst case of a metric is its largest value (every metric here is a cost), and
+CVaR_α the mean of the worst ⌈α·n⌉ of the n completed runs. matplotlib (Agg); no rclpy.
 """
 
 import csv
@@ -17,8 +21,8 @@ import numpy as np
 from cndsc_analysis.metrics import format_value, kind_label
 from cndsc_tools.campaign_results import STATUSES, cell
 
-__all__ = ['HEADLINE', 'RATIO_METRICS', 'group_key', 'aggregate', 'ratio_rows',
-           'write_report']
+__all__ = ['HEADLINE', 'RATIO_METRICS', 'FAILED', 'CVAR_LEVELS', 'STATISTICS', 'cvar',
+           'statistics', 'group_key', 'aggregate', 'ratio_rows', 'write_report']
 
 #: The metrics of the report's tables, with their headings.
 HEADLINE = (('rms_e1', 'RMS e1'), ('max_abs_e1_after_1s', 'max |e1|, t ≥ 1 s'),
@@ -29,6 +33,12 @@ RATIO_METRICS = (('rms_e1', 'RMS e1'), ('rms_e1_second_half', 'RMS e1, 2nd half'
 #: Most panels of one axis's figure (further combinations are listed, not drawn).
 MAX_PANELS = 9
 PAIR = ('dsc_pe', 'dsc_classic')
+#: The statuses of a failed run (every status but 'ok').
+FAILED = tuple(s for s in STATUSES if s != 'ok')
+#: The levels α of the CVaR columns.
+CVAR_LEVELS = (0.1, 0.5)
+#: The statistics of each metric, in aggregate.csv's order.
+STATISTICS = ('n', 'mean', 'std', 'median', 'min', 'max', 'worst', 'cvar10', 'cvar50')
 
 
 def group_key(record, axes):
@@ -36,46 +46,70 @@ def group_key(record, axes):
     return tuple(cell(record.get(axis)) for axis in axes)
 
 
-def _stats(values):
+def cvar(values, alpha):
+    """CVaR_α of a cost: the mean of the worst (largest) ⌈α·n⌉ of the n ``values``."""
+    ordered = np.sort(np.asarray(values, float))[::-1]
+    # ⌈α·n⌉, not fooled by a rounding of α·n just above a whole number (0.1 · 30)
+    return float(np.mean(ordered[:max(1, math.ceil(alpha * len(ordered) - 1e-9))]))
+
+
+def statistics(values):
+    """:data:`STATISTICS` of the numbers among ``values`` (None where there are none):
+    std is the population's (numpy's default), worst the largest value."""
     values = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
     if not values:
-        return {'n': 0, 'mean': None, 'std': None, 'min': None, 'max': None}
+        return {'n': 0, **dict.fromkeys(STATISTICS[1:])}
     array = np.asarray(values, float)
     return {'n': len(values), 'mean': float(np.mean(array)), 'std': float(np.std(array)),
-            'min': float(np.min(array)), 'max': float(np.max(array))}
+            'median': float(np.median(array)), 'min': float(np.min(array)),
+            'max': float(np.max(array)), 'worst': float(np.max(array)),
+            **{f'cvar{round(100 * alpha)}': cvar(array, alpha) for alpha in CVAR_LEVELS}}
+
 
 
 def aggregate(records, axes, metrics):
-    """Per point (``axes`` without ``seed``): ``{key: {'axes': {...}, metric: stats}}``
+    """Per point (``axes`` without ``seed``): ``{key: {'axes': {...}, 'runs': n,
+    'failed': n, 'failure_rate': share, metric: stats}}``, each metric's :func:`statistics`
     over the seeds' ``ok`` rows, in the order the points first appear."""
     point_axes = [axis for axis in axes if axis != 'seed']
     groups = {}
     for record in records:
         key = group_key(record, point_axes)
         group = groups.setdefault(key, {'axes': {a: record.get(a) for a in point_axes},
-                                        'rows': []})
+                                        'rows': [], 'runs': 0, 'failed': 0})
+        group['runs'] += 1
         if record.get('status') == 'ok':
             group['rows'].append(record)
-    return {key: {'axes': group['axes'],
-                  **{m: _stats([row.get(m) for row in group['rows']]) for m in metrics}}
+        else:
+            group['failed'] += 1
+    return {key: {'axes': group['axes'], 'runs': group['runs'], 'failed': group['failed'],
+                  'failure_rate': group['failed'] / group['runs'],
+                  **{m: statistics([row.get(m) for row in group['rows']]) for m in metrics}}
             for key, group in groups.items()}
 
 
 def ratio_rows(records, axes):
     """PE/CLASSIC per combination of the axes other than controller and seed: the ratio of
-    the means over seeds, and with seeds the min..max of the per-seed ratios."""
+    the means over each side's completed seeds, with seeds the min..max of the per-seed
+    ratios (seeds both completed), and ``lost``: the seeds each side did not complete."""
     others = [a for a in axes if a not in ('controller', 'seed')]
-    by = {}
+    by, lost = {}, {}
     for record in records:
-        if record.get('status') == 'ok' and record.get('controller') in PAIR:
-            by.setdefault(group_key(record, others), {}).setdefault(
+        if record.get('controller') not in PAIR:
+            continue
+        key = group_key(record, others)
+        counts = lost.setdefault(key, dict.fromkeys(PAIR, 0))
+        if record.get('status') == 'ok':
+            by.setdefault(key, {}).setdefault(
                 record['controller'], {})[cell(record.get('seed'))] = record
+        else:
+            counts[record['controller']] += 1
     rows = []
     for key, pair in by.items():
         if set(pair) != set(PAIR):
             continue
         pe, classic = pair['dsc_pe'], pair['dsc_classic']
-        row = {'axes': dict(zip(others, key))}
+        row = {'axes': dict(zip(others, key)), 'lost': lost[key]}
         for metric, _title in RATIO_METRICS:
             a = [r.get(metric) for r in pe.values()]
             b = [r.get(metric) for r in classic.values()]
@@ -155,13 +189,14 @@ def _figure(out, records, axis, others, metric='rms_e1'):
 
 def _write_aggregate(out, stats, metrics):
     axes = list(next(iter(stats.values()))['axes']) if stats else []
-    names = ('n', 'mean', 'std', 'min', 'max')
+    counts = ('runs', 'failed', 'failure_rate')
     with open(Path(out) / 'aggregate.csv', 'w', newline='') as handle:
         writer = csv.writer(handle, lineterminator='\n')
-        writer.writerow(axes + [f'{m}_{s}' for m in metrics for s in names])
+        writer.writerow(axes + list(counts) + [f'{m}_{s}' for m in metrics for s in STATISTICS])
         for group in stats.values():
             writer.writerow([cell(group['axes'][a]) for a in axes]
-                            + [cell(group[m][s]) for m in metrics for s in names])
+                            + [cell(group[c]) for c in counts]
+                            + [cell(group[m][s]) for m in metrics for s in STATISTICS])
 
 
 def _table(headings, rows):
@@ -212,19 +247,30 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
             + ', '.join(f'`{k}` ({len(v)} values)' for k, v in campaign.grid.items())
             + (f'; {len(campaign.seeds)} seeds.' if campaign.seeds else '.') + '\n',
             '## Metrics over seeds\n' if campaign.seeds else '## Metrics\n',
-            'Per point: n ok seeds, then each metric (with seeds: mean, std, min and max over '
-            'them; every metric in `aggregate.csv`).\n']
+            'Per point: the completed runs (status ok) of all its runs, the failure rate (runs '
+            'that diverged, violated their state bounds or failed otherwise, a watchdog\'s stop '
+            'too; they are kept out of every statistic), then RMS e1 over the completed runs: '
+            'mean ± std, median, the worst case (largest) and CVaR_α, the mean of the worst '
+            '⌈α·n⌉ of the n completed runs (with 10 seeds CVaR0.1 is the worst case); then '
+            'means of the other metrics, and the mean share of saturated steps with actuator '
+            'limits. Every metric\'s statistics are in `aggregate.csv`.\n']
     point_axes = [a for a in axes if a != 'seed']
-    spread = ('mean', 'std', 'min', 'max') if campaign.seeds else ('mean',)
-    headings = point_axes + ['n'] + [
-        f'{title} {s}' if campaign.seeds else title for _m, title in HEADLINE[:2]
-        for s in spread] + [f'{title} mean' if campaign.seeds else title
-                            for _m, title in HEADLINE[2:]]
+    saturation = any(group.get('saturation_fraction', {}).get('n') for group in stats.values())
+    headings = point_axes + ['ok / runs', 'failure rate', 'RMS e1 mean ± std', 'median',
+                             'worst', 'CVaR0.1', 'CVaR0.5'] + [
+        f'{title} mean' for _m, title in HEADLINE[1:]] + (['saturated steps'] if saturation
+                                                          else [])
     rows = []
     for group in stats.values():
-        row = [cell(group['axes'][a]) for a in point_axes] + [group['rms_e1']['n']]
-        row += [_value(group[m][s]) for m, _t in HEADLINE[:2] for s in spread]
-        row += [_value(group[m]['mean']) for m, _t in HEADLINE[2:]]
+        rms = group['rms_e1']
+        row = [cell(group['axes'][a]) for a in point_axes]
+        row += [f'{rms["n"]} / {group["runs"]}', f'{100 * group["failure_rate"]:.0f} %',
+                _value(rms['mean']) + ('' if rms['std'] is None else f' ± {rms["std"]:.3g}')]
+        row += [_value(rms[s]) for s in ('median', 'worst', 'cvar10', 'cvar50')]
+        row += [_value(group[m]['mean']) for m, _t in HEADLINE[1:]]
+        if saturation:
+            fraction = group['saturation_fraction']['mean']
+            row.append('–' if fraction is None else f'{100 * fraction:.2f} %')
         rows.append(row)
     text.append(_table(headings, rows))
     ratios = ratio_rows(records, axes)
@@ -232,8 +278,10 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
         others = [a for a in axes if a not in ('controller', 'seed')]
         seeded = campaign.seeds is not None
         text += ['## DSC-PE / DSC-CLASSIC\n',
-                 'Ratio of the means over seeds' + (' (in brackets: min..max of the per-seed '
-                                                     'ratios)' if seeded else '') + '.\n']
+                 'Ratio of the means over each side\'s completed seeds' + (
+                     ' (in brackets: min..max of the per-seed ratios, over the seeds both '
+                     'completed)' if seeded else '') + '; lost: the seeds each side did not '
+                 'complete (PE / CLASSIC).\n']
         table = []
         for row in ratios:
             cells = [_value(row['axes'][a]) for a in others]
@@ -241,8 +289,9 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
                 span = row[f'{metric}_range']
                 cells.append(_value(row[metric]) + (f' [{span[0]:.3g}..{span[1]:.3g}]'
                                                     if seeded and span else ''))
+            cells.append(f'{row["lost"]["dsc_pe"]} / {row["lost"]["dsc_classic"]}')
             table.append(cells)
-        text.append(_table(others + [t for _m, t in RATIO_METRICS], table))
+        text.append(_table(others + [t for _m, t in RATIO_METRICS] + ['lost'], table))
     swept = [a for a in campaign.axes if a not in ('controller', 'seed')]
     if swept:
         text.append('## Figures\n')

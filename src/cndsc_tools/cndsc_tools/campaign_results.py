@@ -1,7 +1,8 @@
 """A campaign's ``results.csv``: one row per point and seed, appended as each point finishes.
 
 The columns are fixed by the campaign: ``point_id``, ``example``, ``controller``, every other
-axis, ``status`` (:data:`STATUSES`), ``error`` (one line), ``wall_time_s`` (the point's time
+axis, the values drawn from the campaign's distributions (``drawn.KEY``), ``status``
+(:data:`STATUSES`), ``error`` (one line), ``wall_time_s`` (the point's time
 on its worker), ``backend``, then every metric of the analysis
 (:data:`cndsc_analysis.metrics.METRICS`, per network up to the campaign's largest n), then
 :data:`EXTRA_COLUMNS` (saturation, state constraints, step response). A row
@@ -18,7 +19,7 @@ from pathlib import Path
 
 from cndsc_analysis.metrics import METRICS, STEP_METRICS
 
-__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'EXTRA_COLUMNS', 'ResultsError',
+__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'EXTRA_COLUMNS', 'DRAWN', 'ResultsError',
            'columns', 'metric_columns', 'ResultsFile', 'cell', 'parse_cell', 'parse_row']
 
 #: A row's status: the run completed; the control diverged; a state left its bounds and the
@@ -37,6 +38,10 @@ EXTRA_COLUMNS = ('saturation_fraction', 'violation_steps', 'first_violation_s',
                  *(key for key, _ in STEP_METRICS))
 
 
+#: The prefix of a column of drawn values: ``drawn.plant.x0`` holds the x(0) a row ran with.
+DRAWN = 'drawn.'
+
+
 class ResultsError(ValueError):
     """A results file that does not belong to this campaign (one line)."""
 
@@ -46,11 +51,12 @@ def metric_columns(order):
     return [key for metric in METRICS for key, _heading in metric.rows(order)]
 
 
-def columns(axes, order):
-    """The header of a campaign with swept ``axes`` on plants up to order ``order``."""
+def columns(axes, order, drawn=()):
+    """The header of a campaign with swept ``axes`` on plants up to order ``order``, and the
+    columns ``drawn`` of the values drawn from its distributions (``drawn.KEY``)."""
     keys = ['example', 'controller'] + [axis for axis in axes
                                         if axis not in ('example', 'controller')]
-    return ['point_id', *keys, *FIXED, *metric_columns(order), *EXTRA_COLUMNS]
+    return ['point_id', *keys, *drawn, *FIXED, *metric_columns(order), *EXTRA_COLUMNS]
 
 
 def cell(value):

@@ -34,7 +34,7 @@ from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics, step_of
 from cndsc_core.actuator import constraint_report
 from cndsc_tools.campaign_point import spec_fields
-from cndsc_tools.campaign_results import EXTRA_COLUMNS, metric_columns
+from cndsc_tools.campaign_results import DRAWN, EXTRA_COLUMNS, metric_columns
 from cndsc_tools.inprocess import run_inprocess
 
 __all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
@@ -88,8 +88,10 @@ def dask_client(workers, scheduler=None):
 
 
 def point_row(point, backend):
-    """The row cells a point has before it runs: id, axes, example, controller, backend."""
+    """The row cells a point has before it runs: id, axes, the drawn values, example,
+    controller, backend."""
     return {'point_id': point.point_id, **point.axes,
+            **{f'{DRAWN}{key}': value for key, value in point.drawn().items()},
             'example': point.settings['example'], 'controller': point.settings['controller'],
             'backend': backend}
 

@@ -16,7 +16,10 @@ the disturbance options :data:`DISTURBANCE_OPTIONS` and the actuator limits and 
 constraints :data:`LIMIT_OPTIONS`: ``u_max``, ``state_bounds``, ...), or a node parameter
 ``NODE.NAME``: ``plant.x0``, ``reference.amplitude``, ``controller.sigma_scale`` (the
 section of whichever controller runs), or ``dsc_pe.beta`` (only where that controller
-runs). ``seeds:`` sets the option ``seed``.
+runs). ``seeds:`` sets the option ``seed``. A node parameter's value may be a distribution,
+``{uniform: [low, high]}`` or ``{normal: [mean, std]}`` (per state: a list of pairs), drawn
+per point from its seed and the key (:mod:`cndsc_tools.campaign_draws`); the drawn values
+are columns ``drawn.KEY`` of results.csv.
 
 Every point is checked before anything runs, as the run itself would check it (the
 ExperimentSpec's checks, then the nodes' parameter checks of :mod:`cndsc_tools.inprocess`):
@@ -41,6 +44,12 @@ from cndsc_core.schema import (
     PLANT_PARAMETERS,
     REFERENCE_PARAMETERS,
     RUN_PARAMETERS,
+)
+from cndsc_tools.campaign_draws import (
+    DistributionError,
+    check_distribution,
+    draw,
+    is_distribution,
 )
 from cndsc_tools.inprocess import build_loop
 from cndsc_tools.orchestration import ExperimentSpec
@@ -110,6 +119,20 @@ class Point:
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     @property
+    def seed(self):
+        """The seed of the point's draws and disturbances (0 when none is set)."""
+        return self.settings.get('seed', 0)
+
+    def drawn(self):
+        """Key -> the value drawn for each key whose setting is a distribution."""
+        return {key: draw(value, self.seed, key) for key, value in self.settings.items()
+                if is_distribution(value)}
+
+    def resolved(self):
+        """The settings with each distribution replaced by its drawn value."""
+        return {**self.settings, **self.drawn()}
+
+    @property
     def controller_name(self):
         """The node name of the point's controller."""
         return registry.resolve(self.settings['controller']).name
@@ -125,7 +148,7 @@ class Point:
                   'reference': {k: d.default for k, d in REFERENCE_PARAMETERS.items()},
                   'controller': declared, name: declared}
         sections = {}
-        for key, value in self.settings.items():
+        for key, value in self.resolved().items():
             node, dot, parameter = key.partition('.')
             if not dot or (node not in NODE_PREFIXES and node != name):
                 continue
@@ -137,7 +160,7 @@ class Point:
     def experiment(self, out, params_file):
         """The ExperimentSpec of this point, its node parameters in ``params_file`` (written
         here when there are any), after the base's own ``params`` files."""
-        options = {k: v for k, v in self.settings.items() if '.' not in k}
+        options = {k: v for k, v in self.resolved().items() if '.' not in k}
         params = [Path(p) for p in options.pop('params', [])]
         sections = self.sections()
         if sections:
@@ -185,6 +208,13 @@ class Campaign:
     base: dict
     grid: dict
     seeds: list
+
+    @property
+    def drawn_keys(self):
+        """The keys with a distribution, in base or among their grid values."""
+        keys = [k for k, v in self.base.items() if is_distribution(v)]
+        return keys + [k for k, values in self.grid.items()
+                       if any(is_distribution(v) for v in values)]
 
     @property
     def axes(self):
@@ -282,6 +312,17 @@ def parse_campaign(data, source='spec', root=Path('.')):
             raise SpecError(f'{source}: grid.{key}: must be a non-empty list of values')
         if key in base:
             raise SpecError(f'{source}: grid.{key}: also in base; give it in one place')
+    for where, key, value in [('base', k, v) for k, v in base.items()] + [
+            ('grid', k, v) for k, values in grid.items() for v in values]:
+        if not is_distribution(value):
+            continue
+        if '.' not in str(key):
+            raise SpecError(f'{source}: {where}.{key}: a distribution may stand only for a '
+                            'node parameter (NODE.NAME)')
+        try:
+            check_distribution(value)
+        except DistributionError as error:
+            raise SpecError(f'{source}: {where}.{key}: {error}') from None
     if 'params' in grid:
         raise SpecError(f'{source}: grid.params: give parameter files in base (sweep node '
                         'parameters as NODE.NAME keys)')
