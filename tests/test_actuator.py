@@ -169,3 +169,21 @@ def test_a_limit_in_params_is_refused(tmp_path):
                             timeout=60)
     assert result.returncode == 2
     assert 'plant.u_max is set by the run' in result.stderr and '--u-max' in result.stderr
+
+
+def test_the_run_report_states_the_limits_and_the_violations():
+    from cndsc_analysis.reports import run_context_markdown
+    summary = {'plant': 'example 1',
+               'actuator': {'active': True, 'u_max': 400.0, 'u_rate_max': 0.0,
+                            'actuator_lag': 0.002, 'saturation_fraction': 0.125},
+               'constraints': {'active': True, 'stop_on_violation': False,
+                               'bounds': 'x3=-15:15', 'violation_steps': {'x3': 12},
+                               'first_violation_s': 0.04, 'max_excursion': {'x3': 2.5},
+                               'violation_steps_total': 12}}
+    text = run_context_markdown(summary)
+    assert ('Actuator limits: `u_max` = 400, `actuator_lag` = 0.002; saturated steps: '
+            '12.50 %.') in text
+    assert 'State constraints `x3=-15:15`: violation steps x3 12; first violation at t = ' \
+        '0.04 s; largest excursion x3 2.5.' in text
+    assert 'Actuator' not in run_context_markdown({'plant': 'example 1',
+                                                   'actuator': {'active': False}})
