@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cndsc_core import schema, topics
+from cndsc_core.actuator import ActuatorLimits, StateBounds
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances, Realisation
@@ -60,7 +61,10 @@ RUN_OPTIONS = {
     'noise_std': '--noise-std', 'input_disturbance': '--input-disturbance',
     'delay_steps': '--delay-steps', 'control_delay_steps': '--control-delay-steps',
     'drop_prob': '--drop-prob', 'control_drop_prob': '--control-drop-prob', 'seed': '--seed',
-    'state_drops': '--drop-prob', 'topics': 'nothing (the run records the topic table)',
+    'state_drops': '--drop-prob', 'u_max': '--u-max', 'u_rate_max': '--u-rate-max',
+    'actuator_lag': '--actuator-lag', 'state_bounds': '--state-bounds',
+    'stop_on_violation': '--stop-on-violation',
+    'topics': 'nothing (the run records the topic table)',
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -180,6 +184,13 @@ class ExperimentSpec:
         Probabilities in [0, 1) that a step's state or control is dropped.
     seed : int
         Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
+    u_max, u_rate_max, actuator_lag : float or None
+        Actuator saturation, rate limit [1/s] and lag τ [s] (``--u-max``, ``--u-rate-max``,
+        ``--actuator-lag``; None: none; :mod:`cndsc_core.actuator`).
+    state_bounds : str
+        ``xi=LOW:HIGH,...`` state constraints (``--state-bounds``; '': none).
+    stop_on_violation : bool
+        End the run at the first state outside its bounds (exit 1, status 'violated').
     argv : sequence of str or None
         The command line that asked for the run (recorded in summary.json's provenance).
     prefixes : tuple of str
@@ -219,6 +230,11 @@ class ExperimentSpec:
     drop_prob: float = 0.0
     control_drop_prob: float = 0.0
     seed: int = 0
+    u_max: float = None
+    u_rate_max: float = None
+    actuator_lag: float = None
+    state_bounds: str = ''
+    stop_on_violation: bool = False
     prefixes: tuple = ()
     peers: str = ''
     discovery: str = 'localhost'
@@ -244,6 +260,7 @@ class ExperimentSpec:
         """
         if self.example not in (1, 2, 3):
             raise ExperimentError(f'--example: must be 1, 2 or 3 (got {self.example})', 2)
+        limits = self._limits()
         network = Network.from_options(self.prefixes, self.peers, self.discovery)
         inside = [role for role in network.prefixes
                   if self.composed and (role != 'controller' or self.controller_command is None)]
@@ -279,10 +296,19 @@ class ExperimentSpec:
         except PresetError as error:
             raise ExperimentError(f'--params: {error}', 2) from None
         nodes = ('plant', 'reference', 'recorder') + (() if controller is None else (name,))
+        order = _plant_order(self.example, files)
+        try:
+            bounds = StateBounds.parse(self.state_bounds or '', order, self.stop_on_violation)
+        except ParameterError as error:
+            raise ExperimentError(f'--state-bounds: {str(error).partition(":")[2].strip()}',
+                                  2) from None
+        if self.stop_on_violation and not bounds.active:
+            raise ExperimentError('--stop-on-violation: needs --state-bounds', 2)
         run = ResolvedRun(
             spec=self, presets=presets, params=files, controller=controller,
-            controller_name=name, nodes=nodes, plant_order=_plant_order(self.example, files),
-            disturbances=disturbances, network=network, steps=steps,
+            controller_name=name, nodes=nodes, plant_order=order,
+            disturbances=disturbances, limits=limits, bounds=bounds, network=network,
+            steps=steps,
             clock_period=self._clock_period(steps),
             wildcards=tuple(dict.fromkeys(n for f in files for n in f.wildcard)))
         if disturbances.active:
@@ -353,6 +379,21 @@ class ExperimentSpec:
             option = RUN_OPTIONS.get(name.split('[')[0], name)
             raise ExperimentError(f'{option}: {rest.strip()}', 2) from None
 
+    def _limits(self):
+        """The checked :class:`ActuatorLimits`; ExperimentError (exit 2) names the option."""
+        values = {}
+        for name in ('u_max', 'u_rate_max', 'actuator_lag'):
+            value = getattr(self, name)
+            if value is None:
+                values[name] = 0.0
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value <= 0:
+                raise ExperimentError(f'{RUN_OPTIONS[name]}: must be a finite number > 0 (got '
+                                      f'{value!r})', 2)
+            values[name] = float(value)
+        return ActuatorLimits(**values)
+
     def _clock_period(self, steps):
         """P: /clock every P steps (--clock-period-steps; default 1, in real time 10)."""
         if self.clock_period_steps is not None:
@@ -402,6 +443,10 @@ class ResolvedRun:
     plant_order : int
         n, the plant's states.
     disturbances : Disturbances
+    limits : ActuatorLimits
+        The actuator's saturation, rate limit and lag (:mod:`cndsc_core.actuator`).
+    bounds : StateBounds
+        The state constraints.
     network : Network
     steps : int
         N: the run has states k = 0..N.
@@ -419,6 +464,8 @@ class ResolvedRun:
     nodes: tuple
     plant_order: int
     disturbances: Disturbances
+    limits: ActuatorLimits
+    bounds: StateBounds
     network: Network
     steps: int
     clock_period: int
@@ -428,6 +475,12 @@ class ResolvedRun:
     def dt(self):
         """The step [s]."""
         return seconds(period_ns(self.spec.rate))
+
+    @property
+    def link_active(self):
+        """Whether the plant runs its link (disturbances or actuator limits on): then it
+        publishes /plant/measured, /plant/applied and /plant/link."""
+        return self.disturbances.active or self.limits.active
 
     def sections(self, bag_dir, priority):
         """The run's own node parameters, ``{node: {name: value}}``: written as the last
@@ -444,11 +497,12 @@ class ResolvedRun:
                       'external_controller': spec.controller_command is not None,
                       'wait_for_subscribers': spec.wait_for_subscribers,
                       'control_timeout_steps': spec.control_timeout_steps,
-                      **disturbances.parameters()},
+                      **disturbances.parameters(), **self.limits.parameters(),
+                      **self.bounds.parameters()},
             'reference': {**run, **clock, **critical, 'duration': float(spec.duration)},
             'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
                          'topics': [t.name for t in topics.recorded_topics(
-                             disturbances.active)]},
+                             self.link_active)]},
         }
         if self.controller is not None:
             sections[self.controller_name] = {
@@ -467,8 +521,9 @@ class ResolvedRun:
         return merge_parameters([*self.presets, *self.params, own], self.nodes)
 
     def realisation(self) -> Realisation | None:
-        """The disturbances' draws for the run's steps (None with none on)."""
-        if not self.disturbances.active:
+        """The link's draws for the run's steps (None without the link: no disturbance and
+        no actuator limit on)."""
+        if not self.link_active:
             return None
         return self.disturbances.realise(self.plant_order, self.steps, self.dt)
 

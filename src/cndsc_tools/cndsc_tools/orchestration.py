@@ -23,8 +23,9 @@ import sys
 from pathlib import Path
 
 from cndsc_analysis.bag import BagError, read_run
-from cndsc_analysis.metrics import compute_metrics
-from cndsc_core import topics
+from cndsc_analysis.metrics import STEP_METRICS, compute_metrics, saturation_fraction, step_of
+from cndsc_core import schema, topics
+from cndsc_core.actuator import constraint_report
 from cndsc_tools.experiment import (
     RUN_MARKER,
     ExperimentSpec,
@@ -100,7 +101,7 @@ def _commands(run, run_params, params_files):
     name = run.controller_name
     # With disturbances the controller reads what the link delivers (ROS remapping).
     measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
-                if run.disturbances.active else [])
+                if run.link_active else [])
 
     def ros_args(role):
         extra = ['-p', 'use_sim_time:=true'] if role in ('reference', 'controller') else []
@@ -156,13 +157,24 @@ def with_origin(message, fault, run):
     return message + (f' (set in {"; ".join(origins)})' if origins else '')
 
 
-def summary_metrics(bag_dir):
-    """Tracking metrics of a finished run, read back from its bag."""
+def summary_metrics(bag_dir, step=None):
+    """Tracking metrics of a finished run, read back from its bag; with the ``step`` of a
+    step reference also the step-response metrics."""
     try:
-        metrics = compute_metrics(read_run(bag_dir))
+        metrics = compute_metrics(read_run(bag_dir), step)
     except BagError as error:
         raise ExperimentError(f'the run finished but its bag is unreadable: {error}') from None
-    return {name: metrics[name] for name in SUMMARY_METRICS}
+    names = SUMMARY_METRICS + (tuple(key for key, _ in STEP_METRICS) if step else ())
+    return {name: metrics[name] for name in names}
+
+
+def reference_fields(reference):
+    """summary.json's ``reference``: the kind and its own parameters, from the reference
+    node's effective parameters (None where it reported none)."""
+    if not reference or reference.get('kind') not in schema.KIND_PARAMETERS:
+        return None
+    return {'kind': reference['kind'], **{name: reference.get(name) for name in
+                                          schema.KIND_PARAMETERS[reference['kind']]}}
 
 
 def partial_metrics(bag_dir):
@@ -174,6 +186,30 @@ def partial_metrics(bag_dir):
         return {**dict.fromkeys(SUMMARY_METRICS), 'metrics_error': f'{bag_dir}: '
                 f'{str(error).splitlines()[0] if str(error) else type(error).__name__}'}
     return {name: metrics[name] for name in SUMMARY_METRICS}
+
+
+def limit_summary(run, bag_dir):
+    """summary.json's ``actuator`` (the limits; with any on, ``saturation_fraction``: the
+    share of applied steps the saturation cut) and ``constraints`` (with bounds, their
+    :func:`~cndsc_core.actuator.constraint_report` on the recorded states), read back from
+    the bag (what it holds, for a failed run)."""
+    limits, bounds = run.limits, run.bounds
+    actuator = {'active': limits.active, **limits.parameters()}
+    constraints = {'active': bounds.active, 'stop_on_violation': bounds.stop_on_violation}
+    if not (limits.active or bounds.active):
+        return {'actuator': actuator, 'constraints': constraints}
+    try:
+        recorded = read_run(bag_dir)
+        if limits.active:
+            actuator['saturation_fraction'] = saturation_fraction(recorded)
+        if bounds.active:
+            constraints.update(constraint_report(recorded.state.t, recorded.state.position,
+                                                 bounds))
+    except (BagError, ValueError, IndexError, KeyError, OSError) as error:
+        reason = f'{bag_dir}: {str(error).splitlines()[0] if str(error) else error!r}'
+        actuator.setdefault('error', reason)
+        constraints.setdefault('error', reason)
+    return {'actuator': actuator, 'constraints': constraints}
 
 
 def write_summary(out, summary):
@@ -203,6 +239,10 @@ def plant_fields(plant):
                 plant_g_factor=plant.get('g_factor'))
 
 
+#: summary.json's ``status`` of a run ended by a fault of this kind (else 'failed').
+FAULT_STATUS = {'interrupted': 'interrupted', 'violation': 'violated'}
+
+
 def failed_summary(error, known, expected, steps):
     """The fields a failed or interrupted run's summary.json has beyond the run's settings:
     ``status``, ``fault`` (the error's, with ``step``: the driver's last reported step),
@@ -228,7 +268,7 @@ def failed_summary(error, known, expected, steps):
     recorded = error.known.get('recorded') or known.get('recorded') or {}
     # The real-time statistics so far, where the fault carried them, as a complete run's.
     statistics = fault.pop('statistics', {})
-    return {'status': 'interrupted' if fault['kind'] == 'interrupted' else 'failed',
+    return {'status': FAULT_STATUS.get(fault['kind'], 'failed'),
             **statistics,
             'fault': fault, 'exit_code': error.exit_code, 'steps': steps,
             'steps_reached': known.get('step'),
@@ -314,8 +354,9 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun, progress=sys.stderr):
                                     {node: set(values) for node, values in sections.items()})
     except OSError as error:  # effective_params.yaml did not fit: the rest is still said
         run_provenance = {'command': spec.argv, 'error': f'{error.filename}: {error.strerror}'}
-    plant = node_parameters.get('plant')
+    plant, reference = node_parameters.get('plant'), node_parameters.get('reference')
     summary.update(**plant_fields(plant.values if plant else {}),
+                   reference=reference_fields(reference.values if reference else {}),
                    provenance=run_provenance)
     summary.update(example=spec.example, controller=run.controller_name,
                    controller_spec=spec.controller, controller_command=spec.controller_command,
@@ -327,13 +368,15 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun, progress=sys.stderr):
                    control_timeout_steps=(spec.control_timeout_steps
                                           if spec.mode == 'realtime' else None),
                    realtime_priority_reason=priority_reason, composed=spec.composed,
-                   disturbances=disturbance_summary(disturbances, realisation),
+                   disturbances=disturbance_summary(
+                       disturbances, realisation if disturbances.active else None),
+                   **limit_summary(run, bag_dir),
                    network=run.network.summary())
     if failed is not None:
         unwritten = write_summary(out, summary)
         raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),
                               failed.exit_code, summary['fault'])
-    summary.update(summary_metrics(bag_dir))
+    summary.update(summary_metrics(bag_dir, step_of(summary['reference'])))
     # What an external controller published is known only where the plant vouches for it.
     unknown = (spec.controller_command is not None and spec.mode == 'realtime')
     mismatched = [name for name, c in summary['topics'].items()

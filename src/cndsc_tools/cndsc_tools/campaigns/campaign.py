@@ -23,7 +23,14 @@ from cndsc_tools.campaigns.execution import (
     run_campaign_points,
 )
 from cndsc_tools.campaigns.report import write_report
-from cndsc_tools.campaigns.results import RESULTS, ResultsError, ResultsFile, columns
+from cndsc_tools.campaigns.results import (
+    DRAWN,
+    RESULTS,
+    STATUSES,
+    ResultsError,
+    ResultsFile,
+    columns,
+)
 from cndsc_tools.campaigns.spec import SpecError, load_campaign
 from cndsc_tools.campaigns.verify import (
     choose_points,
@@ -146,7 +153,8 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
         raise CampaignError(f'--verify-on-graph: must be 0..{len(points)}, the number of '
                             f'points (got {verify})')
     _check_out(out, campaign)
-    header = columns(campaign.axes, _plant_order(campaign))
+    header = columns(campaign.axes, _plant_order(campaign),
+                     [f'{DRAWN}{key}' for key in campaign.drawn_keys])
     out = Path(out)
     verification = []
     try:
@@ -171,7 +179,7 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
         raise CampaignError(str(error), error.exit_code) from None
     position = {point.point_id: index for index, point in enumerate(points)}
     records = sorted(results.records(), key=lambda r: position.get(r['point_id'], len(points)))
-    statuses = {s: sum(r['status'] == s for r in records) for s in ('ok', 'diverged', 'failed')}
+    statuses = {s: sum(r['status'] == s for r in records) for s in STATUSES}
     timing = (f'This call ran {len(todo)} points in {wall:.1f} s ({backend}, '
               f'{scheduler or f"{workers} local workers"}).')
     report = write_report(out, campaign, records, header[header.index('backend') + 1:],
