@@ -4,10 +4,11 @@ A run's bag is a rosbag2 directory with one ``.mcap`` file holding the topics of
 :data:`cndsc_core.topics.RECORDED_TOPICS`, as CDR bytes the way the recorder received them.
 :class:`RunReader` opens it once with rosbags' ``AnyReader`` (the bag's own message
 definitions, else the ``Stores.ROS2_JAZZY`` typestore) and gives its raw messages
-(:meth:`RunReader.raw`), its decoded streams (:meth:`RunReader.streams`) and the checked run
-(:meth:`RunReader.run`). Messages are deserialized by rosbags; the regular bulk of each
-topic goes through :mod:`cndsc_analysis.fastdecode` instead (same arrays, faster). No rclpy
-import here.
+(:meth:`RunReader.raw`), its decoded streams (:meth:`RunReader.streams`), the checked run
+(:meth:`RunReader.run`), and for the bag tools what the bag says of itself
+(:meth:`RunReader.metadata`) and each message's sim time (:meth:`RunReader.header_stamp`).
+Messages are deserialized by rosbags; the regular bulk of each topic goes through
+:mod:`cndsc_analysis.fastdecode` instead (same arrays, faster). No rclpy import here.
 
 Example
 -------
@@ -31,10 +32,10 @@ import numpy as np
 from cndsc_analysis import fastdecode
 from cndsc_analysis.fastdecode import FIELDS
 from cndsc_core import topics
-from cndsc_core.timebase import seconds, stamp_ns
+from cndsc_core.timebase import seconds, stamp_ns, stamp_ns_from_cdr
 
-__all__ = ['BagError', 'RawMessage', 'Stream', 'Run', 'RunReader', 'read_run',
-           'REQUIRED_TOPICS', 'OPTIONAL_TOPICS', 'STREAM_TYPES']
+__all__ = ['BagError', 'RawMessage', 'TopicMetadata', 'BagMetadata', 'Stream', 'Run',
+           'RunReader', 'read_run', 'REQUIRED_TOPICS', 'OPTIONAL_TOPICS', 'STREAM_TYPES']
 
 #: Recorded topics a run may lack (absent, or with 0 messages): a controller need not publish
 #: diagnostics; :attr:`Run.diagnostics` is then an empty :class:`Stream`.
@@ -45,6 +46,8 @@ REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS
                         if tp.name not in OPTIONAL_TOPICS)
 #: Topic types :meth:`RunReader.streams` decodes into a :class:`Stream`.
 STREAM_TYPES = (topics.JOINT_STATE, topics.CLOCK.type)
+#: Types a message may begin with for :meth:`RunReader.header_stamp` to find its sim time.
+_STAMP_TYPES = ('std_msgs/msg/Header', 'builtin_interfaces/msg/Time')
 
 #: A bag or run directory as the readers take it.
 PathLike = str | os.PathLike[str]
@@ -73,6 +76,67 @@ class RawMessage(NamedTuple):
     msgtype: str
     recv_ns: int
     data: bytes
+
+
+class TopicMetadata(NamedTuple):
+    """One topic as ``metadata.yaml`` and the ``.mcap`` schema describe it.
+
+    Attributes
+    ----------
+    name : str
+        Topic name.
+    msgtype : str
+        ROS type name.
+    message_count : int
+        Messages ``metadata.yaml`` lists.
+    serialization_format : str
+        'cdr'.
+    offered_qos_profiles : list
+        rosbags ``Qos`` objects (empty when the writer offered none, as the recorder does).
+    msgdef : str
+        The message definition the bag carries ('' if none).
+    rihs01 : str
+        The type's hash (``RIHS01_...``; '' if none).
+    """
+
+    name: str
+    msgtype: str
+    message_count: int
+    serialization_format: str
+    offered_qos_profiles: list[Any]
+    msgdef: str
+    rihs01: str
+
+
+@dataclass(frozen=True)
+class BagMetadata:
+    """What a bag's ``metadata.yaml`` says of it (``ros2 bag info``'s fields).
+
+    Attributes
+    ----------
+    files : tuple of str
+        Its file (a run bag has one ``.mcap``).
+    storage_identifier : str
+        'mcap'.
+    ros_distro : str
+        The writer's ``ros_distro`` ('' if none).
+    start_ns : int
+        Bag time of the first message [ns] (0 for an empty bag).
+    duration_ns : int
+        Last minus first bag time [ns] (0 for an empty bag).
+    message_count : int
+        Messages in the bag.
+    topics : tuple of TopicMetadata
+        In the order of ``metadata.yaml``.
+    """
+
+    files: tuple[str, ...]
+    storage_identifier: str
+    ros_distro: str
+    start_ns: int
+    duration_ns: int
+    message_count: int
+    topics: tuple[TopicMetadata, ...]
 
 
 # --------------------------------------------------------------------------- streams
@@ -424,6 +488,48 @@ class RunReader:
                 raise BagError(f'{self.mcap}: truncated: metadata.yaml lists '
                                f'{self.counts[topic]} messages on {topic}, the file holds '
                                f'{count}')
+
+    def metadata(self) -> BagMetadata:
+        """What the open bag's ``metadata.yaml`` (and its ``.mcap`` schemas) say of it."""
+        reader = self._open_reader()
+        (bag,) = reader.readers  # one rosbag2 directory
+        count = reader.message_count
+        # rosbags' end_time is one past the last message
+        start, duration = (reader.start_time, reader.duration - 1) if count else (0, 0)
+        entries = []
+        for connection in bag.connections:
+            ext = connection.ext
+            entries.append(TopicMetadata(connection.topic, connection.msgtype,
+                                         connection.msgcount, ext.serialization_format,
+                                         list(ext.offered_qos_profiles),
+                                         connection.msgdef.data, connection.digest or ''))
+        return BagMetadata((self.mcap.name,), 'mcap', bag.ros_distro or '', start, duration,
+                           count, tuple(entries))
+
+    def has_stamp(self, msgtype: str) -> bool:
+        """Whether messages of ``msgtype`` begin with a time: a ``std_msgs/Header`` (its
+        stamp) or a ``builtin_interfaces/Time`` (``rosgraph_msgs/Clock``)."""
+        fields = self._open_reader().typestore.fielddefs.get(msgtype, ((), ()))[1]
+        return bool(fields) and fields[0][1][1] in _STAMP_TYPES
+
+    def header_stamp(self, record: RawMessage) -> int | None:
+        """The sim time [ns] of one raw message: its ``header.stamp`` (a Clock's ``clock``);
+        None for a type without one (:meth:`has_stamp`).
+
+        Raises
+        ------
+        BagError
+            If the message is not a valid one of its type.
+        """
+        if not self.has_stamp(record.msgtype):
+            return None
+        try:
+            return stamp_ns_from_cdr(record.data)
+        except ValueError:  # big-endian CDR, or too short: decode it
+            message = self.deserialize(record.data, record.msgtype)
+            fields = self._open_reader().typestore.fielddefs[record.msgtype][1]
+            first = getattr(message, fields[0][0])
+            return stamp_ns(first.stamp if hasattr(first, 'stamp') else first)
 
     def deserialize(self, data: bytes, msgtype: str) -> Any:
         """One message decoded by rosbags (its typestore for this bag).
