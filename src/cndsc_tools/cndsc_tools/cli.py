@@ -4,6 +4,8 @@ import argparse
 import os
 import shlex
 import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
 
 from cndsc_core.disturbances import PARAMETER_NAMES
 
@@ -24,23 +26,23 @@ class ArgumentParser(argparse.ArgumentParser):
     """An argparse parser whose errors raise :class:`UsageError` instead of exiting, so the
     tool prints them in its own one-line form."""
 
-    def error(self, message):
+    def error(self, message: str) -> NoReturn:
         raise UsageError(message)
 
 
-def command_line(argv):
+def command_line(argv: Sequence[str]) -> str:
     """The exact command (interpreter, script, ``argv``), shell-quoted."""
     return shlex.join([os.path.relpath(sys.executable), sys.argv[0], *argv])
 
 
-def _number_list(text):
+def _number_list(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(item) for item in text.split(','))
     except ValueError:
         raise argparse.ArgumentTypeError(f'expected S[,S...], numbers (got {text!r})') from None
 
 
-def add_disturbance_options(parser):
+def add_disturbance_options(parser: argparse.ArgumentParser) -> None:
     """The disturbance options of ``run_experiment.py`` and ``ab_compare.py``
     (:mod:`cndsc_core.disturbances`); their values are checked by the run."""
     group = parser.add_argument_group('disturbances (seeded; docs/disturbances.md)')
@@ -63,7 +65,7 @@ def add_disturbance_options(parser):
                        help='seed of every disturbance draw (default 0)')
 
 
-def disturbance_fields(args):
+def disturbance_fields(args: argparse.Namespace) -> dict[str, Any]:
     """The ExperimentSpec fields of the options of :func:`add_disturbance_options`."""
     return {name: tuple(value) if isinstance(value, list) else value
             for name, value in ((name, getattr(args, name)) for name in PARAMETER_NAMES)}

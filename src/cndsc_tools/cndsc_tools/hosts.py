@@ -13,7 +13,9 @@ instead of the network.
 import ipaddress
 import shlex
 import shutil
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from cndsc_core import topics
 from cndsc_tools.supervision import ExperimentError
@@ -27,11 +29,11 @@ DISCOVERY_RANGES = {'localhost': 'LOCALHOST', 'subnet': 'SUBNET'}
 TRANSPORT_VARIABLE = 'CNDSC_FASTDDS_TRANSPORT'
 
 
-def _usage(message):
+def _usage(message: str) -> ExperimentError:
     return ExperimentError(message, 2)
 
 
-def parse_prefixes(items):
+def parse_prefixes(items: Iterable[str]) -> dict[str, list[str]]:
     """``--prefix ROLE=CMD`` items -> {role: argv}; raises ExperimentError (exit 2) for an
     unknown or repeated role, an empty command or a program that is not found."""
     prefixes = {}
@@ -55,7 +57,7 @@ def parse_prefixes(items):
     return prefixes
 
 
-def parse_peers(text):
+def parse_peers(text: str) -> tuple[str, ...]:
     """``--peers IP[,IP...]`` -> tuple of IPv4 addresses; raises ExperimentError (exit 2)
     naming a bad one (Fast DDS takes the first IPv4 address of a peer)."""
     if not text:
@@ -83,12 +85,13 @@ class Network:
         'localhost' or 'subnet' (ROS_AUTOMATIC_DISCOVERY_RANGE).
     """
 
-    prefixes: dict = field(default_factory=dict)
-    peers: tuple = ()
+    prefixes: dict[str, list[str]] = field(default_factory=dict)
+    peers: tuple[str, ...] = ()
     discovery: str = 'localhost'
 
     @classmethod
-    def from_options(cls, prefixes=(), peers='', discovery='localhost'):
+    def from_options(cls, prefixes: Iterable[str] = (), peers: str = '',
+                     discovery: str = 'localhost') -> 'Network':
         """The checked options ``--prefix`` (items), ``--peers``, ``--discovery``; raises
         ExperimentError (exit 2) with one line naming the option."""
         if discovery not in DISCOVERY_RANGES:
@@ -97,11 +100,11 @@ class Network:
         return cls(parse_prefixes(prefixes), parse_peers(peers), discovery)
 
     @property
-    def leaves_the_machine(self):
+    def leaves_the_machine(self) -> bool:
         """Peers or subnet discovery: the run talks UDPv4 only (no shared memory)."""
         return bool(self.peers) or self.discovery != 'localhost'
 
-    def environment(self, env):
+    def environment(self, env: Mapping[str, str]) -> dict[str, str]:
         """``env`` (:func:`supervision.ros_environment`) with this discovery range, the static
         peers and, off the machine, the UDPv4-only profile."""
         env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE=DISCOVERY_RANGES[self.discovery])
@@ -113,11 +116,11 @@ class Network:
             env[TRANSPORT_VARIABLE] = 'udp'
         return env
 
-    def command(self, role, argv):
+    def command(self, role: str, argv: Sequence[str]) -> list[str]:
         """``argv`` of ``role`` behind its prefix (unchanged without one)."""
         return [*self.prefixes.get(role, ()), *argv]
 
-    def summary(self):
+    def summary(self) -> dict[str, Any]:
         """summary.json's ``network``."""
         return {'discovery': self.discovery, 'peers': list(self.peers),
                 'prefixes': {role: shlex.join(argv) for role, argv in self.prefixes.items()},

@@ -1,5 +1,6 @@
 """The one rule for output directories: never clobber what a tool did not write."""
 
+import os
 import shutil
 from pathlib import Path
 
@@ -10,7 +11,7 @@ class OutputDirError(ValueError):
     """An output directory that may not be (re)written; the message starts with ``--out:``."""
 
 
-def check_output_dir(out, overwrite, marker):
+def check_output_dir(out: str | os.PathLike[str], overwrite: bool, marker: str) -> None:
     """Refuse an existing ``out`` unless ``overwrite`` and it is empty or holds ``marker``.
 
     Parameters
@@ -38,7 +39,8 @@ def check_output_dir(out, overwrite, marker):
             raise OutputDirError(f'--out: {existing} is not a directory')
 
 
-def fresh_output_dir(out, marker=None, text=''):
+def fresh_output_dir(out: str | os.PathLike[str], marker: str | None = None,
+                     text: str = '') -> Path:
     """Create ``out`` empty (replacing what :func:`check_output_dir` allowed), with its
     ``marker`` file holding ``text`` if a marker is given; returns ``out`` as a Path."""
     out = Path(out)

@@ -3,7 +3,7 @@ merges several (:func:`merge_parameters`)."""
 
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,7 @@ class PresetError(ValueError):
     """A parameter file that is missing or not ROS parameter YAML."""
 
 
-def preset_path(package, name):
+def preset_path(package: str, name: str) -> Path:
     """Path of ``share/<package>/config/<name>`` in this Python prefix or an ament prefix."""
     prefixes = [sys.prefix] + [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(':') if p]
     for prefix in prefixes:
@@ -34,7 +34,7 @@ def preset_path(package, name):
                       f'{", ".join(prefixes)} (run make setup, or source your workspace)')
 
 
-def example_presets(example, reference='sine'):
+def example_presets(example: int, reference: str = 'sine') -> list[Path]:
     """The preset files of a paper example: plant, controllers, reference."""
     return [preset_path('cndsc_plant', f'example{example}.yaml'),
             preset_path('cndsc_controller', f'example{example}.yaml'),
@@ -45,7 +45,7 @@ def example_presets(example, reference='sine'):
 WILDCARD = '/**'
 
 
-def _section_name(name):
+def _section_name(name: object) -> str:
     """A section's node name as the graph names it: ``/dsc_pe`` → ``dsc_pe``; ``/**`` and
     ``**`` → :data:`WILDCARD`."""
     name = str(name)
@@ -72,7 +72,8 @@ class ParamsFile:
         return self.sections.get(WILDCARD, {})
 
 
-def read_params_file(path, nodes=None) -> ParamsFile:
+def read_params_file(path: str | os.PathLike[str], nodes: Sequence[str] | None = None
+                     ) -> ParamsFile:
     """Read ``path`` as ROS parameter YAML (``node: ros__parameters: {...}``), with its
     section names normalised (:func:`_section_name`).
 
@@ -111,7 +112,8 @@ def read_params_file(path, nodes=None) -> ParamsFile:
     return ParamsFile(path, sections)
 
 
-def merge_parameters(files, nodes):
+def merge_parameters(files: Iterable[ParamsFile], nodes: Sequence[str]
+                     ) -> dict[str, dict[str, Any]]:
     """What each of ``nodes`` is given by ``files`` in order, ``{node: {name: value}}``: rcl's
     rule, the one merge of the project. In each file the :data:`WILDCARD` section applies to
     every node and the node's own section wins over it; a later file wins per parameter. A
@@ -122,14 +124,15 @@ def merge_parameters(files, nodes):
     files : sequence of ParamsFile
     nodes : sequence of str
     """
-    merged = {node: {} for node in nodes}
+    merged: dict[str, dict[str, Any]] = {node: {} for node in nodes}
     for params_file in files:
         for node in nodes:
             merged[node].update({**params_file.wildcard, **params_file.sections.get(node, {})})
     return merged
 
 
-def write_normalised_copy(params_file, target, nodes):
+def write_normalised_copy(params_file: ParamsFile, target: str | os.PathLike[str],
+                          nodes: Sequence[str]) -> None:
     """Write ``params_file`` as rcl parses it to ``target``: plain node names, anchors
     expanded, and each :data:`WILDCARD` entry copied into the section of every node in
     ``nodes`` (the run's nodes; a node's own section in the same file wins; sections of other
@@ -142,11 +145,12 @@ def write_normalised_copy(params_file, target, nodes):
 class _NoAliasDumper(yaml.SafeDumper):
     """rcl's YAML parser does not support aliases: write every list out."""
 
-    def ignore_aliases(self, data):
+    def ignore_aliases(self, data: object) -> bool:
         return True
 
 
-def write_params_file(path, sections):
+def write_params_file(path: str | os.PathLike[str],
+                      sections: Mapping[str, Mapping[str, Any]]) -> None:
     """Write ``{node: {parameter: value}}`` as ROS parameter YAML that rcl can parse."""
     data = {node: {'ros__parameters': parameters} for node, parameters in sections.items()}
     Path(path).write_text(yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))
@@ -167,7 +171,7 @@ EXAMPLE_PRESET_HEADERS = {
 }
 
 
-def _example_sections(package, example):
+def _example_sections(package: str, example: int) -> dict[str, dict[str, Any]]:
     """``{node: {name: value}}`` of an example's preset of ``package``."""
     n = len(EXAMPLES[example]['g'])
     if package == 'cndsc_plant':
@@ -180,11 +184,11 @@ def _example_sections(package, example):
             for kind in CONTROLLER_KINDS}
 
 
-def _yaml_value(value):
+def _yaml_value(value: object) -> str:
     return '[' + ', '.join(map(repr, value)) + ']' if isinstance(value, list) else repr(value)
 
 
-def example_preset_text(package, example):
+def example_preset_text(package: str, example: int) -> str:
     """The text of ``share/<package>/config/example<example>.yaml`` (plant or controller)."""
     lines = [EXAMPLE_PRESET_HEADERS[package].format(example=example)]
     for node, values in _example_sections(package, example).items():
@@ -193,7 +197,7 @@ def example_preset_text(package, example):
     return ''.join(lines)
 
 
-def write_example_presets(src):
+def write_example_presets(src: str | os.PathLike[str]) -> list[Path]:
     """Write every example's plant and controller presets under ``src`` (the packages'
     sources); returns the paths written."""
     written = []

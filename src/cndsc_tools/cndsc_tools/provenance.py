@@ -6,9 +6,12 @@ import datetime
 import os
 import subprocess
 import sys
+from collections.abc import Collection, Iterable, Mapping
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
+from cndsc_core.protocol import Parameters
 from cndsc_tools.presets import write_params_file
 
 __all__ = ['PACKAGES', 'project_version', 'package_versions', 'effective_sections',
@@ -19,7 +22,7 @@ PACKAGES = ('ros-jazzy-rclpy', 'ros-rmw-fastrtps-cpp', 'ros-fastrtps', 'numpy', 
             'rosbags', 'mcap', 'cndsc_core')
 
 
-def project_version(start=None):
+def project_version(start: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """``{'git_commit', 'git_dirty'}`` of the checkout holding ``start`` (default: the
     running script's directory), or ``{'git_commit': None}`` outside one."""
     where = Path(start or Path(sys.argv[0]).resolve().parent)
@@ -36,9 +39,9 @@ def project_version(start=None):
     return {'git_commit': commit.stdout.strip(), 'git_dirty': bool(dirty.stdout.strip())}
 
 
-def package_versions():
+def package_versions() -> dict[str, str | None]:
     """Installed version of each of :data:`PACKAGES` (None where not installed)."""
-    found = {}
+    found: dict[str, str | None] = {}
     for name in PACKAGES:
         try:
             found[name] = version(name)
@@ -47,7 +50,8 @@ def package_versions():
     return found
 
 
-def effective_sections(node_parameters, run_set):
+def effective_sections(node_parameters: Mapping[str, Parameters],
+                       run_set: Mapping[str, Collection[str]]) -> dict[str, dict[str, Any]]:
     """``{node: {name: value}}`` of what each node declared, without the names the run sets
     (``run_set``: node → names): a parameter file that, given back with ``--params`` and the
     same options, reproduces the run."""
@@ -56,12 +60,14 @@ def effective_sections(node_parameters, run_set):
             for node, event in sorted(node_parameters.items())}
 
 
-def plant_label(plant):
+def plant_label(plant: Mapping[str, Any]) -> str:
     """'example N', or 'custom' for a plant of its own f and g (plant parameters)."""
     return f'example {plant["example"]}' if plant.get('example') else 'custom'
 
 
-def provenance(out, argv, params, node_parameters, run_set):
+def provenance(out: Path, argv: str | None, params: Iterable[Path],
+               node_parameters: Mapping[str, Parameters],
+               run_set: Mapping[str, Collection[str]]) -> dict[str, Any]:
     """Write ``out/effective_params.yaml`` and return the provenance dict for summary.json
     (the copies of the ``--params`` files are in ``out/params/``).
 

@@ -22,7 +22,10 @@ import subprocess
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
+from types import FrameType
+from typing import IO, Any, NoReturn, TextIO, TypeAlias, TypeVar
 
 from cndsc_analysis.recovery import RecoveryError, recover_bag
 from cndsc_core import protocol, topics
@@ -56,6 +59,10 @@ HURRIED_CATCH_UP_S = 0.3
 #: In a node's environment, '1': it stops on the signal names it reads on its stdin, and at
 #: once when its stdin closes (cndsc_runtime.process.run_node).
 STOP_ON_STDIN_VARIABLE = 'CNDSC_STOP_ON_STDIN'
+#: The children's status events, each with the child that sent it, on one queue.
+Events: TypeAlias = 'queue.Queue[tuple[Child, protocol.Event]]'
+#: What the ``run`` of :func:`run_graph` returns.
+Result = TypeVar('Result')
 
 
 class ExperimentError(RuntimeError):
@@ -74,14 +81,15 @@ class ExperimentError(RuntimeError):
         ``parameter``.
     """
 
-    def __init__(self, message, exit_code=1, fault=None):
+    def __init__(self, message: str, exit_code: int = 1,
+                 fault: dict[str, Any] | None = None) -> None:
         super().__init__(message)
         self.exit_code = exit_code
         self.fault = fault
         #: What the supervisor knew when the run ended (set by :func:`run_graph`):
         #: ``published`` and ``recorded`` (topic → count, those reported), ``scheduling``
         #: (:func:`scheduling_summary`), ``log_errors`` (logs given up).
-        self.known = {}
+        self.known: dict[str, Any] = {}
 
 
 class DomainLease:
@@ -91,7 +99,7 @@ class DomainLease:
     hear each other. Ids 1..200 are searched from a pid-derived start.
     """
 
-    def __init__(self, domain_id=None):
+    def __init__(self, domain_id: int | None = None) -> None:
         candidates = [domain_id] if domain_id is not None else [
             1 + (os.getpid() + i) % 200 for i in range(200)]
         for candidate in candidates:
@@ -106,18 +114,18 @@ class DomainLease:
         raise ExperimentError(f'no free ROS_DOMAIN_ID among {candidates[:5]}...: another '
                               'run holds it', 2)
 
-    def release(self):
+    def release(self) -> None:
         """Give the id back."""
         self._handle.close()
 
-    def __enter__(self):
+    def __enter__(self) -> 'DomainLease':
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self.release()
 
 
-def ros_environment(domain_id):
+def ros_environment(domain_id: int) -> dict[str, str]:
     """The children's environment: own domain, localhost discovery, unbuffered output."""
     env = dict(os.environ)
     env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
@@ -126,7 +134,7 @@ def ros_environment(domain_id):
     return env
 
 
-def _child_setup():
+def _child_setup() -> None:
     """In the child: own session (Ctrl-C reaches only the orchestrator), and SIGTERM if the
     orchestrator itself dies, so no node outlives it."""
     os.setsid()
@@ -143,8 +151,9 @@ class Child:
     ``counts`` holds each role's 'counts' event.
     """
 
-    def __init__(self, name, role, command, env, events, log_dir, external=False,
-                 stop_by_stdin=False):
+    def __init__(self, name: str, role: str | Iterable[str], command: Sequence[str],
+                 env: Mapping[str, str], events: Events, log_dir: Path, external: bool = False,
+                 stop_by_stdin: bool = False) -> None:
         self.name = name
         self.roles = (role,) if isinstance(role, str) else tuple(role)
         #: Not a cndsc node: it reports no status events, and SIGINT may end it by default.
@@ -155,17 +164,18 @@ class Child:
         if self.stop_by_stdin:
             env = dict(env, **{STOP_ON_STDIN_VARIABLE: '1'})
         self.log_path = log_dir / f'{name}.log'
-        self.tail = collections.deque(maxlen=12)
+        self.tail: collections.deque[str] = collections.deque(maxlen=12)
         #: Role -> that node's 'counts' event (what it published or recorded).
-        self.counts = {}
-        self.scheduling = None  # the process's last "scheduling" status
+        self.counts: dict[str, protocol.Counts] = {}
+        #: The process's last "scheduling" status.
+        self.scheduling: protocol.Scheduling | None = None
         #: The name of the node that reported a fault or a bad parameter ('failed' event).
-        self.failed_node = None
+        self.failed_node: str | None = None
         #: The first 'fault' event of its nodes (what ended it: kind, node, message).
-        self.fault = None
+        self.fault: protocol.Fault | None = None
         #: Why its log was given up ('' while it is written).
         self.log_error = ''
-        self._log = open(self.log_path, 'w', buffering=1)
+        self._log: IO[str] | None = open(self.log_path, 'w', buffering=1)
         self.process = subprocess.Popen(command, env=env, stdin=subprocess.PIPE
                                         if self.stop_by_stdin else subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -175,7 +185,7 @@ class Child:
         for thread in self._threads:
             thread.start()
 
-    def _read(self, stream, events):
+    def _read(self, stream: IO[str], events: Events) -> None:
         for line in stream:
             self._keep(line)
             try:
@@ -192,7 +202,7 @@ class Child:
             elif line.strip():
                 self.tail.append(line.rstrip())
 
-    def _keep(self, line):
+    def _keep(self, line: str) -> None:
         """Write ``line`` to the log; a log that cannot be written (ENOSPC, EIO) is given up,
         its reason kept in :attr:`log_error`: the events still arrive, the tail is kept."""
         log = self._log
@@ -208,11 +218,11 @@ class Child:
             with contextlib.suppress(OSError, ValueError):
                 log.close()
 
-    def plays(self, role):
+    def plays(self, role: str) -> bool:
         """Whether one of this process's nodes has ``role``."""
         return role in self.roles
 
-    def took(self, event):
+    def took(self, event: protocol.Event) -> None:
         """Keep ``event`` if it is a node's counts (under that node's role) or its process's
         scheduling."""
         if isinstance(event, protocol.Counts):
@@ -220,16 +230,16 @@ class Child:
         elif isinstance(event, protocol.Scheduling):
             self.scheduling = event
 
-    def own_errors(self):
+    def own_errors(self) -> list[str]:
         """The node's own one-line errors among the last lines it printed."""
         return [found.group(1) for found in map(_OWN_ERROR.match, self.tail) if found]
 
-    def last_words(self):
+    def last_words(self) -> str:
         """What the child printed last: its own error line(s) if it printed any (rclpy's
         callback dump around them is left in the log), else the tail of its output."""
         return '\n'.join(self.own_errors() or self.tail) or '(nothing printed)'
 
-    def fault_record(self):
+    def fault_record(self) -> dict[str, Any]:
         """summary.json's ``fault`` for this child's end: its own 'fault' event's kind and
         node if it sent one, else the kind its exit code says ('fault' for 1, the code of a
         node's own fault; 'node_died' for a signal or any other code); the message is its
@@ -248,12 +258,13 @@ class Child:
                 **({'role': event.role, 'parameter': event.parameter}
                    if event and event.parameter else {})}
 
-    def send(self, sig):
+    def send(self, sig: int) -> None:
         """Signal the node: directly, or behind a prefix as the signal's name on its stdin
         (SIGKILL: its stdin closed, which stops the node at once, and the prefix killed)."""
         if not self.stop_by_stdin:
             self.process.send_signal(sig)
             return
+        assert self.process.stdin is not None  # a pipe whenever stop_by_stdin
         with contextlib.suppress(OSError, ValueError):  # it has gone: nothing to tell it
             if sig == signal.SIGKILL:
                 self.process.stdin.close()
@@ -263,13 +274,14 @@ class Child:
         if sig == signal.SIGKILL:
             self.process.kill()
 
-    def stop(self, grace=STOP_GRACE_S):
+    def stop(self, grace: float = STOP_GRACE_S) -> int:
         """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
         return stop_together([self], grace)[0]
 
-    def _finish(self):
+    def _finish(self) -> int:
         code = self.process.wait()
         if self.stop_by_stdin:
+            assert self.process.stdin is not None  # a pipe whenever stop_by_stdin
             with contextlib.suppress(OSError, ValueError):
                 self.process.stdin.close()
         for thread in self._threads:
@@ -283,7 +295,8 @@ class Child:
         return code
 
 
-def stop_together(children, grace=STOP_GRACE_S, hurry=False):
+def stop_together(children: Sequence[Child], grace: float = STOP_GRACE_S,
+                  hurry: bool = False) -> list[int]:
     """Stop several children at once: SIGINT to all, then SIGTERM, then SIGKILL to those
     still running, each after its wait (``grace``, then 2 s); a process's DDS tear-down takes
     a few tenths of a second, so one at a time would add them up. ``hurry`` (a node has
@@ -309,7 +322,7 @@ def stop_together(children, grace=STOP_GRACE_S, hurry=False):
     return [child._finish() for child in children]
 
 
-def salvage_bag(children, bag_dir):
+def salvage_bag(children: Sequence[Child], bag_dir: Path) -> str:
     """If the recorder died (or could not write its bag's summary), its bag has no
     metadata.yaml and no MCAP summary: recover the complete messages
     (cndsc_analysis.recovery) and say how much was kept."""
@@ -327,7 +340,7 @@ def salvage_bag(children, bag_dir):
             + f'); damaged original: {kept["damaged"]}')
 
 
-def stop_all(children, events, hurry=False):
+def stop_all(children: Sequence[Child], events: Events, hurry: bool = False) -> list[str]:
     """Stop every child still running: the graph first (together); then, once the recorder
     holds all they say they published (or after RECORDER_CATCH_UP_S), the recorder.
     ``hurry`` (a node has died): SIGTERM, nobody waits for acknowledgements the dead node will
@@ -348,22 +361,23 @@ def stop_all(children, events, hurry=False):
     return [c.name for c in was_running if c.process.returncode == -signal.SIGKILL]
 
 
-def published_counts(children):
+def published_counts(children: Iterable[Child]) -> dict[str, int]:
     """Messages per topic the children reported as published (those that reported)."""
-    published = {}
+    published: dict[str, int] = {}
     for child in children:
         for counts in child.counts.values():
             published.update(counts.published or {})
     return published
 
 
-def await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
+def await_recorded(recorder: Child, graph: Sequence[Child], events: Events,
+                   limit: float = RECORDER_CATCH_UP_S) -> None:
     """After the graph has stopped: wait until the recorder reports at least the counts the
     graph's nodes reported as published (their last messages may still be in flight when
     they exit), at most ``limit`` [s]; at once when no graph process reports counts (the
     nodes are in the recorder's container, or external). Keeps every 'counts' event."""
     deadline = time.monotonic() + limit
-    recorded = {}
+    recorded: dict[str, int] = {}
     reporting = [c for c in graph if not c.external]
     while recorder.process.poll() is None:
         published = published_counts(graph)
@@ -382,7 +396,8 @@ def await_recorded(recorder, graph, events, limit=RECORDER_CATCH_UP_S):
             recorded = event.recorded
 
 
-def failure(child, children, events, what):
+def failure(child: Child, children: Sequence[Child], events: Events,
+            what: str) -> ExperimentError:
     others = [c for c in children if c is not child]
     killed = stop_all(others, events, hurry=True)
     child.stop(0.5)
@@ -399,7 +414,7 @@ def failure(child, children, events, what):
                            2 if bad_parameter else 1, child.fault_record())
 
 
-def next_event(events, children):
+def next_event(events: Events, children: Sequence[Child]) -> protocol.Event | None:
     """The next status event, or None after 0.1 s; a child that has exited is a failure.
     A 'counts' event is kept by its child (a node reports it on its way out, also after a
     fault, before its process has gone)."""
@@ -414,7 +429,7 @@ def next_event(events, children):
     return event
 
 
-def stopped_cleanly(child, code, stream):
+def stopped_cleanly(child: Child, code: int, stream: TextIO) -> bool:
     """Whether ``child`` stopped as asked: exit code 0, or SIGALRM, by which a node ends its
     exit-time clean-up when it hangs (cndsc_runtime.process.EXIT_LIMIT_S), after it has released
     everything and reported its counts (then a warning on ``stream``)."""
@@ -429,18 +444,18 @@ def stopped_cleanly(child, code, stream):
 class Interrupted(Exception):
     """SIGINT or SIGTERM reached the supervisor (see :func:`interruptible`)."""
 
-    def __init__(self, signum):
+    def __init__(self, signum: int) -> None:
         super().__init__(signum)
         self.signum = signum
 
 
 @contextlib.contextmanager
-def interruptible():
+def interruptible() -> Iterator[None]:
     """While inside: SIGINT and SIGTERM raise :class:`Interrupted` in the main thread (so
     the run can stop its children in order); the previous handlers come back after."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
 
-    def on_signal(signum, _frame):
+    def on_signal(signum: int, _frame: FrameType | None) -> NoReturn:
         raise Interrupted(signum)
     try:
         for s in previous:
@@ -451,7 +466,8 @@ def interruptible():
             signal.signal(s, handler)
 
 
-def report_progress(stream, step, steps, sim_time, wall):
+def report_progress(stream: TextIO, step: int, steps: int, sim_time: float,
+                    wall: float) -> None:
     """One progress line (a terminal gets it updated in place)."""
     rate = step / wall if wall > 0 else 0.0
     text = f'step {step}/{steps}  sim time {sim_time:8.3f} s  {rate:7.0f} steps/s'
@@ -462,7 +478,9 @@ def report_progress(stream, step, steps, sim_time, wall):
     stream.flush()
 
 
-def await_parameters(children, events, parameters, timeout=2.0):
+def await_parameters(children: Sequence[Child], events: Events,
+                     parameters: dict[str, protocol.Parameters],
+                     timeout: float = 2.0) -> dict[str, protocol.Parameters]:
     """``parameters`` once every cndsc child has reported its 'parameters' event (each does
     before it announces ready, so they are due when step 0 starts; at most ``timeout`` [s]
     more); other events met on the way are put back."""
@@ -483,8 +501,10 @@ def await_parameters(children, events, parameters, timeout=2.0):
     return parameters
 
 
-def supervise(children, events, expected, progress, steps, duration, realtime=False,
-              on_started=None, known=None):
+def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, int],
+              progress: TextIO, steps: int, duration: float, realtime: bool = False,
+              on_started: Callable[[dict[str, protocol.Parameters]], object] | None = None,
+              known: dict[str, Any] | None = None) -> dict[str, Any]:
     """Wait until the driving node (role 'plant') reports 'done', then stop in order: the
     graph together once the recorder has what it published, the recorder last.
 
@@ -524,6 +544,8 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
     """
     recorder = next(c for c in children if c.plays('recorder'))
     started_at = done = None
+    recorded: dict[str, int]
+    parameters: dict[str, protocol.Parameters]
     recorded, parameters = {}, {}
     known = {} if known is None else known
     known.update(node_parameters=parameters, step=None, recorded=recorded)
@@ -613,7 +635,7 @@ def supervise(children, events, expected, progress, steps, duration, realtime=Fa
                        for name in expected}}
 
 
-def scheduling_summary(children):
+def scheduling_summary(children: Iterable[Child]) -> dict[str, dict[str, Any]]:
     """summary.json's ``scheduling``: per process, its nodes and its threads counted by
     policy and priority as the kernel reported them at the stop (e.g. ``{'SCHED_FIFO 80':
     12, 'SCHED_OTHER 0': 1}``); a process that reported none (an external one) is left out."""
@@ -622,7 +644,7 @@ def scheduling_summary(children):
         event = child.scheduling
         if event is None:
             continue
-        policies = {}
+        policies: dict[str, int] = {}
         for thread in event.threads:
             key = f"{thread['policy']} {thread['priority']}"
             policies[key] = policies.get(key, 0) + 1
@@ -630,7 +652,7 @@ def scheduling_summary(children):
     return report
 
 
-def known_so_far(children, events):
+def known_so_far(children: Sequence[Child], events: Events) -> dict[str, Any]:
     """After every child has stopped: the counts they reported (each 'counts' event still
     queued is taken) and the logs given up, for :attr:`ExperimentError.known`."""
     recorded = None
@@ -648,7 +670,8 @@ def known_so_far(children, events):
             'log_errors': [c.log_error for c in children if c.log_error]}
 
 
-def run_graph(commands, env, log_dir, bag_dir, run):
+def run_graph(commands: Iterable[tuple[Any, ...]], env: Mapping[str, str], log_dir: Path,
+              bag_dir: Path, run: Callable[[list[Child], Events], Result]) -> Result:
     """Start ``commands`` as children, call ``run(children, events)`` and return its result;
     on any way out every child is stopped (in order, hurried after a death).
 
@@ -673,8 +696,8 @@ def run_graph(commands, env, log_dir, bag_dir, run):
         From ``run`` (with what was salvaged of the bag), or for SIGINT / SIGTERM (exit code
         128 + signal number). Any other exception passes through, the children stopped.
     """
-    children = []
-    events = queue.Queue()
+    children: list[Child] = []
+    events: Events = queue.Queue()
     try:
         with interruptible():
             for name, role, command, *external in commands:
