@@ -8,13 +8,16 @@ ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
 ``metrics.json`` and ``ex{N}_*.png`` (all controllers overlaid). No rclpy here.
 """
 
+import argparse
 import datetime
 import os
 import re
 import sys
 import time
+from collections.abc import Iterable, Sequence
+from typing import Any, TextIO
 
-from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.bag import BagError, Run, read_run
 from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics, kind_label
 from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_checks, write_json
@@ -39,7 +42,7 @@ REFERENCES = REFERENCE_PARAMETERS['kind'].choices
 COMMAND_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*')
 
 
-def check_comparison(args):
+def check_comparison(args: argparse.Namespace) -> None:
     """Everything that can be checked before a run starts: each run is resolved here, once
     (``args.runs``: (example, name) → :class:`~cndsc_tools.experiment.ResolvedRun`).
 
@@ -57,7 +60,8 @@ def check_comparison(args):
                  for example in args.examples for name in args.controller_names}
 
 
-def controller_names(specs, commands=()):
+def controller_names(specs: Iterable[str], commands: Iterable[str] = ()
+                     ) -> dict[str, tuple[str | None, str | None]]:
     """The name of each controller, in order: the resolved name of each spec, then the name
     given to each external command.
 
@@ -80,9 +84,9 @@ def controller_names(specs, commands=()):
         command not found, or two controllers of the same name (their run directories
         would collide).
     """
-    names = {}
+    names: dict[str, tuple[str | None, str | None]] = {}
 
-    def add(name, given, entry):
+    def add(name: str, given: str, entry: tuple[str | None, str | None]) -> None:
         if name in names:
             raise ExperimentError(f'{option}: {name} is the name of two controllers '
                                   f'({names[name][0] or names[name][1]} and {given}); give '
@@ -109,7 +113,7 @@ def controller_names(specs, commands=()):
     return names
 
 
-def spec_for(args, example, name):
+def spec_for(args: argparse.Namespace, example: int, name: str) -> ExperimentSpec:
     """The ExperimentSpec of one run: everything but the controller is shared.
 
     ``name`` is a key of ``args.controller_names`` (from :func:`check_comparison`); it names
@@ -125,7 +129,7 @@ def spec_for(args, example, name):
                           composed=args.composed, **disturbance_fields(args))
 
 
-def disturbance_settings(args):
+def disturbance_settings(args: argparse.Namespace) -> dict[str, Any]:
     """metrics.json's ``disturbances``: ``active`` and, when on, the plant's parameters (the
     same for every run: each run's spec takes them from ``args``)."""
     disturbances = next(iter(args.runs.values())).disturbances
@@ -133,7 +137,8 @@ def disturbance_settings(args):
             **(disturbances.parameters() if disturbances.active else {})}
 
 
-def run_comparison(args, argv, progress=sys.stderr):
+def run_comparison(args: argparse.Namespace, argv: Sequence[str],
+                   progress: TextIO = sys.stderr) -> dict[str, Any]:
     """Run every controller per example, then write report.md, metrics.json and figures.
 
     ``args`` holds ``controllers`` (specs), ``controller_command`` (``NAME=CMD`` entries),
@@ -167,6 +172,8 @@ def run_comparison(args, argv, progress=sys.stderr):
         'examples': {},
     }
     for example in args.examples:
+        runs: dict[str, Run]
+        entry: dict[str, Any]
         runs, entry = {}, {'presets': None, 'runs': {}}
         for kind in args.controller_names:
             resolved_run = args.runs[(example, kind)]
@@ -186,7 +193,7 @@ def run_comparison(args, argv, progress=sys.stderr):
             entry['runs'][kind] = {'dir': spec.out.name, 'summary': summary, 'metrics': metrics}
         entry['ratios'] = comparison_ratios({k: r['metrics'] for k, r in entry['runs'].items()})
         entry['checks'] = input_checks(*runs.values(), names=list(runs))
-        notes = []
+        notes: list[str] = []
         figures = write_figures(list(runs.values()), out, labels=[kind_label(k) for k in runs],
                                 prefix=f'ex{example}_', notes=notes)
         entry['figures'] = [p.name for p in figures]

@@ -13,8 +13,10 @@ import shlex
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from cndsc_core import schema, topics
 from cndsc_core.checks import ParameterError
@@ -85,7 +87,7 @@ EXTERNAL_CONTROLLER = 'external_controller'
 RUN_MARKER = 'run_params.yaml'
 
 
-def check_controller_command(command, controller):
+def check_controller_command(command: str, controller: str | None) -> None:
     """``--controller-command``: a command line whose program exists (and no --controller
     beside it); raises ExperimentError (exit 2) otherwise."""
     if controller is not None:
@@ -101,7 +103,7 @@ def check_controller_command(command, controller):
                               'executable)', 2)
 
 
-def check_time_grid(duration, rate):
+def check_time_grid(duration: float, rate: float) -> int:
     """``--duration`` [s] and ``--rate`` [Hz] give N = duration / dt whole steps of a whole
     number of ns, by the nodes' own rule (:func:`cndsc_core.simulate.sample_count`);
     returns N, raises ExperimentError (exit 2) naming the option otherwise."""
@@ -120,7 +122,7 @@ def check_time_grid(duration, rate):
         raise ExperimentError(message, 2) from None
 
 
-def check_step_timeout(step_timeout):
+def check_step_timeout(step_timeout: float) -> None:
     """``--step-timeout`` [s] in the nodes' range; raises ExperimentError (exit 2)."""
     if not (math.isfinite(step_timeout) and MIN_STEP_TIMEOUT_S <= step_timeout
             <= MAX_STEP_TIMEOUT_S):
@@ -180,7 +182,7 @@ class ExperimentSpec:
         Probabilities in [0, 1) that a step's state or control is dropped.
     seed : int
         Seed of every disturbance draw (:mod:`cndsc_core.disturbances`).
-    argv : sequence of str or None
+    argv : str or None
         The command line that asked for the run (recorded in summary.json's provenance).
     prefixes : tuple of str
         ``ROLE=CMD`` launch prefixes (``--prefix``; :mod:`cndsc_tools.hosts`).
@@ -195,36 +197,36 @@ class ExperimentSpec:
     """
 
     example: int
-    controller: str
+    controller: str | None
     duration: float
     out: Path
     rate: float = 1000.0
     mode: str = 'lockstep'
-    params: list = field(default_factory=list)
+    params: list[Path] = field(default_factory=list)
     overwrite: bool = False
-    domain_id: int = None
+    domain_id: int | None = None
     reference: str = 'sine'
     step_timeout: float = 5.0
-    clock_period_steps: int = None
-    realtime_priority: int = None
+    clock_period_steps: int | None = None
+    realtime_priority: int | None = None
     wait_for_subscribers: int = 0
     control_timeout_steps: int = CONTROL_TIMEOUT_STEPS
-    controller_command: str = None
-    sibling_controllers: tuple = ()
-    argv: tuple = None
-    noise_std: tuple = (0.0,)
-    input_disturbance: tuple = ()
+    controller_command: str | None = None
+    sibling_controllers: tuple[str, ...] = ()
+    argv: str | None = None
+    noise_std: tuple[float, ...] = (0.0,)
+    input_disturbance: tuple[str, ...] = ()
     delay_steps: int = 0
     control_delay_steps: int = 0
     drop_prob: float = 0.0
     control_drop_prob: float = 0.0
     seed: int = 0
-    prefixes: tuple = ()
+    prefixes: tuple[str, ...] = ()
     peers: str = ''
     discovery: str = 'localhost'
     composed: bool = False
 
-    def resolve(self, output=True):
+    def resolve(self, output: bool = True) -> 'ResolvedRun':
         """Check every argument and resolve the run once.
 
         Parameters
@@ -339,11 +341,11 @@ class ExperimentSpec:
             raise ExperimentError(f'--domain-id: must be 0..232 (got {self.domain_id})', 2)
         return run
 
-    def check(self):
+    def check(self) -> None:
         """:meth:`resolve`, for a caller that needs only its verdict."""
         self.resolve()
 
-    def _disturbances(self):
+    def _disturbances(self) -> Disturbances:
         """The checked :class:`Disturbances`; ExperimentError (exit 2) names the option."""
         try:
             return Disturbances.from_parameters(
@@ -353,14 +355,14 @@ class ExperimentSpec:
             option = RUN_OPTIONS.get(name.split('[')[0], name)
             raise ExperimentError(f'{option}: {rest.strip()}', 2) from None
 
-    def _clock_period(self, steps):
+    def _clock_period(self, steps: int) -> int:
         """P: /clock every P steps (--clock-period-steps; default 1, in real time 10)."""
         if self.clock_period_steps is not None:
             return self.clock_period_steps
         return 1 if self.mode == 'lockstep' else min(REALTIME_CLOCK_PERIOD_STEPS,
                                                      max(1, steps))
 
-    def priority(self):
+    def priority(self) -> tuple[int, str]:
         """SCHED_FIFO priority of the critical nodes, and why (--realtime-priority; default
         0 in lockstep, in real time REALTIME_PRIORITY where the OS allows it, else 0)."""
         if self.realtime_priority is not None:
@@ -373,7 +375,7 @@ class ExperimentSpec:
         return REALTIME_PRIORITY, 'SCHED_FIFO permitted'
 
 
-def _plant_order(example, files):
+def _plant_order(example: int, files: Iterable[ParamsFile]) -> int:
     """n of the plant: its example's, or (example 0 in a params file) len(f)."""
     plant = merge_parameters(files, ['plant'])['plant']
     example = plant.get('example', example)
@@ -412,24 +414,24 @@ class ResolvedRun:
     """
 
     spec: 'ExperimentSpec'
-    presets: tuple
-    params: tuple
+    presets: tuple[ParamsFile, ...]
+    params: tuple[ParamsFile, ...]
     controller: ControllerSpec | None
     controller_name: str
-    nodes: tuple
+    nodes: tuple[str, ...]
     plant_order: int
     disturbances: Disturbances
     network: Network
     steps: int
     clock_period: int
-    wildcards: tuple
+    wildcards: tuple[str, ...]
 
     @property
-    def dt(self):
+    def dt(self) -> float:
         """The step [s]."""
         return seconds(period_ns(self.spec.rate))
 
-    def sections(self, bag_dir, priority):
+    def sections(self, bag_dir: Path, priority: int) -> dict[str, dict[str, Any]]:
         """The run's own node parameters, ``{node: {name: value}}``: written as the last
         params file, so they win over the presets."""
         spec, disturbances = self.spec, self.disturbances
@@ -460,7 +462,7 @@ class ResolvedRun:
                 section['wildcard_parameters'] = list(self.wildcards)
         return sections
 
-    def node_parameters(self):
+    def node_parameters(self) -> dict[str, dict[str, Any]]:
         """What each node of the graph is given, ``{node: {name: value}}``: the presets, the
         ``--params`` files, then the run's own sections (:func:`merge_parameters`)."""
         own = ParamsFile(Path(RUN_MARKER), self.sections(Path(self.spec.out) / 'bag', 0))
@@ -472,13 +474,13 @@ class ResolvedRun:
             return None
         return self.disturbances.realise(self.plant_order, self.steps, self.dt)
 
-    def origins(self, node, name):
+    def origins(self, node: str, name: str) -> list[str]:
         """Where the ``--params`` files set parameter ``name`` of ``node``: 'FILE, section
         S' for each."""
         return [f'{f.path}, section {section}' for f in self.params
                 for section in (node, WILDCARD) if name in f.sections.get(section, {})]
 
-    def check_wildcards(self, declared):
+    def check_wildcards(self, declared: Iterable[str]) -> None:
         """A ``/**`` entry that no node declares (``declared``: every declared name) is a
         typo; raises ExperimentError (exit 2) naming it."""
         for params_file in self.params:
@@ -489,12 +491,12 @@ class ResolvedRun:
                                       2)
 
 
-def resolved(run, output=True):
+def resolved(run: ExperimentSpec | ResolvedRun, output: bool = True) -> ResolvedRun:
     """``run`` as a :class:`ResolvedRun`: as it is, or an ExperimentSpec resolved."""
     return run if isinstance(run, ResolvedRun) else run.resolve(output)
 
 
-def fifo_refused(priority):
+def fifo_refused(priority: int) -> str:
     """'' when a process of this user may use SCHED_FIFO at ``priority``, else the reason
     (tried in a throwaway child process)."""
     if not priority:

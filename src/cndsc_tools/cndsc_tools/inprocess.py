@@ -14,8 +14,10 @@ compute_metrics` gives an in-process run the metrics of a recorded one, from the
 definitions. No rclpy import.
 """
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,9 +26,14 @@ from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import registry, topics
 from cndsc_core.builders import plant_from_parameters, reference_from_parameters
 from cndsc_core.checks import ParameterError
-from cndsc_core.schema import IMPLICIT_PARAMETERS, node_table
+from cndsc_core.controllers import SampledController
+from cndsc_core.plants import StrictFeedbackPlant
+from cndsc_core.reference import Reference
+from cndsc_core.registry import ControllerSpec
+from cndsc_core.schema import IMPLICIT_PARAMETERS, Parameter, node_table
 from cndsc_core.simulate import LoopResult, simulate_sampled
 from cndsc_core.timebase import period_ns
+from cndsc_core.topics import Topic
 from cndsc_tools.experiment import ExperimentSpec, ResolvedRun, resolved
 from cndsc_tools.supervision import ExperimentError
 
@@ -48,11 +55,11 @@ class InprocessRun:
     """
 
     loop: LoopResult
-    metrics: dict
-    parameters: dict
+    metrics: dict[str, Any]
+    parameters: dict[str, dict[str, Any]]
 
 
-def node_parameters(spec: ExperimentSpec | ResolvedRun) -> dict:
+def node_parameters(spec: ExperimentSpec | ResolvedRun) -> dict[str, dict[str, Any]]:
     """The parameters each node of the graph run of ``spec`` is given, ``{node: {name:
     value}}``: presets, then ``spec.params``, then the run's own sections; per node section,
     a later file wins per parameter (rcl's rule, :func:`cndsc_tools.presets.
@@ -60,7 +67,8 @@ def node_parameters(spec: ExperimentSpec | ResolvedRun) -> dict:
     return resolved(spec, output=False).node_parameters()
 
 
-def declared_values(node, section, declarations, accepted=()):
+def declared_values(node: str, section: Mapping[str, Any], declarations: Mapping[str, Parameter],
+                    accepted: Iterable[str] = ()) -> dict[str, Any]:
     """The values a node holds: each declared parameter from ``section`` (else its default),
     checked (:meth:`cndsc_core.schema.Parameter.check`); a name neither declared nor
     ``accepted`` is an error, as at the node's start-up.
@@ -90,18 +98,20 @@ def declared_values(node, section, declarations, accepted=()):
             for name, parameter in declarations.items()}
 
 
-def _plant(section, accepted):
+def _plant(section: Mapping[str, Any], accepted: Iterable[str]
+           ) -> tuple[StrictFeedbackPlant, np.ndarray, int]:
     p = declared_values('plant', section, node_table('plant'), accepted)
     plant, x0 = plant_from_parameters(p)
     return plant, x0, p['substeps']
 
 
-def _reference(section, accepted):
+def _reference(section: Mapping[str, Any], accepted: Iterable[str]) -> Reference:
     p = declared_values('reference', section, node_table('reference'), accepted)
     return reference_from_parameters(p, given=section)
 
 
-def _controller(node, resolved_controller, section, accepted):
+def _controller(node: str, resolved_controller: ControllerSpec, section: Mapping[str, Any],
+                accepted: Iterable[str]) -> SampledController:
     declarations = node_table('controller', resolved_controller.parameters)
     declarations['controller'] = declarations['controller'].but(default=node)
     values = declared_values(node, section, declarations, accepted)
@@ -111,7 +121,7 @@ def _controller(node, resolved_controller, section, accepted):
     return controller
 
 
-def build_loop(spec: ExperimentSpec | ResolvedRun) -> dict:
+def build_loop(spec: ExperimentSpec | ResolvedRun) -> dict[str, Any]:
     """Plant, x(0), sub-steps, reference, controller and dt of ``spec``'s graph run, built
     from :func:`node_parameters` as the nodes build them (an ExperimentSpec is resolved
     without checking its ``out``).
@@ -181,7 +191,8 @@ def run_inprocess(spec: ExperimentSpec | ResolvedRun) -> InprocessRun:
                         built['parameters'])
 
 
-def _stream(topic, stamps, names=(), frame_ids=(), **fields):
+def _stream(topic: Topic, stamps: np.ndarray, names: Iterable[str] = (),
+            frame_ids: tuple[str, ...] = (), **fields: np.ndarray) -> Stream:
     count = len(stamps)
     arrays = {name: fields.get(name, np.zeros((count, 0)))
               for name in ('position', 'velocity', 'effort')}
@@ -189,7 +200,7 @@ def _stream(topic, stamps, names=(), frame_ids=(), **fields):
                   source='<in-process loop>', **arrays)
 
 
-def loop_run(loop, step_ns, controller_name):
+def loop_run(loop: LoopResult, step_ns: int, controller_name: str) -> Run:
     """A :class:`~cndsc_analysis.bag.Run` holding what a lockstep graph run of ``loop`` would
     have recorded: the topics the metrics read, stamped t_k = k·dt in integer ns; /control and
     the diagnostics only at the steps the controller answered (u not NaN).
@@ -202,6 +213,7 @@ def loop_run(loop, step_ns, controller_name):
     controller_name : str
         The diagnostics frame_id.
     """
+    assert loop.f is not None and loop.g is not None  # a sampled loop has them
     stamps = np.arange(len(loop.t), dtype=np.int64) * step_ns
     answered = ~np.isnan(loop.u)  # a step whose state the link dropped has no /control
     n = loop.x.shape[1]
@@ -226,6 +238,6 @@ def loop_run(loop, step_ns, controller_name):
     return Run(Path('<in-process loop>'), streams)
 
 
-def loop_metrics(loop, step_ns, controller_name):
+def loop_metrics(loop: LoopResult, step_ns: int, controller_name: str) -> dict[str, Any]:
     """:func:`cndsc_analysis.metrics.compute_metrics` of a loop (see :func:`loop_run`)."""
     return compute_metrics(loop_run(loop, step_ns, controller_name))

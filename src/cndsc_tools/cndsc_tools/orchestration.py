@@ -20,11 +20,15 @@ import json
 import shlex
 import shutil
 import sys
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any, TextIO
 
 from cndsc_analysis.bag import BagError, read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core import topics
+from cndsc_core.disturbances import Disturbances, Realisation
+from cndsc_core.protocol import Parameters
 from cndsc_tools.experiment import (
     RUN_MARKER,
     ExperimentSpec,
@@ -35,7 +39,9 @@ from cndsc_tools.output_dir import fresh_output_dir
 from cndsc_tools.presets import PresetError, write_normalised_copy, write_params_file
 from cndsc_tools.provenance import plant_label, provenance
 from cndsc_tools.supervision import (
+    Child,
     DomainLease,
+    Events,
     ExperimentError,
     ros_environment,
     run_graph,
@@ -65,7 +71,8 @@ ATTACH_VARIABLES = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_STATI
 SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e1', 'max_abs_u')
 
 
-def expected_counts(steps, clock_period_steps=1, realisation=None):
+def expected_counts(steps: int, clock_period_steps: int = 1,
+                    realisation: Realisation | None = None) -> dict[str, int]:
     """Messages each recorded topic carries in a complete lockstep run of N = ``steps``; with
     the disturbances' ``realisation``, the disturbance topics too, and the answered steps
     only (a dropped state gets no /control)."""
@@ -78,7 +85,7 @@ def expected_counts(steps, clock_period_steps=1, realisation=None):
     return counts
 
 
-def prepare_params_files(run, out):
+def prepare_params_files(run: ResolvedRun, out: Path) -> list[Path]:
     """Copy each ``--params`` file into ``out/params/`` as given (``NN_name.yaml``) and as the
     nodes read it (``NN_name.rcl.yaml``, :func:`write_normalised_copy`); returns the latter."""
     directory = out / 'params'
@@ -92,7 +99,8 @@ def prepare_params_files(run, out):
     return normalised
 
 
-def _commands(run, run_params, params_files):
+def _commands(run: ResolvedRun, run_params: Path,
+              params_files: Iterable[Path]) -> list[tuple[Any, ...]]:
     spec = run.spec
     files = [str(p.path) for p in run.presets]
     files += [str(p) for p in params_files] + [str(run_params)]
@@ -102,7 +110,7 @@ def _commands(run, run_params, params_files):
     measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
                 if run.disturbances.active else [])
 
-    def ros_args(role):
+    def ros_args(role: str) -> list[str]:
         extra = ['-p', 'use_sim_time:=true'] if role in ('reference', 'controller') else []
         if role == 'controller':
             extra += ['-r', f'__node:={name}', *measured]
@@ -113,7 +121,8 @@ def _commands(run, run_params, params_files):
                     + (['--ros-args', *measured] if measured else []), True)
     network = run.network
 
-    def behind_prefix(name, role, argv, external=False):
+    def behind_prefix(name: str, role: str, argv: Sequence[str],
+                      external: bool = False) -> tuple[str, str, list[str], bool, bool]:
         return (name, role, network.command(role, argv), external, role in network.prefixes)
     if spec.composed:  # resolve() refuses a prefix on a role of the container
         roles = [role for role in COMPOSED_ORDER if role != 'controller' or external is None]
@@ -124,7 +133,7 @@ def _commands(run, run_params, params_files):
         return [*([behind_prefix(*external)] if external else []),
                 (COMPOSED, tuple(roles), container)]
 
-    def command(role):
+    def command(role: str) -> list[str]:
         return [sys.executable, '-m', NODE_MODULES[role], *ros_args(role)]
     # Start order: recorder first (it must hear step 0), the plant last (it drives).
     controller = external or (name, 'controller', command('controller'))
@@ -133,7 +142,8 @@ def _commands(run, run_params, params_files):
         ('reference', 'reference', command('reference')), ('plant', 'plant', command('plant')))]
 
 
-def disturbance_summary(disturbances, realisation):
+def disturbance_summary(disturbances: Disturbances,
+                        realisation: Realisation | None) -> dict[str, Any]:
     """summary.json's ``disturbances``: the settings (the plant's parameters), and for a run
     with any on, how many states the link dropped (in lockstep: exactly these steps)."""
     if realisation is None:
@@ -142,7 +152,7 @@ def disturbance_summary(disturbances, realisation):
             'dropped_states': int(realisation.state_dropped.sum())}
 
 
-def with_origin(message, fault, run):
+def with_origin(message: str, fault: Mapping[str, Any] | None, run: ResolvedRun) -> str:
     """A node's bad-parameter error, with the --params file and section that set the
     parameter (if one did): '[PlantNode]: bad parameter: x0: ...' → '... (set in FILE,
     section plant)'. ``fault`` is the error's fault record (its ``role`` and ``parameter``,
@@ -156,7 +166,7 @@ def with_origin(message, fault, run):
     return message + (f' (set in {"; ".join(origins)})' if origins else '')
 
 
-def summary_metrics(bag_dir):
+def summary_metrics(bag_dir: Path) -> dict[str, Any]:
     """Tracking metrics of a finished run, read back from its bag."""
     try:
         metrics = compute_metrics(read_run(bag_dir))
@@ -165,7 +175,7 @@ def summary_metrics(bag_dir):
     return {name: metrics[name] for name in SUMMARY_METRICS}
 
 
-def partial_metrics(bag_dir):
+def partial_metrics(bag_dir: Path) -> dict[str, Any]:
     """:func:`summary_metrics` of what the bag of a failed run holds; each None, with
     ``metrics_error`` saying why, when it holds too little or cannot be read."""
     try:
@@ -176,7 +186,7 @@ def partial_metrics(bag_dir):
     return {name: metrics[name] for name in SUMMARY_METRICS}
 
 
-def write_summary(out, summary):
+def write_summary(out: Path, summary: Mapping[str, Any]) -> str:
     """Write ``out/summary.json`` whole (a temporary file renamed) or not at all; on a full
     disk its compact form is tried. Returns '' when written, else why not (one line)."""
     temporary = out / 'summary.json.tmp'
@@ -192,7 +202,7 @@ def write_summary(out, summary):
     return reason
 
 
-def plant_fields(plant):
+def plant_fields(plant: Mapping[str, Any]) -> dict[str, Any]:
     """summary.json's plant fields from the plant's effective parameters (None where the
     plant reported none: a run that failed before it was built)."""
     if not plant:
@@ -203,7 +213,8 @@ def plant_fields(plant):
                 plant_g_factor=plant.get('g_factor'))
 
 
-def failed_summary(error, known, expected, steps):
+def failed_summary(error: ExperimentError, known: Mapping[str, Any],
+                   expected: Mapping[str, int], steps: int) -> dict[str, Any]:
     """The fields a failed or interrupted run's summary.json has beyond the run's settings:
     ``status``, ``fault`` (the error's, with ``step``: the driver's last reported step),
     ``exit_code``, ``steps``, ``steps_reached``, the ``topics`` counts known so far and,
@@ -239,7 +250,8 @@ def failed_summary(error, known, expected, steps):
                if error.known.get('log_errors') else {})}
 
 
-def run_experiment(spec: ExperimentSpec | ResolvedRun, progress=sys.stderr):
+def run_experiment(spec: ExperimentSpec | ResolvedRun,
+                   progress: TextIO = sys.stderr) -> dict[str, Any]:
     """Run one experiment; return the summary dict (also written to ``out/summary.json``).
 
     Parameters
@@ -280,13 +292,13 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun, progress=sys.stderr):
     if spec.controller_command is not None:  # its diagnostics are optional
         del expected[topics.DIAGNOSTICS.name]
 
-    known = {}
+    known: dict[str, Any] = {}
 
-    def supervise_run(children, events):
+    def supervise_run(children: list[Child], events: Events) -> dict[str, Any]:
         return supervise(children, events, expected, progress, run.steps, spec.duration,
                          spec.mode == 'realtime', on_started=check_wildcards, known=known)
 
-    def check_wildcards(parameters):
+    def check_wildcards(parameters: dict[str, Parameters]) -> None:
         """A /** entry that no node declares is a typo: unknown names stay errors."""
         run.check_wildcards({name for event in parameters.values() for name in event.values})
 
@@ -304,7 +316,7 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun, progress=sys.stderr):
                 raise ExperimentError(with_origin(str(error), error.fault, run), 2) from None
             summary = failed_summary(error, known, expected, run.steps)
             summary.update(partial_metrics(bag_dir))
-            failed = error
+            failed: ExperimentError | None = error
         else:
             summary = {'status': 'completed', **summary}
             failed = None

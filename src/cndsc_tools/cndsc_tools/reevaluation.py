@@ -11,13 +11,15 @@ feeds the recorded steps in lockstep. Writes into ``out``: ``bag/`` (the fed inp
 import datetime
 import os
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 
-from cndsc_analysis.bag import OPTIONAL_TOPICS, BagError, read_run
-from cndsc_analysis.feed import load_feed
+from cndsc_analysis.bag import OPTIONAL_TOPICS, BagError, Run, Stream, read_run
+from cndsc_analysis.feed import Feed, load_feed
 from cndsc_analysis.figures import plot_reevaluation
 from cndsc_analysis.reports import (
     reevaluation_comparison,
@@ -33,7 +35,9 @@ from cndsc_tools.orchestration import NODE_MODULES
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
 from cndsc_tools.presets import PresetError, preset_path, read_params_file, write_params_file
 from cndsc_tools.supervision import (
+    Child,
     DomainLease,
+    Events,
     ExperimentError,
     ros_environment,
     run_graph,
@@ -59,15 +63,15 @@ class ReevaluationSpec:
     bag: Path
     controller: str
     out: Path
-    example: int = None
-    params: list = field(default_factory=list)
+    example: int | None = None
+    params: list[Path] = field(default_factory=list)
     step_timeout: float = 5.0
     startup_timeout: float = 30.0
     overwrite: bool = False
     quiet: bool = False
 
 
-def check_reevaluation(spec):
+def check_reevaluation(spec: ReevaluationSpec) -> tuple[Feed, Run, int]:
     """Check the arguments and read the source; returns ``(feed, run, example)``.
 
     Raises
@@ -114,12 +118,13 @@ def check_reevaluation(spec):
     return feed, run, example
 
 
-def _commands(spec, feed, example, run_params):
+def _commands(spec: ReevaluationSpec, feed: Feed, example: int,
+              run_params: Path) -> list[tuple[str, str, list[str]]]:
     files = [preset_path('cndsc_controller', f'example{example}.yaml'), *spec.params,
              run_params]
     ros_args = [a for f in files for a in ('--params-file', str(f))]
 
-    def command(module, *extra):
+    def command(module: str, *extra: str) -> list[str]:
         return [sys.executable, '-m', module, '--ros-args', *ros_args, *extra]
     name = resolve(spec.controller).name
     return [('recorder', 'recorder', command(NODE_MODULES['recorder'])),
@@ -127,7 +132,8 @@ def _commands(spec, feed, example, run_params):
             ('feeder', 'plant', command('cndsc_runtime.feeder_node'))]
 
 
-def run_reevaluation(spec, argv, progress=sys.stderr, checked=None):
+def run_reevaluation(spec: ReevaluationSpec, argv: Sequence[str], progress: TextIO = sys.stderr,
+                     checked: tuple[Feed, Run, int] | None = None) -> dict[str, Any]:
     """Check, start the nodes, feed, stop, compare; returns the comparison dict.
 
     ``checked`` is what :func:`check_reevaluation` returned, if the caller has it.
@@ -156,7 +162,7 @@ def run_reevaluation(spec, argv, progress=sys.stderr, checked=None):
     steps = len(feed.stamps) - 1
     quiet = open(os.devnull, 'w') if spec.quiet else None
 
-    def supervise_run(children, events):
+    def supervise_run(children: list[Child], events: Events) -> dict[str, Any]:
         return supervise(children, events, {name: steps + 1 for name in RECORDED},
                          quiet or progress, steps, steps / feed.rate)
     try:
@@ -203,6 +209,6 @@ def run_reevaluation(spec, argv, progress=sys.stderr, checked=None):
     return comparison
 
 
-def _same(a, b):
+def _same(a: Stream, b: Stream) -> bool:
     return bool(np.array_equal(a.stamp_ns, b.stamp_ns) and np.array_equal(a.position, b.position)
                 and np.array_equal(a.velocity, b.velocity))
