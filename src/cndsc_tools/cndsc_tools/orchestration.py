@@ -160,7 +160,7 @@ def with_origin(message: str, fault: Mapping[str, Any] | None, run: ResolvedRun)
     ``run`` the :class:`~cndsc_tools.experiment.ResolvedRun`."""
     if not fault or fault.get('kind') != 'bad_parameter' or not fault.get('parameter'):
         return message
-    role = fault.get('role')
+    role = fault.get('role') or ''  # a node class without a role: only /** entries
     origins = run.origins(run.controller_name if role == 'controller' else role,
                           fault['parameter'])
     return message + (f' (set in {"; ".join(origins)})' if origins else '')
