@@ -11,10 +11,13 @@ with the same base resumes, and may add grid values or seeds. No rclpy import.
 import json
 import os
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import yaml
 
+from cndsc_analysis.bag import PathLike
 from cndsc_tools.campaigns.execution import (
     BACKENDS,
     ClusterError,
@@ -24,7 +27,7 @@ from cndsc_tools.campaigns.execution import (
 )
 from cndsc_tools.campaigns.report import write_report
 from cndsc_tools.campaigns.results import RESULTS, ResultsError, ResultsFile, columns
-from cndsc_tools.campaigns.spec import SpecError, load_campaign
+from cndsc_tools.campaigns.spec import Campaign, SpecError, load_campaign
 from cndsc_tools.campaigns.verify import (
     choose_points,
     read_verification,
@@ -43,19 +46,19 @@ class CampaignError(RuntimeError):
     """A campaign that cannot run (``exit_code`` 2: bad input, nothing run) or whose
     verification found a difference (1)."""
 
-    def __init__(self, message, exit_code=2):
+    def __init__(self, message: str, exit_code: int = 2) -> None:
         super().__init__(message)
         self.exit_code = exit_code
 
 
-def _plant_order(campaign):
+def _plant_order(campaign: Campaign) -> int:
     """The largest plant order among the points."""
     with tempfile.TemporaryDirectory(prefix='cndsc-campaign-order-') as tmp:
         return max(point.experiment(Path(tmp) / 'run', Path(tmp) / 'p.yaml').resolve(
             output=False).plant_order for point in campaign.points())
 
 
-def _check_out(out, campaign):
+def _check_out(out: PathLike, campaign: Campaign) -> None:
     """``out`` is new, empty, or this campaign's earlier directory (same base)."""
     out = Path(out)
     if not out.exists():
@@ -74,7 +77,7 @@ def _check_out(out, campaign):
                             'with the same base, or choose a new --out')
 
 
-def _open_results(out, campaign, header):
+def _open_results(out: Path, campaign: Campaign, header: Sequence[str]) -> ResultsFile:
     """Create (or reopen) ``out`` with its results file and its copy of the spec."""
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -87,8 +90,10 @@ def _open_results(out, campaign, header):
     return results
 
 
-def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=None,
-                 verify=0, progress=True, command='', composed=False):
+def run_campaign(spec_path: PathLike, out: PathLike, backend: str = 'inprocess',
+                 workers: int | None = None, scheduler: str | None = None, verify: int = 0,
+                 progress: bool = True, command: str = '', composed: bool = False
+                 ) -> dict[str, Any]:
     """Run (or resume) a campaign; write ``results.csv``, ``report.md`` and the figures.
 
     Parameters
@@ -148,7 +153,7 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
     _check_out(out, campaign)
     header = columns(campaign.axes, _plant_order(campaign))
     out = Path(out)
-    verification = []
+    verification: list[dict[str, Any]] = []
     try:
         with dask_client(workers, scheduler) as client:  # reached before anything is written
             results = _open_results(out, campaign, header)
@@ -176,7 +181,7 @@ def run_campaign(spec_path, out, backend='inprocess', workers=None, scheduler=No
               f'{scheduler or f"{workers} local workers"}).')
     report = write_report(out, campaign, records, header[header.index('backend') + 1:],
                           command, verification, timing)
-    verdicts = {}
+    verdicts: dict[str | None, int] = {}
     for record in verification if verify else ():
         verdicts[record.get('verdict')] = verdicts.get(record.get('verdict'), 0) + 1
     summary = {'points': len(points), 'ran': len(todo), 'wall_s': wall, 'statuses': statuses,

@@ -24,17 +24,24 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
 
-from cndsc_analysis.bag import BagError, read_run
+from cndsc_analysis.bag import BagError, PathLike, read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_tools.campaigns.point import spec_fields
 from cndsc_tools.campaigns.results import metric_columns
+from cndsc_tools.campaigns.spec import Point
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import run_inprocess
+
+if TYPE_CHECKING:  # Dask is imported where it is used: a worker's tasks do not need it
+    from dask.distributed import Client
 
 __all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
            'graph_slot', 'run_on_graph', 'graph_status', 'graph_task', 'execute',
@@ -45,19 +52,21 @@ BACKENDS = ('inprocess', 'graph')
 SLOT_FILE = 'cndsc-campaign-graph-slot-{}.lock'
 #: How long a client waits for a scheduler to answer.
 CONNECT_TIMEOUT = '5s'
+#: A task of :func:`execute`: ``(function, args, fallback)``; ``function(*args)`` is a row.
+Task = tuple[Callable[..., dict[str, Any]], tuple[Any, ...], Mapping[str, Any]]
 
 
 class ClusterError(RuntimeError):
     """The Dask cluster cannot be reached or started (one line)."""
 
 
-def _load_point_code():
+def _load_point_code() -> None:
     """On a worker: import what the tasks run (its import time is the worker's start-up, not
     a point's)."""
     import cndsc_tools.campaigns.verify  # noqa: F401  (imports execution and inprocess)
 
 
-def _ready(client, where):
+def _ready(client: 'Client', where: str) -> 'Client':
     """Every worker so far can import the tasks' code (a worker of another environment is
     named here, not in every row)."""
     try:
@@ -69,7 +78,7 @@ def _ready(client, where):
 
 
 @contextmanager
-def dask_client(workers, scheduler=None):
+def dask_client(workers: int, scheduler: str | None = None) -> Iterator['Client']:
     """A Dask client: of a local cluster of ``workers`` processes, or of ``scheduler``."""
     from dask.distributed import Client, LocalCluster
     if scheduler:
@@ -86,22 +95,22 @@ def dask_client(workers, scheduler=None):
         yield _ready(client, 'local cluster')
 
 
-def point_row(point, backend):
+def point_row(point: Point, backend: str) -> dict[str, Any]:
     """The row cells a point has before it runs: id, axes, example, controller, backend."""
     return {'point_id': point.point_id, **point.axes,
             'example': point.settings['example'], 'controller': point.settings['controller'],
             'backend': backend}
 
 
-def _metrics(metrics):
+def _metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     return {key: metrics.get(key) for key in metric_columns(metrics.get('order') or 0)}
 
 
-def _error_line(error):
+def _error_line(error: BaseException) -> str:
     return f'{type(error).__name__}: {error}'.splitlines()[0]
 
 
-def inprocess_task(point):
+def inprocess_task(point: Point) -> dict[str, Any]:
     """Run ``point`` in this worker; return its row."""
     start = time.perf_counter()
     row = point_row(point, 'inprocess')
@@ -120,7 +129,7 @@ def inprocess_task(point):
 
 
 @contextmanager
-def graph_slot(slots, poll_s=0.2):
+def graph_slot(slots: int, poll_s: float = 0.2) -> Iterator[int]:
     """Hold one of this machine's ``slots`` graph slots (blocks until one is free)."""
     while True:
         for index in range(slots):
@@ -138,7 +147,8 @@ def graph_slot(slots, poll_s=0.2):
         time.sleep(poll_s)
 
 
-def run_on_graph(point, run_dir, slots, composed=False):
+def run_on_graph(point: Point, run_dir: PathLike, slots: int,
+                 composed: bool = False) -> tuple[int, str, ExperimentSpec]:
     """Run ``point`` as a node graph into ``run_dir`` (a slot held; ``composed``: its nodes
     in one container process); returns ``(exit code, last error line, spec)``."""
     run_dir = Path(run_dir)
@@ -154,7 +164,7 @@ def run_on_graph(point, run_dir, slots, composed=False):
     return done.returncode, (lines[-1] if lines else ''), spec
 
 
-def graph_status(run_dir):
+def graph_status(run_dir: PathLike) -> str:
     """'diverged' or 'failed', for a graph run that exited non-zero: by the fault kind in
     its summary.json ('divergence' is diverged; any other kind, or no summary.json, failed)."""
     try:
@@ -164,7 +174,8 @@ def graph_status(run_dir):
     return 'diverged' if kind == 'divergence' else 'failed'
 
 
-def graph_task(point, run_dir, slots, composed=False):
+def graph_task(point: Point, run_dir: PathLike, slots: int,
+               composed: bool = False) -> dict[str, Any]:
     """Run ``point`` on the node graph; return its row (metrics read back from the bag)."""
     start = time.perf_counter()
     row = point_row(point, 'graph')
@@ -181,7 +192,8 @@ def graph_task(point, run_dir, slots, composed=False):
     return row
 
 
-def execute(client, tasks, on_row, progress=True, label='points'):
+def execute(client: 'Client', tasks: Iterable[Task], on_row: Callable[[dict[str, Any]], object],
+            progress: bool = True, label: str = 'points') -> float:
     """Run ``tasks`` on ``client`` and hand each row to ``on_row`` as it completes.
 
     Parameters
@@ -224,12 +236,13 @@ def execute(client, tasks, on_row, progress=True, label='points'):
     return time.perf_counter() - start
 
 
-def run_campaign_points(client, points, backend, out, slots, on_row, progress=True,
-                        composed=False):
+def run_campaign_points(client: 'Client', points: Iterable[Point], backend: str, out: PathLike,
+                        slots: int, on_row: Callable[[dict[str, Any]], object],
+                        progress: bool = True, composed: bool = False) -> float:
     """Run ``points`` with ``backend`` (graph points ``composed`` or not); rows go to
     ``on_row``; returns the wall time [s]."""
     if backend == 'inprocess':
-        tasks = [(inprocess_task, (p,), point_row(p, backend)) for p in points]
+        tasks: list[Task] = [(inprocess_task, (p,), point_row(p, backend)) for p in points]
     else:
         tasks = [(graph_task, (p, str(Path(out).resolve() / 'runs' / p.point_id), slots,
                                composed),

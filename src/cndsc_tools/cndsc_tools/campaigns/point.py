@@ -9,7 +9,9 @@ graph run gets a main thread of its own here. Exit code and last stderr line are
 import dataclasses
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import run_experiment
@@ -18,7 +20,7 @@ from cndsc_tools.supervision import ExperimentError
 __all__ = ['spec_fields', 'main']
 
 
-def spec_fields(spec):
+def spec_fields(spec: ExperimentSpec) -> dict[str, Any]:
     """``spec`` as JSON-ready fields (the inverse of what :func:`main` builds)."""
     fields = dataclasses.asdict(spec)
     fields['out'] = str(spec.out)
@@ -26,7 +28,7 @@ def spec_fields(spec):
     return {k: list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the spec of ``argv[0]`` (JSON fields); return the exit code."""
     fields = json.loads((sys.argv[1:] if argv is None else argv)[0])
     fields['out'] = Path(fields['out'])

@@ -10,12 +10,16 @@ Only rows with status ``ok`` enter the statistics. matplotlib (Agg); no rclpy.
 import csv
 import math
 import re
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from cndsc_analysis.bag import PathLike
 from cndsc_analysis.metrics import format_value, kind_label
 from cndsc_tools.campaigns.results import cell
+from cndsc_tools.campaigns.spec import Campaign
 
 __all__ = ['HEADLINE', 'RATIO_METRICS', 'group_key', 'aggregate', 'ratio_rows',
            'write_report']
@@ -31,12 +35,12 @@ MAX_PANELS = 9
 PAIR = ('dsc_pe', 'dsc_classic')
 
 
-def group_key(record, axes):
+def group_key(record: Mapping[str, Any], axes: Iterable[str]) -> tuple[str, ...]:
     """The cells of ``axes`` in ``record``: what identifies a point across seeds."""
     return tuple(cell(record.get(axis)) for axis in axes)
 
 
-def _stats(values):
+def _stats(values: Iterable[object]) -> dict[str, Any]:
     values = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
     if not values:
         return {'n': 0, 'mean': None, 'std': None, 'min': None, 'max': None}
@@ -45,11 +49,12 @@ def _stats(values):
             'min': float(np.min(array)), 'max': float(np.max(array))}
 
 
-def aggregate(records, axes, metrics):
+def aggregate(records: Iterable[Mapping[str, Any]], axes: Iterable[str],
+              metrics: Iterable[str]) -> dict[tuple[str, ...], dict[str, Any]]:
     """Per point (``axes`` without ``seed``): ``{key: {'axes': {...}, metric: stats}}``
     over the seeds' ``ok`` rows, in the order the points first appear."""
     point_axes = [axis for axis in axes if axis != 'seed']
-    groups = {}
+    groups: dict[tuple[str, ...], dict[str, Any]] = {}
     for record in records:
         key = group_key(record, point_axes)
         group = groups.setdefault(key, {'axes': {a: record.get(a) for a in point_axes},
@@ -61,11 +66,12 @@ def aggregate(records, axes, metrics):
             for key, group in groups.items()}
 
 
-def ratio_rows(records, axes):
+def ratio_rows(records: Iterable[Mapping[str, Any]], axes: Iterable[str]
+               ) -> list[dict[str, Any]]:
     """PE/CLASSIC per combination of the axes other than controller and seed: the ratio of
     the means over seeds, and with seeds the min..max of the per-seed ratios."""
     others = [a for a in axes if a not in ('controller', 'seed')]
-    by = {}
+    by: dict[tuple[str, ...], dict[str, dict[str, Mapping[str, Any]]]] = {}
     for record in records:
         if record.get('status') == 'ok' and record.get('controller') in PAIR:
             by.setdefault(group_key(record, others), {}).setdefault(
@@ -75,10 +81,10 @@ def ratio_rows(records, axes):
         if set(pair) != set(PAIR):
             continue
         pe, classic = pair['dsc_pe'], pair['dsc_classic']
-        row = {'axes': dict(zip(others, key))}
+        row: dict[str, Any] = {'axes': dict(zip(others, key))}
         for metric, _title in RATIO_METRICS:
-            a = [r.get(metric) for r in pe.values()]
-            b = [r.get(metric) for r in classic.values()]
+            a: list[Any] = [r.get(metric) for r in pe.values()]
+            b: list[Any] = [r.get(metric) for r in classic.values()]
             row[metric] = (float(np.mean(a) / np.mean(b)) if all(v is not None for v in a + b)
                            and np.mean(b) else None)
             seeds = sorted(set(pe) & set(classic))
@@ -89,23 +95,25 @@ def ratio_rows(records, axes):
     return rows
 
 
-def _numeric(values):
+def _numeric(values: Iterable[object]) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
-def _file_name(axis):
+def _file_name(axis: str) -> str:
     return re.sub(r'[^A-Za-z0-9_]+', '_', axis).strip('_') + '.png'
 
 
-def _panels(records, others):
+def _panels(records: Iterable[Mapping[str, Any]], others: Sequence[str]
+            ) -> dict[tuple[str, ...], list[Mapping[str, Any]]]:
     """Records split by the values of the ``others`` axes, in order."""
-    panels = {}
+    panels: dict[tuple[str, ...], list[Mapping[str, Any]]] = {}
     for record in records:
         panels.setdefault(group_key(record, others), []).append(record)
     return panels
 
 
-def _figure(out, records, axis, others, metric='rms_e1'):
+def _figure(out: PathLike, records: Sequence[Mapping[str, Any]], axis: str, others: Sequence[str],
+            metric: str = 'rms_e1') -> tuple[str, int]:
     """The figure of one swept axis; returns (file name, panels not drawn)."""
     import matplotlib
     matplotlib.use('Agg')
@@ -118,13 +126,14 @@ def _figure(out, records, axis, others, metric='rms_e1'):
                                 squeeze=False)
     values = list(dict.fromkeys(cell(r.get(axis)) for r in records))
     numeric = _numeric([r.get(axis) for r in records])
-    xs_all = [r.get(axis) for r in records]
+    xs_all: list[Any] = [r.get(axis) for r in records]
     for ax, (key, group) in zip(grid.flat, drawn):
         for controller in dict.fromkeys(r['controller'] for r in group):
             stats = aggregate([r for r in group if r['controller'] == controller], [axis],
                               [metric])
             points = [(s['axes'][axis], s[metric]) for s in stats.values() if s[metric]['n']]
-            xs = [p[0] if numeric else values.index(cell(p[0])) for p in points]
+            xs: list[Any] | np.ndarray = [p[0] if numeric else values.index(cell(p[0]))
+                                          for p in points]
             order = np.argsort(xs)
             xs = np.asarray(xs, float)[order]
             mean = np.asarray([p[1]['mean'] for p in points])[order]
@@ -153,7 +162,8 @@ def _figure(out, records, axis, others, metric='rms_e1'):
     return name, len(panels) - len(drawn)
 
 
-def _write_aggregate(out, stats, metrics):
+def _write_aggregate(out: PathLike, stats: Mapping[tuple[str, ...], Mapping[str, Any]],
+                     metrics: Sequence[str]) -> None:
     axes = list(next(iter(stats.values()))['axes']) if stats else []
     names = ('n', 'mean', 'std', 'min', 'max')
     with open(Path(out) / 'aggregate.csv', 'w', newline='') as handle:
@@ -164,18 +174,21 @@ def _write_aggregate(out, stats, metrics):
                             + [cell(group[m][s]) for m in metrics for s in names])
 
 
-def _table(headings, rows):
-    def line(cells):
+def _table(headings: Sequence[object], rows: Iterable[Iterable[object]]) -> str:
+    def line(cells: Iterable[object]) -> str:
         return '| ' + ' | '.join(str(c).replace('|', '\\|') for c in cells) + ' |'
     lines = [line(headings), '|' + '---|' * len(headings)] + [line(row) for row in rows]
     return '\n'.join(lines) + '\n'
 
 
-def _value(value):
+def _value(value: object) -> str:
     return format_value(value) if isinstance(value, float) or value is None else cell(value)
 
 
-def write_report(out, campaign, records, metrics, command, verification=(), timing=None):
+def write_report(out: PathLike, campaign: Campaign, records: Sequence[Mapping[str, Any]],
+                 metrics: Sequence[str], command: str,
+                 verification: Sequence[Mapping[str, Any]] = (),
+                 timing: str | None = None) -> Path:
     """Write ``aggregate.csv``, the figures and ``report.md`` into ``out``.
 
     Parameters
@@ -221,6 +234,7 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
         for s in spread] + [f'{title} mean' if campaign.seeds else title
                             for _m, title in HEADLINE[2:]]
     rows = []
+    row: list[Any] | dict[str, Any]  # a table row here, a ratio row below
     for group in stats.values():
         row = [cell(group['axes'][a]) for a in point_axes] + [group['rms_e1']['n']]
         row += [_value(group[m][s]) for m, _t in HEADLINE[:2] for s in spread]
@@ -265,7 +279,7 @@ def write_report(out, campaign, records, metrics, command, verification=(), timi
     return path
 
 
-def _verification_text(records):
+def _verification_text(records: Sequence[Mapping[str, Any]]) -> str:
     if not records:
         return ''
     equal = sum(r.get('verdict') in ('equal', 'both failed') for r in records)
@@ -284,6 +298,6 @@ def _verification_text(records):
     return '\n'.join(lines)
 
 
-def _yes(value):
+def _yes(value: bool | None) -> str:
     return {True: 'equal', False: 'differs', None: '–'}.get(value, str(value))
 

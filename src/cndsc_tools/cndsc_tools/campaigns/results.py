@@ -13,8 +13,11 @@ back is the number computed.
 import csv
 import json
 import os
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
+from cndsc_analysis.bag import PathLike
 from cndsc_analysis.metrics import METRICS
 
 __all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'ResultsError', 'columns', 'metric_columns',
@@ -32,19 +35,19 @@ class ResultsError(ValueError):
     """A results file that does not belong to this campaign (one line)."""
 
 
-def metric_columns(order):
+def metric_columns(order: int) -> list[str]:
     """Every metric key of the analysis for plants up to order n, in table order."""
     return [key for metric in METRICS for key, _heading in metric.rows(order)]
 
 
-def columns(axes, order):
+def columns(axes: Iterable[str], order: int) -> list[str]:
     """The header of a campaign with swept ``axes`` on plants up to order ``order``."""
     keys = ['example', 'controller'] + [axis for axis in axes
                                         if axis not in ('example', 'controller')]
     return ['point_id', *keys, *FIXED, *metric_columns(order)]
 
 
-def cell(value):
+def cell(value: object) -> str:
     """A value as its CSV cell: '' for None, JSON for lists and mappings."""
     if value is None:
         return ''
@@ -55,7 +58,7 @@ def cell(value):
     return str(value)
 
 
-def parse_cell(text):
+def parse_cell(text: str) -> Any:
     """The inverse of :func:`cell` for what it wrote: None, a number, JSON, else the text."""
     if text == '':
         return None
@@ -83,9 +86,9 @@ class ResultsFile:
         An existing file with other columns.
     """
 
-    def __init__(self, path, header):
+    def __init__(self, path: PathLike, header: Iterable[str]) -> None:
         self.path, self.header = Path(path), list(header)
-        self.rows = []
+        self.rows: list[dict[str, str]] = []
         if self.path.exists():
             text = self.path.read_text()
             if text and not text.endswith('\n'):  # killed while writing: drop the torn line
@@ -101,11 +104,11 @@ class ResultsFile:
             self.path.write_text(','.join(self.header) + '\n')
 
     @property
-    def done(self):
+    def done(self) -> set[str]:
         """Point ids that have a row."""
         return {row['point_id'] for row in self.rows}
 
-    def append(self, values):
+    def append(self, values: Mapping[str, Any]) -> None:
         """Write one row (a mapping column -> value; missing columns stay empty), flushed to
         disk before returning."""
         row = {key: cell(values.get(key)).replace('\n', ' ') for key in self.header}
@@ -115,13 +118,13 @@ class ResultsFile:
             os.fsync(handle.fileno())
         self.rows.append(row)
 
-    def records(self):
+    def records(self) -> list[dict[str, Any]]:
         """Every row with its cells parsed (:func:`parse_cell`; :data:`TEXT_COLUMNS` kept as
         text, empty as None)."""
         return [parse_row(row) for row in self.rows]
 
 
-def parse_row(row):
+def parse_row(row: Mapping[str, str]) -> dict[str, Any]:
     """A row of text cells parsed as :meth:`ResultsFile.records` does."""
     return {key: (text or None) if key in TEXT_COLUMNS else parse_cell(text)
             for key, text in row.items()}

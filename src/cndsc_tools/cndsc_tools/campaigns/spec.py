@@ -27,11 +27,14 @@ import hashlib
 import itertools
 import json
 import tempfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeGuard
 
 import yaml
 
+from cndsc_analysis.bag import PathLike
 from cndsc_core import registry
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES
@@ -40,6 +43,7 @@ from cndsc_core.schema import (
     PLANT_PARAMETERS,
     REFERENCE_PARAMETERS,
     RUN_PARAMETERS,
+    Parameter,
 )
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import build_loop
@@ -65,7 +69,7 @@ SET_BY_THE_RUN = {'rate': 'rate', 'duration': 'duration', 'kind': 'reference',
 REQUIRED = ('example', 'controller', 'duration')
 
 
-def _typed(parameter, what):
+def _typed(parameter: Parameter, what: str) -> tuple[type | tuple[type, ...], str]:
     """The Python types a key of ``parameter``'s must have (a float's: any number), and
     ``what`` it is."""
     kind = type(parameter.default)
@@ -97,21 +101,21 @@ class Point:
         Every key's value: the base updated by ``axes``.
     """
 
-    axes: dict
-    settings: dict
+    axes: dict[str, Any]
+    settings: dict[str, Any]
 
     @property
-    def point_id(self):
+    def point_id(self) -> str:
         """A stable id of the axis values (12 hex digits): results are kept by it."""
         text = json.dumps(self.axes, sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:12]
 
     @property
-    def controller_name(self):
+    def controller_name(self) -> str:
         """The node name of the point's controller."""
         return registry.resolve(self.settings['controller']).name
 
-    def sections(self):
+    def sections(self) -> dict[str, dict[str, Any]]:
         """``{node: {name: value}}`` of the point's node parameters, each value in the type
         its node declares (an integer where a double is declared becomes a double; one
         value where a list is declared becomes a one-value list)."""
@@ -121,7 +125,7 @@ class Point:
         tables = {'plant': {k: d.default for k, d in PLANT_PARAMETERS.items()},
                   'reference': {k: d.default for k, d in REFERENCE_PARAMETERS.items()},
                   'controller': declared, name: declared}
-        sections = {}
+        sections: dict[str, dict[str, Any]] = {}
         for key, value in self.settings.items():
             node, dot, parameter = key.partition('.')
             if not dot or (node not in NODE_PREFIXES and node != name):
@@ -131,7 +135,7 @@ class Point:
             sections.setdefault(section, {})[parameter] = _as_declared(value, default)
         return sections
 
-    def experiment(self, out, params_file):
+    def experiment(self, out: PathLike, params_file: PathLike) -> ExperimentSpec:
         """The ExperimentSpec of this point, its node parameters in ``params_file`` (written
         here when there are any), after the base's own ``params`` files."""
         options = {k: v for k, v in self.settings.items() if '.' not in k}
@@ -149,7 +153,7 @@ class Point:
         return ExperimentSpec(out=Path(out), params=params, **options)
 
 
-def _as_declared(value, default):
+def _as_declared(value: Any, default: object) -> Any:
     """``value`` in the ROS type of ``default`` where that is what the user meant."""
     if isinstance(default, list):
         items = value if isinstance(value, list) else [value]
@@ -160,7 +164,7 @@ def _as_declared(value, default):
     return value
 
 
-def _is_int(value):
+def _is_int(value: object) -> TypeGuard[int]:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
@@ -179,16 +183,16 @@ class Campaign:
     """
 
     source: str
-    base: dict
-    grid: dict
-    seeds: list
+    base: dict[str, Any]
+    grid: dict[str, list[Any]]
+    seeds: list[int] | None
 
     @property
-    def axes(self):
+    def axes(self) -> list[str]:
         """The swept keys: the grid's, then ``seed`` with ``seeds:``."""
         return list(self.grid) + (['seed'] if self.seeds is not None else [])
 
-    def points(self):
+    def points(self) -> list[Point]:
         """Every point: the grid's product (first key slowest), times the seeds."""
         grids = dict(self.grid)
         if self.seeds is not None:
@@ -199,12 +203,12 @@ class Campaign:
             points.append(Point(axes, {**self.base, **axes}))
         return points
 
-    def identity(self):
+    def identity(self) -> dict[str, Any]:
         """What must stay the same for a results directory to be resumed: the base."""
         return json.loads(json.dumps(self.base, sort_keys=True, default=str))
 
 
-def load_campaign(path):
+def load_campaign(path: PathLike) -> Campaign:
     """Read and check the spec file ``path``; raises SpecError (one line)."""
     path = Path(path)
     try:
@@ -218,7 +222,7 @@ def load_campaign(path):
     return parse_campaign(data, str(path), path.parent)
 
 
-def _check_key(source, where, key, options):
+def _check_key(source: str, where: str, key: str, options: Sequence[str]) -> None:
     node, dot, parameter = key.partition('.')
     if not dot:
         if key not in options:
@@ -239,7 +243,7 @@ def _check_key(source, where, key, options):
                         f'(known: {", ".join(k for k in table if k not in SET_BY_THE_RUN)})')
 
 
-def parse_campaign(data, source='spec', root=Path('.')):
+def parse_campaign(data: object, source: str = 'spec', root: Path = Path('.')) -> Campaign:
     """Check a spec's data (the parsed YAML) and every point it gives.
 
     Parameters
@@ -295,7 +299,8 @@ def parse_campaign(data, source='spec', root=Path('.')):
     return campaign
 
 
-def _seeds(source, seeds, base, grid, options):
+def _seeds(source: str, seeds: object, base: Mapping[str, Any], grid: Mapping[str, Any],
+           options: Sequence[str]) -> list[int] | None:
     if seeds is None:
         return None
     if 'seed' in base or 'seed' in grid:
@@ -315,11 +320,11 @@ def _seeds(source, seeds, base, grid, options):
     return list(seeds)
 
 
-def _where(campaign, key):
+def _where(campaign: Campaign, key: str) -> str:
     return f'grid.{key}' if key in campaign.grid else f'base.{key}'
 
 
-def _blame(campaign, point, message):
+def _blame(campaign: Campaign, point: Point, message: str) -> str:
     """The key of ``point`` an error message is about (its parameter name, or the option
     of a ``--option:`` message); the point's axes when none matches."""
     node_part, _, rest = message.partition(': ')
@@ -332,7 +337,7 @@ def _blame(campaign, point, message):
     return f'the point {json.dumps(point.axes, default=str)}'
 
 
-def _check_point(campaign, point):
+def _check_point(campaign: Campaign, point: Point) -> None:
     """Raise SpecError for what the run of ``point`` would refuse."""
     source = campaign.source
     for key, (kind, what) in OPTION_TYPES.items():
@@ -373,7 +378,7 @@ def _check_point(campaign, point):
                             f'{error}') from None
 
 
-def _names_a_controller(campaign, node):
+def _names_a_controller(campaign: Campaign, node: str) -> bool:
     """Whether some point's controller is named ``node``."""
     specs = campaign.grid.get('controller', [campaign.base.get('controller')])
     names = set()

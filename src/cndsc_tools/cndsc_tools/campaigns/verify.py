@@ -13,15 +13,19 @@ import csv
 import hashlib
 import json
 import time
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from cndsc_analysis.bag import read_run
+from cndsc_analysis.bag import PathLike, read_run
 from cndsc_analysis.metrics import compute_metrics
 from cndsc_core.timebase import period_ns
 from cndsc_tools.campaigns.execution import run_on_graph
 from cndsc_tools.campaigns.results import cell, metric_columns, parse_cell
+from cndsc_tools.campaigns.spec import Point
+from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.inprocess import run_inprocess
 
 __all__ = ['VERIFICATION', 'CHECKS', 'choose_points', 'verify_task', 'write_verification',
@@ -36,18 +40,18 @@ COLUMNS = ('point_id', 'point', 'graph_status', *CHECKS, 'max_abs_du', 'verdict'
            'wall_time_s')
 
 
-def choose_points(points, count):
+def choose_points(points: Iterable[Point], count: int) -> list[Point]:
     """``count`` of ``points``, the same ones on every call: ordered by a hash of the id."""
     ordered = sorted(points, key=lambda p: hashlib.sha256(f'verify {p.point_id}'.encode())
                      .hexdigest())
     return ordered[:count]
 
 
-def _equal(a, b):
+def _equal(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and bool(np.array_equal(a, b))
 
 
-def _compare(run_dir, spec, row):
+def _compare(run_dir: PathLike, spec: ExperimentSpec, row: Mapping[str, Any]) -> dict[str, Any]:
     """The checks of one verified point whose graph run completed."""
     recorded = read_run(Path(run_dir) / 'bag')
     loop = run_inprocess(spec).loop
@@ -60,7 +64,7 @@ def _compare(run_dir, spec, row):
         recorded.diagnostics[name], loop.diagnostics[name][answered]) for name in loop.diagnostics)
     graph = compute_metrics(recorded)
     keys = metric_columns(graph['order'])
-    checks = {
+    checks: dict[str, bool | float | str | None] = {
         'u_equal': _equal(u, in_process_u) and len(answered) == np.count_nonzero(
             ~np.isnan(loop.u)),
         'x_equal': _equal(x, loop.x), 'diagnostics_equal': diagnostics,
@@ -72,11 +76,13 @@ def _compare(run_dir, spec, row):
     return checks
 
 
-def verify_task(point, run_dir, slots, row, composed=False):
+def verify_task(point: Point, run_dir: PathLike, slots: int, row: Mapping[str, Any],
+                composed: bool = False) -> dict[str, Any]:
     """Re-run ``point`` on the graph (``composed``: in one container) and compare it with
     its in-process ``row``."""
     start = time.perf_counter()
-    record = {'point_id': point.point_id, 'point': json.dumps(point.axes, default=str)}
+    record: dict[str, Any] = {'point_id': point.point_id,
+                              'point': json.dumps(point.axes, default=str)}
     code, line, spec = run_on_graph(point, run_dir, slots, composed)
     record['graph_status'] = 'ok' if code == 0 else f'exit {code}'
     if code == 0 and row.get('status') == 'ok':
@@ -92,7 +98,7 @@ def verify_task(point, run_dir, slots, row, composed=False):
     return record
 
 
-def write_verification(out, records):
+def write_verification(out: PathLike, records: Iterable[Mapping[str, Any]]) -> Path:
     """Write ``DIR/verification.csv``; returns its path."""
     path = Path(out) / VERIFICATION
     with open(path, 'w', newline='') as handle:
@@ -103,7 +109,7 @@ def write_verification(out, records):
     return path
 
 
-def read_verification(out):
+def read_verification(out: PathLike) -> list[dict[str, Any]]:
     """The records of ``DIR/verification.csv`` (empty if there is none)."""
     path = Path(out) / VERIFICATION
     if not path.exists():
@@ -113,7 +119,7 @@ def read_verification(out):
                 for row in csv.DictReader(handle)]
 
 
-def _parsed(key, text):
+def _parsed(key: str, text: str) -> Any:
     if key in CHECKS:
         return {'True': True, 'False': False}.get(text)
     return text if key in TEXT else parse_cell(text)
