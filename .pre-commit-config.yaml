@@ -15,5 +15,5 @@ repos:
         entry: .venv/bin/mypy
         language: system
         types: [python]
-        files: ^src/cndsc_(core|analysis)/
+        files: ^src/cndsc_(core|analysis|tools)/
         pass_filenames: false
