@@ -17,6 +17,8 @@ No rclpy import.
 
 import hashlib
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -34,12 +36,12 @@ class DistributionError(ValueError):
     """A distribution that cannot be drawn from (the message says why, in a line)."""
 
 
-def is_distribution(value):
+def is_distribution(value: object) -> bool:
     """Whether a spec value stands for a distribution (a mapping)."""
     return isinstance(value, dict)
 
 
-def _pair(name, item):
+def _pair(name: str, item: Any) -> tuple[float, float]:
     numbers = (isinstance(item, list) and len(item) == 2
                and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in item))
     if not numbers or not all(math.isfinite(v) for v in item):
@@ -53,7 +55,8 @@ def _pair(name, item):
     return first, second
 
 
-def check_distribution(value):
+def check_distribution(value: Mapping[str, Any]
+                       ) -> tuple[str, list[tuple[float, float]], bool]:
     """``(name, pairs, per_state)`` of a distribution value; DistributionError otherwise."""
     if len(value) != 1:
         raise DistributionError(f'a distribution is one of {{uniform: [low, high]}} or '
@@ -68,12 +71,12 @@ def check_distribution(value):
     return name, pairs, per_state
 
 
-def _stream(seed, key):
+def _stream(seed: int, key: str) -> np.random.Generator:
     digest = int.from_bytes(hashlib.sha256(str(key).encode()).digest()[:8], 'little')
     return np.random.default_rng([DRAW_STREAM, int(seed), digest])
 
 
-def draw(value, seed, key):
+def draw(value: Mapping[str, Any], seed: int, key: str) -> float | list[float]:
     """The value of the distribution ``value`` for ``seed`` and the spec ``key``: a float,
     or a list of floats (one per state) for a per-state distribution."""
     name, pairs, per_state = check_distribution(value)
