@@ -10,7 +10,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 #: Packages that must import, every module of them, with rclpy and all ROS messages absent.
 ROS_FREE = ('cndsc_core', 'cndsc_analysis', 'cndsc_tools')
-#: Packages whose modules run inside nodes: they must import with matplotlib absent.
+#: Packages whose modules run inside nodes: they must import with matplotlib and scipy absent
+#: (scipy.integrate alone would cost every node process about a second at start-up).
 NODE_SIDE = ('cndsc_core', 'cndsc_runtime', 'cndsc_plant', 'cndsc_reference',
              'cndsc_controller')
 #: The ROS-free modules of the rclpy packages: node logic and the start-up gate.
@@ -60,8 +61,8 @@ def test_node_logic_imports_without_rclpy():
     assert result.stdout.split() == list(ROS_FREE_MODULES)
 
 
-def test_nothing_on_the_node_side_needs_matplotlib():
-    result = import_all_without(NODE_SIDE, ('matplotlib',))
+def test_nothing_on_the_node_side_needs_matplotlib_or_scipy():
+    result = import_all_without(NODE_SIDE, ('matplotlib', 'scipy'))
     assert result.returncode == 0, result.stderr
     assert 'cndsc_runtime.recorder_node' in result.stdout.split()
 

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.integrate import solve_ivp
 
 from cndsc_core.checks import ParameterError, finite_vector, positive_scalar
 from cndsc_core.controllers import SampledController
@@ -214,6 +213,10 @@ def simulate_continuous(plant: StrictFeedbackPlant, controller: DscController,
     LoopResult
         With t, x, u, y_r, dy_r at ``t_eval`` (no diagnostics).
     """
+    # Imported here: scipy.integrate costs every node process about a second at start-up,
+    # and only this reference integration needs it.
+    from scipy.integrate import solve_ivp
+
     n = plant.order
     x = np.zeros(n) if x0 is None else finite_vector('x0', x0, n)
     y_r, dy_r = reference(0.0)
