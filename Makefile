@@ -38,9 +38,10 @@ lint: setup
 test: setup lint
 	$(PY) -m pytest -q -m 'not perf' tests
 
-# Every test that starts no ROS process and builds nothing (core, node logic, bags, analysis).
+# Every test that starts no ROS process, builds nothing and waits on no cluster (core, node
+# logic, bags, analysis).
 test-fast: setup
-	$(PY) -m pytest -q -m 'not graph and not build and not perf' tests
+	$(PY) -m pytest -q -m 'not graph and not build and not slow and not perf' tests
 
 demo: setup
 	$(PY) scripts/ab_compare.py --example 1 --out runs/demo --overwrite

@@ -1,5 +1,6 @@
 """Campaigns on Dask: the local cluster, a scheduler and two workers started apart, resume
-(also after a kill), a diverging point. In-process points only: no ROS process starts."""
+(also after a kill), a diverging point. In-process points only: no ROS process starts. A test
+that starts a cluster waits seconds for it: it is marked ``slow``."""
 
 import csv
 import os
@@ -41,6 +42,7 @@ def rows(out):
         return list(csv.DictReader(handle))
 
 
+@pytest.mark.slow
 def test_the_issues_spec_on_the_local_cluster_then_a_resume(tmp_path):
     spec = write_spec(tmp_path / 'spec.yaml', SPEC)
     out = tmp_path / 'out'
@@ -67,21 +69,23 @@ def test_the_issues_spec_on_the_local_cluster_then_a_resume(tmp_path):
     # tab:orange), not a blank canvas.
     for rgb in ((0.12, 0.47, 0.71), (1.0, 0.50, 0.05)):
         assert np.any(np.all(np.abs(image[..., :3] - rgb) < 0.02, axis=-1)), rgb
-    # Again: nothing left to run. A grid grown by one value runs only the new points.
-    again = campaign(spec, out, '--workers', '2')
+    # Again: nothing left to run. A grid grown by one value runs only the new points (one
+    # worker is enough for that).
+    again = campaign(spec, out, '--workers', '1')
     assert again.returncode == 0 and '6 points (0 run now' in again.stdout
     assert rows(out) == found
     grown = write_spec(tmp_path / 'grown.yaml', {
         **SPEC, 'grid': {**SPEC['grid'], 'controller': ['dsc_pe', 'dsc_classic',
                                                         'examples/surface_law.py:SurfaceLaw']}})
     more = subprocess.run([sys.executable, str(ROOT / 'scripts' / 'campaign.py'), str(grown),
-                           '--out', str(out), '--quiet', '--workers', '2'], cwd=ROOT,
+                           '--out', str(out), '--quiet', '--workers', '1'], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert more.returncode == 0, more.stderr
     assert '9 points (3 run now' in more.stdout
     assert rows(out)[:6] == found and len(rows(out)) == 9
 
 
+@pytest.mark.slow
 def test_a_diverging_point_is_a_row_not_a_crash(tmp_path):
     spec = write_spec(tmp_path / 'spec.yaml', {
         'base': {'duration': 1, 'example': 1, 'controller': 'dsc_pe'},
@@ -97,9 +101,10 @@ def test_a_diverging_point_is_a_row_not_a_crash(tmp_path):
     assert '## Points that did not complete' in report and 'diverged' in report
 
 
+@pytest.mark.slow
 def test_a_killed_campaign_loses_only_the_points_in_flight(tmp_path):
     spec = write_spec(tmp_path / 'spec.yaml', {
-        'base': {'duration': 4, 'example': 1},
+        'base': {'duration': 2, 'example': 1},
         'grid': {'controller': ['dsc_pe', 'dsc_classic'],
                  'controller.sigma_scale': [0.5, 0.75, 1.0, 1.5, 2.0]}})
     out = tmp_path / 'out'
@@ -117,7 +122,7 @@ def test_a_killed_campaign_loses_only_the_points_in_flight(tmp_path):
         process.wait(timeout=30)
     kept = rows(out)
     assert 2 <= len(kept) < 10
-    done = campaign(spec, out, '--workers', '2')
+    done = campaign(spec, out, '--workers', '1')
     assert done.returncode == 0, done.stderr
     assert f'10 points ({10 - len(kept)} run now' in done.stdout
     final = rows(out)
@@ -157,6 +162,7 @@ def stop(processes):
             process.wait(timeout=10)
 
 
+@pytest.mark.slow
 def test_a_separately_started_scheduler_and_two_workers(tmp_path):
     port = free_port()
     address = f'tcp://127.0.0.1:{port}'
@@ -193,6 +199,7 @@ def test_a_separately_started_scheduler_and_two_workers(tmp_path):
         stop(started[::-1])
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_is_exit_2(tmp_path):
     spec = write_spec(tmp_path / 'spec.yaml', SPEC)
     done = campaign(spec, tmp_path / 'out', '--scheduler', f'tcp://127.0.0.1:{free_port()}',
