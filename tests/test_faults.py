@@ -542,9 +542,10 @@ def test_recover_bag_of_a_killed_recorder(killed_runs, ros_env, tmp_path_factory
 
 @pytest.mark.graph
 def test_recover_bag_at_any_cut(tmp_path, ros_env, experiments):
-    """A complete bag cut at arbitrary bytes recovers to a prefix of its messages."""
+    """A complete bag cut at arbitrary bytes recovers to a prefix of its messages. The run
+    is composed (one container process, the cheaper start): its bag is the same bytes."""
     run_dir = tmp_path / 'run'
-    experiment = start(experiments, run_dir, ros_env, duration=2.0)
+    experiment = start(experiments, run_dir, ros_env, '--composed', duration=2.0)
     assert experiment.wait(60) == 0, experiment.stderr()
     full = next((run_dir / 'bag').glob('*.mcap'))
     everything = scan_mcap(full)

@@ -74,7 +74,10 @@ def test_graph_control_equals_in_process_u_with_changed_gains(tmp_path):
     gains = params_file(tmp_path / 'gains.yaml', {
         'dsc_classic': {'k': [25.0, 18.0, 15.0], 'sigma_scale': 0.7},
         'plant': {'x0': [0.05, 0.0, 0.0]}, 'reference': {'amplitude': 0.8}})
-    run = spec(tmp_path, example=2, controller='dsc_classic', duration=1.0, params=[gains])
+    # Composed (one container process, the cheaper start): the layout records the same bytes
+    # (test_composed).
+    run = spec(tmp_path, example=2, controller='dsc_classic', duration=1.0, params=[gains],
+               composed=True)
     summary = run_experiment(run, progress=open('/dev/null', 'w'))
     recorded = read_run(run.out / 'bag')
     result = run_inprocess(run)
@@ -98,7 +101,8 @@ def test_graph_control_equals_in_process_u_with_changed_gains(tmp_path):
 def test_graph_equals_in_process_with_noise_drops_and_model_mismatch(tmp_path):
     mismatch = params_file(tmp_path / 'mismatch.yaml', {'plant': {'g_factor': [1.2, 1.0, 0.8]}})
     run = spec(tmp_path, duration=1.0, params=[mismatch], noise_std=(1e-3,), seed=5,
-               drop_prob=0.05, input_disturbance=('sine:amplitude=2,frequency=3',))
+               drop_prob=0.05, input_disturbance=('sine:amplitude=2,frequency=3',),
+               composed=True)
     run_experiment(run, progress=open('/dev/null', 'w'))
     recorded = read_run(run.out / 'bag')
     result = run_inprocess(run)

@@ -20,13 +20,16 @@ from cndsc_tools.orchestration import run_experiment
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = f'{ROOT / "examples" / "surface_law.py"}:SurfaceLaw'
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
+# The lockstep comparisons run composed (one container process, the cheaper start): the
+# layout records the same bytes (test_composed); the faults and the external node run apart.
 
 
 @pytest.mark.graph
 def test_plugin_in_lockstep_equals_the_in_process_loop(tmp_path):
     with open('/dev/null', 'w') as quiet:
         summary = run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=1.0,
-                                                out=tmp_path / 'run'), progress=quiet)
+                                                out=tmp_path / 'run', composed=True),
+                                 progress=quiet)
     assert summary['controller'] == 'surface_law' and summary['controller_spec'] == EXAMPLE
     run = read_run(tmp_path / 'run' / 'bag')
     loop = simulate_sampled(build_plant(1), registry.create(EXAMPLE, order=3), Sine(), 1.0,
@@ -46,7 +49,8 @@ def test_plugin_parameters_come_from_its_own_section(tmp_path):
     params.write_text('surface_law:\n  ros__parameters:\n    k: [5.0, 5.0, 5.0]\n')
     with open('/dev/null', 'w') as quiet:
         run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=0.5,
-                                      out=tmp_path / 'run', params=[params]), progress=quiet)
+                                      out=tmp_path / 'run', params=[params], composed=True),
+                       progress=quiet)
     run = read_run(tmp_path / 'run' / 'bag')
     loop = simulate_sampled(build_plant(1), registry.create(EXAMPLE, order=3, k=[5.0] * 3),
                             Sine(), 0.5, 0.001)
@@ -207,7 +211,8 @@ def test_a_user_plant_of_order_2_on_the_graph(tmp_path, controller):
     params.write_text(text)
     with open('/dev/null', 'w') as quiet:
         run_experiment(ExperimentSpec(example=1, controller=controller, duration=1.0,
-                                      out=tmp_path / 'run', params=[params]), progress=quiet)
+                                      out=tmp_path / 'run', params=[params], composed=True),
+                       progress=quiet)
     run = read_run(tmp_path / 'run' / 'bag')
     plant = build_plant(0, ['0.5 * x1', '-x1 - x2 + x1 * x2'], ['1.0', '1.0'])
     if name == 'surface_law':
@@ -228,14 +233,14 @@ def test_an_external_node_whose_topics_never_match_stops_the_run(tmp_path):
     """A command that never joins the graph: the plant's start_timeout ends the run with the
     missing /control publisher named, exit 1, the (empty) bag and the logs kept."""
     params = tmp_path / 'short_start.yaml'
-    params.write_text('plant:\n  ros__parameters:\n    start_timeout: 8.0\n')
+    params.write_text('plant:\n  ros__parameters:\n    start_timeout: 4.0\n')
     silent = f'{sys.executable} -c "import time; time.sleep(120)"'
     result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--duration', '1',
                              '--controller-command', silent, '--params', str(params),
                              '--out', str(tmp_path / 'run')],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 1, result.stderr
-    assert 'graph not matched within start_timeout = 8.0 s' in result.stderr
+    assert 'graph not matched within start_timeout = 4.0 s' in result.stderr
     assert '/control publisher (the external controller) (0/1 matched)' in result.stderr
     assert (tmp_path / 'run' / 'bag' / 'metadata.yaml').exists()
     assert (tmp_path / 'run' / 'logs' / 'external_controller.log').exists()

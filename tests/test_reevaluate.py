@@ -31,11 +31,12 @@ def reevaluate(*args, timeout=90):
 
 @pytest.fixture(scope='module')
 def source(tmp_path_factory):
-    """A DSC-PE run of example 1 on the node graph."""
+    """A DSC-PE run of example 1 on the node graph, composed (one container process, the
+    cheaper start; the layout records the same bytes, test_composed)."""
     out = tmp_path_factory.mktemp('reeval') / 'ex1_dsc_pe'
     with open('/dev/null', 'w') as devnull:
         run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=DURATION,
-                                      out=out), progress=devnull)
+                                      out=out, composed=True), progress=devnull)
     return out
 
 
