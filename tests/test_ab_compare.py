@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from test_analyze import colour_count
 
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.metrics import compute_metrics
@@ -17,6 +18,9 @@ from cndsc_analysis.metrics import compute_metrics
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'ab_compare.py'
 DURATION = 1.0
+#: The comparisons run composed (one container process per run, the cheaper start) where the
+#: layout is not what is tested: a composed run records the same bytes (test_composed).
+COMPOSED = '--composed'
 
 
 def ab_compare(*args, env=None, timeout=120):
@@ -27,7 +31,7 @@ def ab_compare(*args, env=None, timeout=120):
 @pytest.fixture(scope='module')
 def ab_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp('ab') / 'ex1'
-    result = ab_compare('--example', 1, '--duration', DURATION, '--out', out)
+    result = ab_compare('--example', 1, '--duration', DURATION, '--out', out, COMPOSED)
     assert result.returncode == 0, result.stderr
     assert 'report:' in result.stdout
     return out
@@ -124,8 +128,7 @@ def test_figures_linked_and_non_trivial(ab_dir):
         assert path.stat().st_size > 20_000
         image = imread(path)
         assert image.shape[0] > 400 and image.shape[1] > 600
-        colours = np.unique(image[..., :3].reshape(-1, 3), axis=0)
-        assert len(colours) > 50  # drawn lines and text, not a blank canvas
+        assert colour_count(image) > 50  # drawn lines and text, not a blank canvas
         # both controllers' colours (tab:blue, tab:red) are on every figure
         for rgb in ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16)):
             assert np.any(np.all(np.abs(image[..., :3] - rgb) < 0.02, axis=-1)), (link, rgb)
@@ -183,7 +186,7 @@ def test_run_failure_exits_non_zero(tmp_path):
 @pytest.mark.graph
 def test_all_examples_in_one_report(tmp_path):
     out = tmp_path / 'all'
-    result = ab_compare('--all', '--duration', '0.1', '--out', out, timeout=180)
+    result = ab_compare('--all', '--duration', '0.1', '--out', out, COMPOSED, timeout=180)
     assert result.returncode == 0, result.stderr
     data = json.loads((out / 'metrics.json').read_text())
     assert list(data['examples']) == ['1', '2', '3']
@@ -208,7 +211,7 @@ PLUGIN = 'examples/surface_law.py:SurfaceLaw'
 def test_three_way_comparison(tmp_path):
     out = tmp_path / 'three'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
-                        'dsc_classic', PLUGIN, '--out', out, timeout=180)
+                        'dsc_classic', PLUGIN, '--out', out, COMPOSED, timeout=180)
     assert result.returncode == 0, result.stderr
     data = json.loads((out / 'metrics.json').read_text())
     names = ['dsc_pe', 'dsc_classic', 'surface_law']
@@ -302,7 +305,8 @@ def test_an_external_node_beside_its_plugin_and_dsc_pe(tmp_path):
     out = tmp_path / 'ext'
     command = f'node={sys.executable} {NODE}'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
-                        PLUGIN, '--controller-command', command, '--out', out, timeout=180)
+                        PLUGIN, '--controller-command', command, '--out', out, COMPOSED,
+                        timeout=180)
     assert result.returncode == 0, result.stderr
     data = json.loads((out / 'metrics.json').read_text())
     assert data['controllers'] == ['dsc_pe', 'surface_law', 'node']
@@ -401,7 +405,8 @@ def test_three_controllers_on_a_user_plant_of_order_4(tmp_path):
     params.write_text(ORDER_4)
     out = tmp_path / 'order4'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
-                        'dsc_classic', PLUGIN, '--params', params, '--out', out, timeout=180)
+                        'dsc_classic', PLUGIN, '--params', params, '--out', out, COMPOSED,
+                        timeout=180)
     assert result.returncode == 0, result.stderr
     sections = yaml.safe_load(params.read_text())
     plant = build_plant(0, sections['plant']['ros__parameters']['f'],

@@ -2,12 +2,14 @@
 overlays of several runs, one metric table for every report, no ROS needed, and bad input
 that writes nothing."""
 
+import importlib.util
 import json
 import math
 import os
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 
 import bagfactory
@@ -79,6 +81,30 @@ def analyze(*args):
     result = no_ros(SCRIPT, *args)
     assert 'ROS imports attempted' not in result.stderr, result.stderr
     return result
+
+
+def _load_script(path):
+    """The script at ``path`` as a module (its ``main`` callable, nothing run)."""
+    spec = importlib.util.spec_from_file_location(f'{path.stem}_script', path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+ANALYZE = _load_script(SCRIPT)
+
+
+@pytest.fixture
+def analyze_here(capsys):
+    """analyze.py's ``main`` in this process, for tests of what it writes and prints rather
+    than of its process (that one runs without ROS, its exit code: :func:`analyze`); returns
+    what :func:`analyze` returns."""
+    def call(*args):
+        capsys.readouterr()
+        code = ANALYZE.main([str(arg) for arg in args])
+        printed = capsys.readouterr()
+        return types.SimpleNamespace(returncode=code, stdout=printed.out, stderr=printed.err)
+    return call
 
 
 @pytest.fixture(scope='module')
@@ -162,6 +188,13 @@ def _escape(text):
     return text.replace('|', '\\|')
 
 
+def colour_count(image):
+    """The number of distinct RGB colours of an 8-bit image as matplotlib reads it (values
+    k/255): one integer per pixel, which np.unique counts far sooner than rows of three."""
+    rgb = np.round(image[..., :3] * 255).astype(np.uint32)
+    return len(np.unique((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]))
+
+
 def _png_is_a_real_figure(path, min_height=400):
     import matplotlib.image
 
@@ -171,7 +204,7 @@ def _png_is_a_real_figure(path, min_height=400):
     image = matplotlib.image.imread(path)
     assert image.shape[0] > min_height and image.shape[1] > 600
     assert float(np.std(image[..., :3])) > 0.02                      # not a blank page
-    assert len(np.unique(image[..., :3].reshape(-1, 3), axis=0)) > 50  # lines, text, colours
+    assert colour_count(image) > 50  # lines, text, colours
 
 
 def test_figures_exist_and_are_non_trivial(analysed):
@@ -307,11 +340,11 @@ def test_compute_metrics_takes_them_from_tracking_metrics(two_metrics, tmp_path,
     assert two_metrics[0]['rms_e1'] == tracking_metrics(t, e1)['rms_e1']
 
 
-def test_existing_output_dir_is_updated_in_place(run_dir, tmp_path):
+def test_existing_output_dir_is_updated_in_place(run_dir, tmp_path, analyze_here):
     out = tmp_path / 'out'
     out.mkdir()
     (out / 'keep.txt').write_text('mine')
-    assert analyze(run_dir, '--out', out).returncode == 0
+    assert analyze_here(run_dir, '--out', out).returncode == 0
     assert (out / 'keep.txt').read_text() == 'mine'
     assert (out / 'metrics.json').is_file()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith('.out.tmp')]
@@ -368,11 +401,11 @@ def _empty_bag_dir(run):
 
 @pytest.mark.parametrize('damage', [_truncate, _corrupt, _no_metadata, _bad_summary,
                                     _empty_bag_dir])
-def test_damaged_run_writes_nothing(run_dir, tmp_path, damage):
+def test_damaged_run_writes_nothing(run_dir, tmp_path, damage, analyze_here):
     run = _copy(run_dir, tmp_path / 'run')
     named = damage(run)
     out = tmp_path / 'out'
-    result = analyze(run, '--out', out)
+    result = analyze_here(run, '--out', out)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1, result.stderr
@@ -389,17 +422,17 @@ def test_missing_run_dir(tmp_path):
     assert not (tmp_path / 'out').exists()
 
 
-def test_foreign_bag(tmp_path):
+def test_foreign_bag(tmp_path, analyze_here):
     bagfactory.write_foreign_bag(tmp_path / 'run' / 'bag')
-    result = analyze(tmp_path / 'run', '--out', tmp_path / 'out')
+    result = analyze_here(tmp_path / 'run', '--out', tmp_path / 'out')
     assert result.returncode == 2
     assert 'not a cndsc run bag' in result.stderr and 'bag.mcap' in result.stderr
     assert not (tmp_path / 'out').exists()
 
 
-def test_missing_topic(tmp_path):
+def test_missing_topic(tmp_path, analyze_here):
     bagfactory.write_run(tmp_path / 'run', 0.1, 100, omit=['/control'])
-    result = analyze(tmp_path / 'run', '--out', tmp_path / 'out')
+    result = analyze_here(tmp_path / 'run', '--out', tmp_path / 'out')
     assert result.returncode == 2
     assert '/control' in result.stderr and 'bag.mcap' in result.stderr
     assert not (tmp_path / 'out').exists()
@@ -447,10 +480,10 @@ def full_keys(two_metrics):
 
 
 @pytest.mark.parametrize('name', CONTROLLERS)
-def test_analyze_any_controller(custom_runs, tmp_path, name):
+def test_analyze_any_controller(custom_runs, tmp_path, name, analyze_here):
     _kwargs, label, omitted, fragment, drawn = CONTROLLERS[name]
     out = tmp_path / 'out'
-    result = analyze(custom_runs / name, '--out', out)
+    result = analyze_here(custom_runs / name, '--out', out)
     assert result.returncode == 0, result.stderr
     assert result.stderr == ''
     m = json.loads((out / 'metrics.json').read_text())
