@@ -5,13 +5,18 @@ the bad value and what is allowed, and leave no output behind; that it does so w
 is a ``perf`` test. Nodes
 are started directly (``python -m <module> --ros-args -p name:=value``, fast), the script
 with its own arguments and with user parameter files (``--params FILE.yaml``). The cases
-of one table run in parallel threads; every failing case is listed in the assertion.
+of one table run in parallel; every failing case is listed in the assertion. A node's
+process is its own, its exit code and output its own, but all but one case of a table fork
+from a process that has imported the node's module (:data:`FORK_SERVER`): the imports,
+most of a start-up, are paid once per table.
 """
 
+import json
 import re
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -250,11 +255,28 @@ def message_problems(stderr, names, value, allowed, max_lines):
     return problems
 
 
-def run_node_case(item, env):
-    command = [sys.executable, '-m', MODULES[item['node']], '--ros-args',
-               *NODE_ARGS.get(item['node'], [])]
+def node_arguments(item):
+    """What follows ``python -m <module>`` for a case."""
+    arguments = ['--ros-args', *NODE_ARGS.get(item['node'], [])]
     for assignment in item['params']:
-        command += ['-p', assignment]
+        arguments += ['-p', assignment]
+    return arguments
+
+
+def case_problems(item, code, stderr):
+    """What is wrong with a case's exit (empty list: fine)."""
+    problems = []
+    if code != 2:
+        problems.append(f'exit code {code}, expected 2')
+    problems += message_problems(stderr, item['names'], item['value'],
+                                 item['allowed'], max_lines=1)
+    if problems:
+        problems.append(f'stderr tail: {stderr.strip()[-400:]!r}')
+    return problems
+
+
+def run_node_case(item, env):
+    command = [sys.executable, '-m', MODULES[item['node']], *node_arguments(item)]
     started = time.monotonic()
     with subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True, stdin=subprocess.DEVNULL) as child:
@@ -271,20 +293,86 @@ def run_node_case(item, env):
             return [f'still running after {WAIT_S} s; stderr: {stderr[-3000:]!r}'], WAIT_S, \
                 stderr
     elapsed = time.monotonic() - started
-    problems = []
-    if child.returncode != 2:
-        problems.append(f'exit code {child.returncode}, expected 2')
-    problems += message_problems(stderr, item['names'], item['value'],
-                                 item['allowed'], max_lines=1)
-    if problems:
-        problems.append(f'stderr tail: {stderr.strip()[-400:]!r}')
-    return problems, elapsed, stderr
+    return case_problems(item, child.returncode, stderr), elapsed, stderr
 
 
-def run_table(cases, env, workers=6):
-    """Run every case; (the failures, the slowest case's seconds, each case's stderr)."""
-    with ThreadPoolExecutor(workers) as pool:
-        results = list(pool.map(lambda item: run_node_case(item, env), cases))
+#: ``python -m MODULE ARGUMENTS`` for each argument list of the JSON list on stdin, each in a
+#: child forked from this process once it has imported what MODULE imports (the module
+#: itself runs afresh in the child, as ``__main__``, and the child ends as that interpreter
+#: would: SystemExit, atexit, the exit-time clean-up). At most argv[2] children at once, a
+#: child's stdout and stderr in argv[3]/<index>.stdout and .stderr; one that outlives
+#: argv[4] s prints its stacks (SIGUSR1) and is killed 5 s later. Prints [[exit code, s],
+#: ...] in the cases' order.
+FORK_SERVER = textwrap.dedent('''
+    import importlib, json, os, runpy, signal, sys, time
+    module, workers, logs, limit = sys.argv[1], int(sys.argv[2]), sys.argv[3], float(sys.argv[4])
+    importlib.import_module(module)
+    del sys.modules[module]
+    pending = list(enumerate(json.load(sys.stdin)))
+    results = [None] * len(pending)
+    running = {}
+    while pending or running:
+        while pending and len(running) < workers:
+            index, arguments = pending.pop(0)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            pid = os.fork()
+            if pid == 0:
+                os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+                for fd, name in ((1, 'stdout'), (2, 'stderr')):
+                    os.dup2(os.open(f'{logs}/{index}.{name}', os.O_WRONLY | os.O_CREAT), fd)
+                sys.argv = [module, *arguments]
+                runpy.run_module(module, run_name='__main__', alter_sys=True)
+                sys.exit(0)
+            running[pid] = [index, time.monotonic(), False]
+        pid, status = os.waitpid(-1, os.WNOHANG)
+        if pid:
+            index, started, _ = running.pop(pid)
+            results[index] = [os.waitstatus_to_exitcode(status), time.monotonic() - started]
+            continue
+        for pid, entry in running.items():
+            late = time.monotonic() - entry[1] - limit
+            if late > 0 and not entry[2]:
+                os.kill(pid, signal.SIGUSR1)
+                entry[2] = True
+            elif late > 5.0:
+                os.kill(pid, signal.SIGKILL)
+        time.sleep(0.005)
+    print(json.dumps(results))
+''')
+
+
+def run_forked(cases, env, workers, logs):
+    """The cases (all of one node module) through :data:`FORK_SERVER`: (problems, seconds,
+    stderr) of each."""
+    logs.mkdir(parents=True, exist_ok=True)
+    server = subprocess.run(
+        [sys.executable, '-c', FORK_SERVER, MODULES[cases[0]['node']], str(workers),
+         str(logs), str(WAIT_S)], input=json.dumps([node_arguments(c) for c in cases]),
+        env=env, capture_output=True, text=True, timeout=len(cases) * (WAIT_S + 10))
+    assert server.returncode == 0, server.stderr
+    outcomes = []
+    for index, (item, (code, elapsed)) in enumerate(zip(cases, json.loads(server.stdout),
+                                                        strict=True)):
+        stderr = (logs / f'{index}.stderr').read_text()
+        problems = case_problems(item, code, stderr)
+        if elapsed > WAIT_S:
+            problems.insert(0, f'still running after {WAIT_S} s')
+        outcomes.append((problems, elapsed, stderr))
+    return outcomes
+
+
+def run_table(cases, env, logs=None, workers=6):
+    """Run every case; (the failures, the slowest case's seconds, each case's stderr).
+
+    With ``logs`` (a directory for the children's output), the first case starts as
+    ``python -m`` and the others fork from :data:`FORK_SERVER`; without, every case starts
+    as ``python -m`` (the perf tests time whole start-ups)."""
+    if logs is None:
+        with ThreadPoolExecutor(workers) as pool:
+            results = list(pool.map(lambda item: run_node_case(item, env), cases))
+    else:
+        results = [run_node_case(cases[0], env), *run_forked(cases[1:], env, workers, logs)]
     failures = [f'{item["node"]} {" ".join(item["params"])}: {"; ".join(problems)}'
                 for item, (problems, _, _) in zip(cases, results) if problems]
     return (failures, max(elapsed for _, elapsed, _ in results),
@@ -314,11 +402,11 @@ def uncovered(cases, stderrs):
 
 @pytest.mark.graph
 @pytest.mark.parametrize('node', ['plant', 'reference', 'dsc_pe', 'dsc_classic'])
-def test_node_rejects_bad_parameters(node, ros_env):
+def test_node_rejects_bad_parameters(node, ros_env, tmp_path):
     """Every case fails as it should, and (but for DSC-CLASSIC's sample of the controller
     table) every parameter the node declares has a case."""
     cases = {'plant': PLANT, 'reference': REFERENCE}.get(node) or controller_cases(node)
-    failures, _, stderrs = run_table(cases, ros_env)
+    failures, _, stderrs = run_table(cases, ros_env, tmp_path / 'logs')
     assert not failures, f'{len(failures)} of {len(cases)} cases:\n' + '\n'.join(failures)
     if node != 'dsc_classic':
         missing = uncovered(cases, stderrs)
@@ -328,7 +416,7 @@ def test_node_rejects_bad_parameters(node, ros_env):
 @pytest.mark.graph
 def test_recorder_rejects_bad_parameters(ros_env, tmp_path):
     cases = recorder_cases(tmp_path)
-    failures, _, stderrs = run_table(cases, ros_env)
+    failures, _, stderrs = run_table(cases, ros_env, tmp_path / 'logs')
     assert not failures, f'{len(failures)} of {len(cases)} cases:\n' + '\n'.join(failures)
     assert not (tmp_path / 'bag').exists(), 'a recorder with a bad parameter created its bag'
     assert not (tmp_path / 'missing').exists()
