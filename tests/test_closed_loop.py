@@ -12,6 +12,10 @@ from cndsc_core.simulate import rk4_step, simulate_continuous, simulate_sampled,
 
 DURATION = 20.0
 DT = 0.001
+#: The continuous-time truth covers the first 6.3 s: one period of y_r = sin t and the whole
+#: transient, where the sampled loop's largest deviations from it lie (those of the 20 s run
+#: are all in there); its RK45 integration is most of the test's time.
+TRUTH_STEPS = 6300
 
 
 @functools.cache
@@ -25,15 +29,17 @@ def sampled(example, kind):
 def test_sampled_loop_matches_continuous_reference(example, kind):
     # Truth: plant + controller states as one ODE, solve_ivp RK45 (the paper's ODE45).
     plant = build_plant(example)
-    loop = sampled(example, kind)
-    truth = simulate_continuous(plant, build_controller(kind, plant), Sine(), DURATION, loop.t)
-    rms_loop = tracking_metrics(loop.t, loop.e1)['rms_e1']
+    run = sampled(example, kind)
+    t, e1, x = (values[:TRUTH_STEPS + 1] for values in (run.t, run.e1, run.x))
+    truth = simulate_continuous(plant, build_controller(kind, plant), Sine(), t[-1], t)
+    assert_allclose(truth.t, t, rtol=0, atol=0)
+    rms_loop = tracking_metrics(t, e1)['rms_e1']
     rms_truth = tracking_metrics(truth.t, truth.e1)['rms_e1']
     assert abs(rms_loop / rms_truth - 1) < 0.02
     # And the trajectories themselves agree closely, not just their RMS.
-    assert np.max(np.abs(loop.e1 - truth.e1)) < 0.1 * np.max(np.abs(truth.e1))
-    after_transient = loop.t >= 0.2  # x2 rises steeply in the first 0.1 s
-    assert_allclose(loop.x[after_transient, 1], truth.x[after_transient, 1], atol=1e-2)
+    assert np.max(np.abs(e1 - truth.e1)) < 0.1 * np.max(np.abs(truth.e1))
+    after_transient = t >= 0.2  # x2 rises steeply in the first 0.1 s
+    assert_allclose(x[after_transient, 1], truth.x[after_transient, 1], atol=1e-2)
 
 
 @pytest.mark.parametrize('example', [1, 2, 3])
