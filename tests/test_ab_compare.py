@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import script_main
 import yaml
 from test_analyze import colour_count
 
@@ -26,6 +27,16 @@ COMPOSED = '--composed'
 def ab_compare(*args, env=None, timeout=120):
     return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True,
                           text=True, env=env, timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture
+def ab_compare_here(capfd, monkeypatch):
+    """ab_compare.py's main in this process, run from the repository as :func:`ab_compare`
+    is, for the refusals of bad input (test_existing_out_refused runs the script's own
+    process); returns what :func:`ab_compare` returns."""
+    monkeypatch.chdir(ROOT)
+    module = script_main.load('ab_compare')
+    return lambda *args: script_main.call(module, args, capfd)
 
 
 @pytest.fixture(scope='module')
@@ -144,9 +155,9 @@ def test_figures_linked_and_non_trivial(ab_dir):
     (['--example', '1', '--all'], 'not allowed with'),
     ([], 'one of the arguments --example --all is required'),
 ])
-def test_bad_arguments_exit_2_and_write_nothing(tmp_path, args, message):
+def test_bad_arguments_exit_2_and_write_nothing(tmp_path, args, message, ab_compare_here):
     out = tmp_path / 'out'
-    result = ab_compare(*args, '--out', out)
+    result = ab_compare_here(*args, '--out', out)
     assert result.returncode == 2
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
@@ -274,20 +285,21 @@ def test_three_way_comparison(tmp_path):
     (['surface_law_copy', 'dsc_pe'], 'surface_law_copy'),
     (['dsc_pe'], 'two or more'),
 ])
-def test_bad_controllers_exit_2_and_write_nothing(tmp_path, specs, message):
+def test_bad_controllers_exit_2_and_write_nothing(tmp_path, specs, message, ab_compare_here):
     out = tmp_path / 'out'
-    result = ab_compare('--example', '1', '--duration', '1', '--controllers', *specs,
-                        '--out', out)
+    result = ab_compare_here('--example', '1', '--duration', '1', '--controllers', *specs,
+                             '--out', out)
     assert result.returncode == 2
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
     assert not out.exists()
 
 
-def test_two_specs_of_one_name_exit_2(tmp_path):
+def test_two_specs_of_one_name_exit_2(tmp_path, ab_compare_here):
     out = tmp_path / 'out'
-    result = ab_compare('--example', '1', '--controllers', 'examples/surface_law.py:SurfaceLaw',
-                        'dsc_pe', str(ROOT / PLUGIN), '--out', out)
+    result = ab_compare_here('--example', '1', '--controllers',
+                             'examples/surface_law.py:SurfaceLaw', 'dsc_pe', str(ROOT / PLUGIN),
+                             '--out', out)
     assert result.returncode == 2
     assert (f'surface_law is the name of two controllers (examples/surface_law.py:SurfaceLaw '
             f'and {ROOT / PLUGIN})') in result.stderr
@@ -334,22 +346,25 @@ def test_an_external_node_beside_its_plugin_and_dsc_pe(tmp_path):
     (['dsc_pe=true'], '--controller-command: dsc_pe is the name of two controllers'),
     (['a=true', 'a=true'], '--controller-command: a is the name of two controllers'),
 ])
-def test_bad_controller_commands_exit_2_and_write_nothing(tmp_path, entries, message):
+def test_bad_controller_commands_exit_2_and_write_nothing(tmp_path, entries, message,
+                                                         ab_compare_here):
     out = tmp_path / 'out'
     options = [a for entry in entries for a in ('--controller-command', entry)]
-    result = ab_compare('--example', '1', '--duration', '1', *options, '--out', out)
+    result = ab_compare_here('--example', '1', '--duration', '1', *options, '--out', out)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
     assert not out.exists()
 
 
-def test_a_bad_section_of_a_later_run_is_refused_before_the_first_run(tmp_path):
+def test_a_bad_section_of_a_later_run_is_refused_before_the_first_run(tmp_path,
+                                                                      ab_compare_here):
     """The DSC-CLASSIC run's parameters are checked before DSC-PE runs: nothing is written."""
     params = tmp_path / 'set_by_run.yaml'
     params.write_text('dsc_classic:\n  ros__parameters:\n    rate: 50.0\n')
     out = tmp_path / 'out'
-    result = ab_compare('--example', '1', '--duration', '1', '--params', params, '--out', out)
+    result = ab_compare_here('--example', '1', '--duration', '1', '--params', params,
+                             '--out', out)
     assert result.returncode == 2, result.stderr
     assert 'dsc_classic.rate is set by the run' in result.stderr
     assert not out.exists()

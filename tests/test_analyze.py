@@ -2,19 +2,18 @@
 overlays of several runs, one metric table for every report, no ROS needed, and bad input
 that writes nothing."""
 
-import importlib.util
 import json
 import math
 import os
 import subprocess
 import sys
 import textwrap
-import types
 from pathlib import Path
 
 import bagfactory
 import numpy as np
 import pytest
+import script_main
 
 from cndsc_analysis import figures, metrics, reports
 from cndsc_analysis.bag import Run, Stream, read_run
@@ -83,28 +82,15 @@ def analyze(*args):
     return result
 
 
-def _load_script(path):
-    """The script at ``path`` as a module (its ``main`` callable, nothing run)."""
-    spec = importlib.util.spec_from_file_location(f'{path.stem}_script', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-ANALYZE = _load_script(SCRIPT)
+ANALYZE = script_main.load('analyze')
 
 
 @pytest.fixture
-def analyze_here(capsys):
+def analyze_here(capfd):
     """analyze.py's ``main`` in this process, for tests of what it writes and prints rather
-    than of its process (that one runs without ROS, its exit code: :func:`analyze`); returns
-    what :func:`analyze` returns."""
-    def call(*args):
-        capsys.readouterr()
-        code = ANALYZE.main([str(arg) for arg in args])
-        printed = capsys.readouterr()
-        return types.SimpleNamespace(returncode=code, stdout=printed.out, stderr=printed.err)
-    return call
+    than of its process (which runs without ROS: :func:`analyze`); returns what
+    :func:`analyze` returns."""
+    return lambda *args: script_main.call(ANALYZE, args, capfd)
 
 
 @pytest.fixture(scope='module')

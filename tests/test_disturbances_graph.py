@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import script_main
 from numpy.testing import assert_array_equal
 
 from cndsc_analysis.bag import read_run
@@ -166,11 +167,13 @@ def test_an_external_node_reads_what_the_link_delivers(tmp_path):
     (['--input-disturbance', 'square:amplitude=1'], "--input-disturbance: unknown kind"),
     (['--input-disturbance', 'step:amplitude=1'], 'step needs time'),
 ])
-def test_bad_values_exit_2_with_one_line_and_nothing_written(options, message, tmp_path):
+def test_bad_values_exit_2_with_one_line_and_nothing_written(options, message, tmp_path,
+                                                             capfd):
+    """run_experiment.py's main in this process (the next test runs the script's own)."""
     out = tmp_path / 'run'
-    result = subprocess.run([sys.executable, str(SCRIPT), '--example', '1', '--controller',
-                             'dsc_pe', '--duration', '1', '--out', str(out), *options],
-                            capture_output=True, text=True, timeout=60)
+    result = script_main.call(script_main.load('run_experiment'), [
+        '--example', '1', '--controller', 'dsc_pe', '--duration', '1', '--out', out,
+        *options], capfd)
     assert result.returncode == 2
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
