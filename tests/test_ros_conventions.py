@@ -84,7 +84,10 @@ def test_a_custom_plant_is_named_custom(tmp_path):
     params = tmp_path / 'plant.yaml'
     params.write_text("plant:\n  ros__parameters:\n    example: 0\n"
                       "    f: ['0.5 * x1', 'x1 * x2', '0']\n    g: ['1', '1', '1']\n")
-    result = run('--duration', '0.5', '--params', params, '--out', tmp_path / 'run')
+    # composed (one container process, the cheaper start): the name is the run's, whatever
+    # the layout
+    result = run('--duration', '0.5', '--params', params, '--out', tmp_path / 'run',
+                 '--composed')
     assert result.returncode == 0, result.stderr
     summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())
     assert summary['plant'] == 'custom'
