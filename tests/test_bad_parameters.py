@@ -7,8 +7,8 @@ are started directly (``python -m <module> --ros-args -p name:=value``, fast), t
 with its own arguments and with user parameter files (``--params FILE.yaml``). The cases
 of one table run in parallel; every failing case is listed in the assertion. A node's
 process is its own, its exit code and output its own, but all but one case of a table fork
-from a process that has imported the node's module (:data:`FORK_SERVER`): the imports,
-most of a start-up, are paid once per table.
+from a process that has imported the node's module (:data:`FORK_SERVER`): the imports, about
+half of a start-up, are paid once per table.
 """
 
 import json
