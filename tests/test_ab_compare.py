@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import script_main
 import yaml
+from test_analyze import colour_count
 
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.metrics import compute_metrics
@@ -17,6 +19,9 @@ from cndsc_analysis.metrics import compute_metrics
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'ab_compare.py'
 DURATION = 1.0
+#: The comparisons run composed (one container process per run, the cheaper start) where the
+#: layout is not what is tested: a composed run records the same bytes (test_composed).
+COMPOSED = '--composed'
 
 
 def ab_compare(*args, env=None, timeout=120):
@@ -24,10 +29,20 @@ def ab_compare(*args, env=None, timeout=120):
                           text=True, env=env, timeout=timeout, cwd=ROOT)
 
 
+@pytest.fixture
+def ab_compare_here(capfd, monkeypatch):
+    """ab_compare.py's main in this process, run from the repository as :func:`ab_compare`
+    is, for the refusals of bad input (test_existing_out_refused runs the script's own
+    process); returns what :func:`ab_compare` returns."""
+    monkeypatch.chdir(ROOT)
+    module = script_main.load('ab_compare')
+    return lambda *args: script_main.call(module, args, capfd)
+
+
 @pytest.fixture(scope='module')
 def ab_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp('ab') / 'ex1'
-    result = ab_compare('--example', 1, '--duration', DURATION, '--out', out)
+    result = ab_compare('--example', 1, '--duration', DURATION, '--out', out, COMPOSED)
     assert result.returncode == 0, result.stderr
     assert 'report:' in result.stdout
     return out
@@ -124,8 +139,7 @@ def test_figures_linked_and_non_trivial(ab_dir):
         assert path.stat().st_size > 20_000
         image = imread(path)
         assert image.shape[0] > 400 and image.shape[1] > 600
-        colours = np.unique(image[..., :3].reshape(-1, 3), axis=0)
-        assert len(colours) > 50  # drawn lines and text, not a blank canvas
+        assert colour_count(image) > 50  # drawn lines and text, not a blank canvas
         # both controllers' colours (tab:blue, tab:red) are on every figure
         for rgb in ((0.12, 0.47, 0.71), (0.84, 0.15, 0.16)):
             assert np.any(np.all(np.abs(image[..., :3] - rgb) < 0.02, axis=-1)), (link, rgb)
@@ -141,9 +155,9 @@ def test_figures_linked_and_non_trivial(ab_dir):
     (['--example', '1', '--all'], 'not allowed with'),
     ([], 'one of the arguments --example --all is required'),
 ])
-def test_bad_arguments_exit_2_and_write_nothing(tmp_path, args, message):
+def test_bad_arguments_exit_2_and_write_nothing(tmp_path, args, message, ab_compare_here):
     out = tmp_path / 'out'
-    result = ab_compare(*args, '--out', out)
+    result = ab_compare_here(*args, '--out', out)
     assert result.returncode == 2
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
@@ -183,7 +197,7 @@ def test_run_failure_exits_non_zero(tmp_path):
 @pytest.mark.graph
 def test_all_examples_in_one_report(tmp_path):
     out = tmp_path / 'all'
-    result = ab_compare('--all', '--duration', '0.1', '--out', out, timeout=180)
+    result = ab_compare('--all', '--duration', '0.1', '--out', out, COMPOSED, timeout=180)
     assert result.returncode == 0, result.stderr
     data = json.loads((out / 'metrics.json').read_text())
     assert list(data['examples']) == ['1', '2', '3']
@@ -208,7 +222,7 @@ PLUGIN = 'examples/surface_law.py:SurfaceLaw'
 def test_three_way_comparison(tmp_path):
     out = tmp_path / 'three'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
-                        'dsc_classic', PLUGIN, '--out', out, timeout=180)
+                        'dsc_classic', PLUGIN, '--out', out, COMPOSED, timeout=180)
     assert result.returncode == 0, result.stderr
     data = json.loads((out / 'metrics.json').read_text())
     names = ['dsc_pe', 'dsc_classic', 'surface_law']
@@ -271,20 +285,21 @@ def test_three_way_comparison(tmp_path):
     (['surface_law_copy', 'dsc_pe'], 'surface_law_copy'),
     (['dsc_pe'], 'two or more'),
 ])
-def test_bad_controllers_exit_2_and_write_nothing(tmp_path, specs, message):
+def test_bad_controllers_exit_2_and_write_nothing(tmp_path, specs, message, ab_compare_here):
     out = tmp_path / 'out'
-    result = ab_compare('--example', '1', '--duration', '1', '--controllers', *specs,
-                        '--out', out)
+    result = ab_compare_here('--example', '1', '--duration', '1', '--controllers', *specs,
+                             '--out', out)
     assert result.returncode == 2
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
     assert not out.exists()
 
 
-def test_two_specs_of_one_name_exit_2(tmp_path):
+def test_two_specs_of_one_name_exit_2(tmp_path, ab_compare_here):
     out = tmp_path / 'out'
-    result = ab_compare('--example', '1', '--controllers', 'examples/surface_law.py:SurfaceLaw',
-                        'dsc_pe', str(ROOT / PLUGIN), '--out', out)
+    result = ab_compare_here('--example', '1', '--controllers',
+                             'examples/surface_law.py:SurfaceLaw', 'dsc_pe', str(ROOT / PLUGIN),
+                             '--out', out)
     assert result.returncode == 2
     assert (f'surface_law is the name of two controllers (examples/surface_law.py:SurfaceLaw '
             f'and {ROOT / PLUGIN})') in result.stderr
@@ -302,7 +317,8 @@ def test_an_external_node_beside_its_plugin_and_dsc_pe(tmp_path):
     out = tmp_path / 'ext'
     command = f'node={sys.executable} {NODE}'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
-                        PLUGIN, '--controller-command', command, '--out', out, timeout=180)
+                        PLUGIN, '--controller-command', command, '--out', out, COMPOSED,
+                        timeout=180)
     assert result.returncode == 0, result.stderr
     data = json.loads((out / 'metrics.json').read_text())
     assert data['controllers'] == ['dsc_pe', 'surface_law', 'node']
@@ -330,22 +346,25 @@ def test_an_external_node_beside_its_plugin_and_dsc_pe(tmp_path):
     (['dsc_pe=true'], '--controller-command: dsc_pe is the name of two controllers'),
     (['a=true', 'a=true'], '--controller-command: a is the name of two controllers'),
 ])
-def test_bad_controller_commands_exit_2_and_write_nothing(tmp_path, entries, message):
+def test_bad_controller_commands_exit_2_and_write_nothing(tmp_path, entries, message,
+                                                         ab_compare_here):
     out = tmp_path / 'out'
     options = [a for entry in entries for a in ('--controller-command', entry)]
-    result = ab_compare('--example', '1', '--duration', '1', *options, '--out', out)
+    result = ab_compare_here('--example', '1', '--duration', '1', *options, '--out', out)
     assert result.returncode == 2, result.stderr
     assert message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
     assert not out.exists()
 
 
-def test_a_bad_section_of_a_later_run_is_refused_before_the_first_run(tmp_path):
+def test_a_bad_section_of_a_later_run_is_refused_before_the_first_run(tmp_path,
+                                                                      ab_compare_here):
     """The DSC-CLASSIC run's parameters are checked before DSC-PE runs: nothing is written."""
     params = tmp_path / 'set_by_run.yaml'
     params.write_text('dsc_classic:\n  ros__parameters:\n    rate: 50.0\n')
     out = tmp_path / 'out'
-    result = ab_compare('--example', '1', '--duration', '1', '--params', params, '--out', out)
+    result = ab_compare_here('--example', '1', '--duration', '1', '--params', params,
+                             '--out', out)
     assert result.returncode == 2, result.stderr
     assert 'dsc_classic.rate is set by the run' in result.stderr
     assert not out.exists()
@@ -401,7 +420,8 @@ def test_three_controllers_on_a_user_plant_of_order_4(tmp_path):
     params.write_text(ORDER_4)
     out = tmp_path / 'order4'
     result = ab_compare('--example', 1, '--duration', DURATION, '--controllers', 'dsc_pe',
-                        'dsc_classic', PLUGIN, '--params', params, '--out', out, timeout=180)
+                        'dsc_classic', PLUGIN, '--params', params, '--out', out, COMPOSED,
+                        timeout=180)
     assert result.returncode == 0, result.stderr
     sections = yaml.safe_load(params.read_text())
     plant = build_plant(0, sections['plant']['ros__parameters']['f'],
