@@ -43,7 +43,7 @@ def rows(out):
 
 
 @pytest.mark.slow
-def test_the_issues_spec_on_the_local_cluster_then_a_resume(tmp_path):
+def test_a_sweep_on_the_local_cluster_then_a_resume(tmp_path):
     spec = write_spec(tmp_path / 'spec.yaml', SPEC)
     out = tmp_path / 'out'
     done = campaign(spec, out, '--workers', '2')

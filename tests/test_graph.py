@@ -83,8 +83,8 @@ def test_lockstep_graph_equals_in_process_loop(tmp_root, controller):
                             seconds(period_ns(RATE)))
     assert_array_equal(run.state.stamp_ns, np.arange(summary['steps'] + 1) * 1_000_000)
     x = np.column_stack([run.state[f'x{i}'] for i in (1, 2, 3)])
-    # Same core, same arithmetic, same t_k = k·dt: equal to the last bit (the issue asks
-    # for <= 1e-9).
+    # Same core, same arithmetic, same t_k = k·dt: equal to the last bit, not only within
+    # 1e-9.
     assert_array_equal(x, loop.x)
     assert_array_equal(run.control['u'], loop.u)
     assert_array_equal(run.reference['yr'], loop.y_r)
