@@ -340,3 +340,17 @@ def test_fault_kinds():
     timed_out.state_sent(0.0)
     with pytest.raises(StepTimeoutFault):
         timed_out.check_timeout(0.6)
+
+
+def test_the_watchdog_waits_out_the_warm_up():
+    """Before watch_from_step a stale control is held, not a fault; from it on, it is."""
+    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3,
+                            watch_from_step=20)
+    plant_stepper.start(0.0)
+    plant_stepper.state_sent(0.0)
+    plant_stepper.control(0, [1.0], 0.0)  # u_0 starts the clock; no control after it
+    for tick in range(1, 21):  # steps 0-19: u_0, up to 19 periods old, held
+        assert plant_stepper.advance(tick * 0.001 + 1e-5)
+    with pytest.raises(StaleControlFault, match=r'step 20 .* 20 periods old > '
+                       'control_timeout_steps = 3'):
+        plant_stepper.advance(0.021 + 1e-5)

@@ -36,7 +36,7 @@ from cndsc_core.builders import plant_from_parameters
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.schema import DISTURBANCE_PARAMETERS, PLANT_NODE
 from cndsc_core.simulate import sample_count
-from cndsc_core.timebase import period_ns, seconds
+from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S, period_ns, seconds
 from cndsc_plant.stepping import STEPPERS, StaleControlFault
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
@@ -87,7 +87,7 @@ class PlantNode(Node):
         self.stepper = STEPPERS[mode](
             plant, x, period, steps, substeps, clock_every, step_timeout,
             log=self.get_logger().error, link=link, control_timeout_steps=control_timeout,
-            bounds=bounds)
+            bounds=bounds, watch_from_step=round(CONTROL_WATCH_WARMUP_S / seconds(period)))
         self.paced = self.stepper.paced  # real time: run_nodes calls poll()
         state_names = conversion.state_names(n)
         self.state_out = conversion.JointStateOut(state_names)

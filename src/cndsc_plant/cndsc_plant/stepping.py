@@ -150,6 +150,9 @@ class Stepper:
     control_timeout_steps : int
         Real time: the largest age [periods] of the control applied at a tick before the
         run stops (0: no watchdog); lockstep ignores it.
+    watch_from_step : int
+        Real time: the first step the watchdog watches (the steps before are the run's
+        warm-up, :data:`cndsc_core.timebase.CONTROL_WATCH_WARMUP_S`).
     bounds : cndsc_core.actuator.StateBounds, optional
         State bounds that stop the run (:meth:`check_bounds`); None: none.
     """
@@ -161,10 +164,11 @@ class Stepper:
 
     def __init__(self, plant, x0, period_ns, steps, substeps=1, clock_period_steps=1,
                  step_timeout=5.0, log=None, link=None, control_timeout_steps=0,
-                 bounds=None):
+                 bounds=None, watch_from_step=0):
         self.plant = plant
         self.bounds = bounds if bounds is not None and bounds.stop_on_violation else None
         self.control_timeout_steps = control_timeout_steps
+        self.watch_from_step = watch_from_step
         self.x = x0
         self.period_ns = period_ns
         self.dt = seconds(period_ns)
@@ -415,7 +419,7 @@ class RealtimeStepper(Stepper):
         the plant itself was late for them, and the controller never saw their states."""
         limit = self.control_timeout_steps
         age = self.k + 1 if control_k is None else self.k - control_k
-        if not limit or age <= limit:
+        if not limit or age <= limit or self.k < self.watch_from_step:
             return
         last = self.stats.last_fresh
         fresh = ('none yet' if last is None
