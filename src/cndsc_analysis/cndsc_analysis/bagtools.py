@@ -24,7 +24,6 @@ Example
 """
 
 import heapq
-import json
 import math
 import os
 import re
@@ -36,7 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from cndsc_analysis.bag import BagMetadata, RawMessage, RunReader, TopicMetadata
+from cndsc_analysis.bag import BagError, BagMetadata, RawMessage, RunReader, TopicMetadata
+from cndsc_analysis.run_dir import load_summary
 from cndsc_core import topics
 from cndsc_core.timebase import NS_PER_S
 
@@ -118,16 +118,10 @@ def _rows(first: str, lines: Sequence[str]) -> list[str]:
 
 def _summary(bag_dir: Path) -> dict[str, Any] | None:
     """The run's ``summary.json`` (beside its ``bag/``), None if there is none."""
-    path = bag_dir.parent / 'summary.json'
-    if not path.is_file():
-        return None
     try:
-        summary = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise BagToolError(f'{path}: not readable as JSON ({exc})') from None
-    if not isinstance(summary, dict):
-        raise BagToolError(f'{path}: not a JSON object')
-    return summary
+        return load_summary(bag_dir.parent)
+    except BagError as error:
+        raise BagToolError(str(error)) from None
 
 
 def provenance_line(summary: dict[str, Any] | None) -> str:
