@@ -316,6 +316,9 @@ FORK_SERVER = textwrap.dedent('''
     pending = list(enumerate(json.load(sys.stdin)))
     results = [None] * len(pending)
     running = {}
+    # A child's exit wakes the loop (SIGCHLD, blocked here and waited on); the bound only
+    # paces the late-child checks.
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGCHLD})
     while pending or running:
         while pending and len(running) < workers:
             index, arguments = pending.pop(0)
@@ -323,6 +326,7 @@ FORK_SERVER = textwrap.dedent('''
             sys.stderr.flush()
             pid = os.fork()
             if pid == 0:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGCHLD})
                 os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
                 for fd, name in ((1, 'stdout'), (2, 'stderr')):
                     os.dup2(os.open(f'{logs}/{index}.{name}', os.O_WRONLY | os.O_CREAT), fd)
@@ -342,7 +346,7 @@ FORK_SERVER = textwrap.dedent('''
                 entry[2] = True
             elif late > 5.0:
                 os.kill(pid, signal.SIGKILL)
-        time.sleep(0.005)
+        signal.sigtimedwait({signal.SIGCHLD}, 0.1)
     print(json.dumps(results))
 ''')
 
