@@ -137,6 +137,7 @@ class Counts(Event):
     answered_steps: int | None = None
     last_answered_step: int | None = None
     center_box: dict[str, Any] | None = None
+    controllers: dict[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,17 @@ class Recorded(Event):
 
     name: ClassVar[str] = 'recorded'
     recorded: dict[str, int]
+
+
+@dataclass(frozen=True)
+class MemberFailed(Event):
+    """In a run with several controllers: controller ``node``'s law failed at ``step``; the
+    node stays up and answers no more (the fallback may take over)."""
+
+    name: ClassVar[str] = 'member_failed'
+    node: str
+    step: int
+    cause: str
 
 
 @dataclass(frozen=True)
@@ -214,8 +226,8 @@ class Pingpong(Event):
 
 #: Event class by its wire name.
 EVENTS: dict[str, type[Event]] = {cls.name: cls for cls in (
-    Parameters, Ready, Started, Progress, Done, Counts, Recorded, Failed, Fault, Scheduling,
-    Skeleton, Pingpong)}
+    Parameters, Ready, Started, Progress, Done, Counts, Recorded, MemberFailed, Failed, Fault,
+    Scheduling, Skeleton, Pingpong)}
 
 
 def encode(event: Event) -> str:

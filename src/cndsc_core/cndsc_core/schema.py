@@ -111,6 +111,11 @@ RUN_PARAMETERS = table(
               '0 = the normal time-sharing scheduler)', 0, 99),
     Parameter('wildcard_parameters', [''], 'names set in /** sections of the parameter files '
               '(set by the run): a node that does not declare one ignores it'),
+    Parameter('controllers', [''], 'the run\'s controllers as NAME=ROLE entries, ROLE active, '
+              'standby, shadow or fallback (set by the run; empty: the one controller alone)'),
+    Parameter('transfer', 'none', 'hand-over at a switch: none (the incoming controller starts '
+              'from its initial state), warm (to a shadow, its law live) or blend:T (u ramps '
+              'from the outgoing to the incoming command over T s)'),
 )
 #: What every node declares last (``declare_roles`` and ``finish_parameters``).
 EVERY_NODE = table(*pick(RUN_PARAMETERS, 'graph_roles', 'executor', 'realtime_priority',
@@ -172,6 +177,9 @@ PLANT_NODE = table(
               'watchdog)', 0, MAX_CONTROL_TIMEOUT_STEPS),
     *DISTURBANCE_PARAMETERS.values(),
     *LIMIT_PARAMETERS.values(),
+    *pick(RUN_PARAMETERS, 'controllers', 'transfer'),
+    Parameter('switches', [''], 'scheduled switches T=NAME (T in s of sim time, on the step '
+              'grid, increasing; NAME in controllers)'),
 )
 
 #: The reference node's parameters that define the signal: the kind, and every kind's own
@@ -212,6 +220,7 @@ CONTROLLER_NODE = table(
               'step without one is held, as in real time'),
     Parameter('inject_delay_s', 0.0, 'test knob: busy-wait this long [s] before publishing '
               'each /control', 0.0, 10.0),
+    *pick(RUN_PARAMETERS, 'controllers', 'transfer'),
 )
 
 #: The re-evaluation feeder (feeder_node.py).

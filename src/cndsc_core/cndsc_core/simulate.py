@@ -24,6 +24,7 @@ from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.dsc import ControllerState, DscController
 from cndsc_core.plants import StrictFeedbackPlant
 from cndsc_core.reference import Reference
+from cndsc_core.switching import Bank
 
 __all__ = ['LoopResult', 'rk4_step', 'sample_count', 'simulate_sampled',
            'simulate_continuous', 'tracking_metrics']
@@ -119,7 +120,9 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
     plant : cndsc_core.plants.StrictFeedbackPlant
     controller : object
         A fresh controller keeping :mod:`cndsc_core.controllers`' protocol (``step``; it
-        initialises from x(0)), or a :class:`~cndsc_core.controllers.SampledController`.
+        initialises from x(0)), a :class:`~cndsc_core.controllers.SampledController`, or a
+        :class:`~cndsc_core.switching.Bank` of several (switches, shadows, a fallback: what
+        each answered stays in the bank).
     reference : callable
         ``reference(t) -> (y_r, dy_r)``.
     duration, dt : float
@@ -152,7 +155,7 @@ def simulate_sampled(plant: StrictFeedbackPlant, controller: Any, reference: Ref
     refs = np.empty((steps + 1, 2))
     fs = np.empty((steps + 1, n))
     gs = np.empty((steps + 1, n))
-    if not isinstance(controller, SampledController):
+    if not isinstance(controller, (SampledController, Bank)):
         controller = SampledController(controller)
     link: Link | None = None
     limited = limits is not None and limits.active

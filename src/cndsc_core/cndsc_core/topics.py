@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 __all__ = ['ROLES', 'Topic', 'CLOCK', 'STATE', 'TRUTH', 'REFERENCE', 'CONTROL', 'DIAGNOSTICS',
            'MEASURED', 'APPLIED', 'LINK', 'ROS_DIAGNOSTICS', 'READY', 'RECORDED_TOPICS',
-           'DISTURBANCE_TOPICS', 'JOINT_STATE', 'TIMING', 'recorded_topics', 'topic_by_name']
+           'DISTURBANCE_TOPICS', 'JOINT_STATE', 'TIMING', 'FAILURE', 'MEMBER_PREFIX',
+           'member_topics', 'recorded_topics', 'topic_by_name']
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
 #: The roles of the standard graph; a node's ``graph_roles`` names those present.
@@ -77,6 +78,25 @@ ROS_DIAGNOSTICS = Topic('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', '
 READY = Topic('/cndsc/ready', 'std_msgs/msg/String', 'every node', ('plant',),
               'data = name of a node whose publishers are all matched')
 
+#: A controller's failure (raised, broke the protocol, a non-finite u) or the plant's
+#: fail-over (no /control in time, stale in real time), in a run with several controllers.
+FAILURE = Topic('/controller/failure', JOINT_STATE, 'controller', ('plant', 'controller',
+                                                                   'recorder'),
+                'stamp = t_k of the step; frame_id = NAME: cause')
+#: Prefix of a controller's own topics in a run with several (shadows, standbys, fallback).
+MEMBER_PREFIX = '/shadow'
+
+
+def member_topics(name: str) -> tuple[Topic, Topic]:
+    """The own topics of controller ``name`` in a run with several: every step it is fed,
+    its u and its diagnostics, whether it commands or not (the plant also reads the control
+    of a blend's incoming controller)."""
+    return (Topic(f'{MEMBER_PREFIX}/{name}/control', JOINT_STATE, 'controller',
+                  ('recorder',), f'as {CONTROL.name}, of controller {name}'),
+            Topic(f'{MEMBER_PREFIX}/{name}/diagnostics', JOINT_STATE, 'controller',
+                  ('recorder',), f'as {DIAGNOSTICS.name}, of controller {name}'))
+
+
 #: Everything the recorder writes to the bag, in this order.
 RECORDED_TOPICS = (CLOCK, STATE, TRUTH, REFERENCE, CONTROL, DIAGNOSTICS)
 #: Recorded too in a run with disturbances.
@@ -90,8 +110,14 @@ def recorded_topics(disturbed: bool = False) -> tuple[Topic, ...]:
 
 
 def topic_by_name(name: str) -> Topic:
-    """The :class:`Topic` of a recorded topic name; KeyError if it is not in the table."""
-    for topic in RECORDED_TOPICS + DISTURBANCE_TOPICS:
+    """The :class:`Topic` of a recorded topic name (a member's own topics too); KeyError if it
+    is not in the table."""
+    for topic in RECORDED_TOPICS + DISTURBANCE_TOPICS + (FAILURE,):
         if topic.name == name:
             return topic
+    parts = name.split('/')
+    if len(parts) == 4 and f'/{parts[1]}' == MEMBER_PREFIX and parts[2]:
+        for topic in member_topics(parts[2]):
+            if topic.name == name:
+                return topic
     raise KeyError(name)
