@@ -42,7 +42,15 @@ def test_repeated_and_unknown_announcements_change_nothing():
     gate.announced('controller')
     gate.announced('controller')
     gate.announced('bogus')
-    assert gate.waiting_for == set()
+    assert not +gate.waiting_for
+    assert gate.is_open(101.0, ALL_MATCHED)
+
+
+def test_a_role_listed_twice_waits_for_two_announcements():
+    gate = plant_gate(roles=('controller', 'controller'))
+    gate.announced('controller')
+    assert not gate.is_open(101.0, ALL_MATCHED)
+    gate.announced('controller')
     assert gate.is_open(101.0, ALL_MATCHED)
 
 

@@ -15,6 +15,15 @@ is skipped (held, counted) instead of answered late one by one.
 A state or reference left without its partner for ``step_timeout``, stamps off the
 lockstep grid, or a diverging law stop the run (exit 1).
 
+In a run with several controllers (``controllers``: standbys, shadows, a fallback;
+:mod:`cndsc_core.switching`) the token in each state's header.frame_id says who commands the
+step: the node's :class:`~cndsc_core.switching.Slot` decides whether it is fed, whether its
+law starts again, and whether its answer goes to /control; every fed step's answer also goes
+to its own /shadow/NAME/control and /shadow/NAME/diagnostics. A law that fails there
+(raises, breaks the protocol, a non-finite u) is announced on /controller/failure before the
+node stops, so that the fallback can take over the very step; the fallback, told so by the
+plant, sends its answer of that step to /control.
+
 The node is a managed (lifecycle) node, like a ros2_control controller: ``on_configure``
 builds the law from its parameters, ``on_activate`` starts answering (and so publishing
 /control), ``on_deactivate`` stops it. The standard lifecycle services (``~/get_state``,
@@ -36,6 +45,7 @@ from cndsc_core.controllers import ControllerError
 from cndsc_core.dsc import DivergenceError
 from cndsc_core.rbf import CenterBoxWatch, center_box_line
 from cndsc_core.schema import CONTROLLER_NODE, table
+from cndsc_core.switching import Roster, Slot, Transfer, failure_notice, read_notice
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_runtime import conversion
 from cndsc_runtime.diagnostics import DiagnosticsReporter
@@ -88,6 +98,7 @@ class ControllerNode(LifecycleNode):
         self.realtime = p['mode'] == 'realtime'
         roles = declare_roles(self)
         finish_parameters(self)
+        self.slot = self._slot(p['controllers'], p['transfer'])
         self._configuration = (spec, p, values, roles)
         self._refusal = None
         # Started alone (no manager): configure and activate at once. What stopped the law
@@ -95,7 +106,26 @@ class ControllerNode(LifecycleNode):
         # rclpy's transition turns an exception into a bare ERROR.
         if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
             raise self._refusal or GraphFault('controller: configuring failed')
-        self.trigger_activate()
+        if self.slot is None or self.slot.role != 'standby':  # a standby waits, configured
+            self.trigger_activate()
+
+    def _slot(self, entries, transfer):
+        """This controller's Slot in a run with several (None: it is the only one)."""
+        entries = [entry for entry in entries if entry]
+        transfer = Transfer.parse(transfer)
+        roster = Roster.from_parameter(entries) if entries else None
+        if roster is None or len(roster.members) < 2:
+            return None
+        try:
+            role = roster.role(self.get_name())
+        except KeyError:
+            raise ParameterError(f'controllers: this node ({self.get_name()}) is not among '
+                                 f'them ({", ".join(roster.names)})') from None
+        if roster.fallback is not None:
+            # The plant hands a silent step to the fallback after step_timeout: the halves
+            # of the next step wait that long more here.
+            self.step_timeout *= 2
+        return Slot(self.get_name(), role, transfer)
 
     def on_configure(self, state):
         """Build the law from the parameters, and the node's publishers and subscriptions."""
@@ -117,35 +147,53 @@ class ControllerNode(LifecycleNode):
         return super().on_deactivate(state)
 
     def _configure(self, spec, p, values, roles):
-        self.controller, order = registry.host(spec, p['order'], values, p['rate'])
+        self.build = lambda: registry.host(spec, p['order'], values, p['rate'])
+        self.controller, order = self.build()
         self.period_ns = period_ns(p['rate'])
         self.dt = seconds(self.period_ns)
 
         self.control_pub = self.create_publisher(JointState, topics.CONTROL.name, DATA_QOS)
         self.diagnostics_pub = self.create_publisher(JointState, topics.DIAGNOSTICS.name,
                                                      DATA_QOS)
+        publishers = [(self.control_pub, expected_subscribers(topics.CONTROL, roles)),
+                      (self.diagnostics_pub, expected_subscribers(topics.DIAGNOSTICS, roles))]
+        self.tokens = {}  # ns -> the token of its state (a run with several controllers)
+        self.last_answer = None  # (ns, control CDR, diagnostics CDR)
+        self.takeover_ns = None  # the fallback: the step it commands from
+        self.failed = ''  # why its law failed (a run with several controllers)
+        if self.slot is not None:
+            own = topics.member_topics(self.get_name())
+            self.member_pubs = [self.create_publisher(JointState, t.name, DATA_QOS) for t in own]
+            self.failure_pub = self.create_publisher(JointState, topics.FAILURE.name, DATA_QOS)
+            publishers += [(pub, expected_subscribers(t, roles))
+                           for pub, t in zip(self.member_pubs, own)]
+            publishers.append((self.failure_pub, expected_subscribers(topics.FAILURE, roles)
+                               - list(roles).count('controller')))
+            if self.slot.role == 'fallback':
+                self.create_subscription(JointState, topics.FAILURE.name, self.on_failure,
+                                         DATA_QOS, raw=True)
         # raw: the values are read straight from the CDR (conversion.joint_state_values)
         self.state_sub = self.create_subscription(JointState, topics.STATE.name,
                                                   self.on_state, DATA_QOS, raw=True)
         self.reference_sub = self.create_subscription(JointState, topics.REFERENCE.name,
                                                       self.on_reference, DATA_QOS, raw=True)
-        self.control_out = conversion.JointStateOut(['u'])
+        self.control_out = conversion.JointStateOut(['u'], frame_id=self.get_name())
         self.diagnostics_out = None  # the names are known after the first step
         self.pairing = StepPairing(self.period_ns, order, self.step_timeout,
                                    self.realtime, p['state_drops'])
         box = getattr(self.controller.law, 'center_box', None)
         self.box = None if box is None else CenterBoxWatch(*box)
-        self.published = {topics.CONTROL.name: 0, topics.DIAGNOSTICS.name: 0}
-        self.ready = ReadyAnnouncer(self, 'controller', [
-            (self.control_pub, expected_subscribers(topics.CONTROL, roles)),
-            (self.diagnostics_pub, expected_subscribers(topics.DIAGNOSTICS, roles))])
+        self.published = {pub.topic_name: 0 for pub, _ in publishers}
+        self.ready = ReadyAnnouncer(self, 'controller', publishers)
         self.watchdog = wall_timer(self, 0.1, self.on_watchdog)
         self.health = DiagnosticsReporter(self)
 
     def on_state(self, data):
-        if not self.active:
+        if not self.active and self.slot is None:
             return
         ns, position, _, _ = conversion.received_joint_state(data, topics.STATE)
+        if self.slot is not None:
+            self.tokens[ns] = conversion.frame_id_of(data)
         if not self.realtime:
             self.answer(self.pairing.add_state(ns, position, now()))
             return
@@ -153,7 +201,7 @@ class ControllerNode(LifecycleNode):
         self.answer_newest()
 
     def on_reference(self, data):
-        if not self.active:
+        if not self.active and self.slot is None:
             return
         ns, position, velocity, _ = conversion.received_joint_state(data, topics.REFERENCE)
         if not self.realtime:
@@ -169,6 +217,8 @@ class ControllerNode(LifecycleNode):
         wall = now()
         for data in take_pending(self.state_sub):
             ns, position, _, _ = conversion.received_joint_state(data, topics.STATE)
+            if self.slot is not None:
+                self.tokens[ns] = conversion.frame_id_of(data)
             self.pairing.add_state(ns, position, wall, pair=False)
         for data in take_pending(self.reference_sub):
             ns, position, velocity, _ = conversion.received_joint_state(data, topics.REFERENCE)
@@ -177,11 +227,34 @@ class ControllerNode(LifecycleNode):
 
     def answer(self, pair):
         """Compute and publish u of a step whose state and reference are both in."""
-        if pair is None:
+        if pair is None or self.failed:
             return
-        ns, (t, x, y_r, dy_r) = pair.ns, pair.sample
+        ns, decision = pair.ns, None
+        if self.slot is not None:
+            token = self.tokens.pop(ns, '')
+            for old in [stamp for stamp in self.tokens if stamp < ns]:
+                del self.tokens[old]
+            decision = self.slot.decide(token)
+            # Its lifecycle state follows the run: active while fed, inactive while not.
+            if decision.feed != self.active:
+                (self.trigger_activate if decision.feed else self.trigger_deactivate)()
+            if not decision.feed:
+                return
+            if decision.reset:  # its law starts again from its initial state
+                self.controller, _ = self.build()
+        if self.slot is None:
+            self.compute(pair, ns)
+            return
         try:
-            if pair.skipped:
+            self.compute(pair, ns, decision)
+        except GraphFault as fault:  # the law failed: the run goes on without it
+            self.fail(ns, fault)
+
+    def compute(self, pair, ns, decision=None):
+        """Step the law on the pair and publish its answer (see :meth:`answer`)."""
+        t, x, y_r, dy_r = pair.sample
+        try:
+            if pair.skipped and not (decision and decision.reset):
                 # Steps with no state here (skipped by the plant or dropped as late):
                 # advance the law's states over them with the last sample held.
                 self.controller.hold(*pair.held, pair.skipped, self.dt)
@@ -192,6 +265,13 @@ class ControllerNode(LifecycleNode):
             raise ControlDiverged(f'control diverged at t = {t:.6f} s: {error}') from None
         except ControllerError as error:
             raise GraphFault(str(error)) from None
+        except ParameterError:
+            raise
+        except Exception as error:
+            if self.slot is None:
+                raise
+            # A law's own exception, in a run where the fallback may take over: a fault.
+            raise GraphFault(f'{type(error).__name__}: {error}') from None
         names = self.controller.diagnostic_names
         if not math.isfinite(sum(values)):  # a NaN or inf among them (or a sum that overflows)
             bad = [name for name, value in zip(names, values) if not math.isfinite(value)]
@@ -203,10 +283,52 @@ class ControllerNode(LifecycleNode):
                 pass
         if self.diagnostics_out is None:
             self.diagnostics_out = conversion.JointStateOut(names, frame_id=self.kind)
-        self.control_pub.publish(self.control_out.fill(ns, effort=(u,)))
-        self.diagnostics_pub.publish(self.diagnostics_out.fill(ns, values))
+        control = self.control_out.fill(ns, effort=(u,))
+        diagnostics = self.diagnostics_out.fill(ns, values)
+        if decision is not None:
+            for pub, message in zip(self.member_pubs, (control, diagnostics)):
+                pub.publish(message)
+                self.published[pub.topic_name] += 1
+            self.last_answer = (ns, control, diagnostics)
+            if not (decision.commands or self.takeover_ns == ns):
+                return
+        self.publish_command(control, diagnostics)
+
+    def publish_command(self, control, diagnostics):
+        """/control and /controller/diagnostics of a step this controller commands (with
+        several controllers /control only: each one's diagnostics are on its own topic,
+        their names differ from kind to kind)."""
+        self.control_pub.publish(control)
         self.published[topics.CONTROL.name] += 1
-        self.published[topics.DIAGNOSTICS.name] += 1
+        if self.slot is None:
+            self.diagnostics_pub.publish(diagnostics)
+            self.published[topics.DIAGNOSTICS.name] += 1
+
+    def fail(self, ns, fault):
+        """This law failed on the step at ``ns``: say so on /controller/failure (the plant
+        hands over to the fallback, or stops the run if it commanded and there is none), to
+        the orchestrator and in the log; answer nothing more, inactive."""
+        cause = f'{getattr(fault, "kind", "fault")}: {fault}'
+        notice = conversion.JointStateOut((), frame_id=failure_notice(self.get_name(), cause))
+        self.failure_pub.publish(notice.fill(ns))
+        self.published[topics.FAILURE.name] += 1
+        self.failed = cause
+        self.get_logger().error(f'failed at step {ns // self.period_ns}: {cause}')
+        status(protocol.MemberFailed(node=self.get_name(), step=ns // self.period_ns,
+                                     cause=cause))
+        if self.active:
+            self.trigger_deactivate()
+
+    def on_failure(self, data):
+        """The fallback: the plant hands it the step of a failure; it sends its answer of
+        that step to /control (now, or once it has it)."""
+        _, fallback, _ = read_notice(conversion.frame_id_of(data))
+        if fallback != self.get_name():
+            return
+        ns = conversion.received_joint_state(data, topics.FAILURE)[0]
+        self.takeover_ns = ns
+        if self.last_answer is not None and self.last_answer[0] == ns:
+            self.publish_command(*self.last_answer[1:])
 
     def on_watchdog(self):
         """A half older than step_timeout means its partner was lost: stop."""
@@ -217,6 +339,8 @@ class ControllerNode(LifecycleNode):
         center box."""
         # rclpy 7.1's LifecycleNode has no public getter of its state.
         values = {'controller': self.kind, 'lifecycle': self._state_machine.current_state[1],
+                  **({} if self.slot is None else {'role': self.slot.role,
+                                                   'commanding': self.slot.named_last}),
                   'answered_steps': self.pairing.answered_steps,
                   'held_steps': self.pairing.skipped_steps}
         box = {} if self.box is None else self.box.report()

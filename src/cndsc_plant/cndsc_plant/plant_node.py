@@ -17,6 +17,18 @@ received and publishes the state of the tick, stamped k·dt = time since start. 
 the applied control, latency, jitter and overruns (:mod:`cndsc_plant.timing`) go live to
 /plant/timing and into the final report.
 
+With several controllers (``controllers``, :mod:`cndsc_core.switching`) the plant's input
+stage decides who commands each step (:class:`~cndsc_core.switching.Selector`: the switch
+schedule ``switches``, live switches, a blend's ramp) and says so in the token each state
+carries in header.frame_id; it takes each step's u from the controller(s) the step names
+(:class:`~cndsc_core.switching.ControlMixer`). When the commanding controller fails (its
+notice on /controller/failure; in lockstep no /control within ``step_timeout``; in real
+time a control staler than the watchdog allows) the fallback commands from that step on.
+
+Only the run's controllers command the plant: a /control whose header.frame_id is not the
+commanding controller's, and any publisher of /control from another node (seen on the ROS
+graph), is refused and named: in lockstep a fault, in real time a warning, counted.
+
 Either way the node is the graph's driver: it starts step 0 only when every other node has
 announced on /cndsc/ready that its publishers are matched and its own publishers have all
 their subscriptions (/plant/state also ``wait_for_subscribers`` from outside the graph).
@@ -33,11 +45,21 @@ from std_msgs.msg import String
 from cndsc_core import protocol, topics
 from cndsc_core.actuator import limits_from_parameters
 from cndsc_core.builders import plant_from_parameters
+from cndsc_core.checks import GraphFault, ParameterError
 from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.schema import DISTURBANCE_PARAMETERS, PLANT_NODE
 from cndsc_core.simulate import sample_count
+from cndsc_core.switching import (
+    ControlMixer,
+    Roster,
+    Selector,
+    Transfer,
+    parse_switches,
+    read_notice,
+    takeover_notice,
+)
 from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S, period_ns, seconds
-from cndsc_plant.stepping import STEPPERS, StaleControlFault
+from cndsc_plant.stepping import STEPPERS, StaleControlFault, StepTimeoutFault
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
 from cndsc_runtime.diagnostics import DiagnosticsReporter
@@ -75,6 +97,7 @@ class PlantNode(Node):
             **{name: p[name] for name in DISTURBANCE_PARAMETERS})
         roles = declare_roles(self)
         finish_parameters(self)
+        self.roles = roles
         plant, x = plant_from_parameters(p)
         n = plant.order
         limits, bounds = limits_from_parameters(p, n)
@@ -89,6 +112,7 @@ class PlantNode(Node):
             log=self.get_logger().error, link=link, control_timeout_steps=control_timeout,
             bounds=bounds, watch_from_step=round(CONTROL_WATCH_WARMUP_S / seconds(period)))
         self.paced = self.stepper.paced  # real time: run_nodes calls poll()
+        self._team(p, steps, period, mode == 'realtime')
         state_names = conversion.state_names(n)
         self.state_out = conversion.JointStateOut(state_names)
         self.measured_out = conversion.JointStateOut(state_names)
@@ -110,9 +134,23 @@ class PlantNode(Node):
             watched += [(self.disturbance_pubs[t.name], t) for t in topics.DISTURBANCE_TOPICS]
         self.control_sub = self.create_subscription(JointState, topics.CONTROL.name,
                                                     self.on_control, DATA_QOS, raw=True)
+        if self.mixer is not None:
+            self.failure_pub = self.create_publisher(JointState, topics.FAILURE.name, DATA_QOS)
+            self.create_subscription(JointState, topics.FAILURE.name, self.on_failure,
+                                     DATA_QOS, raw=True)
+            watched.append((self.failure_pub, topics.FAILURE))
+            if self.mixer.selector.transfer.kind == 'blend':  # the incoming u of a ramp
+                for name in self.mixer.selector.roster.names:
+                    self.create_subscription(
+                        JointState, topics.member_topics(name)[0].name,
+                        lambda data, name=name: self.on_control(data, name), DATA_QOS,
+                        raw=True)
         self.create_subscription(String, topics.READY.name, self.on_ready, READY_QOS)
         self.watched = [pub for pub, _ in watched]
         needed = {pub.topic_name: expected_subscribers(topic, roles) for pub, topic in watched}
+        if self.mixer is not None:  # of the controllers, only the fallback hears a failure
+            needed[topics.FAILURE.name] -= roles.count('controller') - (
+                self.mixer.selector.roster.fallback is not None)
         if link is not None:  # the controller reads /plant/measured instead (remapped)
             needed[topics.STATE.name] = expected_subscribers(
                 topics.STATE, [role for role in roles if role != 'controller'])
@@ -133,6 +171,91 @@ class PlantNode(Node):
         self.last_timing = None
         self.health = DiagnosticsReporter(self)
 
+    def _team(self, p, steps, period, realtime):
+        """The run's controllers: who may publish /control, and, with several, the input
+        stage that switches between them."""
+        entries = [entry for entry in p['controllers'] if entry]
+        roster = Roster.from_parameter(entries) if entries else None
+        transfer = Transfer.parse(p['transfer'])
+        schedule = [s for s in p['switches'] if s]
+        self.allowed = (None if roster is None or p['external_controller']
+                        else set(roster.names))
+        self.mixer = None
+        self.refused = {}  # node or frame_id -> /control messages refused
+        self.state_outs = {}  # token -> JointStateOut of /plant/state (and measured)
+        self.lost = []  # failures and take-overs, for the report
+        if roster is None or len(roster.members) < 2:
+            if schedule:
+                raise ParameterError(f'switches: {schedule[0]}: a switch needs two or more '
+                                     'controllers (controllers)')
+            self.single = None if roster is None else roster.active
+            return
+        self.single = None
+        switches = parse_switches(schedule, seconds(period), steps, roster, transfer,
+                                  'switches')
+        self.mixer = ControlMixer(Selector(roster, switches, transfer, seconds(period)),
+                                  realtime, period)
+
+    def token_out(self, out, token):
+        """``out`` (a state's JointStateOut) with ``token`` as its frame_id."""
+        if self.mixer is None:
+            return out
+        key = (id(out), token)
+        if key not in self.state_outs:
+            self.state_outs[key] = conversion.JointStateOut(out.names, frame_id=token)
+        return self.state_outs[key]
+
+    def refuse(self, who, what):
+        """A /control from outside the run: a fault in lockstep, counted in real time."""
+        self.refused[who] = self.refused.get(who, 0) + 1
+        line = (f'{topics.CONTROL.name} refused: {what}; publishers of '
+                f'{topics.CONTROL.name}: {self.control_publishers()}')
+        if not self.stepper.paced:
+            raise GraphFault(line)
+        if self.refused[who] == 1:
+            self.get_logger().warning(line)
+
+    def check_publishers(self):
+        """Every publisher of /control on the ROS graph must be a controller of the run."""
+        if self.allowed is None:
+            return
+        for info in self.get_publishers_info_by_topic(topics.CONTROL.name):
+            if info.node_name not in self.allowed and info.node_name not in self.refused:
+                self.refuse(info.node_name, f'node {info.node_namespace.rstrip("/")}/'
+                            f'{info.node_name} publishes it and is not a controller of the run '
+                            f'({", ".join(sorted(self.allowed))})')
+
+    def on_failure(self, data):
+        """A controller's failure notice: the fallback takes over if it was commanding."""
+        failed, fallback, cause = read_notice(conversion.frame_id_of(data))
+        if fallback is not None:  # the plant's own take-over notice
+            return
+        ns = conversion.received_joint_state(data, topics.FAILURE)[0]
+        self.lost.append({'step': ns // self.stepper.period_ns, 'name': failed,
+                          'cause': cause})
+        if failed in self.mixer.named(ns) or (self.stepper.paced
+                                              and failed == self.mixer.selector.current):
+            if not self.take_over(ns, failed, cause):
+                raise GraphFault(f'controller {failed} failed at step '
+                                 f'{ns // self.stepper.period_ns} and the run has no fallback '
+                                 f'(--fallback): {cause}')
+        else:
+            self.get_logger().warning(f'controller {failed} failed at step '
+                                      f'{ns // self.stepper.period_ns}: {cause}')
+
+    def take_over(self, ns, failed, cause):
+        """The fallback commands from the step at ``ns`` on; False when there is none."""
+        fallback = self.mixer.take_over(ns, failed, cause)
+        if fallback is None:
+            return False
+        k = ns // self.stepper.period_ns
+        self.get_logger().warning(f'{failed} failed at step {k} (t = {seconds(ns):.6f} s): '
+                                  f'{cause}; the fallback {fallback} takes over')
+        notice = conversion.JointStateOut((), frame_id=takeover_notice(failed, fallback, cause))
+        self.failure_pub.publish(notice.fill(ns))
+        self.published[topics.FAILURE.name] += 1
+        return True
+
     def on_ready(self, message):
         self.driver.gate.announced(message.data)
 
@@ -145,18 +268,26 @@ class PlantNode(Node):
             if self.external:
                 matched[EXTERNAL_CONTROL] = self.control_sub.get_publisher_count()
             if self.driver.try_start(t, matched):
+                self.check_publishers()
                 stepper.start(t)
                 self.publish_step()
             return
         if not stepper.awaiting_control:  # a running real-time clock reports from poll()
             return
-        stepper.check_timeout(t)
+        try:
+            stepper.check_timeout(t)
+        except StepTimeoutFault as fault:
+            commanding = self.mixer.named(stepper.ns) if self.mixer is not None else ()
+            if not commanding or not self.take_over(stepper.ns, commanding[0], str(fault)):
+                raise
+            stepper.sent_at = t  # the fallback's answer has its own step_timeout
         self.report_progress(t)
 
     def report_progress(self, t):
         """Every 0.5 s: progress to the orchestrator and, in real time, /plant/timing."""
         if not self.driver.progress_due(t):
             return
+        self.check_publishers()
         stepper = self.stepper
         summary = stepper.live_timing()
         self.last_timing = summary
@@ -175,12 +306,15 @@ class PlantNode(Node):
             ns, x = stepper.ns, stepper.x
             sample = None if stepper.link is None else stepper.deliver()
             # What the controller reads first: it is the critical path of the step.
+            token = '' if self.mixer is None else self.mixer.announce(ns)
+            state_out = self.token_out(self.state_out, token)
             if stepper.link is None:
-                self.state_pub.publish(self.state_out.fill(ns, x))
+                self.state_pub.publish(state_out.fill(ns, x))
             elif sample is not None:
-                self.publish(topics.MEASURED, self.measured_out.fill(ns, sample))
+                self.publish(topics.MEASURED, self.token_out(self.measured_out, token).fill(
+                    ns, sample))
             if stepper.link is not None:
-                self.state_pub.publish(self.state_out.fill(ns, x))
+                self.state_pub.publish(state_out.fill(ns, x))
             if stepper.state_sent(now()):
                 self.clock_pub.publish(conversion.clock_cdr(ns))
                 self.published[topics.CLOCK.name] += 1
@@ -227,9 +361,14 @@ class PlantNode(Node):
         try:
             advanced = stepper.advance(t)
         except StaleControlFault as fault:
-            raise StaleControlFault(f'{fault}; {topics.CONTROL.name} from '
-                                    f'{self.control_publishers()}').with_statistics(
-                                        fault.statistics) from None
+            commanding = self.mixer.selector.current if self.mixer is not None else None
+            if commanding is None or not self.take_over(stepper.ns, commanding, str(fault)):
+                raise StaleControlFault(f'{fault}; {topics.CONTROL.name} from '
+                                        f'{self.control_publishers()}').with_statistics(
+                                            fault.statistics) from None
+            # The fallback's first answers get the warm-up the run's start had.
+            stepper.watch_from_step = stepper.k + round(CONTROL_WATCH_WARMUP_S / stepper.dt)
+            advanced = stepper.advance(t)
         if stepper.link_records:
             self.publish_link_records()
         if advanced:
@@ -247,9 +386,34 @@ class PlantNode(Node):
                         self.get_publishers_info_by_topic(topics.CONTROL.name)})
         return ', '.join(names) or 'no publisher'
 
-    def on_control(self, data):
-        """Hand u to the stepper; publish the step it makes (or finish)."""
+    def on_control(self, data, member=None):
+        """Hand u to the stepper (from the controller(s) commanding its step); publish the
+        step it makes (or finish). ``member``: a controller's own topic (a blend's incoming
+        u)."""
         ns, _, _, effort = conversion.received_joint_state(data, topics.CONTROL)
+        if member is not None and member not in self.mixer.named(ns)[1:]:
+            return  # a controller's own topic counts only for a blend's incoming u
+        if self.allowed is not None:
+            name = member or conversion.frame_id_of(data)
+            if name not in (self.allowed or ()):
+                self.refuse(name or "''", f'frame_id {name!r} is not a controller of the run '
+                            f'({", ".join(sorted(self.allowed or ()))}); a stray publisher')
+                return
+            if self.mixer is not None:
+                if len(effort) != 1:
+                    raise GraphFault(f'{topics.CONTROL.name} from {name} has effort '
+                                     f'{list(effort)}; expected one value u')
+                try:
+                    mixed = self.mixer.receive(name, ns, effort[0])
+                except ValueError as error:
+                    self.refuse(name, str(error))
+                    return
+                if mixed is None:
+                    return
+                ns, effort = mixed[0], (mixed[1],)
+            elif self.single is not None and name != self.single:
+                self.refuse(name, f'frame_id {name!r} is not the controller {self.single}')
+                return
         publish = self.stepper.control(ns, list(effort), now())
         if self.stepper.link_records:
             self.publish_link_records()
@@ -265,6 +429,9 @@ class PlantNode(Node):
                   'sim_time_s': max(stepper.k, 0) * stepper.dt}
         if self.last_timing:
             values.update({name: self.last_timing[name] for name in TIMING_NAMES})
+        warning = self.team_diagnostics(values)
+        if warning:
+            return DiagnosticStatus.WARN, warning, values
         if not stepper.started:
             return DiagnosticStatus.OK, 'waiting for the graph to match', values
         fresh = (self.last_timing or {}).get('fresh_control_ratio', 1.0)
@@ -272,9 +439,40 @@ class PlantNode(Node):
             return DiagnosticStatus.WARN, f'fresh control {100 * fresh:.1f} %', values
         return DiagnosticStatus.OK, 'done' if stepper.done else 'running', values
 
+    def team_diagnostics(self, values):
+        """/diagnostics of the controllers: who commands, switches, fail-overs and refused
+        /control (the warning line, '' for none)."""
+        if self.refused:
+            values['refused_control'] = ', '.join(f'{who}: {n}' for who, n in
+                                                  sorted(self.refused.items()))
+        if self.mixer is None:
+            return f'/control refused from {values["refused_control"]}' if self.refused else ''
+        events = self.mixer.selector.events
+        values.update(commanding=self.mixer.selector.current, switches=len(events))
+        failovers = [event for event in events if event['cause'] != 'scheduled']
+        for event in failovers:
+            values[f'fail_over_step_{event["step"]}'] = (f'{event["from"]} -> {event["to"]}: '
+                                                         f'{event["cause"]}')
+        for failure in self.lost:
+            values[f'failed_{failure["name"]}'] = f'step {failure["step"]}: {failure["cause"]}'
+        if failovers:
+            last = failovers[-1]
+            return (f'fallback {last["to"]} took over from {last["from"]} at step '
+                    f'{last["step"]}')
+        if self.lost:
+            return f'controller {self.lost[-1]["name"]} failed at step {self.lost[-1]["step"]}'
+        return f'/control refused from {values["refused_control"]}' if self.refused else ''
+
     def close(self):
-        """Report the published counts (the orchestrator checks them against the bag)."""
-        status(protocol.Counts(role='plant', published=self.published))
+        """Report the published counts (the orchestrator checks them against the bag), and
+        in a run with several controllers the switches and failures."""
+        team = None
+        if self.mixer is not None or self.refused:
+            team = {'switches': [] if self.mixer is None else self.mixer.selector.events,
+                    'failures': self.lost, 'refused_control': dict(self.refused),
+                    **({} if self.mixer is None or not self.mixer.realtime
+                       else {'ignored_controls': self.mixer.ignored})}
+        status(protocol.Counts(role='plant', published=self.published, controllers=team))
 
 
 def main(args=None):

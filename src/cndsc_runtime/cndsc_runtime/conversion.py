@@ -19,7 +19,8 @@ from cndsc_core.checks import GraphFault
 from cndsc_core.timebase import NS_PER_S
 
 __all__ = ['stamp', 'joint_state', 'clock', 'JointStateOut', 'clock_cdr',
-           'joint_state_values', 'received_joint_state', 'state_names', 'truth_names']
+           'joint_state_values', 'received_joint_state', 'frame_id_of', 'state_names',
+           'truth_names']
 
 
 def stamp(ns):
@@ -62,7 +63,7 @@ class JointStateOut:
     """
 
     def __init__(self, names, frame_id=''):
-        self._names = tuple(names)
+        self.names = self._names = tuple(names)
         self._frame_id = frame_id
         self._formats = {}  # (len(position), len(velocity), len(effort)) -> (Struct, bytes)
 
@@ -154,6 +155,16 @@ def received_joint_state(data, topic):
         return joint_state_values(data)
     except ValueError as error:
         raise GraphFault(f'{topic.name}: {error}') from None
+
+
+def frame_id_of(data):
+    """header.frame_id of a serialized JointState ('' if it cannot be read)."""
+    try:
+        offset = cdr.BODY + cdr.STAMP.size
+        (length,) = cdr.UINT32.unpack_from(data, offset)
+        return bytes(data[offset + 4:offset + 3 + length]).decode('utf-8', 'replace')
+    except (struct.error, IndexError):
+        return ''
 
 
 def state_names(order):

@@ -3,6 +3,7 @@ and the skeleton benchmark's plant all go gate → start → progress → timeou
 :class:`Driver`. The node hands in counts, role names and times, and publishes the steps.
 """
 
+from collections import Counter
 from collections.abc import Callable
 
 from cndsc_core import protocol
@@ -26,7 +27,8 @@ class StartGate:
     needed : dict
         Topic name → matched subscriptions its publisher must reach.
     roles : iterable of str
-        Roles whose announcement on /cndsc/ready the driver waits for.
+        Roles whose announcement on /cndsc/ready the driver waits for (a role listed k times,
+        as 'controller' in a run of k controllers, waits for k announcements).
     timeout : float
         ``start_timeout`` [s].
     created_at : float
@@ -38,23 +40,25 @@ class StartGate:
     def __init__(self, needed, roles, timeout, created_at, notes=None):
         self.needed = dict(needed)
         self.notes = dict(notes or {})
-        self.waiting_for = set(roles)
+        self.waiting_for = Counter(roles)
         self.timeout = timeout
         self.created_at = created_at
 
     def announced(self, role):
-        """A role announced on /cndsc/ready (a repeat or an unknown role changes nothing)."""
-        self.waiting_for.discard(role)
+        """A role announced on /cndsc/ready (an unknown role, or one more announcement than
+        expected, changes nothing)."""
+        if self.waiting_for[role] > 0:
+            self.waiting_for[role] -= 1
 
     def is_open(self, t, matched):
         """Whether step 0 may start at wall time ``t``, given ``matched`` (topic name →
         matched subscriptions now). Raises GraphFault once the timeout is over."""
         short = [f'{name} ({matched.get(name, 0)}/{count} matched{self.notes.get(name, "")})'
                  for name, count in self.needed.items() if matched.get(name, 0) < count]
-        if not short and not self.waiting_for:
+        if not short and not +self.waiting_for:
             return True
         if t - self.created_at > self.timeout:
-            missing = [f'{role} (not ready)' for role in sorted(self.waiting_for)] + short
+            missing = [f'{role} (not ready)' for role in sorted(+self.waiting_for)] + short
             raise GraphFault(f'graph not matched within start_timeout = {self.timeout} s; '
                              f'still waiting for: {", ".join(missing)}')
         return False

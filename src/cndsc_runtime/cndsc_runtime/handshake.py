@@ -17,8 +17,9 @@ def status(event):
 
 
 def expected_subscribers(topic, roles):
-    """Subscriptions ``topic`` has in a graph of ``roles`` (from the topic table)."""
-    return sum(1 for role in topic.subscribers if role in roles)
+    """Subscriptions ``topic`` has in a graph of ``roles`` (from the topic table; a role
+    listed k times, as 'controller' is in a run of k controllers, counts k times)."""
+    return sum(list(roles).count(role) for role in topic.subscribers)
 
 
 class ReadyAnnouncer:

@@ -80,11 +80,15 @@ class RecorderNode(Node):
                                  'overwritten')
         if not path.parent.is_dir():
             raise ParameterError(f'output: parent directory {path.parent} does not exist')
-        table = {t.name: t for t in topics.recorded_topics(disturbed=True)}
-        unknown = [name for name in names if name not in table]
-        if unknown:
-            raise ParameterError(f'topics: {unknown[0]} is not in the topic table '
-                                 f'({", ".join(table)})')
+        table = {}
+        for name in names:
+            try:
+                table[name] = topics.topic_by_name(name)
+            except KeyError:
+                known = ', '.join(t.name for t in topics.recorded_topics(disturbed=True))
+                raise ParameterError(f'topics: {name} is not in the topic table ({known}, '
+                                     f'{topics.FAILURE.name}, {topics.MEMBER_PREFIX}/NAME/'
+                                     'control|diagnostics)') from None
         self.writer = BatchWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         typestore = get_typestore(Stores.ROS2_JAZZY)
