@@ -19,9 +19,11 @@ from cndsc_tools.cli import (
     COMPOSED_HELP,
     add_disturbance_options,
     add_limit_options,
+    add_switching_options,
     command_line,
     disturbance_fields,
     limit_fields,
+    switching_fields,
 )
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import run_experiment
@@ -73,6 +75,7 @@ def parse_arguments(argv=None):
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     add_limit_options(parser)
+    add_switching_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
     hosts.add_argument('--prefix', action='append', default=[], metavar='ROLE=CMD',
                        help="put CMD in front of ROLE's command line (repeatable), e.g. "
@@ -101,7 +104,8 @@ def main(argv=None):
                           argv=command_line(sys.argv[1:] if argv is None else argv),
                           prefixes=tuple(args.prefix), peers=args.peers,
                           discovery=args.discovery, composed=args.composed,
-                          **disturbance_fields(args), **limit_fields(args))
+                          **disturbance_fields(args), **limit_fields(args),
+                          **switching_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:
@@ -113,6 +117,11 @@ def main(argv=None):
           f'in {summary["wall_time_s"]:.2f} s ({summary["steps_per_s"]:.0f} steps/s), '
           f'RMS e1 = {summary["rms_e1"]:.3e}, max |e1| after 1 s = {late}; '
           f'bag and summary in {args.out}')
+    for event in summary.get('controllers', {}).get('switches', []):
+        bump = event.get('bump')
+        print(f'switch at step {event["step"]} (t = {event["time_s"]:.6f} s): {event["from"]} '
+              f'→ {event["to"]} ({event["cause"]}, transfer {event["transfer"]}), bump |Δu| = '
+              + ('n/a' if bump is None else f'{bump:.4g}'))
     if summary['center_box']:
         print('warning: the states left the RBF center box (f̂ cannot follow there): '
               + center_box_line(summary['center_box']), file=sys.stderr)

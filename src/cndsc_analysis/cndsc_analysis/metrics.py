@@ -453,3 +453,50 @@ def compute_metrics(run: Run, step: StepChange | None = None) -> dict[str, Any]:
     m['message_counts'] = run.counts
     m['omitted'], m['notes'] = m.pop('omitted'), m.pop('notes')  # last in metrics.json
     return m
+
+
+def member_metrics(run: Run, name: str) -> dict[str, Any]:
+    """What controller ``name`` of a run with several did, from its own topics
+    (/shadow/NAME/control and /diagnostics; :func:`cndsc_core.topics.member_topics`).
+
+    Keys: ``answered_steps``; ``u_diff_rms`` and ``u_diff_max``, |u_NAME − u| against the
+    /control applied at the same stamps (None where none is shared); ``rms_f_err{i}``, its
+    f̂_i − f_i on the true trajectory, and ``final_w_norm{i}``, where its diagnostics have
+    them.
+    """
+    control_topic, diagnostics_topic = topics.member_topics(name)
+    own = run.streams.get(control_topic.name)
+    out: dict[str, Any] = {'answered_steps': 0 if own is None else len(own)}
+    if own is None or len(own) == 0:
+        return out
+    applied = run.control
+    ia, ib = match_stamps(applied.stamp_ns, own.stamp_ns)
+    difference = np.abs(own.effort[ib, 0] - applied.effort[ia, 0]) if len(ia) else None
+    out['u_diff_rms'] = None if difference is None else rms(difference)
+    out['u_diff_max'] = None if difference is None else float(np.max(difference))
+    diagnostics = run.streams.get(diagnostics_topic.name)
+    if diagnostics is None or len(diagnostics) == 0:
+        return out
+    truth = run.truth
+    ta, tb = match_stamps(truth.stamp_ns, diagnostics.stamp_ns)
+    for i in diagnostics.indices('f_hat'):
+        if f'f{i}' in truth and len(ta):
+            out[f'rms_f_err{i}'] = rms(diagnostics[f'f_hat{i}'][tb] - truth[f'f{i}'][ta])
+    for i in diagnostics.indices('w_norm'):
+        out[f'final_w_norm{i}'] = float(diagnostics[f'w_norm{i}'][-1])
+    return out
+
+
+def switch_metrics(run: Run, step_ns: int, switch_steps: Iterable[int]) -> list[dict[str, Any]]:
+    """Per switch step k_s: ``bump`` |u(k_s) − u(k_s − 1)| of the recorded /control and
+    ``rms_e1_after`` (RMS of e1 from t_{k_s} on); None where the bag lacks the steps."""
+    control = run.control
+    by_stamp = dict(zip(control.stamp_ns.tolist(), control.effort[:, 0].tolist()))
+    t, _, _, e1 = tracking_error(run)
+    out = []
+    for k in switch_steps:
+        now, before = by_stamp.get(k * step_ns), by_stamp.get((k - 1) * step_ns)
+        after = t >= k * step_ns / 1e9 - 1e-12
+        out.append({'bump': None if now is None or before is None else abs(now - before),
+                    'rms_e1_after': rms(e1[after]) if after.any() else None})
+    return out

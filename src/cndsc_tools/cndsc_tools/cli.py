@@ -11,7 +11,8 @@ from cndsc_core import actuator
 from cndsc_core.disturbances import PARAMETER_NAMES
 
 __all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
-           'disturbance_fields', 'add_limit_options', 'limit_fields', 'COMPOSED_HELP']
+           'disturbance_fields', 'add_limit_options', 'limit_fields', 'add_switching_options',
+           'switching_fields', 'COMPOSED_HELP']
 
 #: ``--composed`` of run_experiment.py, ab_compare.py and campaign.py (docs/graph.md).
 COMPOSED_HELP = ('plant, reference, controller and recorder as separate nodes in one '
@@ -94,3 +95,32 @@ def add_limit_options(parser: argparse.ArgumentParser) -> None:
 def limit_fields(args: argparse.Namespace) -> dict[str, Any]:
     """The ExperimentSpec fields of the options of :func:`add_limit_options`."""
     return {name: getattr(args, name) for name in actuator.PARAMETER_NAMES}
+
+
+def add_switching_options(parser: argparse.ArgumentParser) -> None:
+    """The options of several controllers in one run (:mod:`cndsc_core.switching`); their
+    values are checked by the run."""
+    group = parser.add_argument_group('several controllers in one run (docs/controllers.md, '
+                                      '"Live switching and shadows")')
+    group.add_argument('--standby', action='append', default=[], metavar='[NAME=]SPEC',
+                       help='a controller configured beside the active one, fed once a switch '
+                       'activates it (repeatable; NAME tells two of one kind apart)')
+    group.add_argument('--shadow', action='append', default=[], metavar='[NAME=]SPEC',
+                       help='a controller fed every step on the same measurements, its '
+                       'commands recorded on /shadow/NAME/control, never applied (repeatable)')
+    group.add_argument('--fallback', default=None, metavar='[NAME=]SPEC',
+                       help='fed every step; takes over the step on which the commanding '
+                       'controller fails (raises, non-finite u, dies, or goes stale)')
+    group.add_argument('--switch', action='append', default=[], metavar='T=NAME',
+                       help='switch to NAME at T s of sim time (on the step grid; repeatable)')
+    group.add_argument('--transfer', default='none', metavar='none|warm|blend:T',
+                       help='hand-over at a switch: none (the incoming starts from its initial '
+                       'state), warm (to a shadow only), blend:T (u ramps over T s; default '
+                       'none)')
+
+
+def switching_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The ExperimentSpec fields of the options of :func:`add_switching_options`."""
+    return {'standby': tuple(args.standby), 'shadows': tuple(args.shadow),
+            'fallback': args.fallback, 'switches': tuple(args.switch),
+            'transfer': args.transfer}

@@ -26,6 +26,7 @@ from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances, Realisation
 from cndsc_core.plants import EXAMPLES
 from cndsc_core.registry import ControllerSpec, controller_names, resolve
 from cndsc_core.simulate import sample_count
+from cndsc_core.switching import Member, Roster, Switch, Transfer, parse_switches
 from cndsc_core.timebase import (
     CONTROL_TIMEOUT_STEPS,
     MAX_CONTROL_TIMEOUT_STEPS,
@@ -67,6 +68,8 @@ RUN_OPTIONS = {
     'actuator_lag': '--actuator-lag', 'state_bounds': '--state-bounds',
     'stop_on_violation': '--stop-on-violation',
     'topics': 'nothing (the run records the topic table)',
+    'controllers': '--standby, --shadow, --fallback', 'transfer': '--transfer',
+    'switches': '--switch',
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -205,6 +208,18 @@ class ExperimentSpec:
         Plant, reference, controller (not a ``controller_command``) and recorder as separate
         nodes in one container process (:mod:`cndsc_runtime.container`) instead of one
         process each.
+    standby, shadows : tuple of str
+        ``[NAME=]SPEC`` controllers beside the active one: configured and fed only once a
+        switch activates them (``--standby``); fed every step, commands recorded, never
+        applied (``--shadow``). NAME (default: the spec's name) tells two of one kind apart.
+    fallback : str or None
+        ``[NAME=]SPEC`` of the controller that takes over when the commanding one fails
+        (``--fallback``).
+    switches : tuple of str
+        ``T=NAME`` switches in sim time (``--switch``).
+    transfer : str
+        Hand-over policy: none, warm or blend:T (``--transfer``;
+        :class:`cndsc_core.switching.Transfer`).
     """
 
     example: int
@@ -241,6 +256,11 @@ class ExperimentSpec:
     peers: str = ''
     discovery: str = 'localhost'
     composed: bool = False
+    standby: tuple[str, ...] = ()
+    shadows: tuple[str, ...] = ()
+    fallback: str | None = None
+    switches: tuple[str, ...] = ()
+    transfer: str = 'none'
 
     def resolve(self, output: bool = True) -> 'ResolvedRun':
         """Check every argument and resolve the run once.
@@ -285,6 +305,7 @@ class ExperimentSpec:
             raise ExperimentError(f'--mode: must be one of {", ".join(MODES)} '
                                   f'(got {self.mode})', 2)
         steps = check_time_grid(self.duration, self.rate)
+        roster, members, switches, transfer = self._roster(name, controller, steps)
         check_step_timeout(self.step_timeout)
         try:
             presets = tuple(read_params_file(path)
@@ -292,12 +313,13 @@ class ExperimentSpec:
         except PresetError as error:
             raise ExperimentError(str(error), 2) from None
         accepted = list(dict.fromkeys(['plant', 'reference', 'recorder', *controller_names(),
-                                       *self.sibling_controllers, name]))
+                                       *self.sibling_controllers, name, *members]))
         try:
             files = tuple(read_params_file(path, accepted) for path in self.params)
         except PresetError as error:
             raise ExperimentError(f'--params: {error}', 2) from None
-        nodes = ('plant', 'reference', 'recorder') + (() if controller is None else (name,))
+        nodes = ('plant', 'reference', 'recorder') + (() if controller is None else (name,)) \
+            + tuple(member for member in members if member != name)
         order = _plant_order(self.example, files)
         try:
             bounds = StateBounds.parse(self.state_bounds or '', order, self.stop_on_violation)
@@ -312,7 +334,9 @@ class ExperimentSpec:
             disturbances=disturbances, limits=limits, bounds=bounds, network=network,
             steps=steps,
             clock_period=self._clock_period(steps),
-            wildcards=tuple(dict.fromkeys(n for f in files for n in f.wildcard)))
+            wildcards=tuple(dict.fromkeys(n for f in files for n in f.wildcard)),
+            roster=roster, members=members, switches=switches, transfer=transfer,
+            aliases=_aliases(presets, members))
         if disturbances.active:
             try:
                 disturbances.realise(run.plant_order, 0, 1.0)
@@ -371,6 +395,56 @@ class ExperimentSpec:
         """:meth:`resolve`, for a caller that needs only its verdict."""
         self.resolve()
 
+    def _roster(self, name: str, controller: ControllerSpec | None, steps: int
+                ) -> tuple[Roster | None, dict[str, ControllerSpec], tuple[Switch, ...],
+                           Transfer]:
+        """The run's controllers (None: the active one alone), each member's resolved spec
+        by node name, the switch schedule and the hand-over policy."""
+        try:
+            transfer = Transfer.parse(self.transfer)
+        except ParameterError as error:
+            raise ExperimentError(f'--{error}', 2) from None
+        given = [(option, text) for option, texts in (('--standby', self.standby),
+                                                      ('--shadow', self.shadows),
+                                                      ('--fallback', (self.fallback,)))
+                 for text in texts if text is not None]
+        if not given:
+            for option, value in (('--switch', self.switches),
+                                  ('--transfer', self.transfer != 'none')):
+                if value:
+                    raise ExperimentError(f'{option}: needs a second controller in the run '
+                                          '(--standby, --shadow or --fallback)', 2)
+            return None, ({} if controller is None else {name: controller}), (), transfer
+        if controller is None:
+            raise ExperimentError(f'{given[0][0]}: the external --controller-command is not a '
+                                  'lifecycle node; a run with it hosts no other controllers', 2)
+        members = {name: controller}
+        roles = [Member(name, 'active')]
+        role_of = {'--standby': 'standby', '--shadow': 'shadow', '--fallback': 'fallback'}
+        for option, text in given:
+            member, sep, spec_text = text.rpartition('=')
+            if sep and not member.isidentifier():
+                raise ExperimentError(f'{option}: {text}: NAME must be a node name (letters, '
+                                      'digits, _)', 2)
+            try:
+                spec = resolve(spec_text)
+            except ControllerError as error:
+                raise ExperimentError(f'{option}: {text}: {error}', 2) from None
+            member = member or spec.name
+            if member in members:
+                what = ('the active one' if member == name else 'another controller of the run')
+                raise ExperimentError(f'{option}: {text}: {member} is {what} already (NAME= '
+                                      'tells two instances apart)', 2)
+            members[member] = spec
+            roles.append(Member(member, role_of[option]))
+        roster = Roster(tuple(roles))
+        try:
+            switches = parse_switches(self.switches, seconds(period_ns(self.rate)), steps,
+                                      roster, transfer)
+        except ParameterError as error:
+            raise ExperimentError(f'--{error}', 2) from None
+        return roster, members, switches, transfer
+
     def _disturbances(self) -> Disturbances:
         """The checked :class:`Disturbances`; ExperimentError (exit 2) names the option."""
         try:
@@ -416,6 +490,16 @@ class ExperimentSpec:
         return REALTIME_PRIORITY, 'SCHED_FIFO permitted'
 
 
+def _aliases(presets: Iterable[ParamsFile], members: dict[str, ControllerSpec]
+             ) -> dict[str, dict[str, Any]]:
+    """The preset section of each member named apart from its kind (``NAME=SPEC``): its
+    kind's preset values, under its own node name."""
+    renamed = {member: spec.name for member, spec in members.items() if member != spec.name}
+    merged = merge_parameters(list(presets), list(dict.fromkeys(renamed.values())))
+    return {member: dict(merged.get(kind, {})) for member, kind in renamed.items()
+            if merged.get(kind)}
+
+
 def _plant_order(example: int, files: Iterable[ParamsFile]) -> int:
     """n of the plant: its example's, or (example 0 in a params file) len(f)."""
     plant = merge_parameters(files, ['plant'])['plant']
@@ -456,6 +540,16 @@ class ResolvedRun:
         P: /clock every P steps.
     wildcards : tuple of str
         Names the ``/**`` sections of ``params`` set.
+    roster : Roster or None
+        The run's controllers and their roles (None: the active one alone).
+    members : dict
+        Node name → resolved ControllerSpec of every cndsc controller of the run.
+    switches : tuple of Switch
+        The switch schedule on the step grid.
+    transfer : Transfer
+    aliases : dict
+        Node name → preset values of a member named apart from its kind (written after the
+        presets).
     """
 
     spec: 'ExperimentSpec'
@@ -472,6 +566,11 @@ class ResolvedRun:
     steps: int
     clock_period: int
     wildcards: tuple[str, ...]
+    roster: Roster | None = None
+    members: dict[str, ControllerSpec] = field(default_factory=dict)
+    switches: tuple[Switch, ...] = ()
+    transfer: Transfer = field(default_factory=Transfer)
+    aliases: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def dt(self) -> float:
@@ -506,11 +605,25 @@ class ResolvedRun:
                          'topics': [t.name for t in topics.recorded_topics(
                              self.link_active)]},
         }
-        if self.controller is not None:
-            sections[self.controller_name] = {
+        for member, resolved_spec in self.members.items():
+            sections[member] = {
                 **run, **critical, 'step_timeout': float(spec.step_timeout),
-                'controller': spec.controller, 'order': self.plant_order,
-                'state_drops': disturbances.drop_prob > 0}
+                'controller': (spec.controller if member == self.controller_name
+                               else resolved_spec.spec),
+                'order': self.plant_order, 'state_drops': disturbances.drop_prob > 0}
+        if self.roster is None and self.controller is not None:  # who may publish /control
+            sections['plant']['controllers'] = [f'{self.controller_name}=active']
+        if self.roster is not None:
+            team = {'controllers': self.roster.parameter(), 'transfer': self.transfer.text()}
+            for node in (*self.members, 'plant'):
+                sections[node].update(team)
+            sections['plant']['switches'] = [s.text(self.dt) for s in self.switches] or ['']
+            sections['recorder']['topics'] += [
+                t.name for member in self.roster.names for t in topics.member_topics(member)]
+            sections['recorder']['topics'].append(topics.FAILURE.name)
+            roles = ROLES + ['controller'] * (len(self.roster.members) - 1)
+            for section in sections.values():
+                section['graph_roles'] = roles
         if self.wildcards:
             for section in sections.values():
                 section['wildcard_parameters'] = list(self.wildcards)
@@ -520,7 +633,12 @@ class ResolvedRun:
         """What each node of the graph is given, ``{node: {name: value}}``: the presets, the
         ``--params`` files, then the run's own sections (:func:`merge_parameters`)."""
         own = ParamsFile(Path(RUN_MARKER), self.sections(Path(self.spec.out) / 'bag', 0))
-        return merge_parameters([*self.presets, *self.params, own], self.nodes)
+        return merge_parameters([*self.presets, *self.alias_files(), *self.params, own],
+                                self.nodes)
+
+    def alias_files(self) -> tuple[ParamsFile, ...]:
+        """The :attr:`aliases` as a parameter file (none without)."""
+        return (ParamsFile(Path('aliases.yaml'), self.aliases),) if self.aliases else ()
 
     def realisation(self) -> Realisation | None:
         """The link's draws for the run's steps (None without the link: no disturbance and

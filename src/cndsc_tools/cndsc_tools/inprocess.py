@@ -32,6 +32,7 @@ from cndsc_core.reference import Reference, StepChange
 from cndsc_core.registry import ControllerSpec
 from cndsc_core.schema import IMPLICIT_PARAMETERS, Parameter, node_table
 from cndsc_core.simulate import LoopResult, simulate_sampled
+from cndsc_core.switching import Bank
 from cndsc_core.timebase import period_ns
 from cndsc_core.topics import Topic
 from cndsc_tools.experiment import ExperimentSpec, ResolvedRun, resolved
@@ -129,8 +130,9 @@ def build_loop(spec: ExperimentSpec | ResolvedRun) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``plant``, ``x0``, ``substeps``, ``reference``, ``controller``, ``dt``,
-        ``parameters`` (the merged node parameters).
+        ``plant``, ``x0``, ``substeps``, ``reference``, ``controller`` (with several
+        controllers a :class:`~cndsc_core.switching.Bank`), ``dt``, ``parameters`` (the
+        merged node parameters).
 
     Raises
     ------
@@ -153,6 +155,17 @@ def build_loop(spec: ExperimentSpec | ResolvedRun) -> dict[str, Any]:
             built.update(build(parameters.get(name, {}), run.wildcards))
         except ParameterError as error:
             raise ExperimentError(f'{name}: {error}', 2) from None
+    if run.roster is not None:  # several controllers: the bank runs them as the graph does
+        def factory(member: str) -> Any:
+            return lambda: _controller(member, run.members[member], parameters.get(member, {}),
+                                       run.wildcards)
+        for member in run.roster.names:
+            try:
+                factory(member)()
+            except ParameterError as error:
+                raise ExperimentError(f'{member}: {error}', 2) from None
+        built['controller'] = Bank(run.roster, {m: factory(m) for m in run.roster.names},
+                                   run.switches, run.transfer, run.dt, run.steps)
     return built
 
 

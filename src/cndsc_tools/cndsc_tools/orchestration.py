@@ -25,7 +25,14 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from cndsc_analysis.bag import BagError, read_run
-from cndsc_analysis.metrics import STEP_METRICS, compute_metrics, saturation_fraction, step_of
+from cndsc_analysis.metrics import (
+    STEP_METRICS,
+    compute_metrics,
+    member_metrics,
+    saturation_fraction,
+    step_of,
+    switch_metrics,
+)
 from cndsc_core import schema, topics
 from cndsc_core.actuator import constraint_report
 from cndsc_core.disturbances import Disturbances, Realisation
@@ -74,16 +81,21 @@ SUMMARY_METRICS = ('rms_e1', 'rms_e1_second_half', 'max_abs_e1_after_1s', 'iae_e
 
 
 def expected_counts(steps: int, clock_period_steps: int = 1,
-                    realisation: Realisation | None = None) -> dict[str, int]:
+                    realisation: Realisation | None = None,
+                    fed_always: Sequence[str] = ()) -> dict[str, int]:
     """Messages each recorded topic carries in a complete lockstep run of N = ``steps``; with
     the disturbances' ``realisation``, the disturbance topics too, and the answered steps
-    only (a dropped state gets no /control)."""
+    only (a dropped state gets no /control); the own topics of the controllers
+    ``fed_always`` (shadows, the fallback: they answer every step too)."""
     counts = {t.name: steps + 1 for t in topics.recorded_topics(realisation is not None)}
     counts[topics.CLOCK.name] = steps // clock_period_steps + 1
+    answered = steps + 1
     if realisation is not None:
-        answered = steps + 1 - int(realisation.state_dropped.sum())
+        answered -= int(realisation.state_dropped.sum())
         for topic in (topics.MEASURED, topics.CONTROL, topics.DIAGNOSTICS):
             counts[topic.name] = answered
+    for name in fed_always:
+        counts.update((topic.name, answered) for topic in topics.member_topics(name))
     return counts
 
 
@@ -93,6 +105,9 @@ def prepare_params_files(run: ResolvedRun, out: Path) -> list[Path]:
     directory = out / 'params'
     directory.mkdir()
     normalised = []
+    if run.aliases:  # the presets of members named apart from their kind, as nodes read them
+        write_params_file(directory / 'aliases.rcl.yaml', run.aliases)
+        normalised.append(directory / 'aliases.rcl.yaml')
     for index, params_file in enumerate(run.params):
         stem = f'{index:02d}_{Path(params_file.path).stem}'
         shutil.copyfile(params_file.path, directory / f'{stem}.yaml')
@@ -112,11 +127,12 @@ def _commands(run: ResolvedRun, run_params: Path,
     measured = (['-r', f'{topics.STATE.name}:={topics.MEASURED.name}']
                 if run.link_active else [])
 
-    def ros_args(role: str) -> list[str]:
+    def ros_args(role: str, node: str = name) -> list[str]:
         extra = ['-p', 'use_sim_time:=true'] if role in ('reference', 'controller') else []
         if role == 'controller':
-            extra += ['-r', f'__node:={name}', *measured]
+            extra += ['-r', f'__node:={node}', *measured]
         return ['--ros-args', *args, *extra]
+    others = [member for member in run.members if member != name]
     external = None
     if spec.controller_command is not None:  # its own process, the run's environment
         external = (name, 'controller', shlex.split(spec.controller_command)
@@ -130,18 +146,33 @@ def _commands(run: ResolvedRun, run_params: Path,
         roles = [role for role in COMPOSED_ORDER if role != 'controller' or external is None]
         container = [sys.executable, '-m', 'cndsc_runtime.container']
         for role in roles:
-            container += ['--node', f'{NODE_MODULES[role]}:{NODE_CLASSES[role]}',
-                          *ros_args(role)]
+            for node in ([name, *others] if role == 'controller' else [role]):
+                container += ['--node', f'{NODE_MODULES[role]}:{NODE_CLASSES[role]}',
+                              *ros_args(role, node)]
+        roles = [r for role in roles for r in [role] * (1 + len(others) * (role == 'controller'))]
         return [*([behind_prefix(*external)] if external else []),
                 (COMPOSED, tuple(roles), container)]
 
-    def command(role: str) -> list[str]:
-        return [sys.executable, '-m', NODE_MODULES[role], *ros_args(role)]
+    def command(role: str, node: str = name) -> list[str]:
+        return [sys.executable, '-m', NODE_MODULES[role], *ros_args(role, node)]
     # Start order: recorder first (it must hear step 0), the plant last (it drives).
     controller = external or (name, 'controller', command('controller'))
     return [behind_prefix(*entry) for entry in (
         ('recorder', 'recorder', command('recorder')), controller,
+        *((member, 'controller', command('controller', member)) for member in others),
         ('reference', 'reference', command('reference')), ('plant', 'plant', command('plant')))]
+
+
+def optional_members(run: ResolvedRun) -> dict[str, tuple[str, ...]]:
+    """The controllers whose process may end before the run does, each with the topics it
+    would have published: a shadow always; with a fallback, every controller but it (a
+    failure hands over to the fallback)."""
+    if run.roster is None:
+        return {}
+    fallback = run.roster.fallback
+    return {m.name: tuple(t.name for t in topics.member_topics(m.name))
+            for m in run.roster.members
+            if m.role == 'shadow' or (fallback is not None and m.name != fallback)}
 
 
 def disturbance_summary(disturbances: Disturbances,
@@ -222,6 +253,33 @@ def limit_summary(run: ResolvedRun, bag_dir: Path) -> dict[str, Any]:
         actuator.setdefault('error', reason)
         constraints.setdefault('error', reason)
     return {'actuator': actuator, 'constraints': constraints}
+
+
+def controllers_summary(run: ResolvedRun, bag_dir: Path, report: Mapping[str, Any],
+                        lost: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """summary.json's ``controllers`` of a run with several: each one's spec and role and,
+    from the bag, its own metrics (:func:`~cndsc_analysis.metrics.member_metrics`); the
+    transfer policy, the schedule, every switch and fail-over done (with its bump and the
+    RMS of e1 after it), the controllers lost (failed or ended), the /control refused."""
+    assert run.roster is not None
+    switches = [dict(event) for event in report.get('switches', [])]
+    members: dict[str, Any] = {m.name: {'spec': run.members[m.name].spec, 'role': m.role}
+                               for m in run.roster.members}
+    error = ''
+    try:
+        recorded = read_run(bag_dir)
+        for name, member in members.items():
+            member.update(member_metrics(recorded, name))
+        for event, metrics in zip(switches, switch_metrics(
+                recorded, round(run.dt * 1e9), [event['step'] for event in switches])):
+            event.update(metrics)
+    except (BagError, ValueError, IndexError, KeyError, OSError) as problem:
+        error = f'{bag_dir}: {str(problem).splitlines()[0] if str(problem) else problem!r}'
+    return {'members': members, 'transfer': run.transfer.text(),
+            'schedule': [s.text(run.dt) for s in run.switches], 'switches': switches,
+            'failures': list(report.get('failures', [])), 'lost': list(lost),
+            'refused_control': dict(report.get('refused_control', {})),
+            **({'error': error} if error else {})}
 
 
 def write_summary(out: Path, summary: Mapping[str, Any]) -> str:
@@ -330,15 +388,18 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
 
     disturbances = run.disturbances
     realisation = run.realisation()
-    expected = expected_counts(run.steps, run.clock_period, realisation)
-    if spec.controller_command is not None:  # its diagnostics are optional
+    expected = expected_counts(run.steps, run.clock_period, realisation, [
+        m.name for m in (run.roster.members if run.roster else ()) if m.fed_always])
+    if spec.controller_command is not None or run.roster is not None:
+        # Optional for an external controller; with several, each one's are on its own topic.
         del expected[topics.DIAGNOSTICS.name]
 
     known: dict[str, Any] = {}
 
     def supervise_run(children: list[Child], events: Events) -> dict[str, Any]:
         return supervise(children, events, expected, progress, run.steps, spec.duration,
-                         spec.mode == 'realtime', on_started=check_wildcards, known=known)
+                         spec.mode == 'realtime', on_started=check_wildcards, known=known,
+                         optional=optional_members(run))
 
     def check_wildcards(parameters: dict[str, Parameters]) -> None:
         """A /** entry that no node declares is a typo: unknown names stay errors."""
@@ -363,6 +424,10 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
             summary = {'status': 'completed', **summary}
             failed = None
         node_parameters = summary.pop('node_parameters', known.get('node_parameters', {}))
+        report = summary.pop('controllers_report', None) or {}
+        lost = summary.pop('lost_controllers', [])
+        if run.roster is None and report.get('refused_control'):
+            summary['refused_control'] = report['refused_control']
     try:
         run_provenance = provenance(out, spec.argv, spec.params, node_parameters,
                                     {node: set(values) for node, values in sections.items()})
@@ -391,6 +456,8 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
         raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),
                               failed.exit_code, summary['fault'])
     summary.update(summary_metrics(bag_dir, step_of(summary['reference'])))
+    if run.roster is not None:
+        summary['controllers'] = controllers_summary(run, bag_dir, report, lost)
     # What an external controller published is known only where the plant vouches for it.
     unknown = (spec.controller_command is not None and spec.mode == 'realtime')
     mismatched = [name for name, c in summary['topics'].items()

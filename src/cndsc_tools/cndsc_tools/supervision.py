@@ -226,7 +226,12 @@ class Child:
         """Keep ``event`` if it is a node's counts (under that node's role) or its process's
         scheduling."""
         if isinstance(event, protocol.Counts):
-            self.counts[event.role] = event
+            # A container's several controllers report under one role: each is kept.
+            key, index = event.role, 1
+            while key in self.counts:
+                index += 1
+                key = f'{event.role}#{index}'
+            self.counts[key] = event
         elif isinstance(event, protocol.Scheduling):
             self.scheduling = event
 
@@ -362,11 +367,13 @@ def stop_all(children: Sequence[Child], events: Events, hurry: bool = False) -> 
 
 
 def published_counts(children: Iterable[Child]) -> dict[str, int]:
-    """Messages per topic the children reported as published (those that reported)."""
+    """Messages per topic the children reported as published (those that reported), summed
+    over the nodes that publish it (the controllers of a run with several)."""
     published: dict[str, int] = {}
     for child in children:
         for counts in child.counts.values():
-            published.update(counts.published or {})
+            for topic, count in (counts.published or {}).items():
+                published[topic] = published.get(topic, 0) + count
     return published
 
 
@@ -504,7 +511,8 @@ def await_parameters(children: Sequence[Child], events: Events,
 def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, int],
               progress: TextIO, steps: int, duration: float, realtime: bool = False,
               on_started: Callable[[dict[str, protocol.Parameters]], object] | None = None,
-              known: dict[str, Any] | None = None) -> dict[str, Any]:
+              known: dict[str, Any] | None = None,
+              optional: Mapping[str, Sequence[str]] | None = None) -> dict[str, Any]:
     """Wait until the driving node (role 'plant') reports 'done', then stop in order: the
     graph together once the recorder has what it published, the recorder last.
 
@@ -543,6 +551,27 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
         published / recorded counts per expected topic.
     """
     recorder = next(c for c in children if c.plays('recorder'))
+    expected = dict(expected)
+    optional = dict(optional or {})
+    lost: list[dict[str, Any]] = []
+    children = list(children)
+
+    def drop(name: str, record: dict[str, Any]) -> None:
+        """A controller that answers no more: its topics are not waited for."""
+        lost.append({'name': name, **record})
+        for topic in optional.pop(name, ()):
+            expected.pop(topic, None)
+
+    def watch() -> protocol.Event | None:
+        for child in [c for c in children if c.name in optional]:
+            code = child.process.poll()
+            if code is not None:
+                children.remove(child)
+                drop(child.name, {'exit_code': code, 'cause': child.last_words()})
+        event = next_event(events, children)
+        if isinstance(event, protocol.MemberFailed):
+            drop(event.node, {'step': event.step, 'cause': event.cause})
+        return event
     started_at = done = None
     recorded: dict[str, int]
     parameters: dict[str, protocol.Parameters]
@@ -551,7 +580,7 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
     known.update(node_parameters=parameters, step=None, recorded=recorded)
     last_progress = 0.0
     while done is None:
-        event = next_event(events, children)
+        event = watch()
         if event is None:
             continue
         if isinstance(event, protocol.Parameters):
@@ -583,7 +612,7 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
         complete = realtime or all(recorded.get(t, 0) >= n for t, n in expected.items())
         if complete and (not settle or unchanged >= 3):
             break
-        event = next_event(events, children)
+        event = watch()
         if isinstance(event, protocol.Recorded):
             unchanged = unchanged + 1 if event.recorded == recorded else 0
             recorded = known['recorded'] = event.recorded
@@ -625,6 +654,8 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
     reported = controller.counts.get('controller') if controller else None
     center_box = (reported.center_box if reported else None) or {}
     return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
+            **({'lost_controllers': lost} if lost else {}),
+            **_plant_report(children),
             'scheduling': scheduling_summary(children),
             'steps': steps,
             'wall_time_s': wall,
@@ -633,6 +664,16 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
             'topics': {name: {'published': published.get(name),
                               'recorded': recorded.get(name, 0)}
                        for name in expected}}
+
+
+def _plant_report(children: Iterable[Child]) -> dict[str, Any]:
+    """The plant's report on the controllers (switches, failures, refused /control), as
+    ``controllers_report``; nothing when it made none."""
+    for child in children:
+        counts = child.counts.get('plant')
+        if counts is not None and counts.controllers:
+            return {'controllers_report': counts.controllers}
+    return {}
 
 
 def scheduling_summary(children: Iterable[Child]) -> dict[str, dict[str, Any]]:
