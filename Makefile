@@ -6,7 +6,7 @@ PACKAGES := cndsc_core cndsc_analysis cndsc_runtime cndsc_plant cndsc_reference 
 PACKAGE_SOURCES := $(shell find src -name build -prune -o -name '*.egg-info' -prune -o -type f \( -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.cfg' \) -print 2>/dev/null)
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test test-fast demo bench lint clean
+.PHONY: setup interfaces test test-fast demo bench lint clean
 
 $(VENV)/.requirements: requirements.txt
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,25 @@ $(STAMP): $(VENV)/.requirements $(PACKAGE_SOURCES)
 	touch $@
 
 setup: $(STAMP)
+
+# The ament_cmake package of service types, built by CMake with the Jazzy wheels and installed
+# into .venv/ (the venv is the underlay: AMENT_PREFIX_PATH and CMAKE_PREFIX_PATH name it).
+INTERFACES := src/cndsc_interfaces
+INTERFACES_BUILD := $(VENV)/build/cndsc_interfaces
+INTERFACES_STAMP := $(VENV)/.interfaces
+INTERFACES_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) CMAKE_PREFIX_PATH=$(abspath $(VENV))
+
+$(INTERFACES_STAMP): $(VENV)/.requirements $(INTERFACES)/requirements-build.txt \
+		$(INTERFACES)/CMakeLists.txt $(INTERFACES)/package.xml $(wildcard $(INTERFACES)/srv/*.srv)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check -r $(INTERFACES)/requirements-build.txt
+	rm -rf $(INTERFACES_BUILD)
+	$(INTERFACES_ENV) cmake -S $(INTERFACES) -B $(INTERFACES_BUILD) -DBUILD_TESTING=OFF \
+		-DCMAKE_INSTALL_PREFIX=$(abspath $(VENV)) -DPython3_EXECUTABLE=$(abspath $(PY)) >/dev/null
+	$(INTERFACES_ENV) cmake --build $(INTERFACES_BUILD) -j 2 >/dev/null
+	$(INTERFACES_ENV) cmake --install $(INTERFACES_BUILD) >/dev/null
+	touch $@
+
+interfaces: $(INTERFACES_STAMP)
 
 # ruff over the tree; mypy over the packages mypy.ini lists; pylint's duplicate-code check
 # (.pylintrc) over the packages' modules, the clone check of src/ (each package's setup.py is
