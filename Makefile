@@ -24,8 +24,6 @@ $(STAMP): $(VENV)/.requirements $(PACKAGE_SOURCES)
 	rm -rf $(BUILD_LEFTOVERS)
 	touch $@
 
-setup: $(STAMP)
-
 # The ament_cmake package of service types, built by CMake with the Jazzy wheels and installed
 # into .venv/ (the venv is the underlay: AMENT_PREFIX_PATH and CMAKE_PREFIX_PATH name it).
 INTERFACES := src/cndsc_interfaces
@@ -44,6 +42,8 @@ $(INTERFACES_STAMP): $(VENV)/.requirements $(INTERFACES)/requirements-build.txt 
 	touch $@
 
 interfaces: $(INTERFACES_STAMP)
+
+setup: $(STAMP) $(INTERFACES_STAMP)
 
 # ruff over the tree; mypy over the packages mypy.ini lists; pylint's duplicate-code check
 # (.pylintrc) over the packages' modules, the clone check of src/ (each package's setup.py is
