@@ -227,7 +227,8 @@ def test_a_member_named_apart_from_its_kind_gets_its_kinds_presets():
     parameters = run.node_parameters()
     assert parameters['pe2']['controller'] == 'dsc_pe'
     assert parameters['pe2']['beta'] == [5.0, 5.0, 5.0]  # example 1's DSC-PE preset
-    assert parameters['plant']['controllers'] == ['dsc_classic=active', 'pe2=shadow']
+    assert parameters['plant']['controllers'] == ['dsc_classic=active:dsc_classic',
+                                                 'pe2=shadow:dsc_pe']
 
 
 def test_in_process_shadow_changes_nothing_and_a_switch_lands_on_its_step():

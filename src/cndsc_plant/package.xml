@@ -13,6 +13,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>cndsc_core</exec_depend>
   <exec_depend>cndsc_runtime</exec_depend>
+  <exec_depend>cndsc_interfaces</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

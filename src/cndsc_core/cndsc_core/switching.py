@@ -46,10 +46,13 @@ class Member:
         Its node's name (also its parameters section and its ``/shadow/NAME`` topics).
     role : str
         One of :data:`ROLES`.
+    spec : str
+        Its controller spec (what the manager lists; '' when not given).
     """
 
     name: str
     role: str
+    spec: str = ''
 
     @property
     def fed_always(self) -> bool:
@@ -57,8 +60,8 @@ class Member:
         return self.role in FED_ROLES
 
     def parameter(self) -> str:
-        """Its entry of the run-level ``controllers`` parameter: ``NAME=ROLE``."""
-        return f'{self.name}={self.role}'
+        """Its entry of the run-level ``controllers`` parameter: ``NAME=ROLE[:SPEC]``."""
+        return f'{self.name}={self.role}' + (f':{self.spec}' if self.spec else '')
 
 
 @dataclass(frozen=True)
@@ -91,13 +94,14 @@ class Roster:
 
     @classmethod
     def from_parameter(cls, entries: list[str] | tuple[str, ...]) -> 'Roster':
-        """From the run-level ``controllers`` parameter (``NAME=ROLE`` entries)."""
+        """From the run-level ``controllers`` parameter (``NAME=ROLE[:SPEC]`` entries)."""
         members = []
         for entry in entries:
-            name, sep, role = entry.partition('=')
+            name, sep, rest = entry.partition('=')
+            role, _, spec = rest.partition(':')
             if not sep or not name:
                 raise ParameterError(f'controllers: {entry!r} is not NAME=ROLE')
-            members.append(Member(name, role))
+            members.append(Member(name, role, spec))
         return cls(tuple(members))
 
     def parameter(self) -> list[str]:
@@ -173,6 +177,7 @@ class Switch:
 
     step: int
     to: str
+    cause: str = 'scheduled'
 
     def text(self, dt: float) -> str:
         return f'{self.step * dt:.9g}={self.to}'
@@ -314,7 +319,7 @@ class Selector:
         m = self.transfer.blend_steps(self.dt)
         self.events.append({'step': k, 'time_s': k * self.dt, 'from': self.current,
                             'to': switch.to, 'transfer': self.transfer.text(),
-                            'cause': 'scheduled'})
+                            'cause': switch.cause})
         if m:
             self.ramp = (self.current, switch.to, k, m)
         self.current = switch.to
@@ -344,7 +349,7 @@ class Selector:
             return False, f'{to} is already in command then', -1
         if self.pending and step <= self.pending[-1].step:
             return False, f'a switch is scheduled at step {self.pending[-1].step} already', -1
-        self.pending.append(Switch(step, to))
+        self.pending.append(Switch(step, to, 'requested'))
         return True, '', step
 
     def fail_over(self, k: int, failed: str, cause: str) -> str | None:
@@ -352,7 +357,7 @@ class Selector:
         the run has none (or it is the one that failed)."""
         self.failed.add(failed)
         fallback = self.roster.fallback
-        if fallback is None or fallback in self.failed:
+        if fallback is None or fallback in self.failed or failed == fallback:
             return None
         self.events.append({'step': k, 'time_s': k * self.dt, 'from': failed,
                             'to': fallback, 'transfer': 'warm', 'cause': cause})
@@ -600,3 +605,26 @@ class ControlMixer:
         for old in [s for s in self.commands if s <= ns]:
             del self.commands[old]
         return ns, command.mix(have)
+
+
+def roster_states(selector: Selector) -> list[tuple[str, str, str, str]]:
+    """The manager's list: per controller (name, spec, state, role) now. The role is the one
+    it has in the run (the controller in command is 'active', a demoted one 'standby'); the
+    state its lifecycle state: 'active' while it is fed (in command, a shadow, the fallback),
+    'inactive' while not, 'failed' after its law failed."""
+    rows = []
+    for member in selector.roster.members:
+        if member.name == selector.current:
+            role = 'active'
+        elif member.role == 'active':
+            role = 'standby'
+        else:
+            role = member.role
+        if member.name in selector.failed:
+            state = 'failed'
+        else:
+            fed = role in ('active', *FED_ROLES) or (
+                selector.ramp is not None and member.name in selector.ramp[:2])
+            state = 'active' if fed else 'inactive'
+        rows.append((member.name, member.spec, state, role))
+    return rows

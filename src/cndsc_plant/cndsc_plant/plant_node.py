@@ -59,6 +59,7 @@ from cndsc_core.switching import (
     takeover_notice,
 )
 from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S, period_ns, seconds
+from cndsc_plant.manager import ControllerManager
 from cndsc_plant.stepping import STEPPERS, StaleControlFault, StepTimeoutFault
 from cndsc_plant.timing import TIMING_NAMES
 from cndsc_runtime import conversion
@@ -71,6 +72,10 @@ from cndsc_runtime.process import SPIN_SLICE_S, run_node
 
 #: /diagnostics warns below this share of fresh controls (real time).
 FRESH_WARNING = 0.9
+#: What rclpy names an endpoint whose node the graph does not know yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: Lockstep: wall time [s] a refused /control waits for the ROS graph to name its node.
+REFUSAL_NAMING_S = 2.0
 #: Names of /plant/applied (effort) and /plant/link (position).
 APPLIED_NAMES = ('u_applied', 'd', 'u_commanded', 'saturated')
 LINK_NAMES = ('state_dropped', 'control_arrived', 'state_source_step')
@@ -182,8 +187,10 @@ class PlantNode(Node):
                         else set(roster.names))
         self.mixer = None
         self.refused = {}  # node or frame_id -> /control messages refused
+        self.unnamed_refusal = None  # lockstep: (when, line) of a refusal not yet named
         self.state_outs = {}  # token -> JointStateOut of /plant/state (and measured)
-        self.lost = []  # failures and take-overs, for the report
+        self.lost = []  # the controllers that failed or ended, for the report
+        self.seen_members = set()  # shadows and fallback whose publisher has been seen
         if roster is None or len(roster.members) < 2:
             if schedule:
                 raise ParameterError(f'switches: {schedule[0]}: a switch needs two or more '
@@ -195,6 +202,13 @@ class PlantNode(Node):
                                   'switches')
         self.mixer = ControlMixer(Selector(roster, switches, transfer, seconds(period)),
                                   realtime, period)
+        # The manager's services: a node of its own, spun with this one (process.run_nodes).
+        self.companions = [ControllerManager(self.mixer.selector)]
+
+    def destroy_node(self):
+        for companion in getattr(self, 'companions', ()):
+            companion.destroy_node()
+        return super().destroy_node()
 
     def token_out(self, out, token):
         """``out`` (a state's JointStateOut) with ``token`` as its frame_id."""
@@ -205,13 +219,18 @@ class PlantNode(Node):
             self.state_outs[key] = conversion.JointStateOut(out.names, frame_id=token)
         return self.state_outs[key]
 
-    def refuse(self, who, what):
-        """A /control from outside the run: a fault in lockstep, counted in real time."""
+    def refuse(self, who, what, named=True):
+        """A /control from outside the run: a fault in lockstep, counted in real time.
+        ``named``: ``who`` is the node; else (a message's frame_id) a lockstep fault waits up
+        to REFUSAL_NAMING_S on the tick for the ROS graph to name the node."""
         self.refused[who] = self.refused.get(who, 0) + 1
         line = (f'{topics.CONTROL.name} refused: {what}; publishers of '
                 f'{topics.CONTROL.name}: {self.control_publishers()}')
         if not self.stepper.paced:
-            raise GraphFault(line)
+            if named:
+                raise GraphFault(line)
+            self.unnamed_refusal = self.unnamed_refusal or (now(), line)
+            return
         if self.refused[who] == 1:
             self.get_logger().warning(line)
 
@@ -220,10 +239,32 @@ class PlantNode(Node):
         if self.allowed is None:
             return
         for info in self.get_publishers_info_by_topic(topics.CONTROL.name):
+            if info.node_name == UNKNOWN_NODE:  # discovered, not yet named: named later
+                continue
             if info.node_name not in self.allowed and info.node_name not in self.refused:
                 self.refuse(info.node_name, f'node {info.node_namespace.rstrip("/")}/'
                             f'{info.node_name} publishes it and is not a controller of the run '
                             f'({", ".join(sorted(self.allowed))})')
+
+    def watch_members(self):
+        """A shadow or the fallback whose own publisher left the ROS graph (its process
+        ended) is reported lost: it is never waited for."""
+        if self.mixer is None:
+            return
+        gone = {failure['name'] for failure in self.lost}
+        for member in self.mixer.selector.roster.members:
+            if not member.fed_always or member.name in gone:
+                continue
+            alive = self.count_publishers(topics.member_topics(member.name)[0].name)
+            if alive:
+                self.seen_members.add(member.name)
+            elif member.name in self.seen_members:
+                k = max(self.stepper.k, 0)
+                cause = (f'its {topics.member_topics(member.name)[0].name} publisher left '
+                         'the ROS graph (its process ended)')
+                self.lost.append({'step': k, 'name': member.name, 'cause': cause})
+                self.get_logger().warning(f'{member.role} {member.name} lost at step {k}: '
+                                          f'{cause}')
 
     def on_failure(self, data):
         """A controller's failure notice: the fallback takes over if it was commanding."""
@@ -263,6 +304,10 @@ class PlantNode(Node):
         """Start when matched; watch the step timeout; report progress."""
         t = now()
         stepper = self.stepper
+        if self.unnamed_refusal:  # the graph names the node, or the line goes as it is
+            self.check_publishers()
+            if t - self.unnamed_refusal[0] > REFUSAL_NAMING_S:
+                raise GraphFault(self.unnamed_refusal[1])
         if not stepper.started:
             matched = {pub.topic_name: pub.get_subscription_count() for pub in self.watched}
             if self.external:
@@ -288,6 +333,7 @@ class PlantNode(Node):
         if not self.driver.progress_due(t):
             return
         self.check_publishers()
+        self.watch_members()
         stepper = self.stepper
         summary = stepper.live_timing()
         self.last_timing = summary
@@ -397,7 +443,8 @@ class PlantNode(Node):
             name = member or conversion.frame_id_of(data)
             if name not in (self.allowed or ()):
                 self.refuse(name or "''", f'frame_id {name!r} is not a controller of the run '
-                            f'({", ".join(sorted(self.allowed or ()))}); a stray publisher')
+                            f'({", ".join(sorted(self.allowed or ()))}); a stray publisher',
+                            named=False)
                 return
             if self.mixer is not None:
                 if len(effort) != 1:
@@ -412,7 +459,8 @@ class PlantNode(Node):
                     return
                 ns, effort = mixed[0], (mixed[1],)
             elif self.single is not None and name != self.single:
-                self.refuse(name, f'frame_id {name!r} is not the controller {self.single}')
+                self.refuse(name, f'frame_id {name!r} is not the controller {self.single}',
+                            named=False)
                 return
         publish = self.stepper.control(ns, list(effort), now())
         if self.stepper.link_records:

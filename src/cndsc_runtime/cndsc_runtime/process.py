@@ -126,6 +126,8 @@ def run_nodes(nodes, args=None):
         executor = EXECUTORS[_shared_executor(built)]()
         for node in built:
             executor.add_node(node)
+            for companion in getattr(node, 'companions', ()):  # e.g. the controller manager
+                executor.add_node(companion)
         use_realtime_priority(max(node.get_parameter('realtime_priority').value
                                   for node in built))
         polls = [node.poll for node in built if getattr(node, 'paced', False)]

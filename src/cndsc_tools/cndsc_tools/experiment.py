@@ -419,7 +419,7 @@ class ExperimentSpec:
             raise ExperimentError(f'{given[0][0]}: the external --controller-command is not a '
                                   'lifecycle node; a run with it hosts no other controllers', 2)
         members = {name: controller}
-        roles = [Member(name, 'active')]
+        roles = [Member(name, 'active', controller.spec)]
         role_of = {'--standby': 'standby', '--shadow': 'shadow', '--fallback': 'fallback'}
         for option, text in given:
             member, sep, spec_text = text.rpartition('=')
@@ -436,7 +436,7 @@ class ExperimentSpec:
                 raise ExperimentError(f'{option}: {text}: {member} is {what} already (NAME= '
                                       'tells two instances apart)', 2)
             members[member] = spec
-            roles.append(Member(member, role_of[option]))
+            roles.append(Member(member, role_of[option], spec.spec))
         roster = Roster(tuple(roles))
         try:
             switches = parse_switches(self.switches, seconds(period_ns(self.rate)), steps,

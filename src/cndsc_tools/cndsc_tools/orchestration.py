@@ -460,9 +460,14 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
         summary['controllers'] = controllers_summary(run, bag_dir, report, lost)
     # What an external controller published is known only where the plant vouches for it.
     unknown = (spec.controller_command is not None and spec.mode == 'realtime')
+    # /control refused from outside the run is recorded too (real time: the run went on).
+    strays = bool(summary.get('refused_control')
+                  or summary.get('controllers', {}).get('refused_control'))
     mismatched = [name for name, c in summary['topics'].items()
                   if c['published'] != c['recorded']
-                  and not (unknown and name == topics.CONTROL.name)]
+                  and not (unknown and name == topics.CONTROL.name)
+                  and not (strays and name == topics.CONTROL.name
+                           and c['recorded'] >= (c['published'] or 0))]
     message = (f'recorded counts differ from published counts on {", ".join(mismatched)} '
                f'(see {out / "summary.json"})')
     if mismatched:
