@@ -236,6 +236,13 @@ def recorder_cases(tmp):
              'wildcard_parameters[0]', '7', 'must be a string'),
         case('recorder', p(f'output:={bag}', 'wildcard_parameters:=true'),
              'wildcard_parameters', 'True', 'must be a list'),
+        case('recorder', p(f'output:={bag}', 'live_port:=70000'), 'live_port', '70000'),
+        case('recorder', p(f'output:={bag}', 'live_port:=8765', 'live_host:=256.1.1.1'),
+             'live_host', '256.1.1.1', 'not an address'),
+        case('recorder', p(f'output:={bag}', 'live_rate:=0.0'), 'live_rate', '0.0'),
+        case('recorder', p(f'output:={bag}', 'live_wait:=maybe'), 'live_wait', 'maybe'),
+        case('recorder', p(f'output:={bag}', 'live_wait:=true'), 'live_wait', 'live_port',
+             'needs'),
     ]
 
 

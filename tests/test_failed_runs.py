@@ -119,7 +119,7 @@ class FakeRecorder(types.SimpleNamespace):
         logger = types.SimpleNamespace(error=errors.append)
         super().__init__(writer=writer, connections=connections, pending=[], path=path,
                          recorded={topic: 0 for topic, _kind in TOPICS}, write_fault='',
-                         closing=False,
+                         closing=False, live=None,
                          errors=errors, get_logger=lambda: logger,
                          get_name=lambda: 'recorder', drain=lambda: 0)
         for name in ('write_pending', 'refused', 'close'):

@@ -16,7 +16,8 @@ NODE_SIDE = ('cndsc_core', 'cndsc_runtime', 'cndsc_plant', 'cndsc_reference',
              'cndsc_controller')
 #: The ROS-free modules of the rclpy packages: node logic and the start-up gate.
 ROS_FREE_MODULES = ('cndsc_controller.pairing', 'cndsc_plant.stepping', 'cndsc_plant.timing',
-                    'cndsc_reference.schedule', 'cndsc_runtime.driver')
+                    'cndsc_reference.schedule', 'cndsc_runtime.driver',
+                    'cndsc_runtime.live_view')
 ROS_MODULES = ('rclpy', 'rcl_interfaces', 'sensor_msgs', 'std_msgs', 'rosgraph_msgs',
                'builtin_interfaces')
 

@@ -17,6 +17,7 @@
   <exec_depend>cndsc_core</exec_depend>
   <exec_depend>cndsc_analysis</exec_depend>
   <!-- rosbags (recorder) has no rosdep key: pip install rosbags==0.11.9 -->
+  <!-- foxglove-sdk (the recorder's live view, optional) neither: pip install foxglove-sdk==0.30.3 -->
 
   <test_depend>python3-pytest</test_depend>
 

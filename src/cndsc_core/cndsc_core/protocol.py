@@ -123,8 +123,10 @@ class Done(Event):
 class Counts(Event):
     """What the node of ``role`` published (topic → messages) or, the recorder, recorded,
     reported on its way out. The recorder adds its ``bag``, the messages it wrote after the
-    stop (``drained_at_stop``) and, after a refused write, those ``lost``; the controller
-    the steps it held and answered and the states that left its RBF center box."""
+    stop (``drained_at_stop``), after a refused write those ``lost`` and, with a live view,
+    what the view sent and dropped (``live``: ``url``, per topic ``sent`` and ``dropped``,
+    ``unstamped``, ``viewers``); the controller the steps it held and answered and the
+    states that left its RBF center box."""
 
     name: ClassVar[str] = 'counts'
     role: str
@@ -133,6 +135,7 @@ class Counts(Event):
     bag: str | None = None
     drained_at_stop: int | None = None
     lost: dict[str, int] | None = None
+    live: dict[str, Any] | None = None
     held_steps: int | None = None
     answered_steps: int | None = None
     last_answered_step: int | None = None

@@ -13,7 +13,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from typing import Any
 
-from cndsc_core import topics
+from cndsc_core import live, topics
 from cndsc_core.checks import declared_value
 from cndsc_core.reference import REFERENCE_KINDS
 from cndsc_core.timebase import CONTROL_TIMEOUT_STEPS, MAX_CONTROL_TIMEOUT_STEPS
@@ -226,6 +226,15 @@ RECORDER_NODE = table(
     Parameter('output', '', 'bag directory to create (must not exist)'),
     Parameter('topics', [t.name for t in topics.RECORDED_TOPICS],
               'topics to record (from the topic table)'),
+    Parameter('live_port', 0, 'TCP port of the live view, a Foxglove WebSocket server that '
+              'serves every recorded topic as it arrives (0: no live view)', 0, 65535),
+    Parameter('live_host', live.DEFAULT_HOST, 'address the live view listens on (127.0.0.1: '
+              'this machine only; 0.0.0.0: every interface)'),
+    Parameter('live_rate', live.DEFAULT_RATE_HZ, 'live view: per topic, the first message of '
+              'each 1/live_rate of sim time (header stamps) goes to the viewer [Hz]',
+              above=0.0, high=live.MAX_RATE_HZ),
+    Parameter('live_wait', False, 'the recorder announces ready (and step 0 waits) only once a '
+              'live viewer has subscribed to /plant/state'),
 )
 
 #: Each node's own table (without :data:`EVERY_NODE`), by role.

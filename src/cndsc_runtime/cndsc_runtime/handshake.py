@@ -31,17 +31,21 @@ class ReadyAnnouncer:
         The node's role ('reference', 'controller', 'recorder').
     publishers : list of (publisher, int)
         Each publisher with the number of matched subscriptions it must reach.
+    until : callable, optional
+        A further condition, checked with the publishers (e.g. the recorder's live viewer).
     """
 
-    def __init__(self, node, role, publishers):
+    def __init__(self, node, role, publishers, until=None):
         self._node = node
         self._role = role
         self._publishers = publishers
+        self._until = until
         self._ready_publisher = node.create_publisher(String, topics.READY.name, READY_QOS)
         self._timer = wall_timer(node, 0.02, self._check)
 
     def _check(self):
-        if all(pub.get_subscription_count() >= count for pub, count in self._publishers):
+        if all(pub.get_subscription_count() >= count for pub, count in self._publishers) \
+                and (self._until is None or self._until()):
             self._ready_publisher.publish(String(data=self._role))
             self._timer.cancel()
             status(protocol.Ready(role=self._role))

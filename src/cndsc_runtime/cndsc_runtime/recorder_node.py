@@ -13,6 +13,15 @@ stays in header.stamp. The bag is closed — its metadata.yaml written, every no
 it — on every way out: a normal stop, SIGINT, SIGTERM or a fault.
 Counts per topic go to stdout every 0.1 s and at the end, for the orchestrator.
 
+With ``live_port`` the recorder also serves a live view (:mod:`cndsc_runtime.live_view`, a
+Foxglove WebSocket server): every recorded topic, each with the schema its bag connection
+carries, its CDR bytes forwarded as received, decimated to ``live_rate`` per topic by
+header stamp; a callback then also offers its message to the view, which never waits (a
+full queue drops for the viewer, counted in the final counts' ``live``). With
+``live_wait`` the recorder announces ready only once a viewer has subscribed to
+/plant/state, so the plant's step 0 waits for it. A port in use or a host that is no
+address here is a bad parameter (``live_port`` / ``live_host``), before the bag exists.
+
 A write the OS refuses (ENOSPC: a full disk) is a fault (:class:`WriteRefused`, kind
 ``disk_full``, or ``fault`` for another error): one line naming the bag file, what it keeps
 and the error, and exit 1. The bag keeps its chunks up to the last whole one (see
@@ -35,10 +44,12 @@ from sensor_msgs.msg import JointState
 
 from cndsc_core import protocol, topics
 from cndsc_core.checks import GraphFault, ParameterError
+from cndsc_core.live import Endpoint
 from cndsc_core.schema import RECORDER_NODE
 from cndsc_runtime.bag_writer import BatchWriter
 from cndsc_runtime.diagnostics import DiagnosticsReporter
 from cndsc_runtime.handshake import ReadyAnnouncer, status
+from cndsc_runtime.live_view import LiveError, LiveView
 from cndsc_runtime.messaging import DATA_QOS, take_pending, wall_timer
 from cndsc_runtime.parameters import declare_roles, declare_table, finish_parameters
 from cndsc_runtime.process import run_node
@@ -65,6 +76,8 @@ class RecorderNode(Node):
 
     #: Its role in the graph (a bad parameter's 'fault' event names it).
     role = 'recorder'
+    #: The live view (None without ``live_port``), bound before the bag is created.
+    live = None
 
     def __init__(self, **node_options):
         super().__init__('recorder', **node_options)
@@ -85,6 +98,15 @@ class RecorderNode(Node):
         if unknown:
             raise ParameterError(f'topics: {unknown[0]} is not in the topic table '
                                  f'({", ".join(table)})')
+        if p['live_wait'] and not p['live_port']:
+            raise ParameterError('live_wait: needs a live view to wait for (live_port is 0)')
+        if p['live_port']:
+            try:
+                self.live = LiveView(Endpoint(p['live_host'], p['live_port']), p['live_rate'])
+            except LiveError as error:
+                raise ParameterError(f'live_{error.part}: {error}') from None
+            self.get_logger().info(f'live view on {self.live.endpoint.url}'
+                                   + (', waiting for a viewer' if p['live_wait'] else ''))
         self.writer = BatchWriter(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -94,21 +116,38 @@ class RecorderNode(Node):
             topic = table[name]
             connection = self.writer.add_connection(name, topic.type, typestore=typestore)
             self.recorded[name] = 0
+            # The live view's schema is the one the bag carries for the topic.
+            channel = None if self.live is None else self.live.add_channel(
+                name, topic.type, connection.msgdef.data)
             self.create_subscription(MESSAGE_CLASSES[topic.type], name,
-                                     self._writer_for(name, connection), DATA_QOS,
+                                     self._writer_for(name, connection, channel), DATA_QOS,
                                      raw=True)
         self.path = path
         #: The one fault line of a write the OS refused ('' while every write succeeded).
         self.write_fault = ''
         #: In :meth:`close`: a refusal is reported by the node itself.
         self.closing = False
-        self.ready = ReadyAnnouncer(self, 'recorder', [])
+        self.ready = ReadyAnnouncer(
+            self, 'recorder', [],
+            until=self.live.has_viewer if self.live is not None and p['live_wait'] else None)
         self.report = wall_timer(self, 0.1, self.on_report)
         self.health = DiagnosticsReporter(self)
 
-    def _writer_for(self, name, connection):
+    def _writer_for(self, name, connection, channel=None):
+        """The callback of topic ``name``: note the message for the bag's ``connection``
+        and, with a live view, offer it to the view's ``channel``."""
         pending = self.pending
         recorded = self.recorded
+        if channel is not None:
+            offer = self.live.offer
+
+            def on_message_live(data):
+                pending.append((connection, time.time_ns(), data))
+                recorded[name] += 1
+                offer(channel, data)
+                if len(pending) >= WRITE_BATCH:
+                    self.write_pending()
+            return on_message_live
 
         def on_message(data):
             pending.append((connection, time.time_ns(), data))
@@ -169,8 +208,14 @@ class RecorderNode(Node):
         return drained
 
     def diagnostics(self):
-        """/diagnostics: messages recorded per topic (in the bag within 0.1 s)."""
-        return DiagnosticStatus.OK, f'recording to {self.path}', dict(self.recorded)
+        """/diagnostics: messages recorded per topic (in the bag within 0.1 s); with a live
+        view, its address and what it sent and dropped."""
+        values = dict(self.recorded)
+        if self.live is not None:
+            values.update(live_url=self.live.endpoint.url,
+                          live_sent=sum(self.live.sent.values()),
+                          live_dropped=sum(self.live.queue.dropped.values()))
+        return DiagnosticStatus.OK, f'recording to {self.path}', values
 
     def close(self):
         """Write what is still queued, close the bag (writes metadata.yaml), report counts:
@@ -187,13 +232,15 @@ class RecorderNode(Node):
             self.refused(error)
         if self.writer.failure is not None:  # e.g. the last chunk, refused at the close
             self.refused(self.writer.failure)
+        live, self.live = self.live, None
+        viewed = None if live is None else live.close()
         recorded, lost = self.recorded, {}
         if self.write_fault:
             recorded = {name: self.writer.kept().get(name, 0) for name in self.recorded}
             lost = {name: n - recorded[name] for name, n in self.recorded.items()}
         status(protocol.Counts(role='recorder', recorded=recorded, bag=str(self.path),
                                drained_at_stop=drained,
-                               lost=lost if self.write_fault else None))
+                               lost=lost if self.write_fault else None, live=viewed))
 
 
 def main(args=None):
