@@ -30,6 +30,7 @@ from cndsc_tools.cli import (
     UsageError,
     add_disturbance_options,
     add_limit_options,
+    add_live_options,
 )
 from cndsc_tools.comparison import REFERENCES, check_comparison, run_comparison
 from cndsc_tools.supervision import ExperimentError
@@ -68,6 +69,7 @@ def parse_arguments(argv=None):
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     add_limit_options(parser)
+    add_live_options(parser, 'the recorder of each run in turn')
     args = parser.parse_args(argv)
     args.examples = sorted(EXAMPLES) if args.all else [args.example]
     return args

@@ -15,7 +15,14 @@ import sys
 from pathlib import Path
 
 from cndsc_tools.campaigns.campaign import CampaignError, run_campaign
-from cndsc_tools.cli import COMPOSED_HELP, ArgumentParser, UsageError, command_line
+from cndsc_tools.cli import (
+    COMPOSED_HELP,
+    ArgumentParser,
+    UsageError,
+    add_live_options,
+    command_line,
+    live_fields,
+)
 
 
 def parse_arguments(argv):
@@ -39,6 +46,8 @@ def parse_arguments(argv):
     parser.add_argument('--composed', action='store_true',
                         help=f'graph runs (--backend graph, --verify-on-graph): {COMPOSED_HELP}')
     parser.add_argument('--quiet', action='store_true', help='no progress bars')
+    add_live_options(parser, 'the recorder of each graph run in turn (--backend graph, '
+                     '--workers 1)')
     return parser.parse_args(argv)
 
 
@@ -52,7 +61,7 @@ def main(argv=None):
     try:
         summary = run_campaign(args.spec, args.out, args.backend, args.workers,
                                args.scheduler, args.verify_on_graph, not args.quiet,
-                               command_line(argv), args.composed)
+                               command_line(argv), args.composed, live_fields(args))
     except CampaignError as error:
         print(f'campaign.py: {error}', file=sys.stderr)
         return error.exit_code

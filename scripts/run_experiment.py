@@ -19,9 +19,11 @@ from cndsc_tools.cli import (
     COMPOSED_HELP,
     add_disturbance_options,
     add_limit_options,
+    add_live_options,
     command_line,
     disturbance_fields,
     limit_fields,
+    live_fields,
 )
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import run_experiment
@@ -73,6 +75,7 @@ def parse_arguments(argv=None):
     parser.add_argument('--composed', action='store_true', help=COMPOSED_HELP)
     add_disturbance_options(parser)
     add_limit_options(parser)
+    add_live_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
     hosts.add_argument('--prefix', action='append', default=[], metavar='ROLE=CMD',
                        help="put CMD in front of ROLE's command line (repeatable), e.g. "
@@ -101,7 +104,8 @@ def main(argv=None):
                           argv=command_line(sys.argv[1:] if argv is None else argv),
                           prefixes=tuple(args.prefix), peers=args.peers,
                           discovery=args.discovery, composed=args.composed,
-                          **disturbance_fields(args), **limit_fields(args))
+                          **disturbance_fields(args), **limit_fields(args),
+                          **live_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

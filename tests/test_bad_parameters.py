@@ -544,6 +544,8 @@ def script_cases(tmp):
          '1001', None, pe),
         ('priority 100', ['--realtime-priority', '100'], '--realtime-priority', '100', None,
          pe),
+        ('live port', ['--live', '70000'], '--live', '70000', None, pe),
+        ('live rate', ['--live', '8765', '--live-rate', '0'], '--live-rate', '0', None, pe),
     ]
     yaml_cases = [
         ('missing', '--params', str(files['missing']), 'cannot read', pe),

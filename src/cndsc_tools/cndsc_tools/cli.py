@@ -9,9 +9,11 @@ from typing import Any, NoReturn
 
 from cndsc_core import actuator
 from cndsc_core.disturbances import PARAMETER_NAMES
+from cndsc_core.live import add_live_options
 
 __all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
-           'disturbance_fields', 'add_limit_options', 'limit_fields', 'COMPOSED_HELP']
+           'disturbance_fields', 'add_limit_options', 'limit_fields', 'add_live_options',
+           'live_fields', 'COMPOSED_HELP']
 
 #: ``--composed`` of run_experiment.py, ab_compare.py and campaign.py (docs/graph.md).
 COMPOSED_HELP = ('plant, reference, controller and recorder as separate nodes in one '
@@ -94,3 +96,8 @@ def add_limit_options(parser: argparse.ArgumentParser) -> None:
 def limit_fields(args: argparse.Namespace) -> dict[str, Any]:
     """The ExperimentSpec fields of the options of :func:`add_limit_options`."""
     return {name: getattr(args, name) for name in actuator.PARAMETER_NAMES}
+
+
+def live_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The ExperimentSpec fields of the options of :func:`add_live_options`."""
+    return {'live': args.live, 'live_rate': args.live_rate, 'live_wait': args.live_wait}

@@ -24,7 +24,7 @@ from cndsc_analysis.reports import ab_report_markdown, comparison_ratios, input_
 from cndsc_core.controllers import ControllerError
 from cndsc_core.registry import resolve
 from cndsc_core.schema import REFERENCE_PARAMETERS
-from cndsc_tools.cli import command_line, disturbance_fields, limit_fields
+from cndsc_tools.cli import command_line, disturbance_fields, limit_fields, live_fields
 from cndsc_tools.experiment import ExperimentSpec, check_controller_command
 from cndsc_tools.orchestration import run_experiment
 from cndsc_tools.output_dir import OutputDirError, check_output_dir, fresh_output_dir
@@ -127,7 +127,7 @@ def spec_for(args: argparse.Namespace, example: int, name: str) -> ExperimentSpe
                           step_timeout=args.step_timeout,
                           sibling_controllers=tuple(args.controller_names),
                           composed=args.composed, **disturbance_fields(args),
-                          **limit_fields(args))
+                          **limit_fields(args), **live_fields(args))
 
 
 def disturbance_settings(args: argparse.Namespace) -> dict[str, Any]:

@@ -23,6 +23,7 @@ from cndsc_core.actuator import ActuatorLimits, StateBounds
 from cndsc_core.checks import ParameterError
 from cndsc_core.controllers import ControllerError
 from cndsc_core.disturbances import PARAMETER_NAMES, Disturbances, Realisation
+from cndsc_core.live import LiveOptionError, LiveSettings, live_settings
 from cndsc_core.plants import EXAMPLES
 from cndsc_core.registry import ControllerSpec, controller_names, resolve
 from cndsc_core.simulate import sample_count
@@ -67,6 +68,8 @@ RUN_OPTIONS = {
     'actuator_lag': '--actuator-lag', 'state_bounds': '--state-bounds',
     'stop_on_violation': '--stop-on-violation',
     'topics': 'nothing (the run records the topic table)',
+    'live_host': '--live', 'live_port': '--live', 'live_rate': '--live-rate',
+    'live_wait': '--live-wait',
     'output': '--out',
     'use_sim_time': 'nothing (reference and controller run on sim time, plant and recorder '
                     'on the wall clock)',
@@ -85,6 +88,9 @@ MAX_STEP_TIMEOUT_S = schema.RUN_PARAMETERS['step_timeout'].high
 MAX_WAIT_FOR_SUBSCRIBERS = schema.PLANT_NODE['wait_for_subscribers'].high
 #: The nodes' range of ``realtime_priority``.
 MAX_REALTIME_PRIORITY = schema.RUN_PARAMETERS['realtime_priority'].high
+#: The recorder's live-view parameters, and their values without a live view.
+LIVE_PARAMETERS = ('live_host', 'live_port', 'live_rate', 'live_wait')
+NO_LIVE = {name: schema.RECORDER_NODE[name].default for name in LIVE_PARAMETERS}
 #: The child's name (and log) of a controller given as a command.
 EXTERNAL_CONTROLLER = 'external_controller'
 #: Written into every run directory; --overwrite replaces only directories that hold it.
@@ -205,6 +211,14 @@ class ExperimentSpec:
         Plant, reference, controller (not a ``controller_command``) and recorder as separate
         nodes in one container process (:mod:`cndsc_runtime.container`) instead of one
         process each.
+    live : str or None
+        ``[HOST:]PORT`` of a live view (``--live``: a Foxglove WebSocket server in the
+        recorder, :mod:`cndsc_core.live`); None: none.
+    live_rate : float or None
+        Messages per topic per second of sim time for the viewer [Hz] (``--live-rate``;
+        None: :data:`cndsc_core.live.DEFAULT_RATE_HZ`).
+    live_wait : bool
+        Step 0 waits until a viewer has subscribed to /plant/state (``--live-wait``).
     """
 
     example: int
@@ -241,6 +255,9 @@ class ExperimentSpec:
     peers: str = ''
     discovery: str = 'localhost'
     composed: bool = False
+    live: str | None = None
+    live_rate: float | None = None
+    live_wait: bool = False
 
     def resolve(self, output: bool = True) -> 'ResolvedRun':
         """Check every argument and resolve the run once.
@@ -306,11 +323,15 @@ class ExperimentSpec:
                                   2) from None
         if self.stop_on_violation and not bounds.active:
             raise ExperimentError('--stop-on-violation: needs --state-bounds', 2)
+        try:  # the port is checked where the run starts a server (output)
+            live = live_settings(self.live, self.live_rate, self.live_wait, check_port=output)
+        except LiveOptionError as error:
+            raise ExperimentError(str(error), 2) from None
         run = ResolvedRun(
             spec=self, presets=presets, params=files, controller=controller,
             controller_name=name, nodes=nodes, plant_order=order,
             disturbances=disturbances, limits=limits, bounds=bounds, network=network,
-            steps=steps,
+            live=live, steps=steps,
             clock_period=self._clock_period(steps),
             wildcards=tuple(dict.fromkeys(n for f in files for n in f.wildcard)))
         if disturbances.active:
@@ -450,6 +471,8 @@ class ResolvedRun:
     bounds : StateBounds
         The state constraints.
     network : Network
+    live : LiveSettings or None
+        The live view (None: none).
     steps : int
         N: the run has states k = 0..N.
     clock_period : int
@@ -469,6 +492,7 @@ class ResolvedRun:
     limits: ActuatorLimits
     bounds: StateBounds
     network: Network
+    live: LiveSettings | None
     steps: int
     clock_period: int
     wildcards: tuple[str, ...]
@@ -504,7 +528,8 @@ class ResolvedRun:
             'reference': {**run, **clock, **critical, 'duration': float(spec.duration)},
             'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
                          'topics': [t.name for t in topics.recorded_topics(
-                             self.link_active)]},
+                             self.link_active)],
+                         **(NO_LIVE if self.live is None else self.live.parameters())},
         }
         if self.controller is not None:
             sections[self.controller_name] = {

@@ -224,6 +224,17 @@ def limit_summary(run: ResolvedRun, bag_dir: Path) -> dict[str, Any]:
     return {'actuator': actuator, 'constraints': constraints}
 
 
+def live_summary(run: ResolvedRun, reported: Mapping[str, Any] | None) -> dict[str, Any]:
+    """summary.json's ``live``: ``active``; with a live view its ``url``, ``rate_hz``,
+    ``wait`` and what the recorder ``reported`` of it (per topic ``sent`` to the server and
+    ``dropped`` by its queue, ``unstamped``, ``viewers``; absent if it reported nothing).
+    Drops inside foxglove-sdk (a slow client's backlog) are not seen from Python."""
+    if run.live is None:
+        return {'active': False}
+    return {'active': True, 'url': run.live.endpoint.url, 'rate_hz': run.live.rate_hz,
+            'wait': run.live.wait, **{k: v for k, v in (reported or {}).items() if k != 'url'}}
+
+
 def write_summary(out: Path, summary: Mapping[str, Any]) -> str:
     """Write ``out/summary.json`` whole (a temporary file renamed) or not at all; on a full
     disk its compact form is tried. Returns '' when written, else why not (one line)."""
@@ -349,6 +360,10 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
         attach = ' '.join(f'{name}={shlex.quote(environment[name])}'
                           for name in ATTACH_VARIABLES if name in environment)
         print(f'ROS graph of this run: {attach} (to attach: export {attach})', flush=True)
+        if run.live is not None:
+            print(f'live view: {run.live.endpoint.url} (Foxglove: Open connection → Foxglove '
+                  'WebSocket)' + ('; step 0 waits for a viewer of /plant/state (--live-wait)'
+                                  if run.live.wait else ''), flush=True)
         try:
             summary = run_graph(commands, environment, out / 'logs', bag_dir, supervise_run)
         except ExperimentError as error:
@@ -359,9 +374,11 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
             summary = failed_summary(error, known, expected, run.steps)
             summary.update(partial_metrics(bag_dir))
             failed: ExperimentError | None = error
+            viewed = error.known.get('live')
         else:
             summary = {'status': 'completed', **summary}
             failed = None
+            viewed = summary.pop('live', None)
         node_parameters = summary.pop('node_parameters', known.get('node_parameters', {}))
     try:
         run_provenance = provenance(out, spec.argv, spec.params, node_parameters,
@@ -385,6 +402,7 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
                    disturbances=disturbance_summary(
                        disturbances, realisation if disturbances.active else None),
                    **limit_summary(run, bag_dir),
+                   live=live_summary(run, viewed),
                    network=run.network.summary())
     if failed is not None:
         unwritten = write_summary(out, summary)

@@ -87,7 +87,8 @@ class ExperimentError(RuntimeError):
         self.exit_code = exit_code
         self.fault = fault
         #: What the supervisor knew when the run ended (set by :func:`run_graph`):
-        #: ``published`` and ``recorded`` (topic → count, those reported), ``scheduling``
+        #: ``published`` and ``recorded`` (topic → count, those reported), ``live`` (the
+        #: recorder's live-view counts), ``scheduling``
         #: (:func:`scheduling_summary`), ``log_errors`` (logs given up).
         self.known: dict[str, Any] = {}
 
@@ -538,9 +539,9 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
     dict
         The 'done' event's real-time statistics (if any), ``node_parameters`` (node name →
         its 'parameters' event: effective values and rmw), ``center_box`` (the states that
-        left the controller's RBF center box, :class:`cndsc_core.rbf.CenterBoxWatch`), steps,
-        wall times, steps/s and
-        published / recorded counts per expected topic.
+        left the controller's RBF center box, :class:`cndsc_core.rbf.CenterBoxWatch`),
+        ``live`` (the recorder's live-view counts, None without one), steps, wall times,
+        steps/s and published / recorded counts per expected topic.
     """
     recorder = next(c for c in children if c.plays('recorder'))
     started_at = done = None
@@ -615,6 +616,7 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
         # whose state the controller received.
         published.setdefault(topics.CONTROL.name, expected[topics.CONTROL.name])
     recorded = recorder.counts['recorder'].recorded or {}
+    live = recorder.counts['recorder'].live
     wall = done.wall_time
     realtime_stats = dict(done.realtime or {})
     if realtime_stats and controller is not None and 'controller' in controller.counts:
@@ -625,7 +627,7 @@ def supervise(children: Sequence[Child], events: Events, expected: Mapping[str, 
     reported = controller.counts.get('controller') if controller else None
     center_box = (reported.center_box if reported else None) or {}
     return {**realtime_stats, 'node_parameters': parameters, 'center_box': center_box,
-            'scheduling': scheduling_summary(children),
+            'scheduling': scheduling_summary(children), 'live': live,
             'steps': steps,
             'wall_time_s': wall,
             'steps_per_s': steps / wall if wall else 0.0,
@@ -662,10 +664,12 @@ def known_so_far(children: Sequence[Child], events: Events) -> dict[str, Any]:
         if isinstance(event, protocol.Recorded) and child.plays('recorder'):
             recorded = event.recorded
     recorder = next((c for c in children if c.plays('recorder')), None)
+    live = None
     if recorder is not None and 'recorder' in recorder.counts:
         reported = recorder.counts['recorder'].recorded
         recorded = recorded if reported is None else reported
-    return {'published': published_counts(children), 'recorded': recorded,
+        live = recorder.counts['recorder'].live
+    return {'published': published_counts(children), 'recorded': recorded, 'live': live,
             'scheduling': scheduling_summary(children),
             'log_errors': [c.log_error for c in children if c.log_error]}
 

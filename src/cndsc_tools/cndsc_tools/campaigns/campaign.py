@@ -11,13 +11,14 @@ with the same base resumes, and may add grid values or seeds. No rclpy import.
 import json
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from cndsc_analysis.bag import PathLike
+from cndsc_core.live import LiveOptionError, live_settings
 from cndsc_tools.campaigns.execution import (
     BACKENDS,
     ClusterError,
@@ -97,10 +98,29 @@ def _open_results(out: Path, campaign: Campaign, header: Sequence[str]) -> Resul
     return results
 
 
+def _check_live(live: Mapping[str, Any] | None, backend: str, workers: int,
+                scheduler: str | None) -> None:
+    """The live-view options: one graph run at a time, on this machine, a free port."""
+    if not live:
+        return
+    if live.get('live') is not None:
+        if backend != 'graph':
+            raise CampaignError('--live: serves the recorder of a graph run; use it with '
+                                '--backend graph')
+        if workers != 1 or scheduler:
+            raise CampaignError(f'--live: one point at a time on this machine; use it with '
+                                f'--workers 1 and no --scheduler (got --workers {workers}'
+                                + (f', --scheduler {scheduler})' if scheduler else ')'))
+    try:
+        live_settings(live.get('live'), live.get('live_rate'), bool(live.get('live_wait')))
+    except LiveOptionError as error:
+        raise CampaignError(str(error)) from None
+
+
 def run_campaign(spec_path: PathLike, out: PathLike, backend: str = 'inprocess',
                  workers: int | None = None, scheduler: str | None = None, verify: int = 0,
-                 progress: bool = True, command: str = '', composed: bool = False
-                 ) -> dict[str, Any]:
+                 progress: bool = True, command: str = '', composed: bool = False,
+                 live: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Run (or resume) a campaign; write ``results.csv``, ``report.md`` and the figures.
 
     Parameters
@@ -125,6 +145,10 @@ def run_campaign(spec_path: PathLike, out: PathLike, backend: str = 'inprocess',
     composed : bool
         Graph runs (``backend`` 'graph', or verification) with their nodes in one container
         process (``--composed``).
+    live : dict, optional
+        The live view of each graph run in turn: the ExperimentSpec's fields ``live``
+        (``[HOST:]PORT``), ``live_rate`` and ``live_wait``; only with ``backend`` 'graph', one
+        local worker.
 
     Returns
     -------
@@ -154,6 +178,7 @@ def run_campaign(spec_path: PathLike, out: PathLike, backend: str = 'inprocess',
     if composed and backend != 'graph' and not verify:
         raise CampaignError('--composed: puts graph runs in one container process; use it '
                             'with --backend graph or --verify-on-graph')
+    _check_live(live, backend, workers, scheduler)
     if not 0 <= verify <= len(points):
         raise CampaignError(f'--verify-on-graph: must be 0..{len(points)}, the number of '
                             f'points (got {verify})')
@@ -167,7 +192,7 @@ def run_campaign(spec_path: PathLike, out: PathLike, backend: str = 'inprocess',
             results = _open_results(out, campaign, header)
             todo = [point for point in points if point.point_id not in results.done]
             wall = run_campaign_points(client, todo, backend, out, workers, results.append,
-                                       progress, composed) if todo else 0.0
+                                       progress, composed, live) if todo else 0.0
             if verify:
                 rows = {r['point_id']: r for r in results.records()}
                 tasks = [(verify_task, (p, str(out.resolve() / 'verify' / p.point_id),

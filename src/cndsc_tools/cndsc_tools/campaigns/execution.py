@@ -164,15 +164,16 @@ def graph_slot(slots: int, poll_s: float = 0.2) -> Iterator[int]:
         time.sleep(poll_s)
 
 
-def run_on_graph(point: Point, run_dir: PathLike, slots: int,
-                 composed: bool = False) -> tuple[int, str, ExperimentSpec]:
+def run_on_graph(point: Point, run_dir: PathLike, slots: int, composed: bool = False,
+                 live: Mapping[str, Any] | None = None) -> tuple[int, str, ExperimentSpec]:
     """Run ``point`` as a node graph into ``run_dir`` (a slot held; ``composed``: its nodes
-    in one container process); returns ``(exit code, last error line, spec)``."""
+    in one container process; ``live``: the ExperimentSpec's live-view fields, ``live``,
+    ``live_rate``, ``live_wait``); returns ``(exit code, last error line, spec)``."""
     run_dir = Path(run_dir)
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     spec = point.experiment(run_dir, run_dir.parent / f'{run_dir.name}.params.yaml')
     # overwrite: a run a killed campaign left behind
-    spec = dataclasses.replace(spec, overwrite=True, composed=composed)
+    spec = dataclasses.replace(spec, overwrite=True, composed=composed, **(live or {}))
     with graph_slot(slots):
         done = subprocess.run([sys.executable, '-m', 'cndsc_tools.campaigns.point',
                                json.dumps(spec_fields(spec))],
@@ -192,12 +193,13 @@ def graph_status(run_dir: PathLike) -> str:
     return {'divergence': 'diverged', 'violation': 'violated'}.get(kind, 'failed')
 
 
-def graph_task(point: Point, run_dir: PathLike, slots: int,
-               composed: bool = False) -> dict[str, Any]:
-    """Run ``point`` on the node graph; return its row (metrics read back from the bag)."""
+def graph_task(point: Point, run_dir: PathLike, slots: int, composed: bool = False,
+               live: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Run ``point`` on the node graph (``composed``, ``live`` as :func:`run_on_graph`);
+    return its row (metrics read back from the bag)."""
     start = time.perf_counter()
     row = point_row(point, 'graph')
-    code, line, _spec = run_on_graph(point, run_dir, slots, composed)
+    code, line, _spec = run_on_graph(point, run_dir, slots, composed, live)
     if code == 0:
         try:
             summary = json.loads((Path(run_dir) / 'summary.json').read_text())
@@ -259,13 +261,15 @@ def execute(client: 'Client', tasks: Iterable[Task], on_row: Callable[[dict[str,
 
 def run_campaign_points(client: 'Client', points: Iterable[Point], backend: str, out: PathLike,
                         slots: int, on_row: Callable[[dict[str, Any]], object],
-                        progress: bool = True, composed: bool = False) -> float:
-    """Run ``points`` with ``backend`` (graph points ``composed`` or not); rows go to
-    ``on_row``; returns the wall time [s]."""
+                        progress: bool = True, composed: bool = False,
+                        live: Mapping[str, Any] | None = None) -> float:
+    """Run ``points`` with ``backend`` (graph points ``composed`` or not, with the live
+    view's fields ``live``, see :func:`run_on_graph`); rows go to ``on_row``; returns the
+    wall time [s]."""
     if backend == 'inprocess':
         tasks: list[Task] = [(inprocess_task, (p,), point_row(p, backend)) for p in points]
     else:
         tasks = [(graph_task, (p, str(Path(out).resolve() / 'runs' / p.point_id), slots,
-                               composed),
+                               composed, live),
                   point_row(p, backend)) for p in points]
     return execute(client, tasks, on_row, progress)
