@@ -13,6 +13,12 @@ stamp. The recorded ``/clock`` topic is then not replayed (one source of time on
 end replay waits (up to ``--ack-timeout`` s) until reliable subscribers acknowledged
 everything.
 
+``--live [HOST:]PORT`` serves what is replayed to Foxglove as well (a live view,
+:mod:`cndsc_runtime.live_view`: each topic with the schema the bag carries, decimated to
+``--live-rate`` by header stamp; with ``--clock`` the /clock it publishes, whose stamps are
+the view's sim time); ``--live-wait`` holds the start until a viewer subscribed (exit 3
+after ``--wait-timeout``).
+
 The ROS domain is whatever the caller's environment says (``ROS_DOMAIN_ID``,
 ``ROS_AUTOMATIC_DISCOVERY_RANGE``); replay sets nothing global. Progress goes to stderr, a
 one-line summary to stdout. Exit codes: 0 done (or interrupted), 2 bad input, 3 subscribers
@@ -30,6 +36,7 @@ import time
 
 from cndsc_analysis.bag import BagError, RunReader
 from cndsc_core import topics
+from cndsc_core.live import LiveOptionError, add_live_options, live_settings
 from cndsc_core.timebase import NS_PER_S, seconds, stamp_ns_from_cdr
 
 __all__ = ['parse_args', 'message_class', 'load', 'Progress', 'main']
@@ -64,6 +71,7 @@ def parse_args(argv=None):
                              'acknowledge (default 5)')
     parser.add_argument('--qos-depth', type=int, default=1000, help='publisher history depth')
     parser.add_argument('--quiet', action='store_true', help='no progress line')
+    add_live_options(parser, 'the replay', 'playback (exit 3 after --wait-timeout)')
     args = parser.parse_args(argv)
     if not args.rate > 0:
         parser.error(f'--rate must be > 0 (got {args.rate})')
@@ -88,10 +96,12 @@ def load(args):
     """Check the input and build the schedule: ``(mcap, types, schedule, first_ns)``.
 
     ``schedule`` is a list of ``(bag_ns, topic, payload bytes, stamp_ns or None)`` in bag
-    order, starting at ``--start-offset``.
+    order, starting at ``--start-offset``. ``args.msgdefs`` is set to the bag's message
+    definition of each topic (the live view's schemas).
     """
     with RunReader(args.bag) as reader:
         mcap, types = reader.mcap, reader.types
+        args.msgdefs = {topic.name: topic.msgdef for topic in reader.metadata().topics}
         if args.topics:
             unknown = [name for name in args.topics if name not in types]
             if unknown:
@@ -165,10 +175,40 @@ def _wait_for_subscribers(pubs, args, stop):
     return True
 
 
-def _play(schedule, begin, pubs, clock_pub, args, stop):
+def _live_view(settings, msgtypes, args):
+    """The live view of ``--live``: a channel for each published topic (``msgtypes``:
+    topic → ROS type) with the bag's schema (a /clock the bag lacks: the one rosbags writes
+    for its type, as the recorder's bag would carry); returns ``(view, {topic: channel})``."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from cndsc_runtime.live_view import LiveView
+
+    view = LiveView(settings.endpoint, settings.rate_hz, name=PROG)
+    channels = {}
+    for topic, msgtype in msgtypes.items():
+        msgdef = args.msgdefs.get(topic) or get_typestore(Stores.ROS2_JAZZY).generate_msgdef(
+            msgtype, ros_version=2)[0]
+        channels[topic] = view.add_channel(topic, msgtype, msgdef)
+    return view, channels
+
+
+def _wait_for_viewer(view, args, stop):
+    """Hold until a live viewer subscribed (or a stop); False when ``--wait-timeout``
+    passed first."""
+    deadline = time.monotonic() + args.wait_timeout
+    while not stop and not view.wait_for_viewer(0.05):
+        if time.monotonic() > deadline:
+            print(f'{PROG}: error: no live viewer on {view.endpoint.url} within '
+                  f'{args.wait_timeout} s', file=sys.stderr)
+            return False
+    return True
+
+
+def _play(schedule, begin, pubs, clock_pub, args, stop, tap=None):
     """Publish the schedule at ``--rate`` (over and over with ``--loop``) until done or
-    stopped; the number of messages sent."""
-    from cndsc_runtime.conversion import clock
+    stopped, each message also to ``tap(topic, data)`` (the live view); the number of
+    messages sent."""
+    from cndsc_runtime.conversion import clock, clock_cdr
 
     progress = Progress(len(schedule), seconds(schedule[-1][0] - begin), args.quiet)
     inv_rate = 1.0 / args.rate
@@ -187,8 +227,12 @@ def _play(schedule, begin, pubs, clock_pub, args, stop):
                 break
             if clock_pub is not None and stamp is not None and stamp != last_stamp:
                 clock_pub.publish(clock(stamp))
+                if tap is not None:
+                    tap(topics.CLOCK.name, clock_cdr(stamp))
                 last_stamp = stamp
             pubs[topic].publish(data)
+            if tap is not None:
+                tap(topic, data)
             sent += 1
             progress.update(now, done, seconds(bag_ns - begin), now - due, loop)
         progress.update(time.monotonic(), done, seconds(bag_ns - begin),
@@ -208,7 +252,8 @@ def main(argv=None):
         classes = {topic: message_class(types[topic]) for topic in {s[1] for s in schedule}}
         if args.clock:
             classes[topics.CLOCK.name] = message_class(topics.CLOCK.type)
-    except BagError as exc:
+        settings = live_settings(args.live, args.live_rate, args.live_wait)
+    except (BagError, LiveOptionError) as exc:
         print(f'{PROG}: error: {exc}', file=sys.stderr)
         return 2
 
@@ -228,19 +273,35 @@ def main(argv=None):
     node = rclpy.create_node('cndsc_replay', start_parameter_services=False)
     qos = QoSProfile(depth=args.qos_depth, history=HistoryPolicy.KEEP_LAST,
                      reliability=ReliabilityPolicy.RELIABLE)
+    view = tap = None
     try:
+        if settings is not None:
+            from cndsc_runtime.live_view import LiveError
+            try:
+                view, channels = _live_view(settings, {
+                    topic: types.get(topic, topics.CLOCK.type) for topic in classes}, args)
+            except LiveError as error:
+                print(f'{PROG}: error: --live: {error}', file=sys.stderr)
+                return 2
+
+            def tap(topic, data):
+                view.offer(channels[topic], data)
         pubs = {topic: node.create_publisher(cls, topic, qos) for topic, cls in classes.items()}
         clock_pub = pubs.get(topics.CLOCK.name) if args.clock else None
         if args.wait_for_subscribers and not _wait_for_subscribers(pubs, args, stop):
             return 3
+        if view is not None and settings.wait and not _wait_for_viewer(view, args, stop):
+            return 3
         t_start = time.monotonic()
-        sent = _play(schedule, begin, pubs, clock_pub, args, stop)
+        sent = _play(schedule, begin, pubs, clock_pub, args, stop, tap)
         elapsed = time.monotonic() - t_start
         for pub in pubs.values():
             pub.wait_for_all_acked(Duration(seconds=args.ack_timeout))
         print(f'replayed {sent} messages from {mcap} in {elapsed:.3f} s'
               f'{" (interrupted)" if stop else ""}')
     finally:
+        if view is not None:
+            view.close()
         limit_time_left()  # a DDS teardown hang must not keep a finished replay running
         node.destroy_node()
         rclpy.try_shutdown()
