@@ -19,10 +19,12 @@ from cndsc_tools.cli import (
     COMPOSED_HELP,
     add_disturbance_options,
     add_limit_options,
+    add_live_options,
     add_switching_options,
     command_line,
     disturbance_fields,
     limit_fields,
+    live_fields,
     switching_fields,
 )
 from cndsc_tools.experiment import ExperimentSpec
@@ -76,6 +78,7 @@ def parse_arguments(argv=None):
     add_disturbance_options(parser)
     add_limit_options(parser)
     add_switching_options(parser)
+    add_live_options(parser)
     hosts = parser.add_argument_group('across hosts (docs/robot.md)')
     hosts.add_argument('--prefix', action='append', default=[], metavar='ROLE=CMD',
                        help="put CMD in front of ROLE's command line (repeatable), e.g. "
@@ -105,7 +108,7 @@ def main(argv=None):
                           prefixes=tuple(args.prefix), peers=args.peers,
                           discovery=args.discovery, composed=args.composed,
                           **disturbance_fields(args), **limit_fields(args),
-                          **switching_fields(args))
+                          **switching_fields(args), **live_fields(args))
     try:
         summary = run_experiment(spec)
     except ExperimentError as error:

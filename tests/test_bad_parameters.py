@@ -242,6 +242,13 @@ def recorder_cases(tmp):
              'wildcard_parameters[0]', '7', 'must be a string'),
         case('recorder', p(f'output:={bag}', 'wildcard_parameters:=true'),
              'wildcard_parameters', 'True', 'must be a list'),
+        case('recorder', p(f'output:={bag}', 'live_port:=70000'), 'live_port', '70000'),
+        case('recorder', p(f'output:={bag}', 'live_port:=8765', 'live_host:=256.1.1.1'),
+             'live_host', '256.1.1.1', 'not an address'),
+        case('recorder', p(f'output:={bag}', 'live_rate:=0.0'), 'live_rate', '0.0'),
+        case('recorder', p(f'output:={bag}', 'live_wait:=maybe'), 'live_wait', 'maybe'),
+        case('recorder', p(f'output:={bag}', 'live_wait:=true'), 'live_wait', 'live_port',
+             'needs'),
     ]
 
 
@@ -543,6 +550,8 @@ def script_cases(tmp):
          '1001', None, pe),
         ('priority 100', ['--realtime-priority', '100'], '--realtime-priority', '100', None,
          pe),
+        ('live port', ['--live', '70000'], '--live', '70000', None, pe),
+        ('live rate', ['--live', '8765', '--live-rate', '0'], '--live-rate', '0', None, pe),
     ]
     yaml_cases = [
         ('missing', '--params', str(files['missing']), 'cannot read', pe),

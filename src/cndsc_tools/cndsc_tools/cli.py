@@ -9,10 +9,11 @@ from typing import Any, NoReturn
 
 from cndsc_core import actuator
 from cndsc_core.disturbances import PARAMETER_NAMES
+from cndsc_core.live import add_live_options
 
 __all__ = ['UsageError', 'ArgumentParser', 'command_line', 'add_disturbance_options',
            'disturbance_fields', 'add_limit_options', 'limit_fields', 'add_switching_options',
-           'switching_fields', 'COMPOSED_HELP']
+           'switching_fields', 'add_live_options', 'live_fields', 'COMPOSED_HELP']
 
 #: ``--composed`` of run_experiment.py, ab_compare.py and campaign.py (docs/graph.md).
 COMPOSED_HELP = ('plant, reference, controller and recorder as separate nodes in one '
@@ -124,3 +125,8 @@ def switching_fields(args: argparse.Namespace) -> dict[str, Any]:
     return {'standby': tuple(args.standby), 'shadows': tuple(args.shadow),
             'fallback': args.fallback, 'switches': tuple(args.switch),
             'transfer': args.transfer}
+
+
+def live_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The ExperimentSpec fields of the options of :func:`add_live_options`."""
+    return {'live': args.live, 'live_rate': args.live_rate, 'live_wait': args.live_wait}
