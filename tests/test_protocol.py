@@ -28,6 +28,7 @@ EVENTS = [
                     answered_steps=1001, last_answered_step=1000, center_box={}),
     protocol.Recorded(recorded={'/clock': 4}),
     protocol.Failed(node='controller'),
+    protocol.MemberFailed(node='dsc_pe', step=300, cause='fault: RuntimeError: broke'),
     protocol.Fault(kind='step_timeout', node='plant', message='no /control for step 3'),
     protocol.Fault(kind='stale_control', node='plant', message='stale',
                    statistics={'last_fresh_step': 12}),

@@ -22,6 +22,7 @@ the plant node and the controller nodes of the graph and by the in-process loop
 """
 
 from dataclasses import dataclass, field
+from typing import Any
 
 from cndsc_core.checks import ParameterError
 
@@ -471,12 +472,13 @@ class Bank:
         self.diagnostic_names: tuple[str, ...] = ()
         self.max_dt = min(getattr(law, 'max_dt', float('inf')) for law in self.laws.values())
 
-    def hold(self, t: float, x, y_r: float, dy_r: float, steps: int, dt: float) -> None:
+    def hold(self, t: float, x: Any, y_r: float, dy_r: float, steps: int, dt: float) -> None:
         """Samples were dropped since (t, x, y_r, dy_r): each member fed next holds it first
         (unless its law starts again)."""
         self.held = (t, x, y_r, dy_r, steps, dt)
 
-    def step(self, t: float, x, y_r: float, dy_r: float, dt: float):
+    def step(self, t: float, x: Any, y_r: float, dy_r: float,
+             dt: float) -> tuple[float, tuple[float, ...]]:
         """u_k and the commanding member's diagnostics of the sample at t = t_k."""
         k = round(t / dt)
         for skipped in range(self.selector.last_k + 1, k):  # steps whose state was dropped
@@ -500,20 +502,20 @@ class Bank:
                 u, values = law.step(t, x, y_r, dy_r, dt)
             except ParameterError:
                 raise
-            except Exception as error:  # any failure of a law is recorded
-                errors[name] = error
+            except Exception as failure:  # any failure of a law is recorded
+                errors[name] = failure
                 continue
             answered[name] = (u, values)
             us, diagnostics = self.answers[name]
             us[k], diagnostics[k] = u, list(values)
-        for name, error in errors.items():
-            cause = f'{type(error).__name__}: {error}'
+        for name, problem in errors.items():
+            cause = f'{type(problem).__name__}: {problem}'
             self.failures.append({'step': k, 'name': name, 'cause': cause})
             self.dead.add(name)
             if name in command.names:
                 if self.selector.fail_over(k, name, cause) is None or \
                         self.roster.fallback not in answered:
-                    raise error
+                    raise problem
                 command = Command((self.roster.fallback,))
         u = command.mix({name: answered[name][0] for name in command.names})
         return u, ()
