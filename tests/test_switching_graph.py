@@ -64,7 +64,7 @@ GATED_CLASSIC = textwrap.dedent('''
 ''')
 #: A law that fails at step 300: it raises, or its process kills itself.
 FAILING = textwrap.dedent('''
-    import os, signal
+    import os, signal, time
     from cndsc_core import registry
     from cndsc_tools.presets import preset_path, read_params_file
     class Raises:
@@ -77,6 +77,11 @@ FAILING = textwrap.dedent('''
             if self.k > 300:
                 raise RuntimeError('the plugin broke')
             return self.law.step(t, x, y_r, dy_r, dt)[0]
+    class Stalls(Raises):
+        def step(self, t, x, y_r, dy_r, dt):
+            if self.k == 300:
+                time.sleep(3.0)  # hangs: in real time its control goes stale
+            return super().step(t, x, y_r, dy_r, dt)
     class Dies(Raises):
         def step(self, t, x, y_r, dy_r, dt):
             if self.k == 300:
@@ -323,6 +328,18 @@ def test_a_killed_shadow_does_not_stop_the_run(tmp_path):
     assert len(streams[topics.CONTROL.name]) == 2001
     assert len(streams['/shadow/dies/control']) == 300
     assert '/shadow/dies/control' not in summary['topics']
+
+
+def test_in_real_time_the_fallback_takes_over_a_stale_control(tmp_path):
+    laws = tmp_path / 'laws.py'
+    laws.write_text(FAILING)
+    result = run(tmp_path / 'run', '--mode', 'realtime', '--fallback', 'dsc_classic',
+                 '--control-timeout-steps', '200', controller=f'{laws}:Stalls', duration=2.0)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())
+    switch = summary['controllers']['switches'][0]
+    assert (switch['from'], switch['to']) == ('stalls', 'dsc_classic')
+    assert switch['cause'].startswith('stale control: step ') and switch['step'] > 300
 
 
 STRAY = textwrap.dedent('''
