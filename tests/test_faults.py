@@ -678,7 +678,8 @@ node = rclpy.create_node('test_clock')
 pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10,
                             reliability=ReliabilityPolicy.RELIABLE))
 deadline = time.monotonic() + 60
-while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+# The reference's one /clock subscription (its schedule and its use_sim_time clock).
+while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
     time.sleep(0.05)
 for k in (0, 5, 10):  # every 5 steps at 1 kHz, in order (one reliable writer)
     message = Clock()
