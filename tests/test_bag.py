@@ -9,7 +9,7 @@ import pytest
 
 from cndsc_analysis import bag as bag_module
 from cndsc_analysis import fastdecode
-from cndsc_analysis.bag import BagError, RawMessage, RunReader, read_run
+from cndsc_analysis.bag import FAST_LAYOUTS, BagError, RawMessage, RunReader, read_run
 from cndsc_core import topics
 from cndsc_core.timebase import seconds, stamp_ns_from_cdr
 
@@ -169,6 +169,7 @@ def assert_same_streams(a, b):
     for topic, stream in a.items():
         other = b[topic]
         assert (stream.names, stream.frame_ids) == (other.names, other.frame_ids), topic
+        assert list(stream.message_frame_ids) == list(other.message_frame_ids), topic
         for name in ARRAYS:
             x, y = getattr(stream, name), getattr(other, name)
             assert x.dtype == y.dtype and x.shape == y.shape, (topic, name)
@@ -237,23 +238,51 @@ def test_padding_bytes_are_not_part_of_the_layout(tmp_path):
     np.testing.assert_array_equal(fast[topics.STATE.name]['x2'], -np.arange(10.0))
 
 
-def test_messages_with_another_layout_go_to_rosbags(tmp_path):
-    """A frame_id that changes (same length, then longer) mid-stream: the fast path keeps
-    only the messages laid out like the first; rosbags decodes the others."""
-    frames = ['aa'] * 4 + ['bb'] * 3 + ['longer_id'] * 3
+def test_messages_of_each_layout_are_decoded_fast_and_keep_their_frame_id(tmp_path,
+                                                                         monkeypatch):
+    """A frame_id that changes (same length, then longer, then back) mid-stream, as the
+    commanding controller's token does: fastdecode takes the messages laid out like its model;
+    the reader decodes by rosbags only the first message of each layout and equals rosbags'
+    decoding of every message, each message's frame_id included."""
+    frames = ['aa'] * 4 + ['bb'] * 3 + ['longer_id'] * 3 + ['aa'] * 2
     msgs = [bagfactory.joint_state(k * 10, ['x1', 'x2'], [k, -k], frame_id=frame)
             for k, frame in enumerate(frames)]
     payloads = [bagfactory.serialize(m) for m in msgs]
     bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
     rows, _stamps, _values = fastdecode.joint_states(payloads, msgs[0])
-    np.testing.assert_array_equal(rows, np.arange(4))
-    fast, slow = _streams(bag, True), _streams(bag, False)
-    assert_same_streams(fast, slow)
+    np.testing.assert_array_equal(rows, [0, 1, 2, 3, 10, 11])
+    decoded = []
+    original = RunReader._decode
+    monkeypatch.setattr(RunReader, '_decode', lambda self, topic, msgtype, data, k: (
+        decoded.append(int(k)), original(self, topic, msgtype, data, k))[1])
+    fast = _streams(bag, True)
+    assert decoded == [0, 4, 7]  # the first message of each layout
+    decoded.clear()
+    assert_same_streams(fast, _streams(bag, False))
+    assert len(decoded) == len(frames)
     state = fast[topics.STATE.name]
     assert state.frame_ids == ('aa', 'bb', 'longer_id')
-    np.testing.assert_array_equal(state['x1'], np.arange(10.0))
-    np.testing.assert_array_equal(state['x2'], -np.arange(10.0))
-    np.testing.assert_array_equal(state.stamp_ns, np.arange(10) * 10)
+    assert list(state.message_frame_ids) == frames
+    np.testing.assert_array_equal(state['x1'], np.arange(12.0))
+    np.testing.assert_array_equal(state['x2'], -np.arange(12.0))
+    np.testing.assert_array_equal(state.stamp_ns, np.arange(12) * 10)
+
+
+def test_more_layouts_than_the_fast_path_takes_go_to_rosbags(tmp_path):
+    frames = [f'c{k % (FAST_LAYOUTS + 4)}' for k in range(3 * (FAST_LAYOUTS + 4))]
+    payloads = [bagfactory.serialize(bagfactory.joint_state(k, ['x1'], [k], frame_id=frame))
+                for k, frame in enumerate(frames)]
+    bag = bagfactory.write_messages(tmp_path / 'bag', {topics.STATE.name: payloads})
+    fast = _streams(bag, True)
+    assert_same_streams(fast, _streams(bag, False))
+    assert list(fast[topics.STATE.name].message_frame_ids) == frames
+
+
+def test_a_stream_of_one_frame_id_gives_it_for_every_message(run_bag):
+    run = read_run(run_bag)
+    assert run.diagnostics.frame_index is None
+    assert list(run.diagnostics.message_frame_ids) == ['dsc_pe'] * len(run.diagnostics)
+    assert set(run.state.message_frame_ids) == {''}
 
 
 @pytest.mark.parametrize('fast', [True, False])

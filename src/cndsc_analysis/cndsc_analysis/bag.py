@@ -46,6 +46,9 @@ REQUIRED_TOPICS = tuple(tp.name for tp in topics.RECORDED_TOPICS
                         if tp.name not in OPTIONAL_TOPICS)
 #: Topic types :meth:`RunReader.streams` decodes into a :class:`Stream`.
 STREAM_TYPES = (topics.JOINT_STATE, topics.CLOCK.type)
+#: Message layouts of one topic (a frame_id each, e.g. the controller commanding a step) the
+#: fast path decodes before the rest goes message by message through rosbags.
+FAST_LAYOUTS = 16
 #: Types a message may begin with for :meth:`RunReader.header_stamp` to find its sim time.
 _STAMP_TYPES = ('std_msgs/msg/Header', 'builtin_interfaces/msg/Time')
 
@@ -164,6 +167,9 @@ class Stream:
         Distinct ``header.frame_id`` values, in order of first appearance.
     source : str
         The bag file, for error messages.
+    frame_index : numpy.ndarray of int, optional
+        Per message, the index of its ``header.frame_id`` in ``frame_ids``; None: every
+        message has ``frame_ids[0]`` (or '' without any). :attr:`message_frame_ids` reads it.
     """
 
     topic: str
@@ -176,6 +182,7 @@ class Stream:
     effort: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     frame_ids: tuple[str, ...] = ()
     source: str = ''
+    frame_index: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.stamp_ns.shape[0])
@@ -196,6 +203,16 @@ class Stream:
     def frame_id(self) -> str:
         """The stream's ``header.frame_id`` (its first one; '' if none)."""
         return self.frame_ids[0] if self.frame_ids else ''
+
+    @property
+    def message_frame_ids(self) -> np.ndarray:
+        """Each message's ``header.frame_id`` (an object array of str, one per message): in
+        a run with several controllers, /plant/state's carry the commanding controller of
+        each step (:mod:`cndsc_core.switching`)."""
+        names = np.asarray(self.frame_ids or ('',), dtype=object)
+        if self.frame_index is None:
+            return np.full(len(self), names[0], dtype=object)
+        return names[self.frame_index]
 
     def _index(self, name: str) -> int:
         try:
@@ -596,11 +613,12 @@ class RunReader:
                 stamps = self._clock_stamps(topic, msgtype, payloads, fast)
                 streams[topic] = Stream(topic, msgtype, stamps, recv, source=str(self.mcap))
             else:
-                stamps, names, values, frame_ids = self._joint_states(topic, msgtype,
-                                                                      payloads, fast)
+                stamps, names, values, frame_ids, index = self._joint_states(
+                    topic, msgtype, payloads, fast)
                 streams[topic] = Stream(topic, msgtype, stamps, recv, names,
                                         values['position'], values['velocity'],
-                                        values['effort'], frame_ids, str(self.mcap))
+                                        values['effort'], frame_ids, str(self.mcap),
+                                        None if len(frame_ids) == 1 else index)
         return streams
 
     def _clock_stamps(self, topic: str, msgtype: str, payloads: list[bytes],
@@ -618,8 +636,15 @@ class RunReader:
 
     def _joint_states(self, topic: str, msgtype: str, payloads: list[bytes], fast: bool
                       ) -> tuple[np.ndarray, tuple[str, ...], dict[str, np.ndarray],
-                                 tuple[str, ...]]:
-        """Stamps, names, values (field → array) and frame_ids of one JointState topic."""
+                                 tuple[str, ...], np.ndarray]:
+        """Stamps, names, values (field → array), frame_ids and each message's index into
+        them of one JointState topic.
+
+        The fast path decodes the messages laid out like the first one, then, for up to
+        :data:`FAST_LAYOUTS` other layouts (another frame_id: a run that switches
+        controllers), those laid out like the first message of each; rosbags decodes the
+        rest one by one. The arrays are the same either way.
+        """
         where = f'{self.mcap}: {topic}'
         first = self._decode(topic, msgtype, payloads, 0)
         names = tuple(first.name)
@@ -631,14 +656,11 @@ class RunReader:
         stamps = np.empty(count, dtype=np.int64)
         values = {name: np.empty((count, widths[name])) for name in FIELDS}
         frame_ids = [first.header.frame_id]
+        index = np.zeros(count, dtype=np.int64)
         left = np.ones(count, dtype=bool)
-        if fast:
-            rows, fast_stamps, fast_values = fastdecode.joint_states(payloads, first)
-            stamps[rows], left[rows] = fast_stamps, False
-            for name in FIELDS:
-                values[name][rows] = fast_values[name]
-        for k in np.flatnonzero(left):
-            message = first if k == 0 else self._decode(topic, msgtype, payloads, k)
+
+        def take(k: int | np.integer, message: Any) -> None:
+            """Check message k (decoded by rosbags) against the first and store it."""
             if tuple(message.name) != names:
                 raise BagError(f'{where}: the names change at message {k} '
                                f'({", ".join(names)} → {", ".join(message.name)})')
@@ -651,7 +673,31 @@ class RunReader:
                 values[name][k] = array
             if message.header.frame_id not in frame_ids:
                 frame_ids.append(message.header.frame_id)
-        return stamps, names, values, tuple(frame_ids)
+            index[k] = frame_ids.index(message.header.frame_id)
+            left[k] = False
+
+        take(0, first)
+        if fast:
+            model, modelled = first, 0
+            for _layout in range(FAST_LAYOUTS):
+                # the model's own payload first: its length and encapsulation lead the batch
+                batch = np.concatenate(([modelled], np.flatnonzero(left)))
+                rows, fast_stamps, fast_values = fastdecode.joint_states(
+                    [payloads[k] for k in batch], model)
+                rows = batch[rows]
+                stamps[rows], left[rows] = fast_stamps, False
+                index[rows] = frame_ids.index(model.header.frame_id)
+                for name in FIELDS:
+                    values[name][rows] = fast_values[name]
+                remaining = np.flatnonzero(left)
+                if not len(remaining):
+                    break
+                modelled = int(remaining[0])  # the first message of another layout
+                model = self._decode(topic, msgtype, payloads, modelled)
+                take(modelled, model)
+        for k in np.flatnonzero(left):
+            take(k, self._decode(topic, msgtype, payloads, k))
+        return stamps, names, values, tuple(frame_ids), index
 
     def run(self, required: Iterable[str] = REQUIRED_TOPICS, fast: bool = True) -> Run:
         """The bag as a checked :class:`Run`.
