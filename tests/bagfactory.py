@@ -18,6 +18,12 @@ The signals are analytic so that tests can assert metrics exactly:
 Controllers other than the built-in ones: ``kind`` is any frame_id (``'pd_law'``) and
 ``diagnostics`` the names it publishes (``()``: the topic is recorded with 0 messages;
 ``omit=[topics.DIAGNOSTICS.name]``: no such topic in the bag).
+
+A run with several controllers (:func:`write_team_bag`): /plant/state carries each step's
+token in its frame_id, no /controller/diagnostics, and every member NAME its own
+``/shadow/NAME/control`` (u + :data:`MEMBER_U_OFFSET` [NAME]) and
+``/shadow/NAME/diagnostics`` (f̂_i = f_i + FHAT_OFFSET[i] + :data:`MEMBER_FHAT_OFFSET` [NAME])
+on the steps it answered.
 """
 
 import json
@@ -32,8 +38,9 @@ from cndsc_core import topics
 from cndsc_core.timebase import NS_PER_S, period_ns, seconds
 
 __all__ = ['E1_AMPLITUDE', 'FHAT_OFFSET', 'U_AMPLITUDE', 'WALL_START_NS', 'TYPESTORE',
-           'signals', 'joint_state', 'clock', 'serialize', 'write_messages', 'write_run',
-           'write_bag', 'write_foreign_bag', 'expected_metrics']
+           'MEMBER_U_OFFSET', 'MEMBER_FHAT_OFFSET', 'signals', 'joint_state', 'clock',
+           'serialize', 'write_messages', 'write_run', 'write_bag', 'write_team_bag',
+           'write_foreign_bag', 'expected_metrics']
 
 E1_AMPLITUDE = 0.01
 FHAT_OFFSET = {1: 0.1, 2: -0.2, 3: 0.3}
@@ -213,6 +220,55 @@ def write_bag(bag, duration=2.0, rate=1000, order=3, kind='dsc_pe', omit=(),
                 writer.write(conns[tp.name], wall + j * 10_000,
                              serialize(builders[tp.name](k, ns), little_endian))
     return Path(bag)
+
+
+#: A member's u minus the applied u of :func:`signals`, and its f̂_i's extra offset (0 for
+#: a name not listed).
+MEMBER_U_OFFSET = {'shadow': 0.5}
+MEMBER_FHAT_OFFSET = {'shadow': 0.05}
+
+
+def write_team_bag(bag, tokens, answered, duration=2.0, rate=1000, order=3):
+    """A run with several controllers: ``tokens`` (one str per step k = 0..N) on
+    /plant/state's frame_id, and per member name of ``answered`` (name → bool array, the
+    steps it answered) its own topics; /control is the applied u of :func:`signals`.
+    """
+    dt_ns = period_ns(rate)
+    steps = int(round(duration * rate))
+    assert len(tokens) == steps + 1
+    t = seconds(np.arange(steps + 1) * dt_ns)
+    sig = signals(t, order)
+    xs = [f'x{i}' for i in range(1, order + 1)]
+    fg = [f'f{i}' for i in range(1, order + 1)] + [f'g{i}' for i in range(1, order + 1)]
+    diag = _diag_names(order, 'dsc_pe')
+    payloads = {topics.CLOCK.name: [], topics.STATE.name: [], topics.TRUTH.name: [],
+                topics.REFERENCE.name: [], topics.CONTROL.name: []}
+    for name in answered:
+        for topic in topics.member_topics(name):
+            payloads[topic.name] = []
+    for k in range(steps + 1):
+        ns = k * dt_ns
+        payloads[topics.CLOCK.name].append(serialize(clock(ns)))
+        payloads[topics.STATE.name].append(serialize(joint_state(
+            ns, xs, [sig[x][k] for x in xs], frame_id=tokens[k])))
+        payloads[topics.TRUTH.name].append(serialize(joint_state(ns, fg,
+                                                                 [sig[n][k] for n in fg])))
+        payloads[topics.REFERENCE.name].append(serialize(joint_state(
+            ns, ['yr'], [sig['yr'][k]], [sig['yr_dot'][k]])))
+        payloads[topics.CONTROL.name].append(serialize(joint_state(
+            ns, ['u'], effort=[sig['u'][k]], frame_id=tokens[k].split('>')[0])))
+        for name, steps_answered in answered.items():
+            if not steps_answered[k]:
+                continue
+            control, diagnostics = (topic.name for topic in topics.member_topics(name))
+            payloads[control].append(serialize(joint_state(
+                ns, ['u'], effort=[sig['u'][k] + MEMBER_U_OFFSET.get(name, 0.0)], frame_id=name)))
+            values = [sig.get(n, np.zeros_like(t))[k]
+                      + (MEMBER_FHAT_OFFSET.get(name, 0.0) if n.startswith('f_hat') else 0.0)
+                      for n in diag]
+            payloads[diagnostics].append(serialize(joint_state(ns, diag, values,
+                                                               frame_id='dsc_pe')))
+    return write_messages(bag, payloads)
 
 
 def write_foreign_bag(bag, count=10):

@@ -8,6 +8,12 @@ curves come from :mod:`cndsc_analysis.metrics`. No rclpy import here.
 Any controller: the tracking figure is always drawn; the weight-norm and function-estimate
 figures have a panel per ``w_norm{i}`` / ``f_hat{i}`` some run publishes, and
 :func:`write_figures` skips a figure no run has data for, with a note.
+
+A run with several controllers (:mod:`cndsc_analysis.members`): its tracking figure shades
+each step by the controller that commanded it (a blend hatched), draws each switch as a
+vertical line labelled by the incoming controller, and adds a panel per controller that did
+not command every step, its own u beside the applied u; the weight-norm and
+function-estimate figures overlay every controller's own diagnostics.
 """
 
 import math
@@ -17,12 +23,14 @@ from typing import Any
 
 import numpy as np
 
+from cndsc_analysis import members
 from cndsc_analysis.bag import BagError, PathLike, Run, Stream
-from cndsc_analysis.metrics import estimate_errors, kind_label, tracking_error
+from cndsc_analysis.metrics import estimate_errors, kind_label, match_stamps, rms, tracking_error
+from cndsc_core import topics
 
 __all__ = ['FIGURES', 'run_label', 'weight_norm_indices', 'estimate_indices', 'plot_tracking',
            'plot_weight_norms', 'plot_function_estimates', 'plot_states_and_input',
-           'write_figures', 'plot_reevaluation']
+           'write_figures', 'controller_views', 'plot_reevaluation']
 
 #: File names of the figures :func:`write_figures` draws.
 FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png',
@@ -32,6 +40,8 @@ FIGURES = ('tracking.png', 'weight_norms.png', 'function_estimates.png',
 Runs = Run | Iterable[Run]
 
 _COLORS = ('tab:blue', 'tab:red', 'tab:green', 'tab:purple', 'tab:orange', 'tab:brown')
+#: Shades of the commanding controller in a run with several, in order of first command.
+_COMMAND_COLORS = ('tab:cyan', 'tab:olive', 'tab:pink', 'tab:gray', 'gold', 'lightgreen')
 
 
 def _runs(runs: Runs) -> list[Run]:
@@ -99,6 +109,12 @@ def plot_tracking(runs: Runs, path: PathLike, labels: Iterable[str] | None = Non
     The error panel's y range is fitted to t ≥ 1 s when the start-up transient is much larger
     than the steady error (the clipping is said in the panel's title).
 
+    One run with several controllers (:func:`cndsc_analysis.members.has_members`): the
+    panels are shaded by the commanding controller of each step (from /plant/state's
+    frame_id; a blend hatched), each switch is a dotted vertical line labelled '→ NAME', and
+    one more panel per controller that did not command every step shows its own u
+    (/shadow/NAME/control) beside the applied u.
+
     Parameters
     ----------
     runs : Run or list of Run
@@ -113,7 +129,10 @@ def plot_tracking(runs: Runs, path: PathLike, labels: Iterable[str] | None = Non
     """
     runs = _runs(runs)
     labels = _labels(runs, labels)
-    fig, (ax_y, ax_e) = _figure(2, 3.0)
+    team = runs[0] if len(runs) == 1 and members.has_members(runs[0]) else None
+    own = _own_controls(team) if team is not None else []
+    fig, axes = _figure(2 + len(own), 3.0)
+    ax_y, ax_e = axes[:2]
     steady, peak = 0.0, 0.0
     for k, (run, label) in enumerate(zip(runs, labels, strict=True)):
         t, y, yr, e1 = tracking_error(run)
@@ -126,8 +145,13 @@ def plot_tracking(runs: Runs, path: PathLike, labels: Iterable[str] | None = Non
         after = t >= min(1.0, 0.5 * float(t[-1]))
         if after.any():
             steady = max(steady, float(np.max(np.abs(e1[after]))))
+    if team is not None:
+        _mark_commands(team, axes)
+        for ax, (name, control) in zip(axes[2:], own, strict=True):
+            _plot_own_control(ax, team, name, control)
     ax_y.set_ylabel('y, $y_r$')
-    ax_y.set_title('Tracking: output y and reference $y_r$')
+    ax_y.set_title('Tracking: output y and reference $y_r$'
+                   + (' (shaded: the commanding controller)' if team is not None else ''))
     ax_y.legend(loc='upper right', fontsize='small')
     ax_e.set_ylabel('tracking error $e_1$')
     title = 'Tracking error $e_1$'
@@ -138,6 +162,72 @@ def plot_tracking(runs: Runs, path: PathLike, labels: Iterable[str] | None = Non
     ax_e.axhline(0.0, color='black', lw=0.6)
     ax_e.legend(loc='upper right', fontsize='small')
     return _save(fig, path)
+
+
+def _member_order(run: Run) -> list[str]:
+    """The controllers of a run with several: in order of their first command, then those
+    that never commanded (in bag order). Their colours follow it in every figure."""
+    names = [n for segment in members.segments(run) for n in segment.names]
+    return list(dict.fromkeys(names + members.member_names(run)))
+
+
+def _command_colors(run: Run) -> dict[str, str]:
+    """A shade per controller of the run (:func:`_member_order`)."""
+    return {name: _COMMAND_COLORS[k % len(_COMMAND_COLORS)]
+            for k, name in enumerate(_member_order(run))}
+
+
+def _mark_commands(run: Run, axes: np.ndarray) -> None:
+    """Shade every panel by the commanding controller of each step (a blend hatched, in the
+    incoming one's shade), and draw each switch as a vertical line labelled on top."""
+    colors = _command_colors(run)
+    labelled: set[tuple[str, ...]] = set()
+    for segment in members.segments(run):
+        if not segment.names:
+            continue
+        color = colors[segment.names[-1]]
+        label = (f'blend {kind_label(segment.names[0])} → {kind_label(segment.names[1])}'
+                 if segment.blend else f'commands: {kind_label(segment.names[0])}')
+        for k, ax in enumerate(axes):
+            ax.axvspan(segment.start_s, segment.end_s, color=color, alpha=0.15, lw=0,
+                       hatch='//' if segment.blend else None,
+                       label=label if k == 0 and segment.names not in labelled else None)
+        labelled.add(segment.names)
+    top = axes[0]
+    for t, name in members.switch_points(run):
+        for ax in axes:
+            ax.axvline(t, color='black', lw=0.9, ls=':')
+        top.annotate(f'→ {kind_label(name)}', (t, 1.0), xycoords=('data', 'axes fraction'),
+                     xytext=(3, -3), textcoords='offset points', va='top', fontsize='small')
+
+
+def _own_controls(run: Run) -> list[tuple[str, Stream]]:
+    """(name, its /shadow/NAME/control) of each controller that did not command every step
+    (a shadow, a standby, one switched from or to)."""
+    t, marks = members.tokens(run)
+    always = {str(marks[0])} if len(marks) and all(m == marks[0] for m in marks) else set()
+    control = {name: run.streams[topics.member_topics(name)[0].name]
+               for name in members.member_names(run)}
+    return [(name, stream) for name, stream in control.items() if name not in always]
+
+
+def _plot_own_control(ax: Any, run: Run, name: str, own: Stream) -> None:
+    """One controller's own u beside the applied u (symlog), RMS |u_own − u| in the title."""
+    applied = run.control
+    ax.plot(applied.t, applied['u'], color='black', lw=2.0, alpha=0.4, label='applied u')
+    color = _COLORS[_member_order(run).index(name) % len(_COLORS)]
+    ax.plot(own.t, own['u'], color=color, lw=0.9, label=f'u of {kind_label(name)}')
+    ia, ib = match_stamps(applied.stamp_ns, own.stamp_ns)
+    difference = rms(own['u'][ib] - applied['u'][ia]) if len(ia) else None
+    # linear within the applied u's typical decade, so that it stays readable beside a
+    # shadow's larger u
+    magnitude = np.abs(applied['u'])
+    typical = max(float(np.percentile(magnitude, 90)), 1e-6) if len(magnitude) else 1.0
+    ax.set_yscale('symlog', linthresh=10.0 ** math.ceil(math.log10(typical)))
+    ax.set_ylabel('u (symlog)')
+    ax.set_title(f'{kind_label(name)}: its own u beside the applied u'
+                 + ('' if difference is None else f' (RMS |Δu| = {difference:.3g})'))
+    ax.legend(loc='upper right', fontsize='small')
 
 
 def plot_weight_norms(runs: Runs, path: PathLike,
@@ -281,9 +371,11 @@ def write_figures(runs: Runs, out_dir: PathLike, labels: Iterable[str] | None = 
         The figures written, in :data:`FIGURES` order.
     """
     runs, out_dir = _runs(runs), Path(out_dir)
+    labels = _labels(runs, labels)
+    estimators, estimator_labels = controller_views(runs, labels)
     skipped = {
-        FIGURES[1]: None if weight_norm_indices(runs) else 'w_norm',
-        FIGURES[2]: None if estimate_indices(runs) else 'f_hat',
+        FIGURES[1]: None if weight_norm_indices(estimators) else 'w_norm',
+        FIGURES[2]: None if estimate_indices(estimators) else 'f_hat',
     }
     written: list[Path] = []
     plots = (plot_tracking, plot_weight_norms, plot_function_estimates, plot_states_and_input)
@@ -293,8 +385,34 @@ def write_figures(runs: Runs, out_dir: PathLike, labels: Iterable[str] | None = 
                 who = 'no run publishes a' if len(runs) > 1 else 'the run publishes no'
                 notes.append(f'{prefix}{name}: not drawn ({who} {skipped[name]} diagnostic)')
             continue
-        written.append(plot(runs, out_dir / f'{prefix}{name}', labels))
+        own = name in (FIGURES[1], FIGURES[2])
+        written.append(plot(estimators if own else runs, out_dir / f'{prefix}{name}',
+                            estimator_labels if own else labels))
     return written
+
+
+def controller_views(runs: Runs, labels: Iterable[str] | None = None
+                     ) -> tuple[list[Run], list[str]]:
+    """The runs whose diagnostics the estimator figures overlay, with their labels: a run
+    with several controllers (and no /controller/diagnostics) stands for one view per
+    controller (:func:`cndsc_analysis.members.member_run`; in order of first command, then
+    the others), labelled by its name (after the run's label when there are several runs);
+    any other run for itself."""
+    runs = _runs(runs)
+    labels = _labels(runs, labels)
+    views: list[Run] = []
+    view_labels: list[str] = []
+    for run, label in zip(runs, labels, strict=True):
+        names = [name for name in _member_order(run) if name in members.member_names(run)]
+        if len(run.diagnostics) or not names:
+            views.append(run)
+            view_labels.append(label)
+            continue
+        for name in names:
+            views.append(members.member_run(run, name))
+            view_labels.append(kind_label(name) if len(runs) == 1
+                               else f'{label}: {kind_label(name)}')
+    return views, view_labels
 
 
 def plot_reevaluation(original: Run, reevaluated: Run, path: PathLike,

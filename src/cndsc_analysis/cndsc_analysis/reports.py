@@ -43,7 +43,8 @@ Metrics = dict[str, Any]
 
 __all__ = ['run_context_markdown', 'step_markdown', 'AB_KINDS', 'ratio', 'metric_ratios',
            'comparison_ratios', 'format_value', 'ab_table', 'disturbance_realisation',
-           'input_checks', 'ab_report_markdown', 'write_json', 'reevaluation_comparison',
+           'input_checks', 'ab_report_markdown', 'controllers_markdown', 'shadow_columns',
+           'shadow_report_markdown', 'write_json', 'reevaluation_comparison',
            'reevaluation_markdown']
 
 #: The default controllers of an A/B comparison, in column order.
@@ -430,6 +431,231 @@ def ab_report_markdown(data: dict[str, Any], out_dir: str | os.PathLike[str]) ->
                   '### Figures', '',
                   f'{"Both" if len(names) == 2 else f"All {len(names)}"} controllers overlaid '
                   f'({_colours(names)}).', '']
+        for path in ex['figures']:
+            name = Path(path).name
+            title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')
+            link = path if not Path(path).is_absolute() else _relative(path, out_dir)
+            lines += [f'![Example {number}: {title}]({link})', '']
+        lines += [f'- {note}' for note in ex.get('figure_notes', ())]
+        lines += [''] if ex.get('figure_notes') else []
+    return '\n'.join(lines)
+
+
+# --------------------------------------------------------------------------- several controllers
+
+
+def _cell(value: object) -> str:
+    """A table cell: numbers by :func:`format_value`, text with its '|' escaped."""
+    return format_value(value).replace('|', '\\|')
+
+
+def _records_table(records: Sequence[dict[str, Any]]) -> list[str]:
+    """Markdown table lines of a list of dicts, one column per key (in order of first use)."""
+    keys = list(dict.fromkeys(key for record in records for key in record))
+    lines = ['| ' + ' | '.join(keys) + ' |', '|' + '---|' * len(keys)]
+    lines += ['| ' + ' | '.join(_cell(record.get(key)) for key in keys) + ' |'
+              for record in records]
+    return lines
+
+
+#: The members table's columns before the per-network ones: key, heading.
+MEMBER_COLUMNS = (('answered_steps', 'steps answered'),
+                  ('u_diff_rms', 'RMS \\|u − u applied\\|'),
+                  ('u_diff_max', 'max \\|u − u applied\\|'))
+#: The switches table's columns: key, heading.
+SWITCH_COLUMNS = (('step', 'step'), ('time_s', 't [s]'), ('from', 'from'), ('to', 'to'),
+                  ('cause', 'cause'), ('transfer', 'transfer'),
+                  ('bump', 'bump \\|u(k_s) − u(k_s − 1)\\|'),
+                  ('rms_e1_after', 'RMS e1 after'))
+
+
+def _network_indices(records: Iterable[dict[str, Any]], prefix: str) -> list[int]:
+    found = {key.removeprefix(prefix) for record in records for key in record
+             if key.startswith(prefix)}
+    return sorted(int(i) for i in found if i.isdigit())
+
+
+def controllers_markdown(section: dict[str, Any] | None, level: int = 2,
+                         members: bool = True) -> str:
+    """summary.json's ``controllers`` (a run with several controllers) as Markdown: the
+    members (spec, role, steps answered, |u − u applied| against /control, their own
+    RMS(f̂_i − f_i) on the true trajectory and final ‖ŵ_i‖), every switch and fail-over with
+    its bump and the RMS of e1 after it, the failures, the controllers lost and the /control
+    refused; '' without a section.
+
+    Parameters
+    ----------
+    section : dict or None
+        summary.json's ``controllers``.
+    level : int
+        Heading level of the section (its tables' headings one deeper).
+    members : bool
+        Include the members table (a report that shows them otherwise leaves it out).
+    """
+    if not section:
+        return ''
+    head, sub = '#' * level, '#' * (level + 1)
+    schedule = ', '.join(f'`{entry}`' for entry in section.get('schedule', [])) or 'none'
+    lines = [f'{head} Controllers', '',
+             f'Several controllers in one run; hand-over policy `{section.get("transfer")}`, '
+             f'switch schedule {schedule}. A controller\'s u and f̂_i are its own '
+             '(/shadow/NAME/control, /shadow/NAME/diagnostics), on the true trajectory of the '
+             'run; |u − u applied| is against /control at the same steps.', '']
+    if section.get('error'):
+        lines += [f'Its metrics could not be read from the bag: {section["error"]}', '']
+    entries = section.get('members') or {}
+    if members and entries:
+        f_err = _network_indices(entries.values(), 'rms_f_err')
+        w_norm = _network_indices(entries.values(), 'final_w_norm')
+        columns = [*MEMBER_COLUMNS, *((f'rms_f_err{i}', f'RMS(f̂{i} − f{i})') for i in f_err),
+                   *((f'final_w_norm{i}', f'final ‖ŵ{i}‖') for i in w_norm)]
+        lines += ['| controller | spec | role | ' + ' | '.join(h for _, h in columns) + ' |',
+                  '|---|---|---|' + '---:|' * len(columns)]
+        for name, entry in entries.items():
+            lines.append(f'| {_cell(name)} | `{entry.get("spec")}` | {entry.get("role")} | '
+                         + ' | '.join(_cell(entry.get(key)) for key, _ in columns) + ' |')
+        lines.append('')
+    switches = section.get('switches') or []
+    lines += [f'{sub} Switches', '']
+    if switches:
+        lines += ['| ' + ' | '.join(h for _, h in SWITCH_COLUMNS) + ' |',
+                  '|---:|---:|---|---|---|---|---:|---:|']
+        lines += ['| ' + ' | '.join(_cell(event.get(key)) for key, _ in SWITCH_COLUMNS) + ' |'
+                  for event in switches]
+    else:
+        lines.append('None: the active controller commanded every step.')
+    lines.append('')
+    for key, title in (('failures', 'Failures'), ('lost', 'Controllers lost')):
+        if section.get(key):
+            lines += [f'{sub} {title}', '', *_records_table(section[key]), '']
+    refused = section.get('refused_control') or {}
+    if refused:
+        lines += [f'{sub} /control refused', '',
+                  *_records_table([{'publisher': who, 'messages': count}
+                                   for who, count in refused.items()]), '']
+    return '\n'.join(lines) + '\n'
+
+
+#: The keys a shadow's column of the comparison table shows: what its own estimator and
+#: commands did on the trajectory it did not steer.
+SHADOW_KEYS = ('rms_f_err', 'final_w_norm', 'max_abs_u')
+
+
+def shadow_columns(active: Metrics, shadows: dict[str, Metrics]) -> list[Metrics]:
+    """The columns of a shadow comparison's metric table: the active controller's metrics
+    whole, then each shadow's own metrics restricted to :data:`SHADOW_KEYS` (its estimator
+    errors, weight norms and max |u|; the tracking metrics are the active one's trajectory).
+
+    Parameters
+    ----------
+    active : dict
+        :func:`~cndsc_analysis.metrics.compute_metrics` of the run as the active controller
+        sees it (its own diagnostics).
+    shadows : dict
+        Name → compute_metrics of the run as that shadow sees it (its own diagnostics and u).
+    """
+    def kept(key: str) -> bool:
+        return any(key == prefix or (key.startswith(prefix) and key[len(prefix):].isdigit())
+                   for prefix in SHADOW_KEYS)
+
+    columns = [active]
+    for name, metrics in shadows.items():
+        column: Metrics = {key: value for key, value in metrics.items() if kept(key)}
+        column.update(controller=name, order=metrics.get('order'),
+                      omitted={k: v for k, v in metrics.get('omitted', {}).items() if kept(k)},
+                      notes=[note for note in metrics.get('notes', [])
+                             if any(word in note for word in ('f̂', 'ŵ', '|u|'))])
+        columns.append(column)
+    return columns
+
+
+def shadow_report_markdown(data: dict[str, Any], out_dir: str | os.PathLike[str]) -> str:
+    """The report (``report.md``) of ``ab_compare.py --shadow-compare`` from its
+    ``metrics.json`` data: one run per example, the first controller active, the others its
+    shadows.
+
+    Parameters
+    ----------
+    data : dict
+        As for :func:`ab_report_markdown`, but each example holds ``dir``, ``summary`` and
+        ``active`` (its name), ``members`` (name → ``role``, ``spec``, ``answered_steps``,
+        ``u_diff_rms``, ``u_diff_max``, ``metrics``: the column of :func:`shadow_columns`),
+        ``ratios`` (name of each shadow → :func:`metric_ratios` of the active one to it),
+        ``presets``, ``figures`` and optional ``figure_notes``.
+    out_dir : path-like
+        Where the report goes; run directories and figures are linked relative to it.
+    """
+    examples = data['examples']
+    names = list(data['controllers'])
+    labels = {name: kind_label(name) for name in names}
+    active, shadows = labels[names[0]], [labels[name] for name in names[1:]]
+    lines = [f'# Shadow comparison: {active} active, {", ".join(shadows)} as '
+             f'shadow{"s" if len(shadows) > 1 else ""}', '',
+             f'Example{"s" if len(examples) > 1 else ""} {", ".join(examples)}: '
+             f'{data["duration_s"]:g} s of simulated time at {data["rate_hz"]:g} Hz, '
+             f'{data["mode"]} mode, reference preset `{data["reference"]}`. Generated '
+             f'{data["created"]}.', '',
+             'Command (run in `' + data['cwd'] + '`):', '', '```sh', data['command'], '```', '',
+             '## What was run', '',
+             f'One run per example on the node graph. {active} commanded the plant; '
+             + ', '.join(shadows) + ' ran beside it as shadows: fed the same /plant/measured '
+             'and /reference every step, their commands recorded on /shadow/NAME/control '
+             'and never applied. Every controller therefore met the same trajectory, the one '
+             f'{active} steered: a shadow\'s f̂_i − f_i and ‖ŵ_i‖ are its estimator\'s on '
+             'that trajectory, |u_s − u_a| how far its command was from the applied one. '
+             'The tracking metrics (e1) are the active law\'s only.', '',
+             f'Caveat: for a shadow the loop is open. A DSC shadow takes its errors e_2..e_n '
+             f'against its own command filters x_i^c, which the states steered by {active} '
+             'do not follow, so its u and its weights may drift far from what they would be '
+             'in command; what it would do in command is a switch to it '
+             '(run_experiment.py --switch), not its shadow record.', '']
+    if data.get('params'):
+        lines += ['Extra parameter files: ' + ', '.join(f'`{p}`' for p in data['params']), '']
+    if data.get('disturbances', {}).get('active'):
+        settings = {k: v for k, v in data['disturbances'].items()
+                    if k not in ('active', 'dropped_states')}
+        lines += ['Disturbances (every controller met the same realisation): '
+                  + ', '.join(f'`{k}` = {v}' for k, v in settings.items()) + '.', '']
+    lines += ['| example | run directory | steps | wall time [s] | steps/s |',
+              '|---|---|---:|---:|---:|']
+    for number, ex in examples.items():
+        summary = ex['summary']
+        lines.append(f'| {number} | [`{ex["dir"]}`]({ex["dir"]}) | {summary["steps"]} | '
+                     f'{summary["wall_time_s"]:.2f} | {summary["steps_per_s"]:.0f} |')
+    lines += ['', f'Total wall time of the comparison: {data["wall_time_s"]:.1f} s.', '']
+    for number, ex in examples.items():
+        entries = ex['members']
+        columns = [entries[name]['metrics'] for name in names]
+        ratios = [ex['ratios'].get(name, {}) for name in names[1:]]
+        lines += [f'## Example {number}', '',
+                  'Presets: ' + ', '.join(f'`{Path(p).parent.parent.name}/config/'
+                                          f'{Path(p).name}`' for p in ex['presets']) + '.', '',
+                  '### Metrics', '',
+                  f'{active}\'s column is the run\'s (e1 from /plant/state and /reference, '
+                  'its f̂_i from its own diagnostics against /plant/truth); a shadow\'s holds '
+                  'its own estimator and command only. Each ratio is '
+                  f'{active} / that shadow; – marks what a column does not have.', '',
+                  ab_table(*columns, ratios=ratios, labels=[labels[n] for n in names]),
+                  '### Commands against the applied u', '',
+                  '| controller | role | steps answered | RMS \\|u − u applied\\| | '
+                  'max \\|u − u applied\\| |', '|---|---|---:|---:|---:|']
+        for name in names:
+            entry = entries[name]
+            lines.append(f'| {labels[name]} | {entry.get("role")} | '
+                         f'{_cell(entry.get("answered_steps"))} | '
+                         f'{_cell(entry.get("u_diff_rms"))} | {_cell(entry.get("u_diff_max"))} |')
+        lines.append('')
+        section = ex['summary'].get('controllers') or {}
+        if section.get('failures') or section.get('lost') or section.get('switches'):
+            lines.append(controllers_markdown(section, level=3, members=False))
+        if ex['summary'].get('center_box'):
+            lines += [f'- **Warning**: the states left the RBF center box, where f̂ cannot '
+                      f'follow: {center_box_line(ex["summary"]["center_box"])}.', '']
+        lines += ['### Figures', '',
+                  'The tracking figure shades the commanding controller and shows each '
+                  'shadow\'s u beside the applied u (one colour per controller in every '
+                  'figure); the estimator figures overlay every controller\'s own '
+                  'diagnostics.', '']
         for path in ex['figures']:
             name = Path(path).name
             title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')

@@ -15,7 +15,7 @@ from typing import Any
 from cndsc_analysis.bag import BagError, PathLike, read_run
 from cndsc_analysis.figures import write_figures
 from cndsc_analysis.metrics import compute_metrics, controller_label, metrics_markdown, step_of
-from cndsc_analysis.reports import run_context_markdown, step_markdown
+from cndsc_analysis.reports import controllers_markdown, run_context_markdown, step_markdown
 
 __all__ = ['load_summary', 'analyze_run_dir']
 
@@ -45,8 +45,16 @@ def _install(tmp: Path, out_dir: PathLike) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _section(text: str) -> str:
+    """``text`` as a section after the tables ('' stays '')."""
+    return '\n' + text if text else ''
+
+
 def analyze_run_dir(run_dir: PathLike, out_dir: PathLike) -> dict[str, Any]:
-    """Metrics (``metrics.json``, ``metrics.md``) and figures of one run directory.
+    """Metrics (``metrics.json``, ``metrics.md``) and figures of one run directory. A run
+    with several controllers gets the figures' marks of who commanded
+    (:mod:`cndsc_analysis.figures`) and, from its summary.json, a Controllers section in
+    ``metrics.md`` (:func:`~cndsc_analysis.reports.controllers_markdown`).
 
     Everything is computed and drawn in a temporary directory next to ``out_dir`` and moved
     into place only when all of it succeeded, so bad input writes nothing.
@@ -95,7 +103,8 @@ def analyze_run_dir(run_dir: PathLike, out_dir: PathLike) -> dict[str, Any]:
         (tmp / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
         (tmp / 'metrics.md').write_text(
             f'# Metrics: {label} ({run.path})\n\n' + run_context_markdown(summary)
-            + metrics_markdown(metrics, [label]) + step_markdown(metrics, step))
+            + metrics_markdown(metrics, [label]) + step_markdown(metrics, step)
+            + _section(controllers_markdown((summary or {}).get('controllers'))))
         _install(tmp, out_dir)
     finally:
         if tmp.exists():
