@@ -10,6 +10,13 @@ name; bag, summary.json, logs), ``report.md`` (the command, metrics side by side
 ratios of the first controller to each other, e.g. PE / CLASSIC, the figures),
 ``metrics.json`` and ``ex{N}_*.png`` (all controllers overlaid).
 
+With --shadow-compare, one run per example instead: the first of --controllers commands the
+plant and the others run beside it as shadows on the same measurements (their commands
+recorded, never applied; a later entry may be NAME=SPEC to run two of one kind). DIR then
+holds ``ex{N}_shadow_compare/`` and a report of the active law's metrics beside each
+shadow's |u_s − u_a| (RMS, max), its f̂ − f errors on the true trajectory and its weight
+norms.
+
 Exit codes: 0 done; 2 bad arguments, a bad controller spec or command, or two controllers
 of the same name (one line on stderr, nothing written; a bad value only a node sees, in a
 later run, keeps the finished runs); 1 a run failed
@@ -54,6 +61,9 @@ def parse_arguments(argv=None):
                         help='also run this command as the controller role (any node that '
                         'speaks the topic contract, docs/controllers.md), named NAME in the '
                         'report; repeat for more; they come after --controllers')
+    parser.add_argument('--shadow-compare', action='store_true',
+                        help='one run per example: the first of --controllers active, the '
+                        'others its shadows (fed the same measurements, never applied)')
     parser.add_argument('--duration', type=float, default=20.0,
                         help='simulated time per run [s] (default 20)')
     parser.add_argument('--rate', type=float, default=1000.0, help='step rate [Hz] (default 1000)')
@@ -75,8 +85,26 @@ def parse_arguments(argv=None):
     return args
 
 
+def shadow_line(ex):
+    """'RMS e1 DSC-PE 1.234e-03 (active); DSC-CLASSIC (shadow): RMS |u − u_a| 12.3, ...'
+    of one example of a shadow comparison."""
+    names = list(ex['members'])
+    active = ex['members'][names[0]]['metrics'].get('rms_e1')
+    parts = [f'RMS e1 {kind_label(names[0])} '
+             + ('–' if active is None else f'{active:.3e}') + ' (active)']
+    for name in names[1:]:
+        entry = ex['members'][name]
+        diff = entry.get('u_diff_rms')
+        parts.append(f'{kind_label(name)} (shadow): RMS |u − u_a| '
+                     + ('–' if diff is None else f'{diff:.4g}')
+                     + f', {entry.get("answered_steps")} steps answered')
+    return '; '.join(parts)
+
+
 def summary_line(ex):
     """'RMS e1 DSC-PE 1.234e-03, DSC-CLASSIC ... (PE / CLASSIC = 0.5, ...)' of one example."""
+    if 'members' in ex:
+        return shadow_line(ex)
     labels = {name: kind_label(name) for name in ex['runs']}
     first = short_label(next(iter(labels.values())))
     values = ', '.join(f'{label} {ex["runs"][name]["metrics"]["rms_e1"]:.3e}'

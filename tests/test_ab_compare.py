@@ -446,3 +446,74 @@ def test_ratio_edge_cases():
                            {'order': 1, 'rms_e1': 4.0, 'samples': 3, 'rms_f_err1': 0.0})
     assert ratios == {'rms_e1': 0.25, 'rms_f_err1': None}
     assert format_value(None) == '–' and format_value(0.25) == '0.25'
+
+
+@pytest.mark.parametrize('options, message', [
+    (['--controllers', 'dsc_pe', 'pe2=dsc_pe'],
+     '--controllers: pe2=dsc_pe: NAME=SPEC names a shadow, only with --shadow-compare'),
+    (['--shadow-compare', '--controllers', 'pe=dsc_pe', 'dsc_classic'],
+     '--controllers: pe=dsc_pe: NAME=SPEC names a shadow, only with --shadow-compare and not '
+     'the first'),
+    (['--shadow-compare', '--controllers', 'dsc_pe', '2x=dsc_pe'],
+     '--controllers: 2x=dsc_pe: NAME must be a letter'),
+    (['--shadow-compare', '--controllers', 'dsc_pe', 'dsc_pe'],
+     '--controllers: dsc_pe is the name of two controllers'),
+    (['--shadow-compare', '--controller-command', "ext='python3 x.py'"],
+     '--shadow-compare: an external --controller-command cannot run as a shadow'),
+])
+def test_bad_shadow_comparisons_exit_2_and_write_nothing(tmp_path, options, message,
+                                                         ab_compare_here):
+    out = tmp_path / 'out'
+    result = ab_compare_here('--example', '1', '--duration', '1', *options, '--out', out)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and 'Traceback' not in result.stderr
+    assert not out.exists()
+
+
+@pytest.mark.graph
+def test_shadow_compare_is_one_run_with_the_others_as_shadows(tmp_path):
+    """The first controller commands; a shadow of another kind and a shadow of the same kind
+    (pe2) meet the same measurements: pe2 answers exactly what the active one applies."""
+    out = tmp_path / 'shadow'
+    duration = 0.5
+    result = ab_compare('--example', 1, '--duration', duration, '--shadow-compare',
+                        '--controllers', 'dsc_pe', 'dsc_classic', 'pe2=dsc_pe', '--out', out,
+                        COMPOSED)
+    assert result.returncode == 0, result.stderr
+    assert 'DSC-CLASSIC (shadow): RMS |u − u_a|' in result.stdout
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ['ex1_shadow_compare']
+    data = json.loads((out / 'metrics.json').read_text())
+    assert data['comparison'] == 'shadow'
+    ex = data['examples']['1']
+    entries = ex['members']
+    assert [(name, e['role']) for name, e in entries.items()] == [
+        ('dsc_pe', 'active'), ('dsc_classic', 'shadow'), ('pe2', 'shadow')]
+    steps = int(duration * 1000) + 1
+    assert all(e['answered_steps'] == steps for e in entries.values())
+    # the same law on the same measurements from the same initial state: the same commands
+    assert entries['pe2']['u_diff_rms'] == 0.0 and entries['pe2']['u_diff_max'] == 0.0
+    for i in (1, 2, 3):
+        assert (entries['pe2']['metrics'][f'rms_f_err{i}']
+                == entries['dsc_pe']['metrics'][f'rms_f_err{i}'])
+    # a shadow's |u_s − u_a| is its recorded u against the applied u, from the bag itself
+    run = read_run(out / ex['dir'] / 'bag')
+    own = run.streams['/shadow/dsc_classic/control']
+    np.testing.assert_array_equal(own.stamp_ns, run.control.stamp_ns)
+    difference = np.abs(own['u'] - run.control['u'])
+    assert entries['dsc_classic']['u_diff_max'] == float(np.max(difference)) > 0
+    assert entries['dsc_classic']['u_diff_rms'] == pytest.approx(
+        float(np.sqrt(np.mean(difference ** 2))), rel=1e-12)
+    assert ex['summary']['controllers']['members']['dsc_classic']['role'] == 'shadow'
+    report = (out / 'report.md').read_text()
+    rows = {row[0]: row[1:] for row in table_rows(report, '| metric | DSC-PE | DSC-CLASSIC')}
+    shown_pe, shown_classic, shown_pe2, ratio_classic, _ = rows['RMS(f̂2 − f2)']
+    assert float(shown_classic) == pytest.approx(
+        entries['dsc_classic']['metrics']['rms_f_err2'], rel=1e-5)
+    assert shown_pe == shown_pe2 and float(ratio_classic) == pytest.approx(
+        float(shown_pe) / float(shown_classic), rel=1e-4)
+    assert rows['RMS e1'][1:3] == ['–', '–']  # the tracking is the active law's only
+    commands = {row[0]: row[1:] for row in table_rows(report, '| controller | role |')}
+    assert commands['pe2'][:3] == ['shadow', str(steps), '0']
+    for name in ('tracking', 'weight_norms', 'function_estimates'):
+        assert f'(ex1_{name}.png)' in report and (out / f'ex1_{name}.png').exists()

@@ -12,9 +12,11 @@ from test_analyze import colour_count
 from cndsc_analysis import members
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.figures import controller_views, plot_tracking, write_figures
-from cndsc_analysis.metrics import compute_metrics
+from cndsc_analysis.metrics import compute_metrics, member_metrics
 from cndsc_analysis.reports import controllers_markdown
 from cndsc_analysis.run_dir import analyze_run_dir
+from cndsc_tools.comparison import shadow_members
+from cndsc_tools.experiment import ExperimentSpec
 
 DURATION, RATE = 1.0, 100
 STEPS = int(DURATION * RATE)
@@ -148,3 +150,27 @@ def test_analyze_reports_the_controllers_section(team_bag, tmp_path):
     assert '| 40 | 0.4 | a | b | scheduled | blend:0.1 | 0.25 | 0.0031 |' in report
     assert set(metrics['figures']) >= {'tracking.png', 'weight_norms.png'}
 
+
+def test_a_shadow_comparison_column_holds_its_own_estimator_and_command(tmp_path):
+    """shadow_members reads each controller of a shadow comparison's bag as it saw it."""
+    tokens = ['dsc_pe'] * (STEPS + 1)
+    bag = bagfactory.write_team_bag(tmp_path / 'bag', tokens,
+                                    {'dsc_pe': K >= 0, 'shadow': K >= 0}, DURATION, RATE)
+    run = read_run(bag)
+    resolved = ExperimentSpec(example=1, controller='dsc_pe', shadows=('shadow=dsc_classic',),
+                              duration=DURATION, rate=RATE, out=tmp_path / 'unused'
+                              ).resolve(output=False)
+    table = shadow_members(run, resolved)
+    assert list(table) == ['dsc_pe', 'shadow']
+    assert (table['dsc_pe']['role'], table['shadow']['role']) == ('active', 'shadow')
+    assert table['shadow']['spec'] == 'dsc_classic'
+    assert table['shadow']['u_diff_rms'] == pytest.approx(0.5)
+    assert table['shadow'] == {**table['shadow'], **member_metrics(run, 'shadow')}
+    active, shadow = table['dsc_pe']['metrics'], table['shadow']['metrics']
+    assert active['rms_e1'] == compute_metrics(run)['rms_e1']
+    assert active['rms_f_err2'] == pytest.approx(abs(bagfactory.FHAT_OFFSET[2]), rel=1e-9)
+    assert 'rms_e1' not in shadow and 'samples' not in shadow  # the active law's trajectory
+    assert shadow['rms_f_err2'] == pytest.approx(
+        abs(bagfactory.FHAT_OFFSET[2] + bagfactory.MEMBER_FHAT_OFFSET['shadow']), rel=1e-9)
+    assert shadow['final_w_norm3'] == active['final_w_norm3']
+    assert shadow['max_abs_u'] == pytest.approx(bagfactory.U_AMPLITUDE + 0.5)
