@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cndsc_tools.campaigns.results import columns
+from cndsc_tools.campaigns.execution import inprocess_task, switching_cells
+from cndsc_tools.campaigns.results import SWITCHING_COLUMNS, columns
 from cndsc_tools.campaigns.spec import SpecError, parse_campaign
 from cndsc_tools.campaigns.verify import choose_points
+from cndsc_tools.inprocess import run_inprocess
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP_SPEC = {'base': {'duration': 20, 'rate': 1000},
@@ -97,6 +99,32 @@ def bad(base=None, grid=None, **top):
     (bad(base={'params': ['missing.yaml']}), 'spec: base.params = '),
     ({'base': {'duration': 1}, 'grid': {'example': [1]}}, 'spec: controller: required'),
     (bad(base={'example': 2}), 'spec: grid.example: also in base'),
+    (bad(base={'standby': 'pe2=dsc_pe'}, grid={'switch': ['0.5=pe2', '1.5=pe2']}),
+     "spec: grid.switch = '1.5=pe2': --switch: 1.5=pe2: 1.5 s is outside the run (0, 1] s"),
+    (bad(base={'standby': 'pe2=dsc_pe', 'switch': '0.5=nobody'}),
+     "spec: base.switch = '0.5=nobody': --switch: 0.5=nobody: no controller named 'nobody'"),
+    (bad(base={'switch': '0.5=dsc_pe'}),
+     "spec: base.switch = '0.5=dsc_pe': --switch: needs a second controller in the run"),
+    (bad(base={'switch': 0.5}), 'spec: base.switch = 0.5: must be T=NAME (T in s of sim time) '
+                                'or a list of them'),
+    (bad(base={'shadow': 'dsc_pe'}), "spec: base.shadow = 'dsc_pe': --shadow: dsc_pe: dsc_pe "
+                                     'is the active one already'),
+    (bad(base={'shadow': ['dsc_classic', 7]}), "spec: base.shadow = ['dsc_classic', 7]: must "
+                                               'be [NAME=]SPEC or a list of them'),
+    (bad(base={'standby': '2x=dsc_classic'}), "spec: base.standby = '2x=dsc_classic': "
+                                              '--standby: 2x=dsc_classic: NAME must be'),
+    (bad(base={'fallback': 'nope'}), "spec: base.fallback = 'nope': --fallback: nope: nope: "
+                                     'not a registered controller'),
+    (bad(base={'shadow': 'dsc_classic'}, grid={'transfer': ['none', 'blend:0']}),
+     "spec: grid.transfer = 'blend:0': --transfer: blend:0: blend:T needs a duration T > 0 s"),
+    (bad(base={'transfer': ['warm']}), "spec: base.transfer = ['warm']: must be none, warm or "
+                                       'blend:T'),
+    (bad(base={'standby': 'pe2=dsc_classic', 'switch': '0.5=pe2', 'transfer': 'warm'}),
+     "spec: base.switch = '0.5=pe2': --switch: 0.5=pe2: --transfer warm switches to a shadow"),
+    (bad(base={'shadow': 'pe2=dsc_classic', 'pe2.beta': [2.0]}),
+     'spec: base.pe2.beta: pe2 has no parameter beta'),
+    (bad(base={'shadow': 'pe2=dsc_pe', 'pe2.sigma_scale': -1}),
+     'spec: base.pe2.sigma_scale = -1: pe2: sigma_scale: must be > 0'),
 ])
 def test_a_bad_spec_is_one_line_naming_the_key(data, start):
     with pytest.raises(SpecError) as caught:
@@ -135,3 +163,79 @@ def test_a_user_plant_of_order_2_from_node_parameters(tmp_path):
     assert 'beta' not in sections['dsc_classic']['ros__parameters']
     header = columns(campaign.axes, spec.resolve().plant_order)
     assert 'final_w_norm2' in header and 'final_w_norm3' not in header
+
+
+SWITCHING_SPEC = {'base': {'duration': 1, 'example': 1, 'controller': 'dsc_classic',
+                           'standby': 'pe2=dsc_pe', 'shadow': ['dsc_pe'],
+                           'pe2.sigma_scale': 2, 'dsc_pe.beta': 3},
+                  'grid': {'switch': ['0.5=pe2', ['0.25=pe2', '0.75=dsc_classic']],
+                           'transfer': ['none', 'blend:0.1']}}
+
+
+def test_switching_keys_set_the_run_and_its_controllers_sections(tmp_path):
+    campaign = parse_campaign(SWITCHING_SPEC)
+    assert campaign.switching and not parse_campaign(SWEEP_SPEC).switching
+    points = campaign.points()
+    assert len(points) == 4
+    point = points[1]
+    assert point.members() == {'pe2': 'dsc_pe', 'dsc_pe': 'dsc_pe'}
+    # a member's own section, in its kind's declared types; controller.NAME is the active one's
+    assert point.sections() == {'pe2': {'sigma_scale': 2.0}, 'dsc_pe': {'beta': [3.0]}}
+    spec = point.experiment(tmp_path / 'run', tmp_path / 'point.yaml')
+    assert (spec.standby, spec.shadows, spec.switches, spec.transfer, spec.fallback) == (
+        ('pe2=dsc_pe',), ('dsc_pe',), ('0.5=pe2',), 'blend:0.1', None)
+    assert points[2].experiment(tmp_path / 'r2', tmp_path / 'p2.yaml').switches == (
+        '0.25=pe2', '0.75=dsc_classic')
+    resolved = spec.resolve(output=False)
+    assert resolved.node_parameters()['pe2']['sigma_scale'] == 2.0
+    assert [(s.step, s.to) for s in resolved.switches] == [(500, 'pe2')]
+    header = columns(campaign.axes, 3, switching=campaign.switching)
+    assert header[-len(SWITCHING_COLUMNS):] == list(SWITCHING_COLUMNS)
+    assert not set(SWITCHING_COLUMNS) & set(columns(campaign.axes, 3))
+
+
+def test_switching_cells_count_switches_failovers_and_failed_controllers():
+    assert switching_cells([], []) == {'switches_done': 0, 'failovers': 0,
+                                       'failed_controllers': 0, 'max_bump': None,
+                                       'rms_e1_after_last_switch': None}
+    events = [{'cause': 'scheduled', 'bump': 2.0, 'rms_e1_after': 0.1},
+              {'cause': 'RuntimeError: boom', 'bump': 5.0, 'rms_e1_after': 0.2},
+              {'cause': 'scheduled', 'bump': None, 'rms_e1_after': 0.3}]
+    assert switching_cells(events, ['a', 'b', 'a']) == {
+        'switches_done': 2, 'failovers': 1, 'failed_controllers': 2, 'max_bump': 5.0,
+        'rms_e1_after_last_switch': 0.3}
+
+
+FAILING_LAW = """
+class Failing:
+    \"\"\"u = -k (x1 - y_r); raises from t = 0.2 s on.\"\"\"
+
+    def __init__(self, order, **parameters):
+        self.order = order
+
+    def step(self, t, x, y_r, dy_r, dt):
+        if t >= 0.2 - 1e-12:
+            raise RuntimeError('boom')
+        return -50.0 * (x[0] - y_r)
+"""
+
+
+def test_in_process_rows_carry_the_switch_and_fallback_outcome(tmp_path):
+    law = tmp_path / 'failing.py'
+    law.write_text(FAILING_LAW)
+    campaign = parse_campaign({
+        'base': {'duration': 0.5, 'example': 1, 'standby': 'pe2=dsc_pe', 'fallback': 'dsc_pe',
+                 'switch': '0.3=pe2'},
+        'grid': {'controller': ['dsc_classic', f'{law}:Failing']}})
+    switched, failed = (inprocess_task(point) for point in campaign.points())
+    assert switched['status'] == 'ok', switched.get('error')
+    assert (switched['switches_done'], switched['failovers'],
+            switched['failed_controllers']) == (1, 0, 0)
+    # the bump is |u(k_s) − u(k_s − 1)| of the loop's own u at the switch step
+    loop = run_inprocess(campaign.points()[0].experiment(tmp_path / 'a', tmp_path / 'a.yaml')
+                         ).loop
+    assert switched['max_bump'] == abs(loop.u[300] - loop.u[299])
+    assert failed['status'] == 'ok', failed.get('error')
+    # the law fails at step 200, the fallback takes that step; the switch to pe2 still lands
+    assert (failed['switches_done'], failed['failovers'], failed['failed_controllers']) == (
+        1, 1, 1)

@@ -53,11 +53,16 @@ class InprocessRun:
         :func:`loop_metrics` of the loop (the keys of a recorded run's metrics).
     parameters : dict
         ``{node: {name: value}}`` as the nodes would have held them.
+    controller : object
+        The loop's controller after the run: with several controllers the
+        :class:`~cndsc_core.switching.Bank` (its switches in ``selector.events``, its
+        ``failures``).
     """
 
     loop: LoopResult
     metrics: dict[str, Any]
     parameters: dict[str, dict[str, Any]]
+    controller: Any = None
 
 
 def node_parameters(spec: ExperimentSpec | ResolvedRun) -> dict[str, dict[str, Any]]:
@@ -203,7 +208,8 @@ def run_inprocess(spec: ExperimentSpec | ResolvedRun) -> InprocessRun:
                             bounds=run.bounds)
     step = getattr(built['reference'], 'step_change', None)
     return InprocessRun(loop, loop_metrics(loop, period_ns(spec.rate), run.controller_name,
-                                           step() if step else None), built['parameters'])
+                                           step() if step else None), built['parameters'],
+                        built['controller'])
 
 
 def _stream(topic: Topic, stamps: np.ndarray, names: Iterable[str] = (),

@@ -184,7 +184,7 @@ def run_campaign(spec_path: PathLike, out: PathLike, backend: str = 'inprocess',
                             f'points (got {verify})')
     _check_out(out, campaign)
     header = columns(campaign.axes, _plant_order(campaign),
-                     [f'{DRAWN}{key}' for key in campaign.drawn_keys])
+                     [f'{DRAWN}{key}' for key in campaign.drawn_keys], campaign.switching)
     out = Path(out)
     verification: list[dict[str, Any]] = []
     try:

@@ -24,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -33,18 +33,21 @@ import numpy as np
 from tqdm import tqdm
 
 from cndsc_analysis.bag import BagError, PathLike, read_run
-from cndsc_analysis.metrics import compute_metrics, step_of
+from cndsc_analysis.metrics import compute_metrics, step_of, switch_metrics
 from cndsc_core.actuator import constraint_report
+from cndsc_core.switching import Bank
+from cndsc_core.timebase import period_ns
 from cndsc_tools.campaigns.point import spec_fields
 from cndsc_tools.campaigns.results import DRAWN, EXTRA_COLUMNS, metric_columns
 from cndsc_tools.campaigns.spec import Point
 from cndsc_tools.experiment import ExperimentSpec
-from cndsc_tools.inprocess import run_inprocess
+from cndsc_tools.inprocess import InprocessRun, loop_run, run_inprocess
 
 if TYPE_CHECKING:  # Dask is imported where it is used: a worker's tasks do not need it
     from dask.distributed import Client
 
-__all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'inprocess_task',
+__all__ = ['BACKENDS', 'ClusterError', 'dask_client', 'point_row', 'switching_cells',
+           'inprocess_task',
            'graph_slot', 'run_on_graph', 'graph_status', 'graph_task', 'execute',
            'run_campaign_points']
 
@@ -118,6 +121,52 @@ def _metrics(metrics: Mapping[str, Any],
     return cells
 
 
+def switching_cells(switches: Sequence[Mapping[str, Any]], failed: Iterable[str]
+                    ) -> dict[str, Any]:
+    """The row's :data:`~cndsc_tools.campaigns.results.SWITCHING_COLUMNS` of a point with
+    several controllers.
+
+    Parameters
+    ----------
+    switches : list of dict
+        Every switch and fail-over done, in order (summary.json's ``controllers.switches``,
+        or a :class:`~cndsc_core.switching.Selector`'s ``events`` with
+        :func:`~cndsc_analysis.metrics.switch_metrics` merged in): ``cause`` ('scheduled'
+        for a switch, the failure's cause for a fail-over), ``bump``, ``rms_e1_after``.
+    failed : iterable of str
+        The names of the controllers that failed or were lost (repeats allowed).
+    """
+    scheduled = sum(event.get('cause') == 'scheduled' for event in switches)
+    bumps = [event['bump'] for event in switches if event.get('bump') is not None]
+    return {'switches_done': scheduled, 'failovers': len(switches) - scheduled,
+            'failed_controllers': len(set(failed)), 'max_bump': max(bumps) if bumps else None,
+            'rms_e1_after_last_switch': switches[-1].get('rms_e1_after') if switches else None}
+
+
+def _inprocess_switching(result: InprocessRun, rate: float, name: str) -> dict[str, Any]:
+    """:func:`switching_cells` of an in-process run ({} with one controller): the bank's
+    switches with their bump and RMS e1 after, measured on the loop as on a bag."""
+    bank = result.controller
+    if not isinstance(bank, Bank):
+        return {}
+    step_ns = period_ns(rate)
+    events = [dict(event) for event in bank.selector.events]
+    for event, metrics in zip(events, switch_metrics(loop_run(result.loop, step_ns, name),
+                                                     step_ns, [e['step'] for e in events])):
+        event.update(metrics)
+    return switching_cells(events, [failure['name'] for failure in bank.failures])
+
+
+def _graph_switching(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """:func:`switching_cells` of a graph run from its summary.json ({} with one
+    controller)."""
+    section = summary.get('controllers')
+    if not section:
+        return {}
+    failed = [entry.get('name') for key in ('failures', 'lost') for entry in section.get(key, [])]
+    return switching_cells(section.get('switches', []), [n for n in failed if n])
+
+
 def _error_line(error: BaseException) -> str:
     return f'{type(error).__name__}: {error}'.splitlines()[0]
 
@@ -136,7 +185,9 @@ def inprocess_task(point: Point) -> dict[str, Any]:
             constraints = constraint_report(loop.t, loop.x, bounds) if bounds.active else None
             # a run stopped on a state violation is a failure, its metrics those it reached
             row.update(status='ok' if loop.violation_step is None else 'violated',
-                       **_metrics(result.metrics, constraints))
+                       **_metrics(result.metrics, constraints),
+                       **_inprocess_switching(result, spec.rate,
+                                              resolved_run.controller_name))
         except ArithmeticError as error:  # DivergenceError: u not finite
             row.update(status='diverged', error=_error_line(error))
         except Exception as error:  # any failure of the point is its row, not the campaign's
@@ -205,12 +256,18 @@ def graph_task(point: Point, run_dir: PathLike, slots: int, composed: bool = Fal
             summary = json.loads((Path(run_dir) / 'summary.json').read_text())
             metrics = compute_metrics(read_run(Path(run_dir) / 'bag'),
                                       step_of(summary.get('reference')))
-            row.update(status='ok', **_metrics(metrics, summary.get('constraints')))
+            row.update(status='ok', **_metrics(metrics, summary.get('constraints')),
+                       **_graph_switching(summary))
         except (BagError, OSError, ValueError) as error:
             row.update(status='failed', error=str(error))
     else:
         row.update(status=graph_status(run_dir),
                    error=f'exit {code}: {line}' if line else f'exit {code}')
+        try:  # what a failed run with several controllers did before it stopped
+            row.update(_graph_switching(json.loads((Path(run_dir) / 'summary.json')
+                                                   .read_text())))
+        except (OSError, ValueError, AttributeError, TypeError):
+            pass
     row['wall_time_s'] = time.perf_counter() - start
     return row
 

@@ -5,7 +5,8 @@ axis, the values drawn from the campaign's distributions (``drawn.KEY``), ``stat
 (:data:`STATUSES`), ``error`` (one line), ``wall_time_s`` (the point's time
 on its worker), ``backend``, then every metric of the analysis
 (:data:`cndsc_analysis.metrics.METRICS`, per network up to the campaign's largest n), then
-:data:`EXTRA_COLUMNS` (saturation, state constraints, step response). A row
+:data:`EXTRA_COLUMNS` (saturation, state constraints, step response) and, when its points
+run several controllers, :data:`SWITCHING_COLUMNS` (switches, fail-overs, failures). A row
 is written and flushed to disk as soon as its point is done, so a killed campaign loses only
 the points in flight; a torn last line is dropped when the file is opened again. Values
 that are lists are written as JSON; floats as Python's shortest exact repr, so a number read
@@ -22,7 +23,8 @@ from typing import Any
 from cndsc_analysis.bag import PathLike
 from cndsc_analysis.metrics import METRICS, STEP_METRICS
 
-__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'EXTRA_COLUMNS', 'DRAWN', 'ResultsError',
+__all__ = ['STATUSES', 'RESULTS', 'TEXT_COLUMNS', 'EXTRA_COLUMNS', 'SWITCHING_COLUMNS', 'DRAWN',
+           'ResultsError',
            'columns', 'metric_columns', 'ResultsFile', 'cell', 'parse_cell', 'parse_row']
 
 #: A row's status: the run completed; the control diverged; a state left its bounds and the
@@ -41,6 +43,14 @@ EXTRA_COLUMNS = ('saturation_fraction', 'violation_steps', 'first_violation_s',
                  *(key for key, _ in STEP_METRICS))
 
 
+#: Columns of a campaign whose points run several controllers (keys ``switch``, ``shadow``,
+#: ``standby``, ``fallback``, ``transfer``), after :data:`EXTRA_COLUMNS`: the scheduled
+#: switches done, the fail-overs to the fallback, the controllers that failed or were lost,
+#: the largest bump |u(k_s) − u(k_s − 1)| of them and the RMS of e1 after the last.
+SWITCHING_COLUMNS = ('switches_done', 'failovers', 'failed_controllers', 'max_bump',
+                     'rms_e1_after_last_switch')
+
+
 #: The prefix of a column of drawn values: ``drawn.plant.x0`` holds the x(0) a row ran with.
 DRAWN = 'drawn.'
 
@@ -54,12 +64,15 @@ def metric_columns(order: int) -> list[str]:
     return [key for metric in METRICS for key, _heading in metric.rows(order)]
 
 
-def columns(axes: Iterable[str], order: int, drawn: Iterable[str] = ()) -> list[str]:
-    """The header of a campaign with swept ``axes`` on plants up to order ``order``, and the
-    columns ``drawn`` of the values drawn from its distributions (``drawn.KEY``)."""
+def columns(axes: Iterable[str], order: int, drawn: Iterable[str] = (),
+            switching: bool = False) -> list[str]:
+    """The header of a campaign with swept ``axes`` on plants up to order ``order``, the
+    columns ``drawn`` of the values drawn from its distributions (``drawn.KEY``) and, for a
+    campaign with several controllers per point (``switching``), :data:`SWITCHING_COLUMNS`."""
     keys = ['example', 'controller'] + [axis for axis in axes
                                         if axis not in ('example', 'controller')]
-    return ['point_id', *keys, *drawn, *FIXED, *metric_columns(order), *EXTRA_COLUMNS]
+    return ['point_id', *keys, *drawn, *FIXED, *metric_columns(order), *EXTRA_COLUMNS,
+            *(SWITCHING_COLUMNS if switching else ())]
 
 
 def cell(value: object) -> str:

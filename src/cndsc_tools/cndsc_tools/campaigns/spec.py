@@ -16,7 +16,11 @@ the disturbance options :data:`DISTURBANCE_OPTIONS` and the actuator limits and 
 constraints :data:`LIMIT_OPTIONS`: ``u_max``, ``state_bounds``, ...), or a node parameter
 ``NODE.NAME``: ``plant.x0``, ``reference.amplitude``, ``controller.sigma_scale`` (the
 section of whichever controller runs), or ``dsc_pe.beta`` (only where that controller
-runs). ``seeds:`` sets the option ``seed``. A node parameter's value may be a distribution,
+runs). Several controllers per point: ``shadow``, ``standby`` (each ``[NAME=]SPEC`` or a
+list of them), ``fallback`` (``[NAME=]SPEC``), ``switch`` (``T=NAME`` or a list) and
+``transfer`` (``none``, ``warm``, ``blend:T``), run_experiment.py's ``--shadow`` ...
+(:data:`SWITCHING_OPTIONS`); ``NAME.PARAM`` sets a parameter of such a controller.
+``seeds:`` sets the option ``seed``. A node parameter's value may be a distribution,
 ``{uniform: [low, high]}`` or ``{normal: [mean, std]}`` (per state: a list of pairs), drawn
 per point from its seed and the key (:mod:`cndsc_tools.campaigns.draws`); the drawn values
 are columns ``drawn.KEY`` of results.csv.
@@ -60,7 +64,8 @@ from cndsc_tools.inprocess import build_loop
 from cndsc_tools.presets import write_params_file
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['SpecError', 'RUN_OPTIONS', 'DISTURBANCE_OPTIONS', 'OPTIONS', 'Point',
+__all__ = ['SpecError', 'RUN_OPTIONS', 'DISTURBANCE_OPTIONS', 'SWITCHING_OPTIONS', 'OPTIONS',
+           'Point',
            'Campaign', 'load_campaign', 'parse_campaign']
 
 #: Run options a spec may set (run_experiment.py's names, without the dashes).
@@ -71,8 +76,14 @@ RUN_OPTIONS = ('example', 'controller', 'duration', 'rate', 'reference', 'params
 DISTURBANCE_OPTIONS = PARAMETER_NAMES
 #: Actuator limits and state constraints (ExperimentSpec's fields of the same names).
 LIMIT_OPTIONS = actuator.PARAMETER_NAMES
+#: Several controllers per point: key → the ExperimentSpec field it sets (run_experiment.py's
+#: ``--shadow``, ``--standby``, ``--fallback``, ``--switch``, ``--transfer``).
+SWITCHING_OPTIONS = {'shadow': 'shadows', 'standby': 'standby', 'fallback': 'fallback',
+                     'switch': 'switches', 'transfer': 'transfer'}
+#: The keys of :data:`SWITCHING_OPTIONS` that take one entry or a list of them.
+LIST_OPTIONS = ('shadow', 'standby', 'switch')
 #: Every run option a spec may set.
-OPTIONS = RUN_OPTIONS + DISTURBANCE_OPTIONS + LIMIT_OPTIONS
+OPTIONS = RUN_OPTIONS + DISTURBANCE_OPTIONS + LIMIT_OPTIONS + tuple(SWITCHING_OPTIONS)
 #: Node sections of ``NODE.NAME`` keys besides a controller's own name.
 NODE_PREFIXES = ('plant', 'reference', 'controller')
 #: Node parameters the run itself sets: the option to use instead.
@@ -141,6 +152,12 @@ class Point:
         """The node name of the point's controller."""
         return registry.resolve(self.settings['controller']).name
 
+    def members(self) -> dict[str, str]:
+        """Node name → spec of each other controller of the point (its ``shadow``,
+        ``standby`` and ``fallback`` entries; one whose spec does not resolve is left out
+        here, the run's checks name it)."""
+        return dict(_member_entries(self.settings))
+
     def sections(self) -> dict[str, dict[str, Any]]:
         """``{node: {name: value}}`` of the point's node parameters, each value in the type
         its node declares (an integer where a double is declared becomes a double; one
@@ -151,10 +168,13 @@ class Point:
         tables = {'plant': {k: d.default for k, d in PLANT_PARAMETERS.items()},
                   'reference': {k: d.default for k, d in REFERENCE_PARAMETERS.items()},
                   'controller': declared, name: declared}
+        for member, spec in self.members().items():
+            tables.setdefault(member, {p.name: p.default
+                                       for p in registry.resolve(spec).parameters})
         sections: dict[str, dict[str, Any]] = {}
         for key, value in self.resolved().items():
             node, dot, parameter = key.partition('.')
-            if not dot or (node not in NODE_PREFIXES and node != name):
+            if not dot or node not in tables:
                 continue
             section = name if node in ('controller', name) else node
             default = tables[node].get(parameter)
@@ -164,7 +184,8 @@ class Point:
     def experiment(self, out: PathLike, params_file: PathLike) -> ExperimentSpec:
         """The ExperimentSpec of this point, its node parameters in ``params_file`` (written
         here when there are any), after the base's own ``params`` files."""
-        options = {k: v for k, v in self.resolved().items() if '.' not in k}
+        options = {SWITCHING_OPTIONS.get(k, k): v for k, v in self.resolved().items()
+                   if '.' not in k}
         params = [Path(p) for p in options.pop('params', [])]
         sections = self.sections()
         if sections:
@@ -177,6 +198,27 @@ class Point:
             elif isinstance(defaults.get(key), tuple):  # one value stands for a list of one
                 options[key] = tuple(value) if isinstance(value, list) else (value,)
         return ExperimentSpec(out=Path(out), params=params, **options)
+
+
+def _entries(value: Any) -> list[Any]:
+    """One entry or a list of them, as a list (None: none)."""
+    return [] if value is None else list(value) if isinstance(value, list) else [value]
+
+
+def _member_entries(settings: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """(node name, spec) of each ``shadow``, ``standby`` and ``fallback`` entry of
+    ``settings`` (``[NAME=]SPEC``: NAME, else the spec's own name) that resolves."""
+    out = []
+    for key in ('shadow', 'standby', 'fallback'):
+        for entry in _entries(settings.get(key)):
+            if not isinstance(entry, str):
+                continue
+            name, _, spec = entry.rpartition('=')
+            try:
+                out.append((name or registry.resolve(spec).name, spec))
+            except ControllerError:
+                continue
+    return out
 
 
 def _as_declared(value: Any, default: object) -> Any:
@@ -212,6 +254,12 @@ class Campaign:
     base: dict[str, Any]
     grid: dict[str, list[Any]]
     seeds: list[int] | None
+
+    @property
+    def switching(self) -> bool:
+        """Whether some point runs several controllers (a key of :data:`SWITCHING_OPTIONS`
+        set): results.csv then has the switching columns."""
+        return any(key in SWITCHING_OPTIONS for key in (*self.base, *self.grid))
 
     @property
     def drawn_keys(self) -> list[str]:
@@ -388,6 +436,16 @@ def _check_point(campaign: Campaign, point: Point) -> None:
         value = point.settings.get(key)
         if value is not None and (isinstance(value, bool) or not isinstance(value, kind)):
             raise SpecError(f'{source}: {_where(campaign, key)} = {value!r}: must be {what}')
+    for key in SWITCHING_OPTIONS:
+        value = point.settings.get(key)
+        entries = _entries(value) if key in LIST_OPTIONS else [value]
+        if key not in point.settings or (key == 'fallback' and value is None):
+            continue
+        if not all(isinstance(e, str) and e for e in entries):
+            what = {'switch': 'T=NAME (T in s of sim time)', 'transfer': 'none, warm or blend:T'
+                    }.get(key, '[NAME=]SPEC')
+            raise SpecError(f'{source}: {_where(campaign, key)} = {value!r}: must be {what}'
+                            + (' or a list of them' if key in LIST_OPTIONS else ''))
     if point.settings.get('reference', 'sine') not in KIND_PARAMETERS:
         raise SpecError(f'{source}: {_where(campaign, "reference")} = '
                         f'{point.settings["reference"]!r}: must be one of '
@@ -396,17 +454,20 @@ def _check_point(campaign: Campaign, point: Point) -> None:
         name = point.controller_name
     except (ControllerError, TypeError) as error:
         raise SpecError(f'{source}: {_where(campaign, "controller")}: {error}') from None
-    declared = {p.name for p in registry.resolve(point.settings['controller']).parameters}
+    declared = {name: {p.name for p in registry.resolve(point.settings['controller']).parameters}}
+    declared.update({member: {p.name for p in registry.resolve(spec).parameters}
+                     for member, spec in point.members().items() if member != name})
     for key in point.settings:
         node, dot, parameter = key.partition('.')
         if not dot or node in ('plant', 'reference'):
             continue
-        if node not in ('controller', name) and not _names_a_controller(campaign, node):
+        node = name if node == 'controller' else node
+        if node not in declared and not _names_a_controller(campaign, node):
             raise SpecError(f'{source}: {_where(campaign, key)}: {node} is neither plant, '
                             'reference, controller nor a controller of this campaign')
-        if node in ('controller', name) and parameter not in declared:
-            raise SpecError(f'{source}: {_where(campaign, key)}: {name} has no parameter '
-                            f'{parameter} (its parameters: {", ".join(sorted(declared))})')
+        if node in declared and parameter not in declared[node]:
+            raise SpecError(f'{source}: {_where(campaign, key)}: {node} has no parameter '
+                            f'{parameter} (its parameters: {", ".join(sorted(declared[node]))})')
     with tempfile.TemporaryDirectory(prefix='cndsc-campaign-check-') as tmp:
         try:
             spec = point.experiment(Path(tmp) / 'run', Path(tmp) / 'point.yaml')
@@ -423,7 +484,8 @@ def _check_point(campaign: Campaign, point: Point) -> None:
 
 
 def _names_a_controller(campaign: Campaign, node: str) -> bool:
-    """Whether some point's controller is named ``node``."""
+    """Whether some point's controller, or one of its other controllers (shadow, standby,
+    fallback), is named ``node``."""
     specs = campaign.grid.get('controller', [campaign.base.get('controller')])
     names = set()
     for spec in specs:
@@ -431,4 +493,7 @@ def _names_a_controller(campaign: Campaign, node: str) -> bool:
             names.add(registry.resolve(spec).name)
         except ControllerError:
             continue
+    for key in ('shadow', 'standby', 'fallback'):
+        values = campaign.grid.get(key, [campaign.base.get(key)])
+        names.update(name for value in values for name, _ in _member_entries({key: value}))
     return node in names
