@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cndsc_tools.campaigns.execution import inprocess_task, switching_cells
+from cndsc_tools.campaigns.execution import _graph_switching, inprocess_task, switching_cells
 from cndsc_tools.campaigns.results import SWITCHING_COLUMNS, columns
 from cndsc_tools.campaigns.spec import SpecError, parse_campaign
 from cndsc_tools.campaigns.verify import choose_points
@@ -200,7 +200,7 @@ def test_switching_cells_count_switches_failovers_and_failed_controllers():
                                        'rms_e1_after_last_switch': None}
     events = [{'cause': 'scheduled', 'bump': 2.0, 'rms_e1_after': 0.1},
               {'cause': 'RuntimeError: boom', 'bump': 5.0, 'rms_e1_after': 0.2},
-              {'cause': 'scheduled', 'bump': None, 'rms_e1_after': 0.3}]
+              {'cause': 'requested', 'bump': None, 'rms_e1_after': 0.3}]
     assert switching_cells(events, ['a', 'b', 'a']) == {
         'switches_done': 2, 'failovers': 1, 'failed_controllers': 2, 'max_bump': 5.0,
         'rms_e1_after_last_switch': 0.3}
@@ -239,3 +239,15 @@ def test_in_process_rows_carry_the_switch_and_fallback_outcome(tmp_path):
     # the law fails at step 200, the fallback takes that step; the switch to pe2 still lands
     assert (failed['switches_done'], failed['failovers'], failed['failed_controllers']) == (
         1, 1, 1)
+
+
+def test_graph_rows_take_the_outcome_from_the_summary():
+    summary = {'controllers': {
+        'switches': [{'cause': 'scheduled', 'bump': 1.5, 'rms_e1_after': 0.01},
+                     {'cause': 'stale control', 'bump': 0.5, 'rms_e1_after': 0.02}],
+        'failures': [{'step': 9, 'name': 'pe2', 'cause': 'stale control'}],
+        'lost': [{'name': 'shadow', 'exit_code': -9, 'cause': ''}]}}
+    assert _graph_switching(summary) == {
+        'switches_done': 1, 'failovers': 1, 'failed_controllers': 2, 'max_bump': 1.5,
+        'rms_e1_after_last_switch': 0.02}
+    assert _graph_switching({'rms_e1': 0.1}) == {}  # a run of one controller

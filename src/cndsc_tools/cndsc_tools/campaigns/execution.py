@@ -121,6 +121,11 @@ def _metrics(metrics: Mapping[str, Any],
     return cells
 
 
+#: The causes of a switch (:class:`cndsc_core.switching.Switch`: on the schedule, or asked for
+#: through the manager's switch_controller); any other cause is a fail-over's, the failure.
+SWITCH_CAUSES = ('scheduled', 'requested')
+
+
 def switching_cells(switches: Sequence[Mapping[str, Any]], failed: Iterable[str]
                     ) -> dict[str, Any]:
     """The row's :data:`~cndsc_tools.campaigns.results.SWITCHING_COLUMNS` of a point with
@@ -131,14 +136,15 @@ def switching_cells(switches: Sequence[Mapping[str, Any]], failed: Iterable[str]
     switches : list of dict
         Every switch and fail-over done, in order (summary.json's ``controllers.switches``,
         or a :class:`~cndsc_core.switching.Selector`'s ``events`` with
-        :func:`~cndsc_analysis.metrics.switch_metrics` merged in): ``cause`` ('scheduled'
-        for a switch, the failure's cause for a fail-over), ``bump``, ``rms_e1_after``.
+        :func:`~cndsc_analysis.metrics.switch_metrics` merged in): ``cause`` (one of
+        :data:`SWITCH_CAUSES` for a switch, the failure's for a fail-over), ``bump``,
+        ``rms_e1_after``.
     failed : iterable of str
         The names of the controllers that failed or were lost (repeats allowed).
     """
-    scheduled = sum(event.get('cause') == 'scheduled' for event in switches)
+    done = sum(event.get('cause') in SWITCH_CAUSES for event in switches)
     bumps = [event['bump'] for event in switches if event.get('bump') is not None]
-    return {'switches_done': scheduled, 'failovers': len(switches) - scheduled,
+    return {'switches_done': done, 'failovers': len(switches) - done,
             'failed_controllers': len(set(failed)), 'max_bump': max(bumps) if bumps else None,
             'rms_e1_after_last_switch': switches[-1].get('rms_e1_after') if switches else None}
 
