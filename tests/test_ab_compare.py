@@ -85,6 +85,9 @@ def test_outputs_and_runs(ab_dir):
 def test_only_the_controller_differs(ab_dir):
     pe = yaml.safe_load((ab_dir / 'ex1_dsc_pe' / 'run_params.yaml').read_text())
     classic = yaml.safe_load((ab_dir / 'ex1_dsc_classic' / 'run_params.yaml').read_text())
+    # the plant's controllers names the one controller that may publish /control
+    assert pe['plant']['ros__parameters'].pop('controllers') == ['dsc_pe=active']
+    assert classic['plant']['ros__parameters'].pop('controllers') == ['dsc_classic=active']
     for node in ('plant', 'reference'):
         assert pe[node] == classic[node]
     assert 'dsc_pe' in pe and 'dsc_classic' in classic
