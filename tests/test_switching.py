@@ -239,3 +239,8 @@ def test_in_process_shadow_changes_nothing_and_a_switch_lands_on_its_step():
                                             switches=('0.5=dsc_pe',))).loop
     np.testing.assert_array_equal(plain.u[:500], switched.u[:500])
     assert not np.array_equal(plain.u[500:], switched.u[500:])
+
+
+def test_a_controller_may_not_take_the_name_of_a_graph_node():
+    with pytest.raises(ExperimentError, match='plant is a node of the graph already'):
+        ExperimentSpec(**SPEC, shadows=('plant=dsc_classic',)).resolve(output=False)

@@ -46,7 +46,7 @@ from cndsc_tools.presets import (
 )
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['ExperimentSpec', 'ResolvedRun', 'resolved', 'check_time_grid', 'check_step_timeout',
+__all__ = ['ExperimentSpec', 'ResolvedRun', 'resolved', 'member_spec', 'GRAPH_NODES', 'check_time_grid', 'check_step_timeout',
            'check_controller_command', 'fifo_refused', 'RUN_OPTIONS', 'EXTERNAL_CONTROLLER',
            'RUN_MARKER']
 
@@ -448,10 +448,12 @@ class ExperimentSpec:
                 raise ExperimentError(f'{option}: {text}: NAME must be a node name (letters, '
                                       'digits, _)', 2)
             try:
-                spec = resolve(spec_text)
+                member, spec = member_spec(text)
             except ControllerError as error:
                 raise ExperimentError(f'{option}: {text}: {error}', 2) from None
-            member = member or spec.name
+            if member in GRAPH_NODES:
+                raise ExperimentError(f'{option}: {text}: {member} is a node of the graph '
+                                      f'already ({", ".join(GRAPH_NODES)}); give NAME=', 2)
             if member in members:
                 what = ('the active one' if member == name else 'another controller of the run')
                 raise ExperimentError(f'{option}: {text}: {member} is {what} already (NAME= '
@@ -509,6 +511,19 @@ class ExperimentSpec:
         if refused:
             return 0, f'SCHED_FIFO refused here ({refused}): normal scheduling'
         return REALTIME_PRIORITY, 'SCHED_FIFO permitted'
+
+
+#: Node names of the graph besides the controllers (a controller may not take one).
+GRAPH_NODES = ('plant', 'reference', 'recorder', 'controller_manager')
+
+
+def member_spec(text: str) -> tuple[str, ControllerSpec]:
+    """(node name, resolved spec) of a ``[NAME=]SPEC`` entry (``--standby``, ``--shadow``,
+    ``--fallback``, the campaign keys): NAME, else the spec's own name. ControllerError for a
+    spec that does not resolve."""
+    name, _, spec_text = text.rpartition('=')
+    spec = resolve(spec_text)
+    return name or spec.name, spec
 
 
 def _aliases(presets: Iterable[ParamsFile], members: dict[str, ControllerSpec]

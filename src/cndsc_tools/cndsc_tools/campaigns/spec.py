@@ -59,7 +59,7 @@ from cndsc_tools.campaigns.draws import (
     draw,
     is_distribution,
 )
-from cndsc_tools.experiment import ExperimentSpec
+from cndsc_tools.experiment import ExperimentSpec, member_spec
 from cndsc_tools.inprocess import build_loop
 from cndsc_tools.presets import write_params_file
 from cndsc_tools.supervision import ExperimentError
@@ -213,11 +213,11 @@ def _member_entries(settings: Mapping[str, Any]) -> list[tuple[str, str]]:
         for entry in _entries(settings.get(key)):
             if not isinstance(entry, str):
                 continue
-            name, _, spec = entry.rpartition('=')
             try:
-                out.append((name or registry.resolve(spec).name, spec))
+                name, _ = member_spec(entry)
             except ControllerError:
                 continue
+            out.append((name, entry.rpartition('=')[2]))
     return out
 
 
