@@ -184,22 +184,169 @@ def test_loop_until_interrupted(procs, tmp_path, tmp_path_factory):
     assert stamps[21] == 0  # the second pass starts over
 
 
+DRIVER = textwrap.dedent('''
+    """Drive a paused replay through its services (a plain rclpy client) while listening.
+
+    argv: the topics to hear, the messages of one step, the seek target [s], the messages
+    expected in all. Prints JSON {'answers': {call: [success, text]}, 'heard': {phase:
+    [[topic, stamp_ns], ...]}} at the end.
+    """
+    import json, signal, sys, time
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from cndsc_interfaces.srv import Seek, SetRate
+    from cndsc_core.timebase import NS_PER_S
+
+    names, step_messages = sys.argv[1].split(','), int(sys.argv[2])
+    seek_to, expected = float(sys.argv[3]), int(sys.argv[4])
+    rclpy.init()
+    node = rclpy.create_node('test_replay_driver')
+    qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    heard = []
+    def callback(name):
+        def on_message(msg):
+            stamp = msg.clock if name == '/clock' else msg.header.stamp
+            heard.append([name, stamp.sec * NS_PER_S + stamp.nanosec])
+        return on_message
+    for name in names:
+        node.create_subscription(Clock if name == '/clock' else JointState, name,
+                                 callback(name), qos)
+    print('listening', flush=True)
+    deadline = time.monotonic() + 120.0  # against a hang only
+
+    def spin_until(done):
+        while not done():
+            assert time.monotonic() < deadline, heard
+            rclpy.spin_once(node, timeout_sec=0.05)
+
+    answers = {}
+    def call(label, kind, name, **fields):
+        client = node.create_client(kind, '/cndsc_replay/' + name)
+        assert client.wait_for_service(timeout_sec=60.0), name
+        future = client.call_async(kind.Request(**fields))
+        spin_until(future.done)
+        result = future.result()
+        answers[label] = [result.success, result.message if kind is Trigger else result.reason]
+
+    def quiet_second():
+        """Spin until no message came for 1 s after the last one."""
+        count, last = len(heard), time.monotonic()
+        while time.monotonic() - last < 1.0:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if len(heard) != count:
+                count, last = len(heard), time.monotonic()
+
+    phases = {}
+    call('rate 0', SetRate, 'set_rate', rate=0.0)
+    call('rate nan', SetRate, 'set_rate', rate=float('nan'))
+    call('rate 4', SetRate, 'set_rate', rate=4.0)
+    call('seek out', Seek, 'seek', time=99.0)
+    call('pause', Trigger, 'pause')
+    call('play_next', Trigger, 'play_next')
+    spin_until(lambda: len(heard) >= step_messages)
+    quiet_second()
+    phases['play_next'] = list(heard)
+    call('seek', Seek, 'seek', time=seek_to)
+    spin_until(lambda: len(heard) > len(phases['play_next']))
+    phases['seek'] = heard[len(phases['play_next']):]
+    call('resume', Trigger, 'resume')
+    spin_until(lambda: len(heard) >= expected)
+    phases['resume'] = heard[len(phases['play_next']) + len(phases['seek']):]
+    print(json.dumps({'answers': answers, 'heard': phases}), flush=True)
+    signal.setitimer(signal.ITIMER_REAL, 3.0)  # the output is out: SIGALRM bounds the teardown
+    node.destroy_node()
+    rclpy.try_shutdown()
+''')
+
+
+def _per_topic(heard):
+    out = {}
+    for topic, stamp in heard:
+        out.setdefault(topic, []).append(stamp)
+    return out
+
+
+@pytest.mark.graph
+def test_driven_replay(procs, tmp_path, bag):
+    """One replay, started paused with --clock, --until 1.5 and /plant/state remapped, driven
+    by a client process: bad set_rate and seek calls are refused with a reason and change
+    nothing; play_next sends step 0 of every topic and nothing more (a quiet second); a seek
+    to 1.0 s publishes /clock 1.0 s at once; resume plays from the step at 1.0 s up to the
+    one at 1.5 s, where the replay ends by itself."""
+    data_topics = ['/replayed/state', topics.TRUTH.name, topics.REFERENCE.name,
+                   topics.CONTROL.name, topics.DIAGNOSTICS.name]
+    names = [topics.CLOCK.name, *data_topics]
+    # step 0 (6 messages with its /clock), the seek's /clock, then steps 100..150: their
+    # data, and the /clock of each but the first (published at the seek)
+    expected = 6 + 1 + 51 * 5 + 50
+    script = tmp_path / 'driver.py'
+    script.write_text(DRIVER)
+    driver = procs.start(script, ','.join(names), 6, 1.0, expected)
+    assert driver.stdout.readline().strip() == 'listening'
+    replay = procs.start(SCRIPT, bag, '--start-paused', '--clock', '--until', '1.5',
+                         '--remap', f'{topics.STATE.name}:=/replayed/state',
+                         '--wait-for-subscribers', '1')
+    got, derr = driver.communicate(timeout=180)
+    assert driver.returncode in (0, -signal.SIGALRM), derr
+    out, err = replay.communicate(timeout=60)
+    assert replay.returncode == 0, err
+    report = json.loads(got.strip().splitlines()[-1])
+    answers, heard = report['answers'], report['heard']
+
+    assert answers['rate 0'] == [False, 'rate must be finite and > 0 (got 0.0)']
+    assert answers['rate nan'] == [False, 'rate must be finite and > 0 (got nan)']
+    assert answers['rate 4'] == [True, 'rate 4']
+    assert answers['seek out'] == [False, 'time 99.0 s is outside the replayed steps '
+                                          '(0.000000 s to 1.500000 s)']
+    assert answers['pause'][0] is True
+    assert answers['play_next'] == [True, 'played step 0/151 (t = 0.000000 s, 5 messages)']
+    assert answers['seek'] == [True, 'next: step 100/151 (t = 1.000000 s, 5 messages)']
+    assert answers['resume'][0] is True
+
+    # play_next: exactly step 0, on every topic (and the remapped name), then nothing
+    assert sorted(heard['play_next']) == sorted([name, 0] for name in names)
+    # the seek: /clock jumps to 1.0 s, with no data
+    assert heard['seek'] == [[topics.CLOCK.name, 1_000_000_000]]
+    # resume: from the step at 1.0 s to the one at 1.5 s, each once, in order per topic
+    after = _per_topic(heard['resume'])
+    steps = [k * 10_000_000 for k in range(100, 151)]
+    assert after == {topics.CLOCK.name: steps[1:], **{name: steps for name in data_topics}}
+    assert f'replayed {5 + 51 * 5} messages' in out
+    assert '[replay] play_next: played step 0/151' in err
+    assert 'Traceback' not in err
+
+
 @pytest.mark.parametrize('args,fragment', [
     (['{missing}'], 'no such bag directory'),
     (['{bag}', '--topics', '/nope'], 'no topic /nope'),
     (['{bag}', '--start-offset', '99'], 'past the end'),
     (['{bag}', '--rate', '0'], '--rate must be > 0'),
+    (['{bag}', '--remap', '/nope:=/x'], '--remap /nope:=/x: no topic /nope is replayed'),
+    (['{bag}', '--topics', '/control', '--remap', '/plant/state:=/x'],
+     '--remap /plant/state:=/x: no topic /plant/state is replayed (the replay publishes '
+     '/control)'),
+    (['{bag}', '--remap', '/control'], '--remap /control: expected FROM:=TO'),
+    (['{bag}', '--remap', '/control:=/plant/state'],
+     '--remap: /control and /plant/state would both be published on /plant/state'),
+    (['{bag}', '--until', 'nan'], '--until must be a finite sim time in s (got nan)'),
+    (['{bag}', '--start-offset', '1', '--until', '0.5'],
+     '--until 0.5 s is before the first step played (t = 1.000000 s)'),
 ])
 def test_bad_input(tmp_path, bag, args, fragment, ros_env):
+    """One line naming the option or the file, exit 2, before any node starts."""
     args = [a.format(missing=tmp_path / 'missing', bag=bag) for a in args]
     result = subprocess.run([sys.executable, str(SCRIPT), *args], env=ros_env,
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2
+    assert result.stderr.count('\n') == 1 and result.stderr.startswith('replay.py: error: ')
     assert fragment in result.stderr
-    assert 'Traceback' not in result.stderr
+    assert result.stdout == ''
     if fragment == 'no such bag directory':
         assert str(tmp_path / 'missing') in result.stderr
-    elif fragment != '--rate must be > 0':
+    elif 'past the end' in fragment or 'no topic /nope' == fragment or 'first step' in fragment:
         assert 'bag.mcap' in result.stderr
 
 
@@ -207,4 +354,5 @@ def test_help(ros_env):
     result = subprocess.run([sys.executable, str(SCRIPT), '--help'], env=ros_env,
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 0
-    assert '--wait-for-subscribers' in result.stdout
+    for option in ('--wait-for-subscribers', '--start-paused', '--until', '--remap'):
+        assert option in result.stdout
