@@ -14,6 +14,8 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>cndsc_interfaces</exec_depend>
   <exec_depend>cndsc_core</exec_depend>
   <exec_depend>cndsc_analysis</exec_depend>
   <!-- rosbags (recorder) has no rosdep key: pip install rosbags==0.11.9 -->
