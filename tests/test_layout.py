@@ -17,7 +17,7 @@ NODE_SIDE = ('cndsc_core', 'cndsc_runtime', 'cndsc_plant', 'cndsc_reference',
 #: The ROS-free modules of the rclpy packages: node logic and the start-up gate.
 ROS_FREE_MODULES = ('cndsc_controller.pairing', 'cndsc_plant.stepping', 'cndsc_plant.timing',
                     'cndsc_reference.schedule', 'cndsc_runtime.driver',
-                    'cndsc_runtime.live_view')
+                    'cndsc_runtime.live_view', 'cndsc_runtime.player')
 ROS_MODULES = ('rclpy', 'rcl_interfaces', 'sensor_msgs', 'std_msgs', 'rosgraph_msgs',
                'builtin_interfaces')
 
