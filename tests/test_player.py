@@ -110,6 +110,7 @@ def test_playing_paces_steps_by_bag_time_over_rate():
     player = Player(steps_of(5, period_ms=10, bag_period_ms=10), rate=2.0)
     player.start(100.0)
     assert drain(player, 100.0) == [0]
+    assert player.lag(100.0) == 0.0 and player.lag(100.007) == pytest.approx(0.002)
     assert player.wait(100.0) == pytest.approx(0.005)
     assert drain(player, 100.0049) == []
     assert drain(player, 100.005) == [10]
@@ -122,6 +123,7 @@ def test_paused_plays_nothing_and_play_next_plays_one_whole_step():
     player = Player(steps, paused=True)
     player.start(0.0)
     assert player.wait(0.0) is None and drain(player, 1e6) == []
+    assert player.lag(1e6) == 0.0
     answer, step = player.play_next(0.0)
     assert answer.success and step == steps[0]
     assert step.messages == (('/a', '/a0'), ('/b', '/b0'))

@@ -251,8 +251,11 @@ class Player:
         return max(0.0, self.due_at(self.position) - now)
 
     def lag(self, now: float) -> float:
-        """How late [s] the next step is at ``now`` (0 if it is not due yet)."""
-        return 0.0 if self.finished else max(0.0, now - self.due_at(self.position))
+        """How late [s] the next step is at ``now`` (0 if it is not due yet, or while paused
+        or finished)."""
+        if self.paused or self.finished:
+            return 0.0
+        return max(0.0, now - self.due_at(self.position))
 
     def next_due(self, now: float) -> tuple[int, Step] | None:
         """The next step and its index if it is due at ``now`` while playing (the position

@@ -187,7 +187,8 @@ class Progress:
     def note(self, line):
         """A line of its own (a service call's answer), unless ``--quiet``."""
         if not self.quiet:
-            sys.stderr.write(('\r' if self.tty else '') + f'[replay] {line}\n')
+            # on a terminal, over the progress line (cleared to its end)
+            sys.stderr.write(('\r\x1b[K' if self.tty else '') + f'[replay] {line}\n')
             sys.stderr.flush()
 
     def close(self):
