@@ -46,9 +46,9 @@ from cndsc_tools.presets import (
 )
 from cndsc_tools.supervision import ExperimentError
 
-__all__ = ['ExperimentSpec', 'ResolvedRun', 'resolved', 'member_spec', 'GRAPH_NODES', 'check_time_grid', 'check_step_timeout',
-           'check_controller_command', 'fifo_refused', 'RUN_OPTIONS', 'EXTERNAL_CONTROLLER',
-           'RUN_MARKER']
+__all__ = ['ExperimentSpec', 'ResolvedRun', 'resolved', 'member_spec', 'GRAPH_NODES',
+           'check_time_grid', 'check_step_timeout', 'check_controller_command', 'fifo_refused',
+           'RUN_OPTIONS', 'EXTERNAL_CONTROLLER', 'RUN_MARKER']
 
 ROLES = list(topics.ROLES)
 MODES = schema.MODES
