@@ -349,7 +349,7 @@ def test_run_graph_carries_the_fault_and_what_was_known(tmp_path):
     assert error.fault == {'message': '[RecorderNode]: FAULT: No space left on device '
                            'writing bag', 'node': 'recorder', 'kind': 'disk_full',
                            'node_exit_code': 1}
-    assert error.known == {'published': {}, 'recorded': None, 'scheduling': {},
+    assert error.known == {'published': {}, 'recorded': None, 'live': None, 'scheduling': {},
                            'log_errors': []}
 
 
