@@ -222,6 +222,7 @@ def test_a_schedule_with_shadows_equals_the_in_process_bank_bit_for_bit(layout, 
         500, 'dsc_classic', 'dsc_pe', 'scheduled')
     assert switch['bump'] == abs(effort_of(control)[500] - effort_of(control)[499])
     assert summary['controllers']['members']['spy']['answered_steps'] == 1001
+    assert summary['controllers']['members']['spy']['stale_steps'] == 0
     if layout == 'composed':
         return
     # The shadow is an open-loop re-evaluation done live: reevaluate.py gives its commands.

@@ -258,7 +258,9 @@ def limit_summary(run: ResolvedRun, bag_dir: Path) -> dict[str, Any]:
 def controllers_summary(run: ResolvedRun, bag_dir: Path, report: Mapping[str, Any],
                         lost: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """summary.json's ``controllers`` of a run with several: each one's spec and role and,
-    from the bag, its own metrics (:func:`~cndsc_analysis.metrics.member_metrics`); the
+    from the bag, its own metrics (:func:`~cndsc_analysis.metrics.member_metrics`; for a
+    shadow and the fallback also ``stale_steps``, the delivered steps it did not answer: in
+    real time those it fell behind on, never waited for); the
     transfer policy, the schedule, every switch and fail-over done (with its bump and the
     RMS of e1 after it), the controllers lost (failed or ended), the /control refused."""
     assert run.roster is not None
@@ -268,8 +270,14 @@ def controllers_summary(run: ResolvedRun, bag_dir: Path, report: Mapping[str, An
     error = ''
     try:
         recorded = read_run(bag_dir)
-        for name, member in members.items():
-            member.update(member_metrics(recorded, name))
+        realisation = run.realisation()
+        delivered = run.steps + 1 - (0 if realisation is None
+                                     else int(realisation.state_dropped.sum()))
+        for m in run.roster.members:
+            member = members[m.name]
+            member.update(member_metrics(recorded, m.name))
+            if m.fed_always:  # a shadow or the fallback answers every delivered step
+                member['stale_steps'] = delivered - member['answered_steps']
         for event, metrics in zip(switches, switch_metrics(
                 recorded, round(run.dt * 1e9), [event['step'] for event in switches])):
             event.update(metrics)
