@@ -235,6 +235,20 @@ def input_checks(first: Run, *others: Run, names: Iterable[str] | None = None
     return result
 
 
+def _figure_lines(ex: dict, number: int, out_dir: str | os.PathLike[str]) -> list[str]:
+    """The Markdown lines of an example's figures (each linked relative to ``out_dir``) and
+    their notes."""
+    lines: list[str] = []
+    for path in ex['figures']:
+        name = Path(path).name
+        title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')
+        link = path if not Path(path).is_absolute() else _relative(path, out_dir)
+        lines += [f'![Example {number}: {title}]({link})', '']
+    lines += [f'- {note}' for note in ex.get('figure_notes', ())]
+    lines += [''] if ex.get('figure_notes') else []
+    return lines
+
+
 def _relative(path: str | os.PathLike[str], start: str | os.PathLike[str]) -> str:
     return os.path.relpath(Path(path), Path(start)).replace(os.sep, '/')
 
@@ -431,13 +445,7 @@ def ab_report_markdown(data: dict[str, Any], out_dir: str | os.PathLike[str]) ->
                   '### Figures', '',
                   f'{"Both" if len(names) == 2 else f"All {len(names)}"} controllers overlaid '
                   f'({_colours(names)}).', '']
-        for path in ex['figures']:
-            name = Path(path).name
-            title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')
-            link = path if not Path(path).is_absolute() else _relative(path, out_dir)
-            lines += [f'![Example {number}: {title}]({link})', '']
-        lines += [f'- {note}' for note in ex.get('figure_notes', ())]
-        lines += [''] if ex.get('figure_notes') else []
+        lines += _figure_lines(ex, number, out_dir)
     return '\n'.join(lines)
 
 
@@ -656,13 +664,7 @@ def shadow_report_markdown(data: dict[str, Any], out_dir: str | os.PathLike[str]
                   'shadow\'s u beside the applied u (one colour per controller in every '
                   'figure); the estimator figures overlay every controller\'s own '
                   'diagnostics.', '']
-        for path in ex['figures']:
-            name = Path(path).name
-            title = name.removeprefix(f'ex{number}_').removesuffix('.png').replace('_', ' ')
-            link = path if not Path(path).is_absolute() else _relative(path, out_dir)
-            lines += [f'![Example {number}: {title}]({link})', '']
-        lines += [f'- {note}' for note in ex.get('figure_notes', ())]
-        lines += [''] if ex.get('figure_notes') else []
+        lines += _figure_lines(ex, number, out_dir)
     return '\n'.join(lines)
 
 
