@@ -92,7 +92,7 @@ FAILING = textwrap.dedent('''
 #: as a JSON line; a call ['diagnostics', NAME, TEXT] waits for a /diagnostics status of
 #: node NAME whose message contains TEXT, then writes a line on the FIFO of argv[2].
 CLIENT = textwrap.dedent('''
-    import json, sys
+    import json, sys, time
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from cndsc_interfaces.srv import ListControllers, SwitchController
@@ -126,7 +126,9 @@ CLIENT = textwrap.dedent('''
                 seen.extend((s.name, s.message, {v.key: v.value for v in s.values})
                             for s in message.status)
             node.create_subscription(DiagnosticArray, '/diagnostics', on_report, 10)
+            deadline = time.monotonic() + 300.0  # at most, against a run that failed
             while not any(n.endswith(what[1]) and what[2] in m for n, m, _ in seen):
+                assert time.monotonic() < deadline, f'no {what[2]!r} from {what[1]}: {seen[-3:]}'
                 rclpy.spin_once(node, timeout_sec=1.0)
             print(json.dumps(['diagnostics', next(s for s in seen if what[2] in s[1])]),
                   flush=True)
@@ -246,28 +248,45 @@ def simulated(tmp_path, options):
     return loop, built['controller']
 
 
-def client(tmp_path, env, calls, fifo):
-    script = tmp_path / 'client.py'
-    script.write_text(CLIENT)
-    return subprocess.Popen([sys.executable, str(script), json.dumps(calls), str(fifo)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+@pytest.fixture
+def client(tmp_path):
+    """Start the rclpy client (:data:`CLIENT`) with its calls; ended by PID after the test
+    if it is still up (a run that failed)."""
+    started = []
+
+    def start(env, calls, fifo):
+        script = tmp_path / 'client.py'
+        script.write_text(CLIENT)
+        started.append(subprocess.Popen(
+            [sys.executable, str(script), json.dumps(calls), str(fifo)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env))
+        return started[-1]
+    yield start
+    for process in started:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
 
 
 def answers(process):
-    """The client's JSON lines, once it has ended."""
-    out, err = process.communicate(timeout=600)
+    """The client's JSON lines, once it has ended (killed if it has not within 600 s)."""
+    try:
+        out, err = process.communicate(timeout=600)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
     assert process.returncode == 0, err
     return [json.loads(line) for line in out.splitlines()]
 
 
 def test_a_live_switch_lands_on_its_step_and_the_states_match_the_roles(tmp_path, gate,
-                                                                         domain):
+                                                                         domain, client):
     law = tmp_path / 'gate.py'
     law.write_text(GATE.format(step=300))
     env = {**ros_environment(domain.domain_id), 'CNDSC_TEST_GATE': str(gate)}
-    caller = client(tmp_path, env, [['switch', ['nobody'], [], 700],
-                                    ['switch', ['dsc_pe'], ['gate'], 700], ['list'],
-                                    ['release']], gate)
+    caller = client(env, [['switch', ['nobody'], [], 700],
+                          ['switch', ['dsc_pe'], ['gate'], 700], ['list'], ['release']], gate)
     domain.release()
     result = run(tmp_path / 'run', '--standby', 'dsc_pe', '--shadow', 'dsc_classic',
                  '--step-timeout', '300', '--wait-for-subscribers', '1',
@@ -290,13 +309,13 @@ def test_a_live_switch_lands_on_its_step_and_the_states_match_the_roles(tmp_path
         (700, 'requested')]
 
 
-def test_the_fallback_takes_over_the_step_the_law_fails_on(tmp_path, gate, domain):
+def test_the_fallback_takes_over_the_step_the_law_fails_on(tmp_path, gate, domain, client):
     laws = tmp_path / 'laws.py'
     laws.write_text(FAILING)
     fallback = tmp_path / 'gated.py'
     fallback.write_text(GATED_CLASSIC.format(step=600))  # held until /diagnostics said it
     env = {**ros_environment(domain.domain_id), 'CNDSC_TEST_GATE': str(gate)}
-    caller = client(tmp_path, env, [['diagnostics', 'plant', 'took over'], ['release']], gate)
+    caller = client(env, [['diagnostics', 'plant', 'took over'], ['release']], gate)
     domain.release()
     result = run(tmp_path / 'run', '--fallback', f'{fallback}:GatedClassic',
                  '--wait-for-subscribers',
