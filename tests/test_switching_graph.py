@@ -89,8 +89,10 @@ FAILING = textwrap.dedent('''
             return super().step(t, x, y_r, dy_r, dt)
 ''')
 #: An rclpy client: it calls what argv[1] (a JSON list of calls) says and prints each answer
-#: as a JSON line; a call ['diagnostics', NAME, TEXT] waits for a /diagnostics status of
-#: node NAME whose message contains TEXT, then writes a line on the FIFO of argv[2].
+#: as a JSON line. ['list', NAMES] asks the manager, then the lifecycle state of NAMES (not
+#: of a gated controller: the gate may be holding its executor); ['diagnostics', NAME, TEXT]
+#: waits for a /diagnostics status of node NAME whose message contains TEXT; ['release']
+#: writes a line on the FIFO of argv[2].
 CLIENT = textwrap.dedent('''
     import json, sys, time
     import rclpy
@@ -117,7 +119,7 @@ CLIENT = textwrap.dedent('''
             r = call(ListControllers, '/controller_manager/list_controllers',
                      ListControllers.Request())
             states = {n: call(GetState, f'/{n}/get_state', GetState.Request())
-                      .current_state.label for n in r.names}
+                      .current_state.label for n in what[1]}
             print(json.dumps(['list', list(zip(r.names, r.specs, r.states, r.roles)), states]),
                   flush=True)
         elif what[0] == 'diagnostics':
@@ -286,7 +288,8 @@ def test_a_live_switch_lands_on_its_step_and_the_states_match_the_roles(tmp_path
     law.write_text(GATE.format(step=300))
     env = {**ros_environment(domain.domain_id), 'CNDSC_TEST_GATE': str(gate)}
     caller = client(env, [['switch', ['nobody'], [], 700],
-                          ['switch', ['dsc_pe'], ['gate'], 700], ['list'], ['release']], gate)
+                          ['switch', ['dsc_pe'], ['gate'], 700],
+                          ['list', ['dsc_pe', 'dsc_classic']], ['release']], gate)
     domain.release()
     result = run(tmp_path / 'run', '--standby', 'dsc_pe', '--shadow', 'dsc_classic',
                  '--step-timeout', '300', '--wait-for-subscribers', '1',
@@ -299,7 +302,7 @@ def test_a_live_switch_lands_on_its_step_and_the_states_match_the_roles(tmp_path
     assert rows == [['gate', f'{law}:Gate', 'active', 'active'],
                     ['dsc_pe', 'dsc_pe', 'inactive', 'standby'],
                     ['dsc_classic', 'dsc_classic', 'active', 'shadow']]
-    assert states == {name: state for name, _, state, _ in rows}
+    assert states == {name: state for name, _, state, _ in rows[1:]}
     assert released == ['released']
     control = recorded(tmp_path / 'run')[topics.CONTROL.name]
     frames = [frame for _, frame, _ in control]
