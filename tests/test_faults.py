@@ -680,7 +680,7 @@ pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10,
 deadline = time.monotonic() + 60
 # The reference's one /clock subscription (its schedule and its use_sim_time clock).
 while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-    time.sleep(0.05)
+    rclpy.spin_once(node, timeout_sec=0.05)  # wakes on the graph's events
 for k in (0, 5, 10):  # every 5 steps at 1 kHz, in order (one reliable writer)
     message = Clock()
     message.clock.nanosec = k * 1_000_000

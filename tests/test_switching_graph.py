@@ -79,8 +79,10 @@ FAILING = textwrap.dedent('''
             return self.law.step(t, x, y_r, dy_r, dt)[0]
     class Stalls(Raises):
         def step(self, t, x, y_r, dy_r, dt):
-            if self.k == 300:
-                time.sleep(3.0)  # hangs: in real time its control goes stale
+            if self.k == 300:  # the fault itself: 3 s busy in step, so its control goes stale
+                until = time.monotonic() + 3.0
+                while time.monotonic() < until:
+                    pass
             return super().step(t, x, y_r, dy_r, dt)
     class Dies(Raises):
         def step(self, t, x, y_r, dy_r, dt):
