@@ -195,9 +195,7 @@ class PlantNode(Node):
             if schedule:
                 raise ParameterError(f'switches: {schedule[0]}: a switch needs two or more '
                                      'controllers (controllers)')
-            self.single = None if roster is None else roster.active
             return
-        self.single = None
         switches = parse_switches(schedule, seconds(period), steps, roster, transfer,
                                   'switches')
         self.mixer = ControlMixer(Selector(roster, switches, transfer, seconds(period)),
@@ -458,10 +456,6 @@ class PlantNode(Node):
                 if mixed is None:
                     return
                 ns, effort = mixed[0], (mixed[1],)
-            elif self.single is not None and name != self.single:
-                self.refuse(name, f'frame_id {name!r} is not the controller {self.single}',
-                            named=False)
-                return
         publish = self.stepper.control(ns, list(effort), now())
         if self.stepper.link_records:
             self.publish_link_records()
