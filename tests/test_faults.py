@@ -670,22 +670,25 @@ def test_sixty_seconds_at_one_kilohertz_lose_nothing(ros_env, tmp_path, experime
 # --------------------------------------------------------------------------- clock mismatch
 
 CLOCK_PUBLISHER = '''
-import sys, time, rclpy
+import sys, threading, rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 rclpy.init()
 node = rclpy.create_node('test_clock')
 pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=10,
                             reliability=ReliabilityPolicy.RELIABLE))
-deadline = time.monotonic() + 60
-# The reference's one /clock subscription (its schedule and its use_sim_time clock).
-while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-    rclpy.spin_once(node, timeout_sec=0.05)  # wakes on the graph's events
-for k in (0, 5, 10):  # every 5 steps at 1 kHz, in order (one reliable writer)
-    message = Clock()
-    message.clock.nanosec = k * 1_000_000
-    pub.publish(message)
-sys.stdin.read()  # alive (its samples deliverable) until the test closes stdin
+closed = threading.Event()  # the test closes stdin when it is done
+threading.Thread(target=lambda: (sys.stdin.read(), closed.set()), daemon=True).start()
+# Every 5 steps at 1 kHz, in order (one reliable writer), until stdin closes: a reader that
+# matches late (a loaded machine) still gets two of them in a row.
+k = 0
+while not closed.is_set():
+    if pub.get_subscription_count() > 0:
+        message = Clock()
+        message.clock.sec, message.clock.nanosec = divmod(k * 1_000_000, 1_000_000_000)
+        pub.publish(message)
+        k += 5
+    rclpy.spin_once(node, timeout_sec=0.02)  # paces the stream; wakes on the graph's events
 '''
 
 
@@ -717,5 +720,6 @@ def test_reference_refuses_a_clock_thinner_than_its_clock_period(ros_env):
     # Exit code 1 for the fault; or SIGALRM, which bounds an exit-time clean-up that a
     # loaded machine makes slow (cndsc_runtime.process.EXIT_LIMIT_S), after the same FAULT line.
     assert reference.returncode in (1, -signal.SIGALRM), stderr
-    assert re.search(r'FAULT: /clock of step 5 follows step 0.*clock_period_steps = 1', stderr), \
-        stderr
+    fault = re.search(r'FAULT: /clock of step (\d+) follows step (\d+).*clock_period_steps = 1',
+                      stderr)
+    assert fault and int(fault[1]) - int(fault[2]) == 5, stderr  # two /clock in a row

@@ -134,8 +134,8 @@ def test_a_diagnostic_that_turns_non_finite_stops_the_run_naming_it(tmp_path):
 NODE = ROOT / 'examples' / 'surface_law_node.py'
 
 
-def external(tmp_path, mode='lockstep', duration=1.0, rate=1000.0):
-    command = f'{sys.executable} {NODE} --ros-args -p rate:={rate}'
+def external(tmp_path, mode='lockstep', duration=1.0, rate=1000.0, node_args=''):
+    command = f'{sys.executable} {NODE} --ros-args -p rate:={rate} {node_args}'
     with open('/dev/null', 'w') as quiet:
         return run_experiment(ExperimentSpec(example=1, controller=None, duration=duration,
                                              out=tmp_path / 'run', mode=mode, rate=rate,
@@ -161,13 +161,14 @@ def test_an_external_node_in_lockstep_equals_the_plugin_in_process(tmp_path):
 
 @pytest.mark.graph
 def test_an_external_node_in_real_time(tmp_path):
-    # 500 Hz: a bare rclpy.spin node on a loaded 2-core machine can fall too far behind at
-    # 1 kHz for stale controls to keep the plant stable; the mode, not the speed, is tested.
-    summary = external(tmp_path, mode='realtime', rate=500.0)
-    assert summary['status'] == 'completed' and summary['steps'] == 500
+    # 100 Hz (filters alpha = 0.02 s, as explicit Euler needs dt <= alpha / 2): a bare
+    # rclpy.spin node beside other loads can fall behind at 500 Hz or more, and its stale
+    # controls then let the plant diverge; the mode, not the speed, is tested.
+    summary = external(tmp_path, mode='realtime', rate=100.0, node_args='-p alpha:=[0.02]')
+    assert summary['status'] == 'completed' and summary['steps'] == 100
     assert 0 < summary['fresh_control_ratio'] <= 1 and np.isfinite(summary['rms_e1'])
     control = read_run(tmp_path / 'run' / 'bag').control
-    assert len(control) > 0 and not np.any(control.stamp_ns % 2_000_000)  # on the step grid
+    assert len(control) > 0 and not np.any(control.stamp_ns % 10_000_000)  # on the step grid
 
 
 @pytest.mark.graph
