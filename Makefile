@@ -53,14 +53,19 @@ lint: setup
 	$(VENV)/bin/mypy
 	$(VENV)/bin/pylint $(foreach p,$(PACKAGES),src/$(p)/$(p))
 
+# Test processes side by side (pytest-xdist), one module to each at a time: a module's shared
+# fixtures run once, and the graph tests' waits on DDS overlap. TEST_JOBS=0 runs in one process.
+TEST_JOBS ?= 2
+XDIST := $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadfile)
+
 # Every tier but perf: timing and latency assertions depend on the machine's load.
 test: setup lint
-	$(PY) -m pytest -q -m 'not perf' tests
+	$(PY) -m pytest -q $(XDIST) -m 'not perf' tests
 
 # Every test that starts no ROS process, builds nothing and waits on no cluster (core, node
 # logic, bags, analysis).
 test-fast: setup
-	$(PY) -m pytest -q -m 'not graph and not build and not slow and not perf' tests
+	$(PY) -m pytest -q $(XDIST) -m 'not graph and not build and not slow and not perf' tests
 
 demo: setup
 	$(PY) scripts/ab_compare.py --example 1 --out runs/demo --overwrite

@@ -58,3 +58,21 @@ def _graph_tests_are_marked(request, monkeypatch):
             refuse()
         popen(self, args, *rest, **kwargs)
     monkeypatch.setattr(subprocess.Popen, '__init__', checked_popen)
+
+
+def _tier(item):
+    """0 for a build test, 1 for a graph or slow one, 2 for the rest."""
+    if item.get_closest_marker('build'):
+        return 0
+    return 1 if item.get_closest_marker('graph') or item.get_closest_marker('slow') else 2
+
+
+def pytest_collection_modifyitems(items):
+    """Modules with the longest tests first (build, then graph and slow, in their collected
+    order), so that side-by-side test processes (make test) share the long ones and end
+    together on the short ones; within a module the order stays as written."""
+    first = {}
+    for item in items:
+        module = item.nodeid.split('::')[0]
+        first[module] = min(first.get(module, 2), _tier(item))
+    items.sort(key=lambda item: first[item.nodeid.split('::')[0]])

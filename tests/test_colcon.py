@@ -41,19 +41,25 @@ def test_colcon_lists_every_package(colcon):
     assert sorted(result.stdout.split()) == PACKAGES
 
 
-@pytest.mark.parametrize('symlink', [False, True], ids=['install', 'symlink-install'])
-def test_colcon_build_in_ros_ws(colcon, underlay, tmp_path, symlink):
-    # Build, install and log trees go to tmp_path so the source tree stays clean.
-    command = [colcon, '--log-base', str(tmp_path / 'log'), 'build',
-               '--build-base', str(tmp_path / 'build'),
-               '--install-base', str(tmp_path / 'install')]
-    if symlink:
-        command.append('--symlink-install')
-    result = subprocess.run(command, cwd=ROOT / 'ros_ws', env=underlay, capture_output=True,
+def build(colcon, env, base, *options):
+    """``colcon build`` in ros_ws/ with build, install and log trees under ``base`` (the
+    source tree stays clean); the finished process, its success asserted."""
+    command = [colcon, '--log-base', str(base / 'log'), 'build', '--build-base',
+               str(base / 'build'), '--install-base', str(base / 'install'), *options]
+    result = subprocess.run(command, cwd=ROOT / 'ros_ws', env=env, capture_output=True,
                             text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert f'Summary: {len(PACKAGES)} packages finished' in result.stdout
-    install = tmp_path / 'install'
+    return result
+
+
+@pytest.fixture(scope='module')
+def workspace(colcon, underlay, tmp_path_factory):
+    """The whole workspace built as a user builds it: (install tree, colcon's output)."""
+    base = tmp_path_factory.mktemp('workspace')
+    return base / 'install', build(colcon, underlay, base).stdout
+
+
+def check_python_packages(install):
     for package, scripts in ENTRY_POINTS.items():
         for script in scripts:
             assert (install / package / 'lib' / package / script).is_file()
@@ -64,8 +70,32 @@ def test_colcon_build_in_ros_ws(colcon, underlay, tmp_path, symlink):
         config = install / package / 'share' / package / 'config'
         assert sorted(p.name for p in config.glob('*.yaml')) == [
             'example1.yaml', 'example2.yaml', 'example3.yaml']
+    assert (install / 'setup.bash').is_file()
+
+
+def test_colcon_build_in_ros_ws(workspace):
+    install, output = workspace
+    assert f'Summary: {len(PACKAGES)} packages finished' in output
+    assert sorted(p.name for p in install.iterdir() if p.is_dir()) == PACKAGES
+    check_python_packages(install)
     interfaces = install / 'cndsc_interfaces'
     assert (interfaces / 'share' / 'cndsc_interfaces' / 'srv' / 'SwitchController.srv').is_file()
     module = interfaces / 'lib' / f'python{sys.version_info[0]}.{sys.version_info[1]}'
     assert (module / 'site-packages' / 'cndsc_interfaces' / 'srv' / '__init__.py').is_file()
-    assert (install / 'setup.bash').is_file()
+
+
+def test_colcon_symlink_install_over_an_underlay(colcon, underlay, workspace, tmp_path):
+    """The Python packages in develop mode (--symlink-install), in an overlay on the built
+    workspace, which gives them the service types (the CMake package is built once)."""
+    env = {**underlay, 'COLCON_PREFIX_PATH': str(workspace[0])}
+    result = build(colcon, env, tmp_path, '--symlink-install', '--packages-skip',
+                   'cndsc_interfaces')
+    python_packages = [p for p in PACKAGES if p != 'cndsc_interfaces']
+    assert f'Summary: {len(python_packages)} packages finished' in result.stdout
+    install = tmp_path / 'install'
+    assert sorted(p.name for p in install.iterdir() if p.is_dir()) == python_packages
+    check_python_packages(install)
+    # develop mode: the installed package is a link to the source tree
+    links = list((install / 'cndsc_core').rglob('*.egg-link')) + [
+        p for p in (install / 'cndsc_core').rglob('*') if p.is_symlink()]
+    assert links, 'no link back to src/ in the symlink install'
