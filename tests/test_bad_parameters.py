@@ -247,6 +247,8 @@ def recorder_cases(tmp):
              'live_host', '256.1.1.1', 'not an address'),
         case('recorder', p(f'output:={bag}', 'live_rate:=0.0'), 'live_rate', '0.0'),
         case('recorder', p(f'output:={bag}', 'live_wait:=maybe'), 'live_wait', 'maybe'),
+        case('recorder', p(f'output:={bag}', 'external_controller:=maybe'),
+             'external_controller', 'maybe'),
         case('recorder', p(f'output:={bag}', 'live_wait:=true'), 'live_wait', 'live_port',
              'needs'),
     ]

@@ -162,6 +162,10 @@ LIMIT_PARAMETERS = table(
     Parameter('stop_on_violation', False, 'end the run (exit 1, status violated) at the first '
               'published state outside its bounds'),
 )
+#: A run whose controller is an outside command (run_experiment --controller-command).
+EXTERNAL_CONTROLLER = Parameter('external_controller', False, 'the controller is not a cndsc '
+                                'node: start once its /control publisher is matched, without '
+                                'its ready announcement')
 #: The plant node (plant_node.py), in the order it declares them.
 PLANT_NODE = table(
     *PLANT_PARAMETERS.values(),
@@ -170,8 +174,7 @@ PLANT_NODE = table(
     Parameter('wait_for_subscribers', 0, 'step 0 also waits until this many subscriptions '
               'outside the graph (a viewer, a recorder on another host) have matched '
               '/plant/state', 0, 1000),
-    Parameter('external_controller', False, 'the controller is not a cndsc node: start once '
-              'its /control publisher is matched, without its ready announcement'),
+    EXTERNAL_CONTROLLER,
     Parameter('control_timeout_steps', CONTROL_TIMEOUT_STEPS, 'real time: stop the run when '
               'the control applied at a tick is older than this many periods (0: no '
               'watchdog)', 0, MAX_CONTROL_TIMEOUT_STEPS),
@@ -244,6 +247,9 @@ RECORDER_NODE = table(
               above=0.0, high=live.MAX_RATE_HZ),
     Parameter('live_wait', False, 'the recorder announces ready (and step 0 waits) only once a '
               'live viewer has subscribed to /plant/state'),
+    EXTERNAL_CONTROLLER.but(description='the controller is not a cndsc node: announce ready '
+                            'only once /control has a publisher matched (it announces nothing '
+                            'itself)'),
 )
 
 #: Each node's own table (without :data:`EVERY_NODE`), by role.

@@ -115,6 +115,7 @@ class RecorderNode(Node):
         self.writer.open()
         typestore = get_typestore(Stores.ROS2_JAZZY)
         self.recorded = {}
+        self.subscriptions_by_topic = {}
         self.pending = []  # (connection, receive time [ns], CDR) not yet written
         for name in names:
             topic = table[name]
@@ -123,17 +124,24 @@ class RecorderNode(Node):
             # The live view's schema is the one the bag carries for the topic.
             channel = None if self.live is None else self.live.add_channel(
                 name, topic.type, connection.msgdef.data)
-            self.create_subscription(MESSAGE_CLASSES[topic.type], name,
-                                     self._writer_for(name, connection, channel), DATA_QOS,
-                                     raw=True)
+            self.subscriptions_by_topic[name] = self.create_subscription(
+                MESSAGE_CLASSES[topic.type], name, self._writer_for(name, connection, channel),
+                DATA_QOS, raw=True)
         self.path = path
         #: The one fault line of a write the OS refused ('' while every write succeeded).
         self.write_fault = ''
         #: In :meth:`close`: a refusal is reported by the node itself.
         self.closing = False
-        self.ready = ReadyAnnouncer(
-            self, 'recorder', [],
-            until=self.live.has_viewer if self.live is not None and p['live_wait'] else None)
+        conditions = []
+        if self.live is not None and p['live_wait']:
+            conditions.append(self.live.has_viewer)
+        control = self.subscriptions_by_topic.get(topics.CONTROL.name)
+        if p['external_controller'] and control is not None:
+            # An outside controller announces nothing: what it publishes before this
+            # subscription has matched its publisher would be lost to the bag.
+            conditions.append(lambda: control.get_publisher_count() > 0)
+        self.ready = ReadyAnnouncer(self, 'recorder', [], until=(
+            (lambda: all(condition() for condition in conditions)) if conditions else None))
         self.report = wall_timer(self, 0.1, self.on_report)
         self.health = DiagnosticsReporter(self)
 

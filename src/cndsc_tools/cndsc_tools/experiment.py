@@ -641,6 +641,7 @@ class ResolvedRun:
                       **self.bounds.parameters()},
             'reference': {**run, **clock, **critical, 'duration': float(spec.duration)},
             'recorder': {'output': str(bag_dir), 'graph_roles': ROLES,
+                         'external_controller': spec.controller_command is not None,
                          'topics': [t.name for t in topics.recorded_topics(
                              self.link_active)],
                          **(NO_LIVE if self.live is None else self.live.parameters())},
