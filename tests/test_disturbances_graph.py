@@ -20,8 +20,10 @@ from cndsc_core.builders import build_controller, build_plant
 from cndsc_core.disturbances import Disturbances
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
+from cndsc_core.timebase import period_ns
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import run_experiment
+from cndsc_tools.supervision import ExperimentError
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
@@ -130,15 +132,39 @@ def test_a_noisy_run_records_what_the_controller_received(tmp_path):
 
 @pytest.mark.graph
 def test_real_time_with_noise_and_drops(tmp_path):
-    # Not about the watchdog, nor about how well a loaded machine tracks in real time.
-    summary, run = graph_run(tmp_path / 'run', mode='realtime', noise_std=(1e-3,),
-                             drop_prob=0.05, control_drop_prob=0.05, seed=4, composed=False,
-                             control_timeout_steps=0)
-    assert summary['steps'] == 1000 and 0 < summary['fresh_control_ratio'] < 1
+    """Each step the plant ran applied that step's draws, however late the controller was.
+
+    How well a loaded machine tracks is make bench's; beside a load the run may be stopped
+    by the watchdog (test_realtime_load), and what it ran is checked the same way."""
+    out = tmp_path / 'run'
+    fields = {'noise_std': (1e-3,), 'drop_prob': 0.05, 'control_drop_prob': 0.05, 'seed': 4}
+    try:
+        summary, run = graph_run(out, mode='realtime', composed=False, **fields)
+    except ExperimentError as error:
+        summary, run = json.loads((out / 'summary.json').read_text()), read_run(out / 'bag')
+        assert summary['fault']['kind'] == 'stale_control', error
+    else:
+        assert summary['steps'] == 1000 and 0 < summary['fresh_control_ratio'] < 1
     assert summary['disturbances']['active'] and summary['disturbances']['seed'] == 4
-    dropped = run.link.value('state_dropped') > 0.5
-    assert 0 < dropped.sum() < 0.15 * len(dropped)
-    assert len(run.measured) > 0 and len(run.applied) == len(run.link)
+    draws = Disturbances.from_parameters(**{k: list(v) if isinstance(v, tuple) else v
+                                            for k, v in fields.items()}).realise(3, 1000, DT)
+    period = period_ns(1 / DT)
+    ran = run.link.stamp_ns // period  # every step the plant applied an input at
+    assert len(ran) > 0 and np.all(ran == np.arange(len(ran)))
+    assert_array_equal(run.link.value('state_dropped') > 0.5, draws.state_dropped[ran])
+    assert_array_equal(run.applied.value('d', 'effort'), draws.input[ran])
+    # What the plant takes up when a control arrives is one the control draw let through.
+    passed = ~draws.control_dropped[run.control.stamp_ns // period]
+    arrived = run.link.value('control_arrived') > 0.5
+    held = (run.applied.value('u_applied', 'effort') - run.applied.value('d', 'effort'))[arrived]
+    gap = np.abs(held[:, None] - run.control['u'][passed][None, :]).min(axis=1, initial=np.inf)
+    assert np.all(gap <= 1e-9 * (1 + np.abs(held)))
+    # The controller saw the true state plus that step's noise, at published steps the
+    # link did not drop (a step the plant was late for is not published).
+    seen = run.measured.stamp_ns // period
+    assert len(seen) > 0 and not draws.state_dropped[seen].any()
+    truth = run.state.position[np.searchsorted(run.state.stamp_ns // period, seen)]
+    assert_array_equal(run.measured.position, truth + draws.noise[seen])
 
 
 @pytest.mark.graph
