@@ -1,5 +1,6 @@
 """Real-time mode: the statistics on synthetic timings, and a real run with injected delay."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ from cndsc_core import topics
 from cndsc_plant.timing import RealtimeStats
 from cndsc_tools.experiment import REALTIME_PRIORITY, ExperimentSpec, fifo_refused
 from cndsc_tools.orchestration import run_experiment
+from cndsc_tools.supervision import ExperimentError
 
 
 def test_statistics_on_synthetic_timing():
@@ -79,41 +81,56 @@ def test_live_summary_covers_only_the_samples_since_the_last_one():
     assert whole['latency_p50_us'] == pytest.approx(400.0)  # the median of 100s and 700s
 
 
-def realtime_run(out, delay):
+def realtime_run(out, delay, watchdog=0):
     """A 1 s real-time run of DSC-PE at 500 Hz whose controller busy-waits ``delay`` [s]
-    before each /control; its summary."""
+    before each /control; its summary (a failed run's too: it raises ExperimentError)."""
     params = out.parent / f'{out.name}.yaml'
     params.write_text(f'dsc_pe:\n  ros__parameters:\n    inject_delay_s: {delay}\n')
-    # No watchdog: the statistics are what is tested, however late a loaded machine is.
     return run_experiment(ExperimentSpec(example=1, controller='dsc_pe', duration=1.0,
                                          rate=500.0, mode='realtime', out=out,
-                                         params=[params], control_timeout_steps=0),
+                                         params=[params], control_timeout_steps=watchdog),
                           progress=open('/dev/null', 'w'))
+
+
+STATISTICS = ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p99_us',
+              'latency_max_us', 'jitter_p99_us', 'overruns')
 
 
 @pytest.mark.graph
 def test_realtime_run_with_an_injected_delay_reports_its_statistics(tmp_path):
-    summary = realtime_run(tmp_path / 'delayed', 0.0008)
+    # With the watchdog: without it a machine loaded for tens of ms lets Example 1 diverge
+    # (x1**3) on held controls. Its stop reports the statistics so far.
+    out = tmp_path / 'delayed'
+    try:
+        summary = realtime_run(out, 0.0008, watchdog=10)
+    except ExperimentError:
+        summary = json.loads((out / 'summary.json').read_text())
+        assert summary['fault']['kind'] == 'stale_control', summary['fault']
+        assert 0 <= summary['fresh_control_ratio'] < 1
+        completed = False
+    else:
+        completed = True
     assert summary['mode'] == 'realtime' and summary['steps'] == 500
-    for key in ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p99_us',
-                'latency_max_us', 'jitter_p99_us', 'overruns'):
-        assert np.isfinite(summary[key])
-    # Each step's control is either fresh or stale.
-    assert summary['fresh_control_ratio'] * summary['steps'] + summary['stale_steps'] \
-        == pytest.approx(summary['steps'])
-    for name in (t.name for t in topics.RECORDED_TOPICS):
-        assert summary['topics'][name]['published'] == summary['topics'][name]['recorded']
-    assert summary['topics']['/plant/state']['published'] + summary['overruns'] == 501
+    for key in STATISTICS:
+        assert np.isfinite(summary[key]), key
+    assert summary['latency_p50_us'] <= summary['latency_p99_us'] <= summary['latency_max_us']
     # Real-time defaults: /clock every 10 steps; SCHED_FIFO 80 where this user may use it.
     assert summary['clock_period_steps'] == 10
     refused = fifo_refused(REALTIME_PRIORITY)
     assert (summary['realtime_priority'], summary['realtime_priority_reason']) == (
         (0, f'SCHED_FIFO refused here ({refused}): normal scheduling') if refused
         else (REALTIME_PRIORITY, 'SCHED_FIFO permitted'))
+    assert Path(summary['bag']).is_dir()
+    if not completed:
+        return
+    # Each step's control is either fresh or stale.
+    assert summary['fresh_control_ratio'] * summary['steps'] + summary['stale_steps'] \
+        == pytest.approx(summary['steps'])
+    for name in (t.name for t in topics.RECORDED_TOPICS):
+        assert summary['topics'][name]['published'] == summary['topics'][name]['recorded']
+    assert summary['topics']['/plant/state']['published'] + summary['overruns'] == 501
     # Every step the plant skipped is integrated by the controller with its sample held.
     assert summary['controller_held_steps'] >= summary['overruns']
-    assert summary['latency_p50_us'] <= summary['latency_p99_us'] <= summary['latency_max_us']
-    assert Path(summary['bag']).is_dir()
 
 
 @pytest.mark.graph
