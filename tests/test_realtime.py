@@ -1,12 +1,14 @@
 """Real-time mode: the statistics on synthetic timings, and a real run with injected delay."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cndsc_core import topics
+from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S
 from cndsc_plant.timing import RealtimeStats
 from cndsc_tools.experiment import REALTIME_PRIORITY, ExperimentSpec, fifo_refused
 from cndsc_tools.orchestration import run_experiment
@@ -98,14 +100,19 @@ STATISTICS = ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p
 
 @pytest.mark.graph
 def test_realtime_run_with_an_injected_delay_reports_its_statistics(tmp_path):
-    # With the watchdog: without it a machine loaded for tens of ms lets Example 1 diverge
-    # (x1**3) on held controls. Its stop reports the statistics so far.
+    # With the watchdog (5 periods at 500 Hz, docs/graph.md): without it a machine loaded
+    # for tens of ms lets Example 1 (x1**3) diverge on held controls. A stop reports the
+    # statistics so far; so does a divergence, which only the warm-up leaves unwatched.
     out = tmp_path / 'delayed'
     try:
-        summary = realtime_run(out, 0.0008, watchdog=10)
+        summary = realtime_run(out, 0.0008, watchdog=5)
     except ExperimentError:
         summary = json.loads((out / 'summary.json').read_text())
-        assert summary['fault']['kind'] == 'stale_control', summary['fault']
+        fault = summary['fault']
+        diverged = re.search(r'state diverged at step (\d+) ', fault['message'])
+        assert fault['kind'] == 'stale_control' or (
+            fault['kind'] == 'divergence' and int(diverged[1]) < CONTROL_WATCH_WARMUP_S * 500), \
+            fault
         assert 0 <= summary['fresh_control_ratio'] < 1
         completed = False
     else:
