@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import script_main
 from numpy.testing import assert_array_equal
+from test_realtime_load import assert_ended_by_load
 
 from cndsc_analysis.bag import read_run
 from cndsc_analysis.metrics import compute_metrics
@@ -140,9 +141,9 @@ def test_real_time_with_noise_and_drops(tmp_path):
     fields = {'noise_std': (1e-3,), 'drop_prob': 0.05, 'control_drop_prob': 0.05, 'seed': 4}
     try:
         summary, run = graph_run(out, mode='realtime', composed=False, **fields)
-    except ExperimentError as error:
+    except ExperimentError:
         summary, run = json.loads((out / 'summary.json').read_text()), read_run(out / 'bag')
-        assert summary['fault']['kind'] == 'stale_control', error
+        assert_ended_by_load(summary['fault'], 1 / DT)
     else:
         assert summary['steps'] == 1000 and 0 < summary['fresh_control_ratio'] < 1
     assert summary['disturbances']['active'] and summary['disturbances']['seed'] == 4

@@ -1,14 +1,13 @@
 """Real-time mode: the statistics on synthetic timings, and a real run with injected delay."""
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_realtime_load import assert_ended_by_load
 
 from cndsc_core import topics
-from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S
 from cndsc_plant.timing import RealtimeStats
 from cndsc_tools.experiment import REALTIME_PRIORITY, ExperimentSpec, fifo_refused
 from cndsc_tools.orchestration import run_experiment
@@ -108,11 +107,7 @@ def test_realtime_run_with_an_injected_delay_reports_its_statistics(tmp_path):
         summary = realtime_run(out, 0.0008, watchdog=5)
     except ExperimentError:
         summary = json.loads((out / 'summary.json').read_text())
-        fault = summary['fault']
-        diverged = re.search(r'state diverged at step (\d+) ', fault['message'])
-        assert fault['kind'] == 'stale_control' or (
-            fault['kind'] == 'divergence' and int(diverged[1]) < CONTROL_WATCH_WARMUP_S * 500), \
-            fault
+        assert_ended_by_load(summary['fault'], 500.0)
         assert 0 <= summary['fresh_control_ratio'] < 1
         completed = False
     else:

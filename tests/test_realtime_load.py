@@ -7,6 +7,7 @@ These start real node graphs over DDS. They assert what happened, never how fast
 import contextlib
 import json
 import os
+import re
 import signal
 import time
 
@@ -16,7 +17,7 @@ from cndsc_bench.load_harness import Load
 from test_faults import Experiment, alive
 
 from cndsc_analysis.bag import read_run
-from cndsc_core.timebase import period_ns
+from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S, period_ns
 from cndsc_runtime.messaging import DATA_QOS
 from cndsc_tools.experiment import ExperimentSpec, fifo_refused
 from cndsc_tools.orchestration import run_experiment
@@ -41,6 +42,15 @@ def assert_realtime_bag(bag):
         for values in (stream.position, stream.velocity, stream.effort):
             assert np.all(np.isfinite(values)), f'{stream.topic} holds non-finite values'
     return run
+
+
+def assert_ended_by_load(fault, rate_hz):
+    """A real-time run that a loaded machine ended early: the watchdog stopped it, or it
+    diverged inside the warm-up the watchdog leaves unwatched (docs/graph.md)."""
+    diverged = re.search(r'state diverged at step (\d+) ', fault['message'])
+    assert fault['kind'] == 'stale_control' or (
+        fault['kind'] == 'divergence' and int(diverged[1]) < CONTROL_WATCH_WARMUP_S * rate_hz), \
+        fault
 
 
 @pytest.mark.parametrize('composed', [False, True], ids=['separate', 'composed'])
