@@ -64,7 +64,7 @@ GATED_CLASSIC = textwrap.dedent('''
 ''')
 #: A law that fails at step 300: it raises, or its process kills itself.
 FAILING = textwrap.dedent('''
-    import os, signal, time
+    import os, signal, threading
     from cndsc_core import registry
     from cndsc_tools.presets import preset_path, read_params_file
     class Raises:
@@ -79,10 +79,11 @@ FAILING = textwrap.dedent('''
             return self.law.step(t, x, y_r, dy_r, dt)[0]
     class Stalls(Raises):
         def step(self, t, x, y_r, dy_r, dt):
-            if self.k == 300:  # the fault itself: 3 s busy in step, so its control goes stale
-                until = time.monotonic() + 3.0
-                while time.monotonic() < until:
-                    pass
+            # The fault itself: step blocks 3 s (a law stuck in a call), so its control goes
+            # stale. Blocked, not spinning: a spin at SCHED_FIFO 80 takes a core from all the
+            # rest, the recorder's DDS threads too, which then lose messages (a counted loss).
+            if self.k == 300:
+                threading.Event().wait(3.0)
             return super().step(t, x, y_r, dy_r, dt)
     class Dies(Raises):
         def step(self, t, x, y_r, dy_r, dt):
