@@ -54,9 +54,10 @@ lint: setup
 	$(VENV)/bin/pylint $(foreach p,$(PACKAGES),src/$(p)/$(p))
 
 # Test processes side by side (pytest-xdist), one module to each at a time: a module's shared
-# fixtures run once, and the graph tests' waits on DDS overlap. TEST_JOBS=0 runs in one process.
+# fixtures run once, and the graph tests' waits on DDS overlap; modules go out in the order
+# tests/conftest.py sets (longest first). TEST_JOBS=0 runs in one process.
 TEST_JOBS ?= 2
-XDIST := $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadfile)
+XDIST := $(if $(filter 0,$(TEST_JOBS)),,-n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder)
 
 # Every tier but perf: timing and latency assertions depend on the machine's load.
 test: setup lint

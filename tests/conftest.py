@@ -4,6 +4,7 @@ that starts node processes must be marked ``graph`` (``make test-fast`` leaves t
 import os
 import re
 import subprocess
+from collections import Counter
 
 import pytest
 
@@ -68,11 +69,20 @@ def _tier(item):
 
 
 def pytest_collection_modifyitems(items):
-    """Modules with the longest tests first (build, then graph and slow, in their collected
-    order), so that side-by-side test processes (make test) share the long ones and end
-    together on the short ones; within a module the order stays as written."""
-    first = {}
+    """Modules with the longest tests first: build, then graph and slow ones (those with more
+    such tests first), then the rest (more tests first). Side-by-side test processes (make
+    test; the Makefile keeps this order, --no-loadscope-reorder) then share the long modules
+    and end together on the short ones; within a module the order stays as written."""
+    tier: dict[str, int] = {}
+    long_tests: Counter[str] = Counter()
+    tests: Counter[str] = Counter()
     for item in items:
         module = item.nodeid.split('::')[0]
-        first[module] = min(first.get(module, 2), _tier(item))
-    items.sort(key=lambda item: first[item.nodeid.split('::')[0]])
+        tier[module] = min(tier.get(module, 2), _tier(item))
+        long_tests[module] += _tier(item) < 2
+        tests[module] += 1
+
+    def order(item):
+        module = item.nodeid.split('::')[0]
+        return tier[module], -long_tests[module], -tests[module]
+    items.sort(key=order)
