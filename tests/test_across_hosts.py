@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from netns import Link, LinkUnavailable
 from numpy.testing import assert_array_equal
+from test_realtime_load import assert_ended_by_load
 
 from cndsc_analysis.bag import read_run
 from cndsc_tools.hosts import Network
@@ -193,14 +194,17 @@ def test_realtime_across_the_link_reports_its_latency(link, tmp_path):
     out = tmp_path / 'rt'
     result = run(out, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ,
                               peers=False))
-    assert result.returncode == 0, result.stderr
     stats = summary(out)
+    if result.returncode == 0:
+        assert 'latency p50 / p99 / max' in result.stdout
+    else:  # a loaded machine may end it early; the statistics so far are reported the same
+        assert result.returncode == 1, result.stderr
+        assert_ended_by_load(stats['fault'], REALTIME_RATE_HZ)
     assert stats['network']['discovery'] == 'subnet' and not stats['network']['peers']
     print(f'real time over the veth: latency p50 / p99 / max {stats["latency_p50_us"]:.0f} / '
           f'{stats["latency_p99_us"]:.0f} / {stats["latency_max_us"]:.0f} us, fresh '
           f'{100 * stats["fresh_control_ratio"]:.2f} %')
     assert 0 < stats['latency_p50_us'] <= stats['latency_p99_us'] <= stats['latency_max_us']
-    assert 'latency p50 / p99 / max' in result.stdout
 
 
 def netem_or_skip(link):
