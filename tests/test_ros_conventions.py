@@ -164,14 +164,12 @@ print(json.dumps({'successful': result.successful, 'reason': result.reason,
 
 
 def test_a_live_set_is_refused_and_every_node_reports_on_diagnostics(tmp_path):
-    """While a run goes (real time at 500 Hz, stopped by SIGINT once the client has its
-    answer), a client in its domain (read from the line printed at start) asks to change k:
-    refused as read-only; /diagnostics has every node; the controller's lifecycle services
-    say it is active."""
+    """While a run goes (lockstep, 300 s of sim time, stopped by SIGINT once the client has
+    its answer), a client in its domain (read from the line printed at start) asks to change
+    k: refused as read-only; /diagnostics has every node; the controller's lifecycle services
+    say it is active. Lockstep: a real-time run beside a load may diverge in its warm-up."""
     command = [sys.executable, str(SCRIPT), '--example', '1', '--controller', 'dsc_pe',
-               '--duration', '300', '--rate', '500', '--mode', 'realtime',
-               '--control-timeout-steps', '0',  # stopped by SIGINT; the watchdog is not tested
-               '--out', str(tmp_path / 'run')]
+               '--duration', '300', '--rate', '500', '--out', str(tmp_path / 'run')]
     with subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           cwd=ROOT) as experiment:
         try:
@@ -194,8 +192,8 @@ def test_a_live_set_is_refused_and_every_node_reports_on_diagnostics(tmp_path):
     names = set(answer['diagnostics'])
     assert {'/plant', '/reference', '/recorder', '/dsc_pe'} <= names, names
     level, message = answer['diagnostics']['/plant']
-    assert level in (0, 1) and message in ('running', 'waiting for the graph to match') \
-        or message.startswith('fresh control')
+    assert level == 0 and message in ('running', 'waiting for the graph to match'), (level,
+                                                                                   message)
 
 
 def test_states_leaving_the_center_box_are_reported(tmp_path):
