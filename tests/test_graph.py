@@ -4,6 +4,7 @@ import functools
 import json
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from cndsc_core.simulate import simulate_sampled
 from cndsc_core.timebase import period_ns, seconds
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import run_experiment
+from cndsc_tools.supervision import DomainLease
 
 ROOT = Path(__file__).resolve().parents[1]
 DURATION = 1.0
@@ -48,29 +50,48 @@ def shared_memory_segments():
             if 'port' not in path.name and not path.name.endswith('_el')}
 
 
-def mapped_segments():
-    """The /dev/shm segments some live process has mapped (its participant's, in use)."""
+def mapped_segments(domain_id=None):
+    """The /dev/shm segments some live process has mapped (its participant's, in use); with
+    ``domain_id``, only processes whose environment sets that ROS_DOMAIN_ID."""
     names = set()
-    for maps in Path('/proc').glob('[0-9]*/maps'):
+    tag = None if domain_id is None else f'ROS_DOMAIN_ID={domain_id}'.encode()
+    for process in Path('/proc').glob('[0-9]*'):
         try:
-            lines = maps.read_text().splitlines()
+            if tag is not None and tag not in (process / 'environ').read_bytes().split(b'\0'):
+                continue
+            lines = (process / 'maps').read_text().splitlines()
         except OSError:
             continue
-        names.update(line.rsplit('/', 1)[-1] for line in lines if '/dev/shm/fastrtps_' in line)
+        names.update(line.rsplit('/', 1)[-1].removesuffix(' (deleted)') for line in lines
+                     if '/dev/shm/fastrtps_' in line)
     return names
 
 
 @pytest.mark.graph
 def test_a_run_leaves_no_shared_memory_behind(tmp_path):
     """The nodes exit through Fast DDS's exit-time clean-up, which removes their segments
-    (an os._exit after the teardown left all four behind, run after run). A new segment that
-    a live process maps belongs to another participant on the machine, not to this run."""
-    before = shared_memory_segments()
+    (an os._exit after the teardown left all four behind, run after run). The run's own
+    segments are those its processes (found by their ROS_DOMAIN_ID) map while it goes: other
+    runs on the machine (the other test process's, nodes killed by SIGKILL) leave theirs."""
+    with DomainLease() as lease:
+        domain_id = lease.domain_id
     spec = ExperimentSpec(example=1, controller='dsc_pe', duration=0.5, out=tmp_path / 'run',
-                          rate=RATE)
-    run_experiment(spec, progress=open('/dev/null', 'w'))
-    new = shared_memory_segments() - before
-    assert not new - mapped_segments(), new
+                          rate=RATE, domain_id=domain_id)
+    seen, done = set(), threading.Event()
+
+    def watch():
+        while not done.wait(0.05):  # the poll period; the run's nodes live for seconds
+            seen.update(mapped_segments(domain_id))
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        run_experiment(spec, progress=open('/dev/null', 'w'))
+    finally:
+        done.set()
+        watcher.join()
+    ours = {name for name in seen if 'port' not in name and not name.endswith('_el')}
+    assert ours, 'no segment of the run was seen mapped'
+    assert not ours & shared_memory_segments(), ours & shared_memory_segments()
 
 
 @pytest.mark.graph

@@ -99,7 +99,9 @@ def _listen(procs, tmp_path, names, expected, timeout=120.0):
 
 def _finish(listener, replay):
     out, err = replay.communicate(timeout=120)
-    assert replay.returncode == 0, err
+    # replay.py too ends a hung exit-time clean-up by SIGALRM, after its last message
+    # (docs/troubleshooting.md): a loaded machine's Fast DDS clean-up can take that long.
+    assert replay.returncode in (0, -signal.SIGALRM), err
     got, lerr = listener.communicate(timeout=150)
     # The listener prints what it heard before its rclpy teardown, which its SIGALRM bounds
     # to 3 s: an exit by SIGALRM still leaves complete output.
