@@ -115,7 +115,7 @@ class RecorderNode(Node):
         self.writer.open()
         typestore = get_typestore(Stores.ROS2_JAZZY)
         self.recorded = {}
-        self.subscriptions_by_topic = {}
+        control = None  # the /control subscription, if /control is recorded
         self.pending = []  # (connection, receive time [ns], CDR) not yet written
         for name in names:
             topic = table[name]
@@ -124,9 +124,11 @@ class RecorderNode(Node):
             # The live view's schema is the one the bag carries for the topic.
             channel = None if self.live is None else self.live.add_channel(
                 name, topic.type, connection.msgdef.data)
-            self.subscriptions_by_topic[name] = self.create_subscription(
+            subscription = self.create_subscription(
                 MESSAGE_CLASSES[topic.type], name, self._writer_for(name, connection, channel),
                 DATA_QOS, raw=True)
+            if name == topics.CONTROL.name:
+                control = subscription
         self.path = path
         #: The one fault line of a write the OS refused ('' while every write succeeded).
         self.write_fault = ''
@@ -135,7 +137,6 @@ class RecorderNode(Node):
         conditions = []
         if self.live is not None and p['live_wait']:
             conditions.append(self.live.has_viewer)
-        control = self.subscriptions_by_topic.get(topics.CONTROL.name)
         if p['external_controller'] and control is not None:
             # An outside controller announces nothing: what it publishes before this
             # subscription has matched its publisher would be lost to the bag.
