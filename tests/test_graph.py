@@ -44,10 +44,15 @@ def tmp_root(tmp_path_factory):
     return str(tmp_path_factory.mktemp('graph'))
 
 
+def participant_segment(name):
+    """Whether a /dev/shm name is a participant's data segment (not a port or its lock)."""
+    return 'port' not in name and not name.endswith('_el')
+
+
 def shared_memory_segments():
     """Fast DDS's shared-memory segments in /dev/shm (one per participant, ~0.5 MB)."""
     return {path.name for path in Path('/dev/shm').glob('fastrtps_*')
-            if 'port' not in path.name and not path.name.endswith('_el')}
+            if participant_segment(path.name)}
 
 
 def mapped_segments(domain_id=None):
@@ -89,7 +94,7 @@ def test_a_run_leaves_no_shared_memory_behind(tmp_path):
     finally:
         done.set()
         watcher.join()
-    ours = {name for name in seen if 'port' not in name and not name.endswith('_el')}
+    ours = set(filter(participant_segment, seen))
     assert ours, 'no segment of the run was seen mapped'
     assert not ours & shared_memory_segments(), ours & shared_memory_segments()
 
