@@ -199,7 +199,7 @@ def test_realtime_across_the_link_reports_its_latency(link, tmp_path):
         assert 'latency p50 / p99 / max' in result.stdout
     else:  # a loaded machine may end it early; the statistics so far are reported the same
         assert result.returncode == 1, result.stderr
-        assert_ended_by_load(stats['fault'], REALTIME_RATE_HZ)
+        assert_ended_by_load(stats['fault'])
     assert stats['network']['discovery'] == 'subnet' and not stats['network']['peers']
     print(f'real time over the veth: latency p50 / p99 / max {stats["latency_p50_us"]:.0f} / '
           f'{stats["latency_p99_us"]:.0f} / {stats["latency_max_us"]:.0f} us, fresh '

@@ -143,7 +143,7 @@ def test_real_time_with_noise_and_drops(tmp_path):
         summary, run = graph_run(out, mode='realtime', composed=False, **fields)
     except ExperimentError:
         summary, run = json.loads((out / 'summary.json').read_text()), read_run(out / 'bag')
-        assert_ended_by_load(summary['fault'], 1 / DT)
+        assert_ended_by_load(summary['fault'])
     else:
         assert summary['steps'] == 1000 and 0 < summary['fresh_control_ratio'] < 1
     assert summary['disturbances']['active'] and summary['disturbances']['seed'] == 4

@@ -223,7 +223,13 @@ def test_failed_summary_holds_the_fault_and_the_counts_known_so_far():
     assert set(summary['topics']) == set(expected)
     assert summary['topics']['/clock'] == {'published': 7, 'recorded': 6}
     assert summary['topics']['/plant/state'] == {'published': None, 'recorded': 0}
-    assert 'log_errors' not in summary
+    assert 'log_errors' not in summary and 'controllers_report' not in summary
+    # The plant's report on the controllers, made at its stop, is kept (run_experiment turns
+    # it into refused_control or controllers, as for a complete run).
+    report = {'switches': [{'step': 501, 'from': 'a', 'to': 'b'}], 'failures': [],
+              'refused_control': {'stray': 3}}
+    error.known['controllers_report'] = report
+    assert failed_summary(error, {'step': 6}, expected, 100)['controllers_report'] == report
     stopped = ExperimentError('interrupted by SIGINT', 130,
                               {'message': 'interrupted by SIGINT', 'node': None,
                                'kind': 'interrupted'})

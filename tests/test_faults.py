@@ -77,7 +77,7 @@ class Experiment:
             self.kill_everything()
             raise
 
-    def find_children(self, count=4, timeout=20.0):
+    def find_children(self, count=4, timeout=120.0):
         """Node name -> pid of the orchestrator's child processes."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -94,11 +94,14 @@ class Experiment:
             time.sleep(0.05)
         raise AssertionError(f'only {found} of the nodes started: {self.stderr()}')
 
-    def wait_for_bag(self, size, timeout=30.0):
+    def wait_for_bag(self, size, timeout=120.0, ended=False):
         """Block until the recorder has ``size`` bytes of the bag on disk (MCAP chunks are
-        written 1 MiB at a time; the logs under out/logs are not flushed while running)."""
+        written 1 MiB at a time; the logs under out/logs are not flushed while running).
+        With ``ended``, a run that ended before returns None instead of failing."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
+            if ended and self.process.poll() is not None:
+                return None
             assert self.process.poll() is None, f'the run ended early: {self.stderr()}'
             files = list((self.out / 'bag').glob('*.mcap'))
             if files and files[0].stat().st_size >= size:
@@ -653,7 +656,7 @@ def test_two_experiments_at_once_do_not_hear_each_other(ros_env, tmp_path, exper
 def test_sixty_seconds_at_one_kilohertz_lose_nothing(ros_env, tmp_path, experiments):
     run_dir = tmp_path / 'run'
     experiment = start(experiments, run_dir, ros_env, duration=60.0)
-    code = experiment.wait(240)
+    code = experiment.wait(1200)  # a hang guard: 60 s of lockstep took 160 s on a slow day
     assert code == 0, experiment.stderr()
     summary = json.loads((run_dir / 'summary.json').read_text())
     print(f'60 s run: wall {summary["wall_time_s"]:.1f} s, {summary["steps_per_s"]:.0f} '

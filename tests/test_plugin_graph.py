@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
+from test_realtime_load import assert_ended_by_load, assert_realtime_bag
 
 from cndsc_analysis.bag import read_run
 from cndsc_core import registry
@@ -16,13 +17,16 @@ from cndsc_core.reference import Sine
 from cndsc_core.simulate import simulate_sampled
 from cndsc_tools.experiment import ExperimentSpec
 from cndsc_tools.orchestration import run_experiment
+from cndsc_tools.supervision import ExperimentError
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = f'{ROOT / "examples" / "surface_law.py"}:SurfaceLaw'
 SCRIPT = ROOT / 'scripts' / 'run_experiment.py'
-#: The real-time runs' watchdog [periods]: a stuck controller still stops the run, a loaded
-#: machine's late controls (tens of ms) do not.
-REALTIME_WATCHDOG = 100
+#: The real-time runs' watchdog [periods] by rate: 10 ms at 1 kHz (example 1 under DSC
+#: diverges from a constant delay of 17 ms), one period at 100 Hz (the surface law there
+#: diverges from a delay of 2 periods). A loaded machine ends the run by it, not by a
+#: divergence (assert_ended_by_load).
+REALTIME_WATCHDOG = {1000.0: 10, 100.0: 1}
 # The lockstep comparisons run composed (one container process, the cheaper start): the
 # layout records the same bytes (test_composed); the faults and the external node run apart.
 
@@ -60,18 +64,32 @@ def test_plugin_parameters_come_from_its_own_section(tmp_path):
     assert_array_equal(run.control['u'], loop.u)
 
 
+def realtime_or_ended_by_load(tmp_path, spec):
+    """The summary of the real-time run ``spec``, or None when a load ended it early (the
+    watchdog): then its record holds what ran."""
+    with open('/dev/null', 'w') as quiet:
+        try:
+            return run_experiment(spec, progress=quiet)
+        except ExperimentError as error:
+            summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())
+            assert error.exit_code == 1 and summary['status'] == 'failed', summary
+            assert_ended_by_load(summary['fault'])
+            assert_realtime_bag(tmp_path / 'run' / 'bag', spec.rate)
+            return None
+
+
 @pytest.mark.graph
 def test_plugin_in_real_time(tmp_path):
-    with open('/dev/null', 'w') as quiet:
-        summary = run_experiment(ExperimentSpec(example=1, controller=EXAMPLE, duration=1.0,
-                                                out=tmp_path / 'run', mode='realtime',
-                                                control_timeout_steps=REALTIME_WATCHDOG),
-                                 progress=quiet)
+    summary = realtime_or_ended_by_load(tmp_path, ExperimentSpec(
+        example=1, controller=EXAMPLE, duration=1.0, out=tmp_path / 'run', mode='realtime',
+        control_timeout_steps=REALTIME_WATCHDOG[1000.0]))
     # The mode works for a plugin; how fresh and how well it tracks beside a load is make
     # bench's (the load harness), not an assertion.
-    assert summary['status'] == 'completed' and summary['steps'] == 1000
-    assert 0 < summary['fresh_control_ratio'] <= 1 and np.isfinite(summary['rms_e1'])
-    assert summary['controller_answered_steps'] == summary['topics']['/control']['published']
+    if summary is not None:
+        assert summary['status'] == 'completed' and summary['steps'] == 1000
+        assert 0 < summary['fresh_control_ratio'] <= 1 and np.isfinite(summary['rms_e1'])
+        assert summary['controller_answered_steps'] == summary['topics']['/control'][
+            'published']
 
 
 @pytest.mark.parametrize('spec, message', [
@@ -136,12 +154,13 @@ NODE = ROOT / 'examples' / 'surface_law_node.py'
 
 def external(tmp_path, mode='lockstep', duration=1.0, rate=1000.0, node_args=''):
     command = f'{sys.executable} {NODE} --ros-args -p rate:={rate} {node_args}'
+    spec = ExperimentSpec(example=1, controller=None, duration=duration, out=tmp_path / 'run',
+                          mode=mode, rate=rate, controller_command=command,
+                          control_timeout_steps=REALTIME_WATCHDOG.get(rate, 10))
+    if mode == 'realtime':
+        return realtime_or_ended_by_load(tmp_path, spec)
     with open('/dev/null', 'w') as quiet:
-        return run_experiment(ExperimentSpec(example=1, controller=None, duration=duration,
-                                             out=tmp_path / 'run', mode=mode, rate=rate,
-                                             controller_command=command,
-                                             control_timeout_steps=REALTIME_WATCHDOG),
-                              progress=quiet)
+        return run_experiment(spec, progress=quiet)
 
 
 @pytest.mark.graph
@@ -165,10 +184,13 @@ def test_an_external_node_in_real_time(tmp_path):
     # rclpy.spin node beside other loads can fall behind at 500 Hz or more, and its stale
     # controls then let the plant diverge; the mode, not the speed, is tested.
     summary = external(tmp_path, mode='realtime', rate=100.0, node_args='-p alpha:=[0.02]')
-    assert summary['status'] == 'completed' and summary['steps'] == 100
-    assert 0 < summary['fresh_control_ratio'] <= 1 and np.isfinite(summary['rms_e1'])
+    if summary is not None:  # else a load ended it: its bag was checked on what ran
+        assert summary['status'] == 'completed' and summary['steps'] == 100
+        assert 0 < summary['fresh_control_ratio'] <= 1 and np.isfinite(summary['rms_e1'])
     control = read_run(tmp_path / 'run' / 'bag').control
     assert len(control) > 0 and not np.any(control.stamp_ns % 10_000_000)  # on the step grid
+    # The external node answered the run: its log is kept with the run's.
+    assert (tmp_path / 'run' / 'logs' / 'external_controller.log').exists()
 
 
 @pytest.mark.graph

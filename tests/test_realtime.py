@@ -101,13 +101,13 @@ STATISTICS = ('fresh_control_ratio', 'stale_steps', 'latency_p50_us', 'latency_p
 def test_realtime_run_with_an_injected_delay_reports_its_statistics(tmp_path):
     # With the watchdog (5 periods at 500 Hz, docs/graph.md): without it a machine loaded
     # for tens of ms lets Example 1 (x1**3) diverge on held controls. A stop reports the
-    # statistics so far; so does a divergence, which only the warm-up leaves unwatched.
+    # statistics so far (the watchdog watches from step 0: a divergence fails).
     out = tmp_path / 'delayed'
     try:
         summary = realtime_run(out, 0.0008, watchdog=5)
     except ExperimentError:
         summary = json.loads((out / 'summary.json').read_text())
-        assert_ended_by_load(summary['fault'], 500.0)
+        assert_ended_by_load(summary['fault'])
         assert 0 <= summary['fresh_control_ratio'] < 1
         completed = False
     else:

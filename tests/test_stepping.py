@@ -3,8 +3,10 @@
 
 import numpy as np
 import pytest
+from numpy.testing import assert_array_equal
 
 from cndsc_core.builders import build_controller, build_plant
+from cndsc_core.disturbances import Disturbances, Link
 from cndsc_core.reference import Sine
 from cndsc_core.simulate import rk4_step, simulate_sampled
 from cndsc_core.timebase import seconds
@@ -304,19 +306,70 @@ def test_realtime_watchdog_stops_at_the_first_tick_whose_control_is_older_than_t
                                                                      PlantFault)
 
 
-def test_realtime_watchdog_lets_a_late_tick_catch_up():
-    # The plant itself stalls for 11 periods: the tick integrates them all with the control
-    # it has, which the controller could not renew (it saw none of their states).
+def test_realtime_watchdog_watches_the_steps_a_late_tick_catches_up_on():
+    # The plant itself stalls for 11 periods: the tick integrates them with the control it
+    # has, u_1, as long as u_1 is at most 3 periods old; step 5 would apply it 4 periods old.
     plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
     plant_stepper.start(0.0)
     plant_stepper.state_sent(0.0)
     plant_stepper.control(0, [0.0], 10.0)
     assert plant_stepper.advance(10.001)
     plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
-    assert plant_stepper.advance(10.01201) and plant_stepper.k == 12  # steps 1..11 at once
-    assert plant_stepper.stats.overruns == 10
-    plant_stepper.control(12 * PERIOD_NS, [0.25], 10.0122)  # answered at once
-    assert plant_stepper.advance(10.01301) and plant_stepper.k == 13  # step 12 fresh
+    with pytest.raises(StaleControlFault) as fault:
+        plant_stepper.advance(10.01201)
+    assert plant_stepper.k == 5  # steps 1..4 were integrated, 5 was not
+    assert 'step 5 (t = 0.005000 s) would apply the control of step 1, 4 periods old' in str(
+        fault.value)
+    assert plant_stepper.stats.brief().startswith('6 steps, fresh 33.3 %')
+
+
+def test_realtime_a_late_tick_within_the_limit_catches_up():
+    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
+    plant_stepper.start(0.0)
+    plant_stepper.state_sent(0.0)
+    plant_stepper.control(0, [0.0], 10.0)
+    assert plant_stepper.advance(10.001)
+    plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
+    assert plant_stepper.advance(10.00401) and plant_stepper.k == 4  # steps 1..3 at once
+    assert plant_stepper.stats.overruns == 2
+    plant_stepper.control(4 * PERIOD_NS, [0.25], 10.0041)  # answered at once
+    assert plant_stepper.advance(10.00501) and plant_stepper.k == 5  # step 4 fresh
+    assert plant_stepper.stats.brief().startswith('5 steps, fresh 60.0 %')
+
+
+def test_realtime_a_step_the_watchdog_stopped_is_applied_once_when_taken_over():
+    # The plant node's take-over moves watch_from_step past k and calls advance again: the
+    # stopped step is counted and goes through the link once, not twice.
+    link = Link(Disturbances.from_parameters().realise(3, 100, DT))
+    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=2, link=link)
+    plant_stepper.start(0.0)
+    plant_stepper.state_sent(0.0)
+    plant_stepper.control(0, [0.5], 10.0)
+    with pytest.raises(StaleControlFault):
+        plant_stepper.advance(10.00501)  # step 3 would apply u_0, 3 periods old
+    plant_stepper.watch_from_step = plant_stepper.k + 10
+    assert plant_stepper.advance(10.00501) and plant_stepper.k == 5
+    assert [record.ns // PERIOD_NS for record in plant_stepper.link_records] == [0, 1, 2, 3, 4]
+    assert plant_stepper.stats.steps == 5
+    free = stepper(RealtimeStepper, steps=100)
+    free.start(0.0)
+    free.state_sent(0.0)
+    free.control(0, [0.5], 10.0)
+    assert free.advance(10.00501)
+    assert_array_equal(plant_stepper.x, free.x)  # the same u_0 over steps 0..4
+
+
+def test_realtime_a_divergence_in_a_take_overs_unwatched_grace_says_so():
+    for timeout, said in ((3, True), (0, False)):
+        plant_stepper = stepper(RealtimeStepper, example=ESCAPING, x0=(3.0, 0.0, 0.0),
+                                control_timeout_steps=timeout, watch_from_step=500)
+        plant_stepper.start(0.0)
+        plant_stepper.state_sent(0.0)
+        plant_stepper.control(0, [0.0], 0.0)
+        with pytest.raises(DivergenceFault) as fault:
+            plant_stepper.advance(0.1)  # step 5 diverges, u_0 4 periods old: unwatched
+        assert ('(in the grace after a take-over, unwatched until step 500)'
+                in str(fault.value)) == said
 
 
 def test_realtime_watchdog_off_and_lockstep_never_stop_on_age():
@@ -342,7 +395,7 @@ def test_fault_kinds():
         timed_out.check_timeout(0.6)
 
 
-def test_the_watchdog_waits_out_the_warm_up():
+def test_the_watchdog_waits_out_a_take_overs_grace():
     """Before watch_from_step a stale control is held, not a fault; from it on, it is."""
     plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3,
                             watch_from_step=20)

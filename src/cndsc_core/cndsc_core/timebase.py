@@ -13,7 +13,7 @@ if TYPE_CHECKING:
     import numpy as np
 
 __all__ = ['NS_PER_S', 'CONTROL_TIMEOUT_STEPS', 'MAX_CONTROL_TIMEOUT_STEPS',
-           'CONTROL_WATCH_WARMUP_S', 'period_ns',
+           'period_ns',
            'seconds', 'stamp_ns', 'stamp_ns_from_cdr']
 
 NS_PER_S = 1_000_000_000
@@ -24,10 +24,6 @@ NS_PER_S = 1_000_000_000
 CONTROL_TIMEOUT_STEPS = 10
 #: The plant's range of control_timeout_steps.
 MAX_CONTROL_TIMEOUT_STEPS = 1_000_000
-#: Sim time [s] from the start of a real-time run before the watchdog watches: a run's first
-#: steps pay first calls and the first samples on fresh DDS readers (on a slow or loaded
-#: machine tens of ms each), which a steady-state watchdog would mistake for a starved loop.
-CONTROL_WATCH_WARMUP_S = 0.5
 
 
 def period_ns(rate_hz: float, parameter: str = 'rate') -> int:

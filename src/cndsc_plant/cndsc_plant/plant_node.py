@@ -58,7 +58,7 @@ from cndsc_core.switching import (
     read_notice,
     takeover_notice,
 )
-from cndsc_core.timebase import CONTROL_WATCH_WARMUP_S, period_ns, seconds
+from cndsc_core.timebase import period_ns, seconds
 from cndsc_plant.manager import ControllerManager
 from cndsc_plant.stepping import STEPPERS, StaleControlFault, StepTimeoutFault
 from cndsc_plant.timing import TIMING_NAMES
@@ -115,7 +115,7 @@ class PlantNode(Node):
         self.stepper = STEPPERS[mode](
             plant, x, period, steps, substeps, clock_every, step_timeout,
             log=self.get_logger().error, link=link, control_timeout_steps=control_timeout,
-            bounds=bounds, watch_from_step=round(CONTROL_WATCH_WARMUP_S / seconds(period)))
+            bounds=bounds)
         self.paced = self.stepper.paced  # real time: run_nodes calls poll()
         self._team(p, steps, period, mode == 'realtime')
         state_names = conversion.state_names(n)
@@ -222,6 +222,8 @@ class PlantNode(Node):
         ``named``: ``who`` is the node; else (a message's frame_id) a lockstep fault waits up
         to REFUSAL_NAMING_S on the tick for the ROS graph to name the node."""
         self.refused[who] = self.refused.get(who, 0) + 1
+        if self.stepper.paced and self.refused[who] > 1:
+            return  # counted; the line (a ROS graph query) only once, not at every step
         line = (f'{topics.CONTROL.name} refused: {what}; publishers of '
                 f'{topics.CONTROL.name}: {self.control_publishers()}')
         if not self.stepper.paced:
@@ -229,8 +231,7 @@ class PlantNode(Node):
                 raise GraphFault(line)
             self.unnamed_refusal = self.unnamed_refusal or (now(), line)
             return
-        if self.refused[who] == 1:
-            self.get_logger().warning(line)
+        self.get_logger().warning(line)
 
     def check_publishers(self):
         """Every publisher of /control on the ROS graph must be a controller of the run."""
@@ -410,8 +411,8 @@ class PlantNode(Node):
                 raise StaleControlFault(f'{fault}; {topics.CONTROL.name} from '
                                         f'{self.control_publishers()}').with_statistics(
                                             fault.statistics) from None
-            # The fallback's first answers get the warm-up the run's start had.
-            stepper.watch_from_step = stepper.k + round(CONTROL_WATCH_WARMUP_S / stepper.dt)
+            # The fallback's first commanded control may take the periods any control may.
+            stepper.watch_from_step = stepper.k + stepper.control_timeout_steps
             advanced = stepper.advance(t)
         if stepper.link_records:
             self.publish_link_records()

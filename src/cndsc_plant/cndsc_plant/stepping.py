@@ -151,8 +151,8 @@ class Stepper:
         Real time: the largest age [periods] of the control applied at a tick before the
         run stops (0: no watchdog); lockstep ignores it.
     watch_from_step : int
-        Real time: the first step the watchdog watches (the steps before are the run's
-        warm-up, :data:`cndsc_core.timebase.CONTROL_WATCH_WARMUP_S`).
+        Real time: the first step the watchdog watches (0: from the start; the plant node
+        moves it past a take-over by the fallback, :meth:`watch`).
     bounds : cndsc_core.actuator.StateBounds, optional
         State bounds that stop the run (:meth:`check_bounds`); None: none.
     """
@@ -345,6 +345,7 @@ class RealtimeStepper(Stepper):
         self.stats = RealtimeStats(self.dt)
         self.newest_control = (None, 0.0)  # (step of its stamp, u)
         self.clock_started = False
+        self._applying = None  # (k, u, step of its stamp) of the step being integrated
 
     def state_sent(self, wall):
         self.stats.state_published(self.k, wall)
@@ -353,6 +354,9 @@ class RealtimeStepper(Stepper):
     def divergence(self, message):
         """The fault for a diverged run, with the real-time statistics so far."""
         summary = self.stats.summary()
+        if self.control_timeout_steps and not self.watching:
+            message += (f' (in the grace after a take-over, unwatched until step '
+                        f'{self.watch_from_step})')
         return DivergenceFault(f'{message}; real-time statistics so far: '
                                f'{summary}').with_statistics(summary)
 
@@ -394,16 +398,10 @@ class RealtimeStepper(Stepper):
         if due <= self.k:
             return False
         skipped = due - self.k - 1
-        at_tick = True
         while self.k < due:
-            control_k, u = self.newest_control
-            if self.link is not None:  # the link decides what arrived
-                u = self.applied_input(None)
-                control_k = self.link.held_from
-            self.stats.step_applied(self.k, control_k)
-            if at_tick:  # the periods a late tick catches up on gave the controller no chance
-                self.watch(control_k)
-                at_tick = False
+            u, control_k = self.applying()
+            self.watch(control_k)
+            self._applying = None
             self.integrate(u)
             if self.link is not None and self.k < due:  # a skipped step still is measured
                 self.link.deliver(self.k, self.x)
@@ -412,14 +410,34 @@ class RealtimeStepper(Stepper):
             self.done = True
         return True
 
+    def applying(self):
+        """(u, step of its stamp) applied over step k: the newest control, or what the link
+        let arrive; counted once per step, also when the watchdog stops the step and a
+        fallback then takes it over."""
+        if self._applying is None or self._applying[0] != self.k:
+            control_k, u = self.newest_control
+            if self.link is not None:  # the link decides what arrived
+                u = self.applied_input(None)
+                control_k = self.link.held_from
+            self.stats.step_applied(self.k, control_k)
+            self._applying = (self.k, u, control_k)
+        return self._applying[1:]
+
+    @property
+    def watching(self):
+        """Whether the watchdog watches the current step (on, and past a take-over's grace)."""
+        return bool(self.control_timeout_steps) and self.k >= self.watch_from_step
+
     def watch(self, control_k):
-        """The watchdog, at each tick: raise StaleControlFault if the control applied over
-        step k, the first step the tick integrates (that of step ``control_k``), is more than
-        control_timeout_steps periods old. The further steps of a late tick are not watched:
-        the plant itself was late for them, and the controller never saw their states."""
+        """The watchdog, at each step integrated: raise StaleControlFault if the control
+        applied over step k (that of step ``control_k``) is more than control_timeout_steps
+        periods old. It watches from step 0 (the first controls of a slow start are stale
+        all the same) and the steps a late tick catches up on (the plant's own lateness held
+        that control over them all the same); after a take-over the fallback's first
+        commanded control has control_timeout_steps periods (watch_from_step)."""
         limit = self.control_timeout_steps
         age = self.k + 1 if control_k is None else self.k - control_k
-        if not limit or age <= limit or self.k < self.watch_from_step:
+        if age <= limit or not self.watching:
             return
         last = self.stats.last_fresh
         fresh = ('none yet' if last is None

@@ -336,9 +336,11 @@ def failed_summary(error: ExperimentError, known: Mapping[str, Any],
                    expected: Mapping[str, int], steps: int) -> dict[str, Any]:
     """The fields a failed or interrupted run's summary.json has beyond the run's settings:
     ``status``, ``fault`` (the error's, with ``step``: the driver's last reported step),
-    ``exit_code``, ``steps``, ``steps_reached``, the ``topics`` counts known so far and,
-    when the fault carried them, the real-time statistics so far (fresh_control_ratio,
-    latency_p50_us, ... as a complete run's; with the watchdog also last_fresh_step).
+    ``exit_code``, ``steps``, ``steps_reached``, the ``topics`` counts known so far,
+    the plant's ``controllers_report`` when it made one (switches, failures, refused
+    /control up to the fault) and, when the fault carried them, the real-time statistics so
+    far (fresh_control_ratio, latency_p50_us, ... as a complete run's; with the watchdog
+    also last_fresh_step).
 
     Parameters
     ----------
@@ -366,7 +368,9 @@ def failed_summary(error: ExperimentError, known: Mapping[str, Any],
             'topics': {name: {'published': published.get(name),
                               'recorded': recorded.get(name, 0)} for name in expected},
             **({'log_errors': error.known['log_errors']}
-               if error.known.get('log_errors') else {})}
+               if error.known.get('log_errors') else {}),
+            **({'controllers_report': error.known['controllers_report']}
+               if error.known.get('controllers_report') else {})}
 
 
 def run_experiment(spec: ExperimentSpec | ResolvedRun,
@@ -478,6 +482,8 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
                    live=live_summary(run, viewed),
                    network=run.network.summary())
     if failed is not None:
+        if run.roster is not None:  # the hand-overs and failures up to the fault
+            summary['controllers'] = controllers_summary(run, bag_dir, report, lost)
         unwritten = write_summary(out, summary)
         raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),
                               failed.exit_code, summary['fault'])

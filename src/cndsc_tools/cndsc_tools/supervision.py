@@ -697,7 +697,8 @@ def scheduling_summary(children: Iterable[Child]) -> dict[str, dict[str, Any]]:
 
 def known_so_far(children: Sequence[Child], events: Events) -> dict[str, Any]:
     """After every child has stopped: the counts they reported (each 'counts' event still
-    queued is taken) and the logs given up, for :attr:`ExperimentError.known`."""
+    queued is taken), the plant's report on the controllers (``controllers_report``, when it
+    made one) and the logs given up, for :attr:`ExperimentError.known`."""
     recorded = None
     while not events.empty():
         child, event = events.get()
@@ -711,7 +712,7 @@ def known_so_far(children: Sequence[Child], events: Events) -> dict[str, Any]:
         recorded = recorded if reported is None else reported
         live = recorder.counts['recorder'].live
     return {'published': published_counts(children), 'recorded': recorded, 'live': live,
-            'scheduling': scheduling_summary(children),
+            'scheduling': scheduling_summary(children), **_plant_report(children),
             'log_errors': [c.log_error for c in children if c.log_error]}
 
 
