@@ -176,8 +176,8 @@ PLANT_NODE = table(
               '/plant/state', 0, 1000),
     EXTERNAL_CONTROLLER,
     Parameter('control_timeout_steps', CONTROL_TIMEOUT_STEPS, 'real time: stop the run when '
-              'the control applied at a tick is older than this many periods (0: no '
-              'watchdog)', 0, MAX_CONTROL_TIMEOUT_STEPS),
+              'the control applied over a step is older than this many periods, from step 0 '
+              '(0: no watchdog)', 0, MAX_CONTROL_TIMEOUT_STEPS),
     *DISTURBANCE_PARAMETERS.values(),
     *LIMIT_PARAMETERS.values(),
     *pick(RUN_PARAMETERS, 'controllers', 'transfer'),

@@ -64,7 +64,7 @@ class StepTimeoutFault(PlantFault, driver.StepTimeoutFault):
 
 
 class StaleControlFault(PlantFault):
-    """Real time: the control applied at a tick is older than control_timeout_steps."""
+    """Real time: the control applied over a step is older than control_timeout_steps."""
 
     kind = 'stale_control'
 

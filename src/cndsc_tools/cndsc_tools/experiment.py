@@ -175,7 +175,7 @@ class ExperimentSpec:
     clock_period_steps, realtime_priority : int or None
         ``--clock-period-steps``, ``--realtime-priority`` (None: the mode's default).
     control_timeout_steps : int
-        Real time: the plant stops the run when the control applied at a tick is older than
+        Real time: the plant stops the run when the control applied over a step is older than
         this many periods (``--control-timeout-steps``; 0: no watchdog).
     wait_for_subscribers : int
         Subscriptions outside the graph that must match /plant/state before step 0
