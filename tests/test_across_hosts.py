@@ -192,8 +192,10 @@ def test_lockstep_across_the_link_equals_localhost(link, localhost_run, tmp_path
 def test_realtime_across_the_link_reports_its_latency(link, tmp_path):
     """Real time, the participants found by subnet discovery (multicast on the veth)."""
     out = tmp_path / 'rt'
+    # The watchdog at 10 ms (5 periods at 500 Hz): a load stops the run before example 1
+    # diverges (from a constant delay of 20 ms at 500 Hz).
     result = run(out, *across(link, '--mode', 'realtime', '--rate', REALTIME_RATE_HZ,
-                              peers=False))
+                              '--control-timeout-steps', '5', peers=False))
     stats = summary(out)
     if result.returncode == 0:
         assert 'latency p50 / p99 / max' in result.stdout

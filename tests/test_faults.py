@@ -209,7 +209,8 @@ def assert_contiguous(run):
 
 def assert_consistent_step_counts(run, dead=()):
     """Counts of one lockstep prefix of K steps, as any stop may leave it: plant topics K;
-    control and diagnostics K or K-1 (the last state may be unanswered); reference K-1 to
+    control and diagnostics K or K-1 (the last state may be unanswered; K+1 too with the plant
+    killed, whose last state may reach the controller and not the recorder); reference K-1 to
     K+2 (on the /clock of step c it publishes through c + 2, and state K-1 needs reference
     K-2; the graph's nodes are stopped together, so the reference may go before it hears the
     last /clock); never a control without its reference. The nodes in ``dead`` were killed
@@ -217,11 +218,14 @@ def assert_consistent_step_counts(run, dead=()):
     counts = run.counts
     k, clocks = counts['/plant/state'], counts['/clock']
     heard = clocks  # the /clock messages the reference may have heard beyond the bag's
+    answered = (k, k - 1)  # the controls the recorded states allow
     if 'plant' in dead:  # it publishes state, /clock, truth: a kill may fall in between
         assert k - 1 <= clocks <= k and clocks - 1 <= counts['/plant/truth'] <= clocks, counts
-        # and within one publish: its last /clock may have reached the reference but not the
-        # recorder (Fast DDS writes to one reader after the other)
+        # and within one publish: its last /clock may have reached the reference, its last
+        # state the controller, but not the recorder (Fast DDS writes to one reader after
+        # the other)
         heard = clocks + 1
+        answered = (k + 1, k, k - 1)
     else:
         assert clocks == counts['/plant/truth'] == k, counts
     if 'reference' not in dead:
@@ -229,7 +233,7 @@ def assert_consistent_step_counts(run, dead=()):
         assert counts['/control'] <= counts['/reference'], counts
     if 'dsc_pe' not in dead:
         assert counts['/control'] == counts['/controller/diagnostics'], counts
-        assert counts['/control'] in (k, k - 1), counts
+        assert counts['/control'] in answered, counts
 
 
 def has_summary(path):

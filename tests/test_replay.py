@@ -56,6 +56,12 @@ SUBSCRIBER = textwrap.dedent('''
 ''')
 
 
+#: The exits of a replay that did its work: 0, or SIGALRM, by which replay.py ends a hung
+#: exit-time clean-up after its last message (docs/troubleshooting.md; a loaded machine's
+#: Fast DDS clean-up can take that long).
+REPLAY_DONE = (0, -signal.SIGALRM)
+
+
 class Processes:
     """The processes a test started (in the test's own ROS domain); ended by PID."""
 
@@ -99,9 +105,7 @@ def _listen(procs, tmp_path, names, expected, timeout=120.0):
 
 def _finish(listener, replay):
     out, err = replay.communicate(timeout=120)
-    # replay.py too ends a hung exit-time clean-up by SIGALRM, after its last message
-    # (docs/troubleshooting.md): a loaded machine's Fast DDS clean-up can take that long.
-    assert replay.returncode in (0, -signal.SIGALRM), err
+    assert replay.returncode in REPLAY_DONE, err
     got, lerr = listener.communicate(timeout=150)
     # The listener prints what it heard before its rclpy teardown, which its SIGALRM bounds
     # to 3 s: an exit by SIGALRM still leaves complete output.
@@ -177,8 +181,8 @@ def test_loop_until_interrupted(procs, tmp_path, tmp_path_factory):
     got, _ = listener.communicate(timeout=150)
     assert replay.poll() is None, 'the replay stopped looping by itself'
     os.kill(replay.pid, signal.SIGINT)
-    out, _err = replay.communicate(timeout=60)
-    assert replay.returncode == 0
+    out, err = replay.communicate(timeout=60)
+    assert replay.returncode in REPLAY_DONE, err
     assert 'interrupted' in out
     stamps = [s for _t, s in json.loads(got.strip().splitlines()[-1])[topics.STATE.name]]
     assert len(stamps) > 21 * 2, len(stamps)
@@ -294,7 +298,7 @@ def test_driven_replay(procs, tmp_path, bag):
     got, derr = driver.communicate(timeout=180)
     assert driver.returncode in (0, -signal.SIGALRM), derr
     out, err = replay.communicate(timeout=60)
-    assert replay.returncode == 0, err
+    assert replay.returncode in REPLAY_DONE, err
     report = json.loads(got.strip().splitlines()[-1])
     answers, heard = report['answers'], report['heard']
 

@@ -423,7 +423,8 @@ def test_an_outside_publisher_on_control_is_refused_and_named(mode, tmp_path, do
         assert summary['status'] == 'failed'
     elif result.returncode == 1:  # a load ended it early: what was refused is still said
         assert_ended_by_load(summary['fault'])
-        assert set(summary.get('refused_control', {})) <= {'stray'}, summary
+        # by node, or by frame_id ('' here) before the ROS graph named the node
+        assert set(summary.get('refused_control', {})) <= {'stray', "''"}, summary
     else:
         assert result.returncode == 0, result.stderr
         assert summary['refused_control']['stray'] >= 1, summary['refused_control']
