@@ -283,13 +283,20 @@ def test_only_the_realtime_stepper_keeps_timing():
     assert not lock.ticking and lock.advance(100.0) is False
 
 
-def test_realtime_watchdog_stops_at_the_first_tick_whose_control_is_older_than_the_limit():
+def answered_step_1():
+    """A real-time stepper (watchdog 3 periods) whose clock started at 10 s on u_0: step 0
+    integrated fresh, u_1 received in step 1's period."""
     plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
     plant_stepper.start(0.0)
     plant_stepper.state_sent(0.0)
-    plant_stepper.control(0, [0.0], 10.0)  # the clock starts at 10 s
-    assert plant_stepper.advance(10.001)  # step 0 fresh
+    plant_stepper.control(0, [0.0], 10.0)
+    assert plant_stepper.advance(10.001)
     plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
+    return plant_stepper
+
+
+def test_realtime_watchdog_stops_at_the_first_tick_whose_control_is_older_than_the_limit():
+    plant_stepper = answered_step_1()
     assert plant_stepper.advance(10.002)  # step 1 fresh; then the controller falls silent
     for tick in (3, 4, 5):  # steps 2, 3, 4 with u_1: 1, 2 and 3 periods old
         assert plant_stepper.advance(10.0 + tick * 0.001 + 1e-5)
@@ -309,12 +316,7 @@ def test_realtime_watchdog_stops_at_the_first_tick_whose_control_is_older_than_t
 def test_realtime_watchdog_watches_the_steps_a_late_tick_catches_up_on():
     # The plant itself stalls for 11 periods: the tick integrates them with the control it
     # has, u_1, as long as u_1 is at most 3 periods old; step 5 would apply it 4 periods old.
-    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
-    plant_stepper.start(0.0)
-    plant_stepper.state_sent(0.0)
-    plant_stepper.control(0, [0.0], 10.0)
-    assert plant_stepper.advance(10.001)
-    plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
+    plant_stepper = answered_step_1()
     with pytest.raises(StaleControlFault) as fault:
         plant_stepper.advance(10.01201)
     assert plant_stepper.k == 5  # steps 1..4 were integrated, 5 was not
@@ -324,12 +326,7 @@ def test_realtime_watchdog_watches_the_steps_a_late_tick_catches_up_on():
 
 
 def test_realtime_a_late_tick_within_the_limit_catches_up():
-    plant_stepper = stepper(RealtimeStepper, steps=100, control_timeout_steps=3)
-    plant_stepper.start(0.0)
-    plant_stepper.state_sent(0.0)
-    plant_stepper.control(0, [0.0], 10.0)
-    assert plant_stepper.advance(10.001)
-    plant_stepper.control(PERIOD_NS, [0.5], 10.0011)
+    plant_stepper = answered_step_1()
     assert plant_stepper.advance(10.00401) and plant_stepper.k == 4  # steps 1..3 at once
     assert plant_stepper.stats.overruns == 2
     plant_stepper.control(4 * PERIOD_NS, [0.25], 10.0041)  # answered at once
