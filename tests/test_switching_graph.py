@@ -368,16 +368,16 @@ def test_in_real_time_the_fallback_takes_over_a_stale_control(tmp_path):
     result = run(tmp_path / 'run', '--mode', 'realtime', '--fallback', 'dsc_classic',
                  controller=f'{laws}:Stalls', duration=2.0)
     summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())
-    if result.returncode == 0:
-        switch = summary['controllers']['switches'][0]
-        switches = [(switch['from'], switch['to'], switch['step'], switch['cause'])]
-    else:
+    if result.returncode != 0:  # a failed run's summary keeps the switches up to the fault
         assert result.returncode == 1 and summary['status'] == 'failed', result.stderr
         assert_ended_by_load(summary['fault'])
-        notices = recorded(tmp_path / 'run').get(topics.FAILURE.name, [])
-        switches = [(*read_notice(frame_id)[:2], ns // 1_000_000, read_notice(frame_id)[2])
-                    for ns, frame_id, _ in notices]
-        assert switches, summary['fault']  # a stale control of the law hands over
+    switches = [(switch['from'], switch['to'], switch['step'], switch['cause'])
+                for switch in summary['controllers']['switches']]
+    assert switches, summary.get('fault')  # a stale control of the law hands over
+    # The plant's notices in the bag say the same.
+    notices = recorded(tmp_path / 'run').get(topics.FAILURE.name, [])
+    assert [(*read_notice(frame_id)[:2], ns // 1_000_000, read_notice(frame_id)[2])
+            for ns, frame_id, _ in notices] == switches
     failed, to, step, cause = switches[0]
     assert (failed, to) == ('stalls', 'dsc_classic')
     # The clock starts on u_0: no control is stale before step 11 (11 periods old > 10). On
