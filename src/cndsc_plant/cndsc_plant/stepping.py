@@ -345,7 +345,7 @@ class RealtimeStepper(Stepper):
         self.stats = RealtimeStats(self.dt)
         self.newest_control = (None, 0.0)  # (step of its stamp, u)
         self.clock_started = False
-        self._applying = None  # (k, u, step of its stamp) of the step being integrated
+        self._applying = None  # (u, step of its stamp) over step k, until k is integrated
 
     def state_sent(self, wall):
         self.stats.state_published(self.k, wall)
@@ -414,14 +414,14 @@ class RealtimeStepper(Stepper):
         """(u, step of its stamp) applied over step k: the newest control, or what the link
         let arrive; counted once per step, also when the watchdog stops the step and a
         fallback then takes it over."""
-        if self._applying is None or self._applying[0] != self.k:
+        if self._applying is None:
             control_k, u = self.newest_control
             if self.link is not None:  # the link decides what arrived
                 u = self.applied_input(None)
                 control_k = self.link.held_from
             self.stats.step_applied(self.k, control_k)
-            self._applying = (self.k, u, control_k)
-        return self._applying[1:]
+            self._applying = (u, control_k)
+        return self._applying
 
     @property
     def watching(self):

@@ -481,15 +481,13 @@ def run_experiment(spec: ExperimentSpec | ResolvedRun,
                    **limit_summary(run, bag_dir),
                    live=live_summary(run, viewed),
                    network=run.network.summary())
+    if run.roster is not None:  # of a failed run too: the hand-overs up to the fault
+        summary['controllers'] = controllers_summary(run, bag_dir, report, lost)
     if failed is not None:
-        if run.roster is not None:  # the hand-overs and failures up to the fault
-            summary['controllers'] = controllers_summary(run, bag_dir, report, lost)
         unwritten = write_summary(out, summary)
         raise ExperimentError(str(failed) + (f'\n{unwritten}' if unwritten else ''),
                               failed.exit_code, summary['fault'])
     summary.update(summary_metrics(bag_dir, step_of(summary['reference'])))
-    if run.roster is not None:
-        summary['controllers'] = controllers_summary(run, bag_dir, report, lost)
     # What an external controller published is known only where the plant vouches for it.
     unknown = (spec.controller_command is not None and spec.mode == 'realtime')
     # /control refused from outside the run is recorded too (real time: the run went on).
